@@ -1,0 +1,121 @@
+"""The ``furutagen`` command line: one click group, thin commands.
+
+Commands parse options, call the library and write files. Heavy imports (sympy, CasADi,
+Pinocchio, matplotlib) happen inside the command bodies, so ``furutagen --help`` is instant.
+Exit codes: 0 success, 1 a verification or solver failure, 2 bad usage or invalid input.
+"""
+from __future__ import annotations
+
+import functools
+import json
+import sys
+
+import click
+
+from . import __version__
+from .errors import FurutaError
+
+MODEL_CHOICES = ("paper", "rigid")
+
+
+def _fail(exc: FurutaError):
+    click.echo(f"Error: {exc}", err=True)
+    sys.exit(exc.exit_code)
+
+
+def handle_errors(fn):
+    """Turn furutagen's errors into a one-line message and the contract's exit code."""
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        try:
+            return fn(*args, **kwargs)
+        except FurutaError as exc:
+            _fail(exc)
+    return wrapper
+
+
+def model_options(fn):
+    """--model, --preset, --params, --set: shared by every model command (DESIGN.md §3)."""
+    fn = click.option("--set", "sets", multiple=True, metavar="NAME=VALUE",
+                      help="Override one parameter (repeatable; applied last).")(fn)
+    fn = click.option("--params", "params_file", type=click.Path(dir_okay=False),
+                      help="TOML file with a [parameters] table (overrides the preset).")(fn)
+    fn = click.option("--preset", default="paper", show_default=True,
+                      help="Parameter preset (the paper's Table 2).")(fn)
+    fn = click.option("--model", type=click.Choice(MODEL_CHOICES), default="paper",
+                      show_default=True,
+                      help="paper: eqs. (32)-(35) as published; rigid: full pendulum inertia.")(fn)
+    return fn
+
+
+def load_model_params(preset, params_file, sets):
+    from .params import load_params
+    return load_params(preset, params_file, sets)
+
+
+def emit(text: str, out: str | None):
+    """Write to ``out`` atomically, or to stdout."""
+    if out:
+        from .files import write_text
+        write_text(out, text)
+        click.echo(f"wrote {out}", err=True)
+    else:
+        click.echo(text, nl=False)
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(__version__, prog_name="furutagen")
+def main():
+    """furutagen: the rotary inverted (Furuta) pendulum, from Euler-Lagrange to generated C.
+
+    Conventions: q = (theta0, theta1), theta1 = 0 upright, theta1 = pi hanging;
+    state x = (theta0, theta1, dtheta0, dtheta1); torque tau on the arm, N m.
+    """
+
+
+@main.command()
+@model_options
+@click.option("--format", "fmt", type=click.Choice(["text", "latex", "json"]), default="text",
+              show_default=True)
+@click.option("--steps", is_flag=True, help="Include every intermediate step in the paper's order.")
+@click.option("--out", type=click.Path(dir_okay=False), help="Write to this file instead of stdout.")
+@handle_errors
+def derive(model, preset, params_file, sets, fmt, steps, out):
+    """Derive the Euler-Lagrange model symbolically: M, C, C_seed, G, B, D and the paper's errata."""
+    params = load_model_params(preset, params_file, sets)
+    from . import export
+    from .derivation import derive as derive_model
+    from .errata import find_errata
+
+    deriv = derive_model(model)
+    errata = find_errata()
+    if fmt == "json":
+        text = json.dumps(export.to_json(deriv, params, errata, steps), indent=2) + "\n"
+    elif fmt == "latex":
+        text = export.to_latex(deriv, params, errata, steps)
+    else:
+        text = export.to_text(deriv, params, errata, steps)
+    emit(text, out)
+
+
+@main.command()
+@model_options
+@click.option("--out", "out_dir", default="results", show_default=True, type=click.Path(file_okay=False),
+              help="Folder for report.md and its figures.")
+@click.option("--quiet", is_flag=True, help="No progress messages.")
+@handle_errors
+def reproduce(model, preset, params_file, sets, out_dir, quiet):
+    """Reproduce the paper: every step, its figures and tables, in DIR/report.md."""
+    params = load_model_params(preset, params_file, sets)
+    from .report import reproduce as run_reproduce
+
+    def progress(msg):
+        if not quiet:
+            click.echo(msg, err=True)
+
+    path = run_reproduce(out_dir, params=params, model=model, progress=progress)
+    click.echo(f"wrote {path}")
+
+
+if __name__ == "__main__":  # pragma: no cover
+    main()

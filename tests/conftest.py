@@ -1,0 +1,24 @@
+import shutil
+
+import numpy as np
+import pytest
+
+
+@pytest.fixture
+def rng():
+    """Seeded generator: tests never use an unseeded RNG."""
+    return np.random.default_rng(20261214)
+
+
+def pytest_collection_modifyitems(config, items):
+    """Skip compiler/SUNDIALS tests with the reason when the tool is missing (never on CI)."""
+    from pathlib import Path
+
+    have_cc = shutil.which("gcc") is not None
+    have_idas = Path("/usr/include/idas/idas.h").exists()
+    for item in items:
+        if "needs_cc" in item.keywords and not have_cc:
+            item.add_marker(pytest.mark.skip(reason="gcc is not installed"))
+        if "needs_sundials" in item.keywords and not have_idas:
+            item.add_marker(pytest.mark.skip(
+                reason="SUNDIALS headers missing: apt-get install libsundials-dev"))
