@@ -16,7 +16,7 @@ __version__ = "0.1.0"
 # job name -> module that defines it (loaded on first use)
 _JOBS = {
     "derive": "derivation",
-    "dynamics_from_urdf": "urdf",
+    "dynamics_from_urdf": "chain",
     "check": "crosscheck",
     "simulate": "simulation",
     "linearize": "linearization",

@@ -100,6 +100,49 @@ def derive(model, preset, params_file, sets, fmt, steps, out):
 
 @main.command()
 @model_options
+@click.option("--out", type=click.Path(dir_okay=False),
+              help="Write the URDF here (default: stdout).")
+@handle_errors
+def urdf(model, preset, params_file, sets, out):
+    """Write the prototype's URDF (links base, arm, pendulum; joints theta0, theta1)."""
+    params = load_model_params(preset, params_file, sets)
+    from .urdf import prototype_urdf
+
+    emit(prototype_urdf(params, model), out)
+
+
+@main.command()
+@model_options
+@click.option("--urdf", "urdf_file", type=click.Path(dir_okay=False),
+              help="URDF to check (default: the prototype's, written for --model and the parameters).")
+@click.option("--samples", default=100, show_default=True, type=int, help="Random states.")
+@click.option("--seed", default=0, show_default=True, type=int)
+@click.option("--tol", default=1e-10, show_default=True, type=float, help="Max abs error allowed.")
+@click.option("--format", "fmt", type=click.Choice(["text", "json"]), default="text", show_default=True)
+@click.option("--out", type=click.Path(dir_okay=False), help="Write the report here.")
+@handle_errors
+def check(model, preset, params_file, sets, urdf_file, samples, seed, tol, fmt, out):
+    """Compare the hand derivation, the generic URDF derivation and Pinocchio (M, C, C dq, G, ddq)."""
+    params = load_model_params(preset, params_file, sets)
+    from .crosscheck import check as run_check, format_table
+    from .urdf import read_urdf
+
+    text = source = None
+    if urdf_file:
+        text, _ = read_urdf(urdf_file)
+        source = urdf_file
+    result = run_check(model, params, text, source, samples, seed, tol)
+    if fmt == "json":
+        emit(json.dumps(result.to_json(), indent=2) + "\n", out)
+    else:
+        emit(format_table(result), out)
+    if not result.passed:
+        click.echo("Error: check failed: " + "; ".join(result.failures), err=True)
+        sys.exit(1)
+
+
+@main.command()
+@model_options
 @click.option("--out", "out_dir", default="results", show_default=True, type=click.Path(file_okay=False),
               help="Folder for report.md and its figures.")
 @click.option("--quiet", is_flag=True, help="No progress messages.")

@@ -102,15 +102,18 @@ class Dynamics:
         return self.params.as_dict() if self.params is not None else {}
 
 
-def christoffel_C(M: sp.Matrix, q, dq) -> sp.ImmutableMatrix:
-    """``C[k, j] = sum_i Gamma_kij dq_i`` with the Christoffel symbols of the first kind."""
+def christoffel_C(M: sp.Matrix, q, dq, simplify=sp.simplify) -> sp.ImmutableMatrix:
+    """``C[k, j] = sum_i Gamma_kij dq_i`` with the Christoffel symbols of the first kind.
+
+    ``simplify`` is applied to each entry (``sp.expand`` for large numeric expressions).
+    """
     n = len(q)
     C = sp.zeros(n, n)
     for k in range(n):
         for j in range(n):
             C[k, j] = sum(sp.Rational(1, 2) * (M[k, j].diff(q[i]) + M[k, i].diff(q[j])
                                                - M[i, j].diff(q[k])) * dq[i] for i in range(n))
-    return sp.ImmutableMatrix(C.applyfunc(sp.simplify))
+    return sp.ImmutableMatrix(C.applyfunc(simplify))
 
 
 def seed_factorization(h: sp.Matrix, dq) -> sp.ImmutableMatrix:

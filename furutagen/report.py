@@ -57,9 +57,33 @@ def _errata(ctx: Context) -> str:
     return "\n".join(lines)
 
 
+def _crosscheck(ctx: Context) -> str:
+    from .crosscheck import QUANTITIES, check
+
+    lines = ["## 3. Pinocchio cross-check (the paper's CAD/multibody validation)", "",
+             "The prototype's URDF (`furutagen urdf`) plays the CAD model and Pinocchio the "
+             "multibody tool. Max abs errors at 100 seeded random states "
+             "(q in [−π, π], q̇ in [−10, 10] rad/s):", ""]
+    lines.append("| model | comparison | " + " | ".join(QUANTITIES) + " |")
+    lines.append("|---|---|" + "---|" * len(QUANTITIES))
+    verdicts = [""]
+    for model in ("paper", "rigid"):
+        ctx.progress(f"  checking the {model} model against Pinocchio")
+        result = check(model, ctx.params)
+        for c in result.comparisons:
+            lines.append(f"| {model} | {c['a']} vs {c['b']} | "
+                         + " | ".join(f"{c['max_abs_error'][q]:.1e}" for q in QUANTITIES) + " |")
+        status = "passed" if result.passed else "FAILED: " + "; ".join(result.failures)
+        verdicts.append(f"- *{model}*: {status} (tol {result.tol:g}). " + " ".join(result.warnings))
+    lines += verdicts + [""]
+    lines.append("Damping is not applied by Pinocchio's ABA, so the conservative terms are compared.")
+    return "\n".join(lines)
+
+
 SECTIONS: list[tuple[str, Callable[[Context], str]]] = [
     ("derivation", _derivation),
     ("errata", _errata),
+    ("Pinocchio cross-check", _crosscheck),
 ]
 
 

@@ -1,0 +1,181 @@
+"""``furutagen check``: the hand derivation, the generic URDF derivation and Pinocchio, compared.
+
+The paper validates its equations against a CAD model in a multibody tool; here the URDF
+plays the CAD model and Pinocchio the multibody tool. At seeded random states
+(q in [-pi, pi], dq in [-10, 10], tau in [-1, 1]) each pair of backends is compared on
+M, C, C dq, G and the forward dynamics. Pinocchio's ABA does not apply joint damping, so the
+conservative terms are compared (D = 0 everywhere).
+"""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from .errors import InputError
+from .params import Params
+
+QUANTITIES = ("M", "C", "Cdq", "G", "ddq")
+
+
+class PinocchioModel:
+    """Pinocchio on a URDF, with the same method names as `furutagen.numeric.NumericModel`."""
+
+    def __init__(self, urdf_text: str, g: float):
+        import pinocchio as pin
+
+        self.pin = pin
+        try:
+            self.model = pin.buildModelFromXML(urdf_text)
+        except (RuntimeError, ValueError) as exc:
+            raise InputError(f"Pinocchio cannot read the URDF: {exc}") from None
+        self.model.gravity.linear = np.array([0.0, 0.0, -g])
+        self.data = self.model.createData()
+        self.n = self.model.nv
+        # Continuous joints carry (cos, sin) in Pinocchio's q; revolute ones the angle itself.
+        self._nq = [j.nq for j in self.model.joints[1:]]
+
+    def _q(self, q):
+        out = []
+        for angle, nq in zip(q, self._nq):
+            out += [np.cos(angle), np.sin(angle)] if nq == 2 else [angle]
+        return np.array(out)
+
+    def M(self, q, dq=None):
+        M = self.pin.crba(self.model, self.data, self._q(q)).copy()
+        return np.triu(M) + np.triu(M, 1).T  # crba fills the upper triangle
+
+    def C(self, q, dq):
+        return self.pin.computeCoriolisMatrix(self.model, self.data, self._q(q), np.asarray(dq)).copy()
+
+    def G(self, q):
+        return self.pin.computeGeneralizedGravity(self.model, self.data, self._q(q)).copy()
+
+    def Cdq(self, q, dq):
+        qq, v = self._q(q), np.asarray(dq, float)
+        return (self.pin.nonLinearEffects(self.model, self.data, qq, v)
+                - self.pin.computeGeneralizedGravity(self.model, self.data, qq))
+
+    def forward(self, q, dq, tau, damping: bool = False):
+        torque = np.zeros(self.n)
+        torque[0] = tau
+        return self.pin.aba(self.model, self.data, self._q(q), np.asarray(dq, float), torque).copy()
+
+
+@dataclass
+class CheckResult:
+    """Outcome of `check`: ``comparisons`` is a list of ``{a, b, max_abs_error: {M, C, Cdq, G, ddq}}``."""
+
+    passed: bool
+    tol: float
+    samples: int
+    seed: int
+    model: str
+    urdf: str
+    ran: list
+    comparisons: list
+    failures: list = field(default_factory=list)
+    warnings: list = field(default_factory=list)
+    notes: list = field(default_factory=list)
+
+    def to_json(self) -> dict:
+        return asdict(self)
+
+
+def physical_inertia_warnings(robot) -> list[str]:
+    """Links whose principal moments break the triangle inequality (not a physical body)."""
+    out = []
+    for name, inertial in robot.inertials.items():
+        ixx, ixy, ixz, iyy, iyz, izz = inertial.inertia
+        eig = np.linalg.eigvalsh(np.array([[ixx, ixy, ixz], [ixy, iyy, iyz], [ixz, iyz, izz]]))
+        tol = 1e-12 * max(1e-30, eig.max())
+        if eig.min() < -tol or any(eig[i] > eig[(i + 1) % 3] + eig[(i + 2) % 3] + tol for i in range(3)):
+            out.append(f"link {name!r}: principal inertias {np.round(eig, 12).tolist()} break the "
+                       "triangle inequality: not a physical rigid body (the paper model's implicit "
+                       "inertia is like this)")
+    return out
+
+
+def _max_errors(a, b, states) -> dict:
+    err = dict.fromkeys(QUANTITIES, 0.0)
+    for q, dq, tau in states:
+        values = {
+            "M": (a.M(q), b.M(q)), "C": (a.C(q, dq), b.C(q, dq)),
+            "Cdq": (a.Cdq(q, dq), b.Cdq(q, dq)), "G": (a.G(q), b.G(q)),
+            "ddq": (a.forward(q, dq, tau, damping=False), b.forward(q, dq, tau, damping=False)),
+        }
+        for k, (x, y) in values.items():
+            err[k] = max(err[k], float(np.max(np.abs(np.asarray(x) - np.asarray(y)))))
+    return err
+
+
+def check(model: str = "paper", params: Params | None = None, urdf_text: str | None = None,
+          urdf_source: str | None = None, samples: int = 100, seed: int = 0,
+          tol: float = 1e-10) -> CheckResult:
+    """Compare (a) the hand model, (b) the generic URDF derivation, (c) Pinocchio on the URDF.
+
+    Without ``urdf_text`` the prototype's URDF is written for ``model`` and ``params`` (for the
+    paper preset it equals the committed ``urdf/furuta_<model>.urdf``). (a) runs only when the
+    URDF has the prototype's shape.
+    """
+    from .chain import dynamics_from_urdf
+    from .derivation import derive
+    from .numeric import NumericModel
+    from .params import PRESETS
+    from .urdf import is_prototype_shape, parse_urdf, prototype_urdf
+
+    if samples < 1:
+        raise InputError(f"--samples must be >= 1, got {samples}")
+    if not (tol > 0 and np.isfinite(tol)):
+        raise InputError(f"--tol must be a positive number, got {tol!r}")
+    params = params or PRESETS["paper"]
+    if urdf_text is None:
+        urdf_text = prototype_urdf(params, model)
+        urdf_source = urdf_source or f"prototype URDF ({model} model, written from the parameters)"
+    robot = parse_urdf(urdf_text, urdf_source or "URDF")
+
+    backends = {}
+    if is_prototype_shape(robot):
+        backends["hand"] = NumericModel(derive(model).dynamics, params)
+    backends["urdf"] = NumericModel(dynamics_from_urdf(robot, params.g))
+    backends["pinocchio"] = PinocchioModel(urdf_text, params.g)
+    n = backends["urdf"].n
+    if backends["pinocchio"].n != n:
+        raise InputError(f"Pinocchio reads {backends['pinocchio'].n} joints, furutagen {n}")
+
+    rng = np.random.default_rng(seed)
+    states = [(rng.uniform(-np.pi, np.pi, n), rng.uniform(-10, 10, n), rng.uniform(-1, 1))
+              for _ in range(samples)]
+    names = list(backends)
+    comparisons, failures = [], []
+    for i, a in enumerate(names):
+        for b in names[i + 1:]:
+            err = _max_errors(backends[a], backends[b], states)
+            comparisons.append({"a": a, "b": b, "max_abs_error": err})
+            failures += [f"{k}: {a} vs {b} max abs error {v:.3g} > tol {tol:g}"
+                         for k, v in err.items() if not v <= tol]
+    notes = ["damping is not applied by Pinocchio's ABA: the conservative terms are compared (D = 0)"]
+    if "hand" not in backends:
+        notes.append("the URDF does not have the prototype's shape (arm about the vertical, pendulum "
+                     "about the arm): only the generic derivation against Pinocchio was compared")
+    return CheckResult(passed=not failures, tol=tol, samples=samples, seed=seed, model=model,
+                       urdf=urdf_source or "URDF", ran=[f"{c['a']} vs {c['b']}" for c in comparisons],
+                       comparisons=comparisons, failures=failures,
+                       warnings=physical_inertia_warnings(robot), notes=notes)
+
+
+def format_table(result: CheckResult) -> str:
+    """Readable table: one row per comparison, one column per quantity."""
+    head = f"{'comparison':<22}" + "".join(f"{q:>11}" for q in QUANTITIES)
+    rows = [head, "-" * len(head)]
+    for c in result.comparisons:
+        rows.append(f"{c['a'] + ' vs ' + c['b']:<22}"
+                    + "".join(f"{c['max_abs_error'][q]:>11.2e}" for q in QUANTITIES))
+    lines = [f"furutagen check — model {result.model!r}, {result.urdf}",
+             f"{result.samples} seeded random states (seed {result.seed}); max abs errors:", "",
+             *rows, ""]
+    lines += [f"note: {n}" for n in result.notes]
+    lines += [f"warning: {w}" for w in result.warnings]
+    lines.append(f"PASSED (all errors <= {result.tol:g})" if result.passed
+                 else "FAILED:\n" + "\n".join(f"  {f}" for f in result.failures))
+    return "\n".join(lines) + "\n"
