@@ -141,6 +141,79 @@ def check(model, preset, params_file, sets, urdf_file, samples, seed, tol, fmt, 
         sys.exit(1)
 
 
+def _parse_x0(text):
+    from .errors import InputError
+    from .simulation import validate_x0
+
+    parts = [p for p in text.replace(" ", "").split(",")]
+    try:
+        values = [float(p) for p in parts]
+    except ValueError:
+        raise InputError(f"--x0 expects four numbers th0,th1,dth0,dth1, got {text!r}") from None
+    return validate_x0(values)
+
+
+@main.command()
+@model_options
+@click.option("--x0", default="0,3.141592653589793,0,0", show_default=True,
+              help="Initial state th0,th1,dth0,dth1 (rad, rad/s). Default: hanging at rest.")
+@click.option("--torque", default="pulse:0.5:0.2", show_default=True,
+              help="zero | pulse:AMP:WIDTH | step:AMP:T0 | sine:AMP:FREQ_HZ | csv:FILE")
+@click.option("--t-final", default=5.0, show_default=True, type=float, help="Duration, s.")
+@click.option("--points", default=1001, show_default=True, type=int, help="Output grid size.")
+@click.option("--engine", default="idas", show_default=True,
+              help="idas | cvodes | scipy | pinocchio | c")
+@click.option("--method", default=None, help="scipy method: RK45 (default), DOP853, Radau, LSODA, ...")
+@click.option("--rtol", type=float, default=None, help="Relative tolerance (default per engine).")
+@click.option("--atol", type=float, default=None, help="Absolute tolerance (default per engine).")
+@click.option("--compare", "compares", multiple=True, metavar="WHAT",
+              help="Also run WHAT and compare: paper | rigid | pinocchio | pinocchio:MODEL | ENGINE.")
+@click.option("--out", "out_dir", default="simulation", show_default=True,
+              type=click.Path(file_okay=False), help="Output folder.")
+@click.option("--max-steps", default=500_000, show_default=True, type=int,
+              help="Step budget per segment (idas, cvodes, c).")
+@click.option("--no-plots", is_flag=True, help="Only trajectory.csv and the JSON files.")
+@click.option("--animate", is_flag=True, help="Also write motion.gif.")
+@click.option("--quiet", is_flag=True, help="No progress messages.")
+@handle_errors
+def simulate(model, preset, params_file, sets, x0, torque, t_final, points, engine, method, rtol,
+             atol, compares, out_dir, max_steps, no_plots, animate, quiet):
+    """Simulate the pendulum (default: the paper's experiment) and write CSV, JSON and figures."""
+    params = load_model_params(preset, params_file, sets)
+    from .files import prepare_dir
+    from .simulation import simulate as run
+
+    state = _parse_x0(x0)
+    prepare_dir(out_dir)  # an unwritable --out fails before any work
+    show = not quiet and sys.stderr.isatty()
+
+    def progress(frac):
+        if show:
+            click.echo(f"\r  simulated {100 * frac:5.1f} %", nl=frac >= 1, err=True)
+
+    result = run(model, params, state, torque, t_final, points, engine, rtol, atol, method,
+                 progress=progress, max_steps=max_steps)
+    from . import outputs
+
+    others = []
+    for what in compares:
+        if not quiet:
+            click.echo(f"comparing with {what} ...", err=True)
+        others.append(outputs.comparison_run(what, result))
+    files = outputs.render(result, others, plots_on=not no_plots, animate=animate)
+    paths = outputs.write(out_dir, files)
+    if not quiet:
+        fs = result.final_state
+        click.echo(f"{engine}: {len(result.t)} points to t = {result.t_final:g} s in "
+                   f"{result.wall_time:.3f} s ({result.stats.get('steps', 0)} steps); final state "
+                   f"({fs[0]:.6f}, {fs[1]:.6f}, {fs[2]:.6f}, {fs[3]:.6f})", err=True)
+        for o in others:
+            c = outputs.compare(result, o)
+            click.echo(f"  vs {c['b']}: max abs error " + ", ".join(
+                f"{k} {v:.3g}" for k, v in c["max_abs_error"].items()), err=True)
+        click.echo(f"wrote {len(paths)} files to {out_dir}", err=True)
+
+
 @main.command()
 @model_options
 @click.option("--out", "out_dir", default="results", show_default=True, type=click.Path(file_okay=False),

@@ -56,10 +56,16 @@ class PinocchioModel:
         return (self.pin.nonLinearEffects(self.model, self.data, qq, v)
                 - self.pin.computeGeneralizedGravity(self.model, self.data, qq))
 
+    def aba(self, q, dq, torques):
+        """Accelerations for joint torques ``torques`` (n,)."""
+        return self.pin.aba(self.model, self.data, self._q(q), np.asarray(dq, float),
+                            np.asarray(torques, float)).copy()
+
     def forward(self, q, dq, tau, damping: bool = False):
+        """Accelerations with the motor torque ``tau`` on the first joint (no damping)."""
         torque = np.zeros(self.n)
         torque[0] = tau
-        return self.pin.aba(self.model, self.data, self._q(q), np.asarray(dq, float), torque).copy()
+        return self.aba(q, dq, torque)
 
 
 @dataclass

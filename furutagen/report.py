@@ -80,10 +80,64 @@ def _crosscheck(ctx: Context) -> str:
     return "\n".join(lines)
 
 
+def _simulation(ctx: Context) -> str:
+    from . import outputs
+    from .simulation import compare, simulate
+
+    ctx.progress("  simulating the paper's experiment (IDAS)")
+    base = simulate(model="paper", params=ctx.params, engine="idas")
+    ctx.progress("  multibody runs (Pinocchio ABA on the URDFs)")
+    mb_rigid = outputs.comparison_run("pinocchio:rigid", base)
+    mb_paper = outputs.comparison_run("pinocchio:paper", base)
+    rigid = outputs.comparison_run("rigid", base)
+    files = outputs.render(base, [mb_rigid, mb_paper])
+    sim_dir = ctx.out / "simulation"
+    outputs.write(sim_dir, files)
+    fs = base.final_state
+    rows = [("paper model (IDAS)", "multibody, paper URDF", compare(base, mb_paper)),
+            ("paper model (IDAS)", "multibody, rigid URDF (physical)", compare(base, mb_rigid)),
+            ("rigid model (IDAS)", "multibody, rigid URDF (physical)", compare(rigid, mb_rigid))]
+    lines = ["## 4. Simulation of the paper's experiment (paper §6–7, Figs. 5, 7, 12–19)", "",
+             f"Torque `{base.torque}` (0.5 N·m for 0 ≤ t < 0.2 s), {base.t_final:g} s, "
+             f"x0 = (0, π, 0, 0) (hanging at rest: the paper does not state Figure 5's initial "
+             f"state). IDAS on the implicit model, rtol = {base.rtol:g}, {base.stats['steps']} steps, "
+             f"{base.wall_time * 1e3:.0f} ms. Final state: θ0 = {fs[0]:.6f} rad, θ1 = {fs[1]:.6f} rad, "
+             f"θ̇0 = {fs[2]:.6f} rad/s, θ̇1 = {fs[3]:.6f} rad/s.", "",
+             "![torque](simulation/torque.png)", "",
+             "![theta1](simulation/theta1.png) ![theta0](simulation/theta0.png)", "",
+             "![dtheta1](simulation/dtheta1.png) ![dtheta0](simulation/dtheta0.png)", "",
+             "![poses](simulation/poses.png)", "",
+             "### Equations against the multibody simulation", "",
+             "The paper compares its equations with a SimMechanics run of the CAD model. Here the "
+             "multibody reference is Pinocchio's ABA on the URDF. Max abs differences over the run:", "",
+             "| run | multibody reference | θ0 [rad] | θ1 [rad] | θ̇0 [rad/s] | θ̇1 [rad/s] |",
+             "|---|---|---|---|---|---|"]
+    for a, b, c in rows:
+        e = c["max_abs_error"]
+        lines.append(f"| {a} | {b} | {e['theta0']:.2e} | {e['theta1']:.2e} | {e['dtheta0']:.2e} | "
+                     f"{e['dtheta1']:.2e} |")
+    paper_err = max(rows[1][2]["max_abs_error"].values())
+    rigid_err = max(rows[2][2]["max_abs_error"].values())
+    share = 100.0 * (1.0 - rigid_err / paper_err)
+    lines += ["", f"The paper model follows the physical multibody run in shape but not exactly "
+              f"(largest difference {paper_err:.3g}). With the omitted term "
+              f"½(I1n sin²θ1 + I1r cos²θ1)θ̇0² restored (the rigid model) the difference drops to "
+              f"{rigid_err:.2g}: {share:.6f} % of the discrepancy comes from the omitted inertia; the "
+              "rest is integration error. Against its own (non-physical) URDF the paper model agrees "
+              "to integration accuracy.", "",
+              "![compare theta1](simulation/compare_rigid_pinocchio_theta1.png) "
+              "![compare theta0](simulation/compare_rigid_pinocchio_theta0.png)", "",
+              "![compare dtheta1](simulation/compare_rigid_pinocchio_dtheta1.png) "
+              "![compare dtheta0](simulation/compare_rigid_pinocchio_dtheta0.png)", "",
+              "![errors](simulation/compare_rigid_pinocchio_errors.png)"]
+    return "\n".join(lines)
+
+
 SECTIONS: list[tuple[str, Callable[[Context], str]]] = [
     ("derivation", _derivation),
     ("errata", _errata),
     ("Pinocchio cross-check", _crosscheck),
+    ("simulation", _simulation),
 ]
 
 

@@ -129,3 +129,5 @@ def test_reproduce_writes_report(runner, tmp_path):
     report = (tmp_path / "res" / "report.md").read_text()
     assert "Euler–Lagrange derivation" in report and "Errata" in report
     assert r"\dot{\theta}_{0}" in report and "eq. (24)" in report
+    assert "Pinocchio cross-check" in report and "multibody, rigid URDF" in report
+    assert (tmp_path / "res" / "simulation" / "theta1.png").exists()

@@ -1,0 +1,151 @@
+"""`Dynamics` -> CasADi SX graph with named inputs and outputs, built once.
+
+The parameters are a symbolic vector ``p`` in `PARAM_NAMES` order, so one graph (and the C
+generated from it) serves any prototype. Functions, all with a fixed argument order:
+
+=========  ==================================  ==========================================
+name       inputs                              outputs
+=========  ==================================  ==========================================
+fd         x (4), tau, p (11)                  xdot (4): forward dynamics
+residual   x, xdot, tau, p                     F (4) = [dq - v; M dv + C v + G + D v - B tau]
+jac        x, xdot, tau, p, cj                 J (4x4) = dF/dx + cj dF/dxdot (what IDAS wants)
+mass       x, p                                M (2x2)
+coriolis   x, p                                C (2x2), Christoffel
+gravity    x, p                                G (2)
+energy     x, p                                E = T + U, J
+linear     x, tau, p                           A = dfd/dx (4x4), B = dfd/dtau (4x1)
+=========  ==================================  ==========================================
+
+State ``x = (theta0, theta1, dtheta0, dtheta1)`` (rad, rad/s), ``tau`` in N m.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+import sympy as sp
+
+from . import symbols as S
+from .dynamics import Dynamics
+
+
+def sympy_to_casadi(expr, table: dict):
+    """Exact conversion of a sympy expression tree; ``table`` maps sympy Symbols to SX."""
+    if expr.is_Symbol:
+        return table[expr]
+    if expr.is_Integer:
+        return ca.SX(int(expr))
+    if expr.is_Rational:
+        return ca.SX(int(expr.p)) / ca.SX(int(expr.q))
+    if expr.is_Float or expr.is_Number:
+        return ca.SX(float(expr))
+    if expr is sp.pi:
+        return ca.SX(float(sp.pi))
+    args = [sympy_to_casadi(a, table) for a in expr.args]
+    if expr.is_Add:
+        out = args[0]
+        for a in args[1:]:
+            out = out + a
+        return out
+    if expr.is_Mul:
+        out = args[0]
+        for a in args[1:]:
+            out = out * a
+        return out
+    if expr.is_Pow:
+        base, exp = args
+        e = expr.args[1]
+        if e.is_Integer:
+            n = int(e)
+            return base * base if n == 2 else ca.constpow(base, n)
+        return ca.power(base, exp)
+    funcs = {sp.sin: ca.sin, sp.cos: ca.cos, sp.tan: ca.tan, sp.exp: ca.exp, sp.log: ca.log,
+             sp.sqrt: ca.sqrt, sp.Abs: ca.fabs}
+    for f, g in funcs.items():
+        if expr.func == f:
+            return g(*args)
+    raise TypeError(f"cannot convert {expr.func.__name__} to CasADi: {expr}")
+
+
+def _matrix(m: sp.MatrixBase, table) -> ca.SX:
+    out = ca.SX(m.shape[0], m.shape[1])
+    for i in range(m.shape[0]):
+        for j in range(m.shape[1]):
+            if m[i, j] != 0:
+                out[i, j] = sympy_to_casadi(m[i, j], table)
+    return out
+
+
+def _solve(M: ca.SX, b: ca.SX) -> ca.SX:
+    """``M^-1 b``; Cramer's rule for 2x2 (short, exact, no pivoting branches in the C)."""
+    if M.shape == (2, 2):
+        det = M[0, 0] * M[1, 1] - M[0, 1] * M[1, 0]
+        return ca.vertcat(M[1, 1] * b[0] - M[0, 1] * b[1], M[0, 0] * b[1] - M[1, 0] * b[0]) / det
+    return ca.solve(M, b)
+
+
+@dataclass(frozen=True)
+class CasadiModel:
+    """The CasADi Functions of one `Dynamics` (see the module docstring)."""
+
+    dynamics: Dynamics
+    fd: ca.Function
+    residual: ca.Function
+    jac: ca.Function
+    mass: ca.Function
+    coriolis: ca.Function
+    gravity: ca.Function
+    energy: ca.Function
+    linear: ca.Function
+    # the symbols, for building integrators (DAE/ODE dictionaries)
+    x: ca.SX
+    xdot: ca.SX
+    tau: ca.SX
+    p: ca.SX
+    expressions: dict
+
+    @property
+    def nx(self) -> int:
+        return 2 * self.dynamics.n
+
+    def functions(self) -> list[ca.Function]:
+        """Every Function, in a fixed order (used by code generation)."""
+        return [self.fd, self.residual, self.jac, self.mass, self.coriolis, self.gravity,
+                self.energy, self.linear]
+
+
+def build(dyn: Dynamics, prefix: str = "furuta_") -> CasadiModel:
+    """Build the graph once for ``dyn``; ``prefix`` is prepended to every Function name."""
+    n = dyn.n
+    x = ca.SX.sym("x", 2 * n)
+    xdot = ca.SX.sym("xdot", 2 * n)
+    tau = ca.SX.sym("tau")
+    p = ca.SX.sym("p", len(S.params))
+    cj = ca.SX.sym("cj")
+    table = {s: x[i] for i, s in enumerate(dyn.q)}
+    table.update({s: x[n + i] for i, s in enumerate(dyn.dq)})
+    table.update({s: p[i] for i, s in enumerate(S.params)})
+    M, C, G = _matrix(dyn.M, table), _matrix(dyn.C, table), _matrix(dyn.G, table)
+    D, B = _matrix(dyn.D, table), _matrix(dyn.B, table)
+    E = sympy_to_casadi(dyn.energy, table)
+    v = x[n:]
+    accel = _solve(M, B * tau - ca.mtimes(C, v) - G - ca.mtimes(D, v))
+    f = ca.vertcat(v, accel)
+    F = ca.vertcat(xdot[:n] - v, ca.mtimes(M, xdot[n:]) + ca.mtimes(C, v) + G + ca.mtimes(D, v) - B * tau)
+    J = ca.jacobian(F, x) + cj * ca.jacobian(F, xdot)
+    name = prefix.__add__
+    fns = dict(
+        fd=ca.Function(name("fd"), [x, tau, p], [f], ["x", "tau", "p"], ["xdot"]),
+        residual=ca.Function(name("residual"), [x, xdot, tau, p], [F], ["x", "xdot", "tau", "p"], ["F"]),
+        jac=ca.Function(name("jac"), [x, xdot, tau, p, cj], [ca.densify(J)],
+                        ["x", "xdot", "tau", "p", "cj"], ["J"]),
+        mass=ca.Function(name("mass"), [x, p], [ca.densify(M)], ["x", "p"], ["M"]),
+        coriolis=ca.Function(name("coriolis"), [x, p], [ca.densify(C)], ["x", "p"], ["C"]),
+        gravity=ca.Function(name("gravity"), [x, p], [ca.densify(G)], ["x", "p"], ["G"]),
+        energy=ca.Function(name("energy"), [x, p], [E], ["x", "p"], ["E"]),
+        linear=ca.Function(name("linear"), [x, tau, p],
+                           [ca.densify(ca.jacobian(f, x)), ca.densify(ca.jacobian(f, tau))],
+                           ["x", "tau", "p"], ["A", "B"]),
+    )
+    exprs = dict(f=f, F=F, M=M, C=C, G=G, D=D, B=B, E=E, accel=accel)
+    return CasadiModel(dyn, **fns, x=x, xdot=xdot, tau=tau, p=p, expressions=exprs)

@@ -1,0 +1,107 @@
+"""Files of ``furutagen simulate``: trajectory.csv, summary.json, comparison.json and figures.
+
+Everything is rendered in memory first and each file is written atomically, so a failure
+never leaves a half-written file.
+"""
+from __future__ import annotations
+
+import io
+from pathlib import Path
+
+import numpy as np
+
+from . import plots
+from .errors import InputError
+from .files import prepare_dir, write_bytes
+from .simulation import SimulationResult, compare, simulate  # noqa: F401 (compare re-exported)
+
+#: The paper's Figure 5 snapshot times, s.
+FIGURE5_TIMES = (0.0, 0.212227, 0.798791, 1.22854, 3.33321, 5.0)
+STATES = ("theta0", "theta1", "dtheta0", "dtheta1")
+COMPARE_CHOICES = ("paper", "rigid", "pinocchio", "pinocchio:paper", "pinocchio:rigid",
+                   "idas", "cvodes", "scipy", "c")
+
+
+def comparison_run(what: str, base: SimulationResult) -> SimulationResult:
+    """The run named by ``--compare WHAT``, on ``base``'s grid, parameters, x0 and torque.
+
+    ``paper``/``rigid``: that model with the base engine; ``pinocchio``: the multibody run of
+    the base model's URDF; ``pinocchio:MODEL``: of that model's URDF (``pinocchio:rigid`` is the
+    physical body, the paper's CAD comparison); an engine name: the base model on that engine.
+    """
+    kwargs = dict(params=base.params, x0=base.x0, torque=base.torque, t_final=base.t_final,
+                  points=len(base.t))
+    if what in ("paper", "rigid"):
+        return simulate(model=what, engine=base.engine, method=base.method, **kwargs)
+    if what == "pinocchio":
+        return simulate(model=base.model, engine="pinocchio", **kwargs)
+    if what.startswith("pinocchio:") and what.split(":", 1)[1] in ("paper", "rigid"):
+        return simulate(model=what.split(":", 1)[1], engine="pinocchio", **kwargs)
+    if what in ("idas", "cvodes", "scipy", "c"):
+        return simulate(model=base.model, engine=what, **kwargs)
+    raise InputError(f"unknown --compare {what!r}; choose from: {', '.join(COMPARE_CHOICES)}")
+
+
+def _png(fig) -> bytes:
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
+    return buf.getvalue()
+
+
+def _label(r: SimulationResult) -> str:
+    eng = "multibody (Pinocchio ABA)" if r.engine == "pinocchio" else r.engine
+    return f"{r.model} model, {eng}"
+
+
+def render(result: SimulationResult, others: list[SimulationResult], plots_on: bool = True,
+           animate: bool = False) -> dict[str, bytes]:
+    """File name -> content for everything `write` puts in the output folder."""
+    import json
+
+    files = {"trajectory.csv": result.to_csv().encode(),
+             "summary.json": (json.dumps(result.summary(), indent=2) + "\n").encode()}
+    if others:
+        comparisons = [compare(result, o) for o in others]
+        files["comparison.json"] = (json.dumps({"reference": _label(result),
+                                                "comparisons": comparisons}, indent=2) + "\n").encode()
+    if not plots_on:
+        return files
+    t = result.t
+    files["torque.png"] = _png(plots.torque(t, result.tau))
+    figure_numbers = {"theta1": 12, "theta0": 13, "dtheta1": 14, "dtheta0": 15}
+    for name, fig_no in figure_numbers.items():
+        i = plots.STATE_INDEX[name]
+        what = plots.STATE_LABELS[name][2]
+        files[f"{name}.png"] = _png(plots.state(t, result.x[:, i], name, _label(result),
+                                                title=f"{what.capitalize()} (paper Fig. {fig_no})"))
+    p = result.params
+    snap = [min(ts, result.t_final) for ts in FIGURE5_TIMES if ts <= result.t_final + 1e-12]
+    states = np.array([np.interp(snap, t, result.x[:, i]) for i in range(4)]).T
+    files["poses.png"] = _png(plots.poses(snap, states, p.L0, p.L1))
+    for other in others:
+        tag = other.model + ("_pinocchio" if other.engine == "pinocchio" else f"_{other.engine}")
+        for name, fig_no in {"theta1": 16, "theta0": 17, "dtheta1": 18, "dtheta0": 19}.items():
+            i = plots.STATE_INDEX[name]
+            files[f"compare_{tag}_{name}.png"] = _png(plots.overlay(
+                t, [(_label(result), result.x[:, i]), (_label(other), other.x[:, i])], name,
+                title=f"{plots.STATE_LABELS[name][2].capitalize()}: comparison (paper Fig. {fig_no})"))
+        files[f"compare_{tag}_errors.png"] = _png(plots.errors(
+            t, {n: result.x[:, plots.STATE_INDEX[n]] - other.x[:, plots.STATE_INDEX[n]] for n in STATES},
+            title=f"{_label(result)} minus {_label(other)}"))
+    if animate:
+        import tempfile
+
+        with tempfile.TemporaryDirectory() as tmp:
+            gif = Path(tmp) / "motion.gif"
+            plots.animation(t, result.x, p.L0, p.L1, gif)
+            files["motion.gif"] = gif.read_bytes()
+    return files
+
+
+def write(out_dir, files: dict[str, bytes]) -> list[Path]:
+    """Write the rendered files atomically into ``out_dir``."""
+    out = prepare_dir(out_dir)
+    return [write_bytes(out / name, data) for name, data in files.items()]
+
+
+__all__ = ["render", "write", "comparison_run", "FIGURE5_TIMES", "COMPARE_CHOICES"]
