@@ -214,6 +214,115 @@ def simulate(model, preset, params_file, sets, x0, torque, t_final, points, engi
         click.echo(f"wrote {len(paths)} files to {out_dir}", err=True)
 
 
+def _parse_ks(values):
+    """--k: integers, comma lists ("-1,0,1") or ranges ("-2..2"); repeatable."""
+    from .errors import InputError
+
+    if not values:
+        return list(range(-2, 3))
+    ks = []
+    for value in values:
+        for part in value.split(","):
+            part = part.strip()
+            try:
+                if ".." in part:
+                    a, b = part.split("..")
+                    ks += list(range(int(a), int(b) + 1))
+                else:
+                    ks.append(int(part))
+            except ValueError:
+                raise InputError(f"--k expects integers (e.g. 1, -2..2, 0,1), got {value!r}") from None
+    if not ks:
+        raise InputError(f"--k {', '.join(values)!r} gives no equilibria")
+    return ks
+
+
+@main.command()
+@model_options
+@click.option("--k", "k_values", multiple=True, metavar="K",
+              help="Equilibria theta1 = k pi: integers, lists 0,1 or ranges -2..2 (default -2..2).")
+@click.option("--format", "fmt", type=click.Choice(["text", "json", "latex"]), default="text",
+              show_default=True)
+@click.option("--out", type=click.Path(dir_okay=False), help="Write here instead of stdout.")
+@handle_errors
+def linearize(model, preset, params_file, sets, k_values, fmt, out):
+    """Linearize at the equilibria theta1 = k pi: A, B, eigenvalues, stability, controllability."""
+    params = load_model_params(preset, params_file, sets)
+    ks = _parse_ks(k_values)
+    from .linearization import format_table, linearize as run, potential_check
+
+    eqs = run(model, params, ks)
+    if fmt == "json":
+        data = {"model": model, "parameters": params.as_dict(),
+                "state": ["theta0", "theta1", "dtheta0", "dtheta1"],
+                "equilibria": [e.to_json() for e in eqs],
+                "potential_critical_points": potential_check(params, ks)}
+        emit(json.dumps(data, indent=2) + "\n", out)
+    elif fmt == "latex":
+        from .export import latex_matrix
+
+        parts = [f"% furutagen linearize --model {model}: x = (theta0, theta1, dtheta0, dtheta1)"]
+        for e in eqs:
+            parts.append(rf"\[ \theta_1 = {e.k}\pi:\quad A = {latex_matrix(e.A_sym)},\quad "
+                         rf"B = {latex_matrix(e.B_sym)} \]")
+        emit("\n".join(parts) + "\n", out)
+    else:
+        emit(format_table(eqs), out)
+
+
+@main.command()
+@model_options
+@click.option("--p0", default=0.0, show_default=True, type=float,
+              help="Arm angular momentum of the reduced system, N m s.")
+@click.option("--arm-locked", is_flag=True, help="Hold the arm still (a simple pendulum).")
+@click.option("--range", "theta_range", default="-3pi,3pi", show_default=True,
+              help="theta1 window LO,HI in rad (the suffix 'pi' is allowed: -3pi,3pi).")
+@click.option("--t-final", default=5.0, show_default=True, type=float, help="Trajectory length, s.")
+@click.option("--out", "out_dir", default="phase", show_default=True, type=click.Path(file_okay=False))
+@handle_errors
+def phase(model, preset, params_file, sets, p0, arm_locked, theta_range, t_final, out_dir):
+    """Potential (Fig. 20) and phase portrait (Fig. 21) in the plane and on the cylinder S1 x R."""
+    params = load_model_params(preset, params_file, sets)
+    lo, hi = _parse_range(theta_range)
+    from .files import prepare_dir
+
+    prepare_dir(out_dir)
+    from . import outputs
+    from .phase import phase_portrait
+
+    portrait = phase_portrait(model, params, p0, arm_locked, (lo, hi), t_final=t_final)
+    paths = outputs.write(out_dir, outputs.render_phase(portrait))
+    sep = portrait.separatrix_energy
+    click.echo(f"separatrix energy {sep:.6g} J; " + ", ".join(
+        f"{t.kind} (period {t.period:.4g} s)" if t.period else t.kind for t in portrait.trajectories),
+        err=True)
+    click.echo(f"wrote {len(paths)} files to {out_dir}", err=True)
+
+
+def _parse_range(text):
+    import math
+
+    from .errors import InputError
+
+    def number(part):
+        part = part.strip()
+        try:
+            if part.endswith("pi"):
+                head = part[:-2].strip()
+                return (float(head) if head not in ("", "+", "-") else float(head + "1")) * math.pi
+            return float(part)
+        except ValueError:
+            raise InputError(f"--range expects LO,HI (e.g. -3pi,3pi), got {text!r}") from None
+
+    parts = text.split(",")
+    if len(parts) != 2:
+        raise InputError(f"--range expects LO,HI (e.g. -3pi,3pi), got {text!r}")
+    lo, hi = number(parts[0]), number(parts[1])
+    if not hi > lo:
+        raise InputError(f"--range {text!r} is empty: LO must be below HI")
+    return lo, hi
+
+
 @main.command()
 @model_options
 @click.option("--out", "out_dir", default="results", show_default=True, type=click.Path(file_okay=False),

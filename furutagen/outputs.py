@@ -98,6 +98,16 @@ def render(result: SimulationResult, others: list[SimulationResult], plots_on: b
     return files
 
 
+def render_phase(portrait) -> dict[str, bytes]:
+    """potential.png, phase_plane.png, phase_cylinder.png and phase.json of a `PhasePortrait`."""
+    import json
+
+    return {"potential.png": _png(plots.potential(portrait)),
+            "phase_plane.png": _png(plots.phase_plane(portrait)),
+            "phase_cylinder.png": _png(plots.phase_cylinder(portrait)),
+            "phase.json": (json.dumps(portrait.to_json(), indent=2) + "\n").encode()}
+
+
 def write(out_dir, files: dict[str, bytes]) -> list[Path]:
     """Write the rendered files atomically into ``out_dir``."""
     out = prepare_dir(out_dir)

@@ -123,3 +123,104 @@ def animation(t, x, L0, L1, path, fps=25):
         return []
 
     FuncAnimation(fig, draw, frames=frames, blit=False).save(str(path), writer=PillowWriter(fps=fps))
+
+
+def _wrap_into(theta, lo, hi):
+    """Wrap angles into [lo, hi) by multiples of 2 pi; NaN where the curve jumps (no wrap lines)."""
+    period = 2 * np.pi * max(1, round((hi - lo) / (2 * np.pi)))
+    w = lo + np.mod(np.asarray(theta) - lo, period)
+    w = w.astype(float)
+    jumps = np.nonzero(np.abs(np.diff(w)) > np.pi)[0]
+    return np.insert(w, jumps + 1, np.nan), jumps
+
+
+def potential(portrait, ax=None, title="Potential energy of the pendulum (paper Fig. 20)"):
+    """U(theta1) over the portrait's range with its critical points marked."""
+    fig, ax = _axes(ax, figsize=(7.5, 3.8))
+    lo, hi = portrait.theta_range
+    th = np.linspace(lo, hi, 1500)
+    ax.plot(th, portrait.potential(th), color="tab:blue", label=r"$U = m_1 g l_1(\cos\theta_1 - 1)$")
+    if portrait.p0 != 0:
+        ax.plot(th, portrait.u_amended(th), "--", color="tab:purple",
+                label=rf"amended $U + p_0^2/(2M_{{00}})$, $p_0$ = {portrait.p0:g} N m s")
+    maxima = [c for c in portrait.critical_points if c["potential"] == "maximum"]
+    minima = [c for c in portrait.critical_points if c["potential"] == "minimum"]
+    ax.plot([c["theta1"] for c in maxima], [c["energy"] for c in maxima], "v", color="tab:red",
+            ms=8, label=r"maxima (even $k\pi$): unstable")
+    ax.plot([c["theta1"] for c in minima], [c["energy"] for c in minima], "o", color="tab:green",
+            ms=7, label=r"minima (odd $k\pi$): stable")
+    ticks = [c["theta1"] for c in portrait.critical_points]
+    ax.set_xticks(ticks, [rf"${c['k']}\pi$" if c["k"] not in (0, 1, -1) else
+                          {0: "0", 1: r"$\pi$", -1: r"$-\pi$"}[c["k"]] for c in portrait.critical_points])
+    ax.set(xlabel=r"pendulum angle $\theta_1$ [rad]", ylabel="potential energy [J]", title=title)
+    ax.grid(alpha=0.3)
+    ax.legend(loc="lower right", fontsize="small")
+    return fig
+
+
+_CLASS_COLOURS = {"libration": "tab:blue", "rotation": "tab:orange", "separatrix": "tab:red"}
+
+
+def phase_plane(portrait, ax=None, title=None):
+    """Level sets of the reduced energy with the simulated trajectories (paper Fig. 21)."""
+    fig, ax = _axes(ax, figsize=(8, 4.6))
+    lo, hi = portrait.theta_range
+    vmax = 1.15 * max(np.max(np.abs(t.dtheta1)) for t in portrait.trajectories)
+    th, dth = np.meshgrid(np.linspace(lo, hi, 500), np.linspace(-vmax, vmax, 300))
+    E = portrait.energy(th, dth)
+    levels = np.linspace(portrait.minimum_energy, portrait.separatrix_energy
+                         + 1.5 * (portrait.separatrix_energy - portrait.minimum_energy), 16)
+    ax.contour(th, dth, E, levels=levels, colors="0.75", linewidths=0.7)
+    ax.contour(th, dth, E, levels=[portrait.separatrix_energy], colors="tab:red", linewidths=1.8)
+    ax.plot([], [], color="0.75", lw=0.7, label="energy levels E = const")
+    ax.plot([], [], color="tab:red", lw=1.8, label=f"separatrix E = {portrait.separatrix_energy:.4g} J")
+    seen = set()
+    for tr in portrait.trajectories:
+        w, jumps = _wrap_into(tr.theta1, lo, hi)
+        v = np.insert(tr.dtheta1.astype(float), jumps + 1, np.nan)
+        label = f"simulated {tr.kind}" if tr.kind not in seen else None
+        seen.add(tr.kind)
+        ax.plot(w, v, "--", color=_CLASS_COLOURS[tr.kind], lw=1.0, label=label)
+    for c in portrait.critical_points:
+        ax.plot(c["theta1"], 0, "x" if c["type"] == "saddle" else "o",
+                color="tab:red" if c["type"] == "saddle" else "tab:green", ms=7)
+    ax.plot([], [], "x", color="tab:red", label="saddles (upright)")
+    ax.plot([], [], "o", color="tab:green", label="centres (hanging)")
+    mode = "arm locked" if portrait.arm_locked else f"arm free, p0 = {portrait.p0:g} N m s"
+    ax.set(xlabel=r"pendulum angle $\theta_1$ [rad]", ylabel=r"$\dot\theta_1$ [rad/s]",
+           title=title or f"Pendulum phase space (paper Fig. 21), {mode}", xlim=(lo, hi))
+    ax.legend(loc="upper right", fontsize="x-small", framealpha=0.9)
+    return fig
+
+
+def phase_cylinder(portrait, title="Phase space on the cylinder $S^1 \\times R$"):
+    """The portrait on a cylinder: theta1 around it, dtheta1 along its axis."""
+    import contourpy
+
+    fig = Figure(figsize=(7, 6.5))
+    ax = fig.add_subplot(1, 1, 1, projection="3d")
+    vmax = 1.15 * max(np.max(np.abs(t.dtheta1)) for t in portrait.trajectories)
+    a, z = np.meshgrid(np.linspace(-np.pi, np.pi, 60), np.linspace(-vmax, vmax, 20))
+    ax.plot_surface(np.cos(a), np.sin(a), z, color="0.9", alpha=0.25, linewidth=0)
+    th, dth = np.meshgrid(np.linspace(-np.pi, np.pi, 400), np.linspace(-vmax, vmax, 300))
+    gen = contourpy.contour_generator(th, dth, portrait.energy(th, dth))
+    levels = np.linspace(portrait.minimum_energy, portrait.separatrix_energy
+                         + 1.5 * (portrait.separatrix_energy - portrait.minimum_energy), 12)
+    label = "energy levels E = const"
+    for level in levels:
+        for line in gen.lines(level):
+            ax.plot(np.cos(line[:, 0]), np.sin(line[:, 0]), line[:, 1], color="0.6", lw=0.6, label=label)
+            label = None
+    for j, line in enumerate(gen.lines(portrait.separatrix_energy)):
+        ax.plot(np.cos(line[:, 0]), np.sin(line[:, 0]), line[:, 1], color="tab:red", lw=1.8,
+                label="separatrix" if j == 0 else None)
+    seen = set()
+    for tr in portrait.trajectories:
+        ax.plot(np.cos(tr.theta1), np.sin(tr.theta1), tr.dtheta1, "--", lw=0.9,
+                color=_CLASS_COLOURS[tr.kind], label=f"simulated {tr.kind}" if tr.kind not in seen else None)
+        seen.add(tr.kind)
+    ax.scatter([np.cos(np.pi)], [0], [0], color="tab:green", s=50, label=r"minimum $\theta_1 = \pi$ (hanging)")
+    ax.scatter([1.0], [0], [0], color="tab:red", marker="x", s=60, label=r"maximum $\theta_1 = 0$ (upright)")
+    ax.set(xlabel=r"$\cos\theta_1$", ylabel=r"$\sin\theta_1$", zlabel=r"$\dot\theta_1$ [rad/s]", title=title)
+    ax.legend(loc="upper left", fontsize="x-small")
+    return fig

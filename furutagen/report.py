@@ -133,11 +133,79 @@ def _simulation(ctx: Context) -> str:
     return "\n".join(lines)
 
 
+def _linearization(ctx: Context) -> str:
+    from .linearization import linearize, potential_check
+
+    lines = ["## 5. Equilibria θ1 = kπ and their stability (paper §7)", "",
+             "A and B are the exact Jacobians of the forward dynamics (sympy), cross-checked against "
+             "CasADi's AD. Structural zero eigenvalues (the cyclic arm angle; the conserved arm "
+             "momentum when b0 = 0) are shown in brackets and do not decide the class.", "",
+             "| model | k | θ1 | U [J] | U has | eigenvalues | type | stability | controllable (σmin) | "
+             "observable from (θ0, θ1) | max abs CasADi − sympy |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for model in ("paper", "rigid"):
+        ctx.progress(f"  linearizing the {model} model")
+        for e in linearize(model, ctx.params, range(-2, 3)):
+            eig = ", ".join((f"[{z.real:.3g}{z.imag:+.3g}i]" if i in e.structural else f"{z.real:.4g}{z.imag:+.4g}i")
+                            for i, z in enumerate(e.eigenvalues))
+            lines.append(f"| {model} | {e.k} | {e.theta1:.4f} | {e.potential:.4f} | {e.potential_kind} | {eig} | "
+                         f"{e.type} | {e.stability} | {'yes' if e.controllable else 'no'} "
+                         f"({e.controllability_sigma_min:.3g}) | {'yes' if e.observable else 'no'} | "
+                         f"{e.casadi_max_abs_difference:.1e} |")
+    damped = ctx.params.replace(b0=0.01, b1=0.001)
+    lines += ["", f"With damping b0 = {damped.b0:g}, b1 = {damped.b1:g} N·m·s/rad (paper model):", "",
+              "| k | type | stability |", "|---|---|---|"]
+    for e in linearize("paper", damped, range(-2, 3)):
+        lines.append(f"| {e.k} | {e.type} | {e.stability} |")
+    checks = potential_check(ctx.params, range(-3, 4))
+    agree = all(c["kind"] == c["paper_says"] for c in checks)
+    lines += ["", "The paper's statement (minima of U at odd multiples of π, maxima at even ones), "
+              "checked from U′ and U″ at each kπ: " + ("**confirmed**" if agree else "**contradicted**")
+              + "; " + ", ".join(f"{c['k']}π: {c['kind']} (U = {c['energy']:.4f} J)" for c in checks) + ".",
+              "", "At the centres (hanging) the nonlinear system is Lyapunov stable by the energy argument: "
+              "E − E* is positive definite near the minimum and dE/dt = −q̇ᵀDq̇ ≤ 0."]
+    return "\n".join(lines)
+
+
+def _phase(ctx: Context) -> str:
+    from . import outputs
+    from .phase import phase_portrait
+
+    ctx.progress("  simulating phase-portrait trajectories")
+    portrait = phase_portrait("paper", ctx.params)
+    outputs.write(ctx.out / "phase", outputs.render_phase(portrait))
+    so = portrait.small_oscillation
+    lines = ["## 6. Potential and phase space (paper Figs. 20–21, the cylinder S¹×R)", "",
+             "The arm is free: the pendulum's plane is the reduced system at fixed arm momentum "
+             f"p0 = {portrait.p0:g} N·m·s, E = ½ m_eff(θ1) θ̇1² + U + p0²/(2 M00), "
+             "m_eff = M11 − M01²/M00. Trajectories are full 4-state simulations (CVODES, tol 1e-12).", "",
+             "![potential](phase/potential.png)", "", "![phase plane](phase/phase_plane.png)", "",
+             "![phase cylinder](phase/phase_cylinder.png)", "",
+             f"Separatrix energy {portrait.separatrix_energy:.6g} J (through the upright saddles).", "",
+             "| start (θ1, θ̇1) | E [J] | class | measured period [s] | relative energy drift |",
+             "|---|---|---|---|---|"]
+    for t in portrait.trajectories:
+        period = f"{t.period:.5f}" if t.period else "—"
+        lines.append(f"| ({t.x0[1]:.4f}, {t.x0[3]:.4f}) | {t.energy:.5f} | {t.kind} | {period} | "
+                     f"{t.energy_drift:.1e} |")
+    lines += ["", f"Small oscillation (amplitude {so['amplitude_rad']:g} rad): measured period "
+              f"{so['measured_period_s']:.7f} s, linearized 2π/ω = {so['linearized_period_s']:.7f} s "
+              f"(relative difference {so['relative_difference']:.1e})."]
+    if "linearize_omega_rad_s" in so:
+        lines[-1] += f" The 4-state linearization at k = 1 gives ω = {so['linearize_omega_rad_s']:.7f} rad/s."
+    lines += ["", "On the cylinder the infinitely many equilibria of the plane become one minimum "
+              "(θ1 = π) and one maximum (θ1 = 0), diametrically opposite; the energy levels of Fig. 20 "
+              "become circles (rotations) and closed loops (librations) around it."]
+    return "\n".join(lines)
+
+
 SECTIONS: list[tuple[str, Callable[[Context], str]]] = [
     ("derivation", _derivation),
     ("errata", _errata),
     ("Pinocchio cross-check", _crosscheck),
     ("simulation", _simulation),
+    ("linearization", _linearization),
+    ("phase space", _phase),
 ]
 
 

@@ -1,0 +1,220 @@
+"""``furutagen.linearize``: the equilibria theta1 = k pi, their linearization and stability.
+
+Any theta0 is an equilibrium (the arm angle is cyclic); furutagen uses theta0 = 0, zero
+velocities and zero torque. A and B are the exact Jacobians of the forward dynamics
+``xdot = f(x, tau)`` from sympy at the point, simplified, cross-checked against CasADi's AD.
+
+Structural zero eigenvalues: a zero column of A means the state does not enter the dynamics.
+The arm angle theta0 always gives one; without arm damping (b0 = 0) the arm velocity gives a
+second one (the arm's angular momentum p0 is conserved). They are reported as structural
+and do not decide the class, which is read from the remaining eigenvalues.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from functools import lru_cache
+
+import numpy as np
+import sympy as sp
+
+from . import symbols as S
+from .errors import InputError
+from .params import PRESETS, Params
+
+STATE_NAMES = ("theta0", "theta1", "dtheta0", "dtheta1")
+
+
+@lru_cache(maxsize=None)
+def symbolic_AB(model: str, k: int):
+    """Exact (A, B) at theta1 = k pi, in the parameter symbols: (4, 4) and (4, 1) ImmutableMatrix."""
+    from .derivation import derive
+
+    d = derive(model).dynamics
+    v = sp.Matrix(d.dq)
+    accel = d.M.LUsolve(d.B * S.tau - d.C * v - d.G - d.D * v)
+    f = sp.Matrix([*d.dq, *accel])
+    x = sp.Matrix([*d.q, *d.dq])
+    point = {d.q[0]: 0, d.q[1]: k * sp.pi, d.dq[0]: 0, d.dq[1]: 0, S.tau: 0}
+    A = f.jacobian(x).xreplace(point).applyfunc(sp.simplify)
+    B = f.jacobian([S.tau]).xreplace(point).applyfunc(sp.simplify)
+    return sp.ImmutableMatrix(A), sp.ImmutableMatrix(B)
+
+
+@dataclass
+class Equilibrium:
+    """One equilibrium: x* = (0, k pi, 0, 0), tau = 0."""
+
+    k: int
+    theta1: float
+    A: np.ndarray                 # (4, 4), state order (theta0, theta1, dtheta0, dtheta1)
+    B: np.ndarray                 # (4, 1)
+    eigenvalues: np.ndarray       # (4,) complex
+    structural: list              # indices into eigenvalues that are structural zeros
+    type: str
+    stability: str
+    controllable: bool
+    controllability_rank: int
+    controllability_sigma_min: float
+    observable: bool
+    observability_rank: int
+    casadi_max_abs_difference: float
+    potential: float              # U at the point, J
+    potential_kind: str           # "maximum" or "minimum" of U(theta1)
+    notes: list = field(default_factory=list)
+    A_sym: object = None
+    B_sym: object = None
+
+    def to_json(self) -> dict:
+        return {
+            "k": self.k, "theta1": self.theta1, "A": self.A.tolist(), "B": self.B.tolist(),
+            "eigenvalues": [{"re": float(z.real), "im": float(z.imag),
+                             "structural": i in self.structural} for i, z in enumerate(self.eigenvalues)],
+            "type": self.type, "stability": self.stability, "controllable": self.controllable,
+            "controllability_rank": self.controllability_rank,
+            "controllability_sigma_min": self.controllability_sigma_min,
+            "observable_from_encoders": self.observable, "observability_rank": self.observability_rank,
+            "casadi_max_abs_difference": self.casadi_max_abs_difference,
+            "potential_energy": self.potential, "potential_critical_point": self.potential_kind,
+            "notes": self.notes,
+        }
+
+    def to_statespace(self):
+        """A python-control ``StateSpace`` (needs the optional ``control`` package)."""
+        try:
+            import control
+        except ImportError:
+            raise ImportError("to_statespace needs python-control: pip install 'furutagen[control]'") from None
+        C = np.eye(4)[:2]
+        return control.ss(self.A, self.B, C, np.zeros((2, 1)), states=list(STATE_NAMES),
+                          inputs=["tau"], outputs=["theta0", "theta1"])
+
+
+def classify(eigenvalues, structural, tol: float = 1e-9) -> tuple[str, str]:
+    """(type, stability) from the non-structural eigenvalues, in DESIGN.md's words."""
+    rest = [z for i, z in enumerate(eigenvalues) if i not in structural]
+    scale = max([1.0] + [abs(z) for z in rest])
+    re = [z.real / scale for z in rest]
+    complex_ = any(abs(z.imag) > tol * scale for z in rest)
+    if any(r > tol for r in re) and any(r < -tol for r in re):
+        return "saddle", "unstable"
+    if all(abs(r) <= tol for r in re):
+        return "center", "marginally stable"
+    if all(r < -tol for r in re):
+        return ("stable focus" if complex_ else "stable node"), "asymptotically stable"
+    if all(r > tol for r in re):
+        return ("unstable focus" if complex_ else "unstable node"), "unstable"
+    return "center", "marginally stable"  # mixed zero/negative real parts: not attracting
+
+
+def _rank(M, rel_tol=1e-9):
+    s = np.linalg.svd(M, compute_uv=False)
+    return int(np.sum(s > rel_tol * s[0])), float(s[-1])
+
+
+def linearize(model: str = "paper", params: Params | None = None, ks=range(-2, 3)) -> list[Equilibrium]:
+    """Linearize at theta1 = k pi for each k; see the module docstring.
+
+    Returns
+    -------
+    list of Equilibrium, in the order of ``ks``.
+    """
+    from . import casadi_model
+    from .derivation import derive
+
+    params = params or PRESETS["paper"]
+    ks = list(ks)
+    if not ks:
+        raise InputError("no equilibria requested: give at least one integer k")
+    values = {S.P[n]: v for n, v in params.as_dict().items()}
+    cm = casadi_model.build(derive(model).dynamics)
+    p = params.vector()
+    m1g_l1 = params.m1 * params.g * params.l1
+    out = []
+    for k in ks:
+        if not isinstance(k, int):
+            raise InputError(f"k must be an integer, got {k!r}")
+        A_sym, B_sym = symbolic_AB(model, k)
+        A = np.array(A_sym.xreplace(values), dtype=float)
+        B = np.array(B_sym.xreplace(values), dtype=float)
+        Ac, Bc = cm.linear([0, k * np.pi, 0, 0], 0.0, p)
+        diff = max(np.max(np.abs(np.array(Ac) - A)), np.max(np.abs(np.array(Bc) - B)))
+        zero_cols, rest = structural_states(A)
+        eig = np.concatenate([np.zeros(len(zero_cols), complex),
+                              np.linalg.eigvals(A[np.ix_(rest, rest)]).astype(complex)])
+        structural = list(range(len(zero_cols)))
+        kind, stability = classify(eig, structural)
+        ctrb = np.hstack([np.linalg.matrix_power(A, i) @ B for i in range(4)])
+        obsv = np.vstack([np.eye(4)[:2] @ np.linalg.matrix_power(A, i) for i in range(4)])
+        c_rank, c_sigma = _rank(ctrb)
+        o_rank, _ = _rank(obsv)
+        U = m1g_l1 * (np.cos(k * np.pi) - 1.0)
+        notes = ["any theta0 is an equilibrium (the arm angle is cyclic); theta0 = 0 is used",
+                 "structural zero eigenvalues: " + ", ".join(
+                     {0: "theta0 (cyclic arm angle)", 2: "dtheta0 (conserved arm momentum p0, b0 = 0)"}
+                     .get(j, STATE_NAMES[j]) for j in zero_cols)]
+        if stability == "asymptotically stable":
+            notes.append("asymptotically stable in the pendulum's states; the arm comes to rest at "
+                         "whatever angle theta0 it reaches (the structural zero)")
+        if kind == "center":
+            notes.append("the linearization is a center; the nonlinear system is Lyapunov stable here "
+                         "by the energy argument: E - E* is positive definite near the minimum of U "
+                         "and dE/dt = -dq^T D dq <= 0")
+        out.append(Equilibrium(k, float(k * np.pi), A, B, eig, structural, kind, stability,
+                               c_rank == 4, c_rank, c_sigma, o_rank == 4, o_rank, float(diff),
+                               float(U), "maximum" if k % 2 == 0 else "minimum", notes, A_sym, B_sym))
+    return out
+
+
+def structural_states(A: np.ndarray) -> tuple[list, list]:
+    """Split the states into structural ones and the rest.
+
+    A state whose column of A is zero (after removing the structural states found so far)
+    influences no state, itself included: it contributes an exact zero eigenvalue and A is
+    block-triangular around it. theta0 (cyclic) is always one; with b0 = 0 the arm velocity
+    is the next (its momentum p0 is conserved).
+    """
+    rest, structural = list(range(A.shape[0])), []
+    changed = True
+    while changed:
+        changed = False
+        for j in list(rest):
+            if np.all(A[np.ix_(rest, [j])] == 0):
+                structural.append(j)
+                rest.remove(j)
+                changed = True
+    return structural, rest
+
+
+def potential_check(params: Params | None = None, ks=range(-3, 4)) -> list[dict]:
+    """The paper's statement: U = m1 g l1 (cos th1 - 1) has maxima at even k pi, minima at odd.
+
+    Computed from U's symbolic derivatives at each k pi: U' = 0 and the sign of U''.
+    """
+    from .derivation import derive
+
+    params = params or PRESETS["paper"]
+    U = derive("paper").dynamics.U
+    values = {S.P[n]: v for n, v in params.as_dict().items()}
+    th1 = S.q[1]
+    rows = []
+    for k in ks:
+        at = {**values, th1: k * sp.pi}
+        d1, d2 = (float(U.diff(th1, n).xreplace(at)) for n in (1, 2))
+        rows.append({"k": k, "theta1": float(k * np.pi), "dU": d1, "d2U": d2,
+                     "kind": "maximum" if d2 < 0 else "minimum" if d2 > 0 else "flat",
+                     "energy": float(U.xreplace(at)), "paper_says": "maximum" if k % 2 == 0 else "minimum"})
+    return rows
+
+
+def format_table(eqs: list[Equilibrium]) -> str:
+    """Readable table of the equilibria."""
+    lines = [f"{'k':>3} {'theta1':>9}  {'U [J]':>9}  {'U':<8} {'type':<15} {'stability':<22} "
+             f"{'ctrb':<5} {'obsv':<5} eigenvalues (structural in [])"]
+    for e in eqs:
+        eig = ", ".join((f"[{z.real:.4g}{z.imag:+.4g}j]" if i in e.structural else f"{z.real:.4g}{z.imag:+.4g}j")
+                        for i, z in enumerate(e.eigenvalues))
+        lines.append(f"{e.k:>3} {e.theta1:>9.4f}  {e.potential:>9.4f}  {e.potential_kind:<8} {e.type:<15} "
+                     f"{e.stability:<22} {'yes' if e.controllable else 'NO':<5} "
+                     f"{'yes' if e.observable else 'NO':<5} {eig}")
+    notes = sorted({n for e in eqs for n in e.notes})
+    return "\n".join(lines + [""] + [f"note: {n}" for n in notes]) + "\n"

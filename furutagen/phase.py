@@ -1,0 +1,233 @@
+"""``furutagen.phase_portrait``: the potential (paper Fig. 20) and the pendulum's phase space (Fig. 21).
+
+The arm is free, so the pendulum's phase plane (theta1, dtheta1) is the reduced system at a
+fixed arm momentum ``p0 = M00 dtheta0 + M01 dtheta1`` (conserved when b0 = 0, tau = 0): with
+``dtheta0 = (p0 - M01 dtheta1) / M00`` the energy is
+
+    E(theta1, dtheta1) = 1/2 m_eff(theta1) dtheta1^2 + U_amended(theta1),
+    m_eff = M11 - M01^2 / M00,   U_amended = U + p0^2 / (2 M00).
+
+Its level sets are the orbits. With ``arm_locked`` the arm is held still and the pendulum is
+a simple pendulum, ``m_eff = I1 + m1 l1^2``, ``U_amended = U``. Trajectories of the full
+4-state model are simulated and overlaid; they must lie on their levels. The topologically
+correct phase space is the cylinder S^1 x R: theta1 around it, dtheta1 along its axis.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .errors import InputError
+from .params import PRESETS, Params
+
+
+@dataclass
+class Trajectory:
+    x0: tuple                 # (theta0, theta1, dtheta0, dtheta1)
+    energy: float             # reduced energy E at the start, J
+    kind: str                 # libration | rotation | separatrix
+    period: float | None      # measured from the simulation, s
+    energy_drift: float       # max |E(t) - E(0)| / |E_sep - E_min|
+    t: np.ndarray = field(repr=False, default=None)
+    theta1: np.ndarray = field(repr=False, default=None)
+    dtheta1: np.ndarray = field(repr=False, default=None)
+
+    def to_json(self) -> dict:
+        return {"x0": list(self.x0), "energy": self.energy, "class": self.kind,
+                "period_s": self.period, "relative_energy_drift": self.energy_drift}
+
+
+@dataclass
+class PhasePortrait:
+    model: str
+    params: Params
+    p0: float
+    arm_locked: bool
+    theta_range: tuple
+    critical_points: list
+    separatrix_energy: float
+    minimum_energy: float
+    trajectories: list
+    small_oscillation: dict
+    m_eff: object = field(repr=False, default=None)         # theta1 -> kg m^2
+    u_amended: object = field(repr=False, default=None)     # theta1 -> J
+    potential: object = field(repr=False, default=None)     # theta1 -> J (U itself)
+
+    def energy(self, theta1, dtheta1):
+        """Reduced energy E on arrays (broadcast), J."""
+        return 0.5 * self.m_eff(theta1) * np.asarray(dtheta1) ** 2 + self.u_amended(theta1)
+
+    def to_json(self) -> dict:
+        return {"model": self.model, "parameters": self.params.as_dict(), "p0": self.p0,
+                "arm_locked": self.arm_locked, "theta1_range": list(self.theta_range),
+                "critical_points": self.critical_points, "separatrix_energy": self.separatrix_energy,
+                "trajectories": [t.to_json() for t in self.trajectories],
+                "small_oscillation": self.small_oscillation}
+
+
+def _reduced(model: str, params: Params, p0: float, arm_locked: bool):
+    """(m_eff, U_amended, U, NumericModel): the first three vectorized numpy functions of theta1."""
+    import sympy as sp
+
+    from . import symbols as S
+    from .derivation import derive
+    from .numeric import NumericModel
+
+    dyn = derive(model).dynamics
+    num = NumericModel(dyn, params)
+    values = {S.P[n]: v for n, v in params.as_dict().items()}
+    th1 = S.q[1]
+
+    def entry(i, j):  # M depends on theta1 only; broadcast constants to the input's shape
+        f = sp.lambdify(th1, dyn.M[i, j].xreplace(values), "numpy")
+        return lambda th: np.broadcast_to(f(np.asarray(th, float)), np.shape(th)).astype(float)
+
+    M00, M01, M11 = entry(0, 0), entry(0, 1), entry(1, 1)
+    mgl = params.m1 * params.g * params.l1
+
+    def U(th):
+        return mgl * (np.cos(th) - 1.0)
+
+    if arm_locked:
+        return M11, U, U, num
+
+    def m_eff(th):
+        return M11(th) - M01(th) ** 2 / M00(th)
+
+    def u_am(th):
+        return U(th) + p0**2 / (2.0 * M00(th))
+
+    return m_eff, u_am, U, num
+
+
+def _crossing_times(t, y, level=0.0, upward=True):
+    """Times where y crosses ``level`` (upward or downward), linear interpolation."""
+    s = y - level
+    idx = np.nonzero((s[:-1] < 0) & (s[1:] >= 0) if upward else (s[:-1] > 0) & (s[1:] <= 0))[0]
+    return t[idx] - s[idx] * (t[idx + 1] - t[idx]) / (s[idx + 1] - s[idx])
+
+
+def _period(t, th, dth, kind, th_start):
+    if kind == "libration":
+        ups = _crossing_times(t, dth, 0.0, upward=True)
+        return float(np.mean(np.diff(ups))) if len(ups) >= 2 else None
+    if kind == "rotation":
+        turns = np.sign(dth[0] or 1.0) * (th - th_start) / (2 * np.pi)
+        times, n = [0.0], 1
+        while True:
+            c = _crossing_times(t, turns, float(n), upward=True)
+            if not len(c):
+                break
+            times.append(float(c[0]))
+            n += 1
+        return float(np.mean(np.diff(times))) if len(times) >= 2 else None
+    return None
+
+
+def _simulate_locked(params, x1, t_final, points):
+    from scipy.integrate import solve_ivp
+
+    J = params.I1 + params.m1 * params.l1**2
+    mgl = params.m1 * params.g * params.l1
+    t = np.linspace(0, t_final, points)
+    sol = solve_ivp(lambda _, y: [y[1], (mgl * np.sin(y[0]) - params.b1 * y[1]) / J], (0, t_final), x1,
+                    method="DOP853", rtol=1e-12, atol=1e-12, t_eval=t)
+    return t, sol.y[0], sol.y[1]
+
+
+def default_initial_states(phase_minimum_energy, sep, u_am, m_eff):
+    """theta1 = pi with energies spanning librations and rotations, plus one near the separatrix."""
+    out = []
+    for frac in (0.1, 0.35, 0.65, 0.9, 1.15, 1.5):
+        E = phase_minimum_energy + frac * (sep - phase_minimum_energy)
+        out.append((math.pi, math.sqrt(2 * (E - float(u_am(math.pi))) / float(m_eff(math.pi)))))
+    out.append((1e-3, 0.0))   # released just off the upright saddle: on the separatrix
+    return out
+
+
+def phase_portrait(model: str = "paper", params: Params | None = None, p0: float = 0.0,
+                   arm_locked: bool = False, theta_range=(-3 * math.pi, 3 * math.pi),
+                   initial_states=None, t_final: float = 5.0, points_per_second: int = 1000
+                   ) -> PhasePortrait:
+    """Compute the portrait: critical points, separatrix, simulated and classified trajectories.
+
+    Parameters
+    ----------
+    p0 : arm angular momentum, N m s (ignored with ``arm_locked``)
+    theta_range : (lo, hi), rad — the theta1 window of the figures
+    initial_states : list of (theta1, dtheta1); default spans librations and rotations
+    """
+    from .simulation import simulate
+
+    params = params or PRESETS["paper"]
+    lo, hi = (float(v) for v in theta_range)
+    if not (math.isfinite(lo) and math.isfinite(hi)) or hi <= lo:
+        raise InputError(f"--range must be two finite numbers lo < hi, got {theta_range!r} (empty range)")
+    if not math.isfinite(p0):
+        raise InputError(f"--p0 must be finite, got {p0!r}")
+    if arm_locked and p0 != 0:
+        raise InputError("--p0 has no meaning with --arm-locked (the arm does not move)")
+    if not (t_final > 0 and math.isfinite(t_final)):
+        raise InputError(f"t-final must be > 0, got {t_final!r}")
+    m_eff, u_am, U, num = _reduced(model, params, p0, arm_locked)
+    grid = np.linspace(-math.pi, math.pi, 4001)
+    sep = float(np.max(u_am(grid)))
+    e_min = float(np.min(u_am(grid)))
+    crit = []
+    for k in range(math.ceil(lo / math.pi - 1e-9), math.floor(hi / math.pi + 1e-9) + 1):
+        th, h = k * math.pi, 1e-4
+        d2 = float((u_am(th + h) - 2 * u_am(th) + u_am(th - h)) / h**2)
+        crit.append({"k": k, "theta1": th, "type": "saddle" if d2 < 0 else "center",
+                     "potential": "maximum" if d2 < 0 else "minimum", "energy": float(u_am(th))})
+    points = int(t_final * points_per_second) + 1
+    trajectories = []
+    scale = sep - e_min
+    for th1, dth1 in (initial_states or default_initial_states(e_min, sep, u_am, m_eff)):
+        if arm_locked:
+            t, th, dth = _simulate_locked(params, [th1, dth1], t_final, points)
+            x0 = (0.0, th1, 0.0, dth1)
+        else:
+            M = num.M(np.array([0.0, th1]))
+            x0 = (0.0, float(th1), float((p0 - M[0, 1] * dth1) / M[0, 0]), float(dth1))
+            r = simulate(model, params, x0, "zero", t_final, points, engine="cvodes",
+                         rtol=1e-12, atol=1e-12)
+            t, th, dth = r.t, r.x[:, 1], r.x[:, 3]
+        E = m_eff(th) * dth**2 / 2 + u_am(th)
+        E0 = float(E[0])
+        kind = "separatrix" if abs(E0 - sep) <= 1e-4 * scale else "libration" if E0 < sep else "rotation"
+        trajectories.append(Trajectory(x0, E0, kind, _period(t, th, dth, kind, th1),
+                                       float(np.max(np.abs(E - E0)) / scale), t, th, dth))
+    small = _small_oscillation(model, params, p0, arm_locked, m_eff, u_am, num)
+    return PhasePortrait(model, params, float(p0), arm_locked, (lo, hi), crit, sep, e_min,
+                         trajectories, small, m_eff, u_am, U)
+
+
+def _small_oscillation(model, params, p0, arm_locked, m_eff, u_am, num):
+    """Period of a 1 mrad oscillation about the hanging position, measured, against 2 pi / omega."""
+    from .simulation import simulate
+
+    h = 1e-4
+    d2 = float((u_am(math.pi + h) - 2 * u_am(math.pi) + u_am(math.pi - h)) / h**2)
+    omega = math.sqrt(d2 / float(m_eff(math.pi)))
+    amplitude, t_final = 1e-3, 10 * 2 * math.pi / omega
+    points = 20001
+    if arm_locked:
+        t, th, dth = _simulate_locked(params, [math.pi + amplitude, 0.0], t_final, points)
+    else:
+        M = num.M(np.array([0.0, math.pi + amplitude]))
+        r = simulate(model, params, (0.0, math.pi + amplitude, p0 / M[0, 0], 0.0), "zero", t_final,
+                     points, engine="cvodes", rtol=1e-12, atol=1e-14)
+        t, th, dth = r.t, r.x[:, 1], r.x[:, 3]
+    measured = _period(t, th, dth, "libration", math.pi)
+    out = {"amplitude_rad": amplitude, "measured_period_s": measured,
+           "linearized_period_s": 2 * math.pi / omega, "omega_rad_s": omega,
+           "relative_difference": abs(measured - 2 * math.pi / omega) / (2 * math.pi / omega)}
+    if not arm_locked and p0 == 0:
+        from .linearization import linearize
+
+        eq = linearize(model, params, [1])[0]
+        w = max(abs(z.imag) for z in eq.eigenvalues)
+        out["linearize_omega_rad_s"] = float(w)
+    return out
