@@ -162,8 +162,9 @@ def _parse_x0(text):
 @click.option("--t-final", default=5.0, show_default=True, type=float, help="Duration, s.")
 @click.option("--points", default=1001, show_default=True, type=int, help="Output grid size.")
 @click.option("--engine", default="idas", show_default=True,
-              help="idas | cvodes | scipy | pinocchio | c")
-@click.option("--method", default=None, help="scipy method: RK45 (default), DOP853, Radau, LSODA, ...")
+              help="idas | cvodes | scipy | pinocchio | c (the generated C, compiled and cached)")
+@click.option("--method", default=None,
+              help="scipy: RK45 (default), DOP853, Radau, LSODA, ...; c: idas (default), dopri, rk4.")
 @click.option("--rtol", type=float, default=None, help="Relative tolerance (default per engine).")
 @click.option("--atol", type=float, default=None, help="Absolute tolerance (default per engine).")
 @click.option("--compare", "compares", multiple=True, metavar="WHAT",
@@ -321,6 +322,26 @@ def _parse_range(text):
     if not hi > lo:
         raise InputError(f"--range {text!r} is empty: LO must be below HI")
     return lo, hi
+
+
+@main.command()
+@click.option("--model", type=click.Choice(MODEL_CHOICES), default="paper", show_default=True)
+@click.option("--preset", default="paper", show_default=True,
+              help="Preset whose values become the default parameter vector.")
+@click.option("--out", "out_dir", default="generated", show_default=True, type=click.Path(file_okay=False))
+@click.option("--float", "single", is_flag=True, help="Single precision (for microcontrollers; no IDAS).")
+@click.option("--check", is_flag=True, help="Regenerate in memory; exit 1 if DIR differs.")
+@handle_errors
+def codegen(model, preset, out_dir, single, check):
+    """Emit C: model functions, IDAS simulator, dependency-free integrators, build files."""
+    from . import codegen as cg
+
+    if check:
+        cg.check(out_dir, model, preset, single)
+        click.echo(f"{out_dir} is up to date", err=True)
+        return
+    paths = cg.write(out_dir, cg.generate(model, preset, single))
+    click.echo(f"wrote {len(paths)} files to {out_dir}; build with: make -C {out_dir}", err=True)
 
 
 @main.command()

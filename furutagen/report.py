@@ -199,6 +199,55 @@ def _phase(ctx: Context) -> str:
     return "\n".join(lines)
 
 
+def _codegen(ctx: Context) -> str:
+    import io
+    import shutil
+    import subprocess
+
+    import numpy as np
+
+    from . import codegen
+    from .simulation import simulate
+
+    lines = ["## 7. Generated C (`furutagen codegen`)", ""]
+    missing = [tool for tool in ("gcc", "make") if shutil.which(tool) is None]
+    if missing or not Path("/usr/include/idas/idas.h").exists():
+        why = f"{', '.join(missing)} not found" if missing else "SUNDIALS headers not found"
+        return "\n".join(lines + [f"Skipped: {why} (install gcc, make and libsundials-dev)."])
+    ctx.progress("  generating and building the C code")
+    gen_dir = ctx.out / "generated"
+    codegen.write(gen_dir, codegen.generate(ctx.model))
+    build = subprocess.run(["make", "-s", "-C", str(gen_dir)], capture_output=True, text=True)
+    if build.returncode != 0:
+        return "\n".join(lines + ["Building the generated code FAILED:", "", "```",
+                                   build.stderr.strip()[-3000:], "```"])
+    ctx.progress("  running furuta_sim (idas, dopri, rk4) against a tight reference")
+    ref = simulate(ctx.model, ctx.params, engine="scipy", method="DOP853", rtol=1e-13, atol=1e-13)
+    idas_py = simulate(ctx.model, ctx.params, engine="idas")
+    sets = [arg for k, v in ctx.params.as_dict().items() for arg in ("--set", f"{k}={v!r}")]
+    lines += [f"Built in `{gen_dir.name}/` with `make` (C99, `-Wall -Wextra -Werror -pedantic`). "
+              "`furuta_sim` on the paper experiment against a tight DOP853 reference "
+              "(rtol = atol = 1e-13) and against furutagen's own IDAS run:", "",
+              "| furuta_sim method | steps | max abs error vs reference | vs Python IDAS | wall time [ms] |",
+              "|---|---|---|---|---|"]
+    import time
+    for method in ("idas", "dopri", "rk4"):
+        t0 = time.perf_counter()
+        run = subprocess.run([str(gen_dir / "furuta_sim"), "--method", method, *sets],
+                             capture_output=True, text=True)
+        wall = (time.perf_counter() - t0) * 1e3
+        if run.returncode != 0:
+            lines.append(f"| {method} | failed: {run.stderr.strip().splitlines()[0]} | | | |")
+            continue
+        X = np.loadtxt(io.StringIO(run.stdout), delimiter=",", skiprows=1)
+        steps = run.stderr.split(" steps")[0].split()[-1]
+        lines.append(f"| {method} | {steps} | {np.max(np.abs(X[:, 1:5] - ref.x)):.2e} | "
+                     f"{np.max(np.abs(X[:, 1:5] - idas_py.x)):.2e} | {wall:.1f} (process) |")
+    lines += ["", "RK4 runs at its fixed 1 ms step. The folder also holds `libfuruta.a`, "
+              "`libfuruta.so`, a `CMakeLists.txt` and a README with a 1 kHz control-loop example."]
+    return "\n".join(lines)
+
+
 SECTIONS: list[tuple[str, Callable[[Context], str]]] = [
     ("derivation", _derivation),
     ("errata", _errata),
@@ -206,6 +255,7 @@ SECTIONS: list[tuple[str, Callable[[Context], str]]] = [
     ("simulation", _simulation),
     ("linearization", _linearization),
     ("phase space", _phase),
+    ("generated C", _codegen),
 ]
 
 

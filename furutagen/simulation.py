@@ -43,7 +43,10 @@ DEFAULT_TOLERANCES = {
     "scipy:BDF": (1e-11, 1e-11),
     "scipy:LSODA": (1e-10, 1e-10),
     "pinocchio": (1e-9, 1e-9),
-    "c": (1e-10, 1e-10),
+    "c": (1e-11, 1e-11),              # generated IDAS (its error test excludes accelerations)
+    "c:idas": (1e-11, 1e-11),
+    "c:dopri": (1e-9, 1e-9),
+    "c:rk4": (1e-9, 1e-9),            # unused by rk4 (fixed 1 ms step)
 }
 
 
@@ -118,10 +121,15 @@ def validate_x0(x0) -> tuple:
     return values
 
 
+C_METHODS = ("idas", "dopri", "rk4")
+
+
 def _check_options(engine, method, t_final, points, rtol, atol):
     if engine not in ENGINES:
         raise InputError(f"unknown engine {engine!r}; known engines: {', '.join(ENGINES)}")
-    if method is not None and method not in SCIPY_METHODS:
+    if engine == "c" and method is not None and method not in C_METHODS:
+        raise InputError(f"unknown method {method!r}; c engine methods: {', '.join(C_METHODS)}")
+    if engine != "c" and method is not None and method not in SCIPY_METHODS:
         raise InputError(f"unknown method {method!r}; scipy methods: {', '.join(SCIPY_METHODS)}")
     if not (isinstance(t_final, (int, float)) and math.isfinite(t_final) and t_final > 0):
         raise InputError(f"t-final must be a finite time > 0, got {t_final!r}")
@@ -257,8 +265,8 @@ def simulate(model: str = "paper", params: Params | None = None, x0=PAPER_X0,
     rtol = d_rtol if rtol is None else float(rtol)
     atol = d_atol if atol is None else float(atol)
     _check_options(engine, method, t_final, points, rtol, atol)
-    if method is not None and engine != "scipy":
-        raise InputError(f"--method applies to the scipy engine only, not {engine!r}")
+    if method is not None and engine not in ("scipy", "c"):
+        raise InputError(f"--method applies to the scipy and c engines only, not {engine!r}")
     x0 = validate_x0(x0)
     if not isinstance(max_steps, int) or max_steps < 1:
         raise InputError(f"max-steps must be a positive integer, got {max_steps!r}")
@@ -280,7 +288,9 @@ def simulate(model: str = "paper", params: Params | None = None, x0=PAPER_X0,
     else:
         from .codegen.engine import CEngine
 
-        runner = CEngine(params, model, rtol, atol, max_steps)
+        if dynamics is not None:
+            raise InputError("the c engine runs the generated paper/rigid models, not a custom Dynamics")
+        runner = CEngine(params, model, rtol, atol, max_steps, method or "idas")
 
     t = _grid(float(t_final), points)
     X = np.empty((points, 4))

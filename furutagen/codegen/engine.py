@@ -1,0 +1,127 @@
+"""``--engine c``: the generated C library, compiled once per content hash and called via ctypes.
+
+The build cache lives in ``$FURUTAGEN_CACHE`` (default ``~/.cache/furutagen``), one folder per
+hash of the generated sources; a build goes to a temporary folder first and is renamed into
+place, so a failed or concurrent build never leaves a broken library behind.
+"""
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import os
+import shutil
+import subprocess
+import tempfile
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import FurutaError, InputError, SolverError
+from ..params import Params
+
+C_METHODS = {"idas": 0, "dopri": 1, "rk4": 2}
+
+
+class _Segment(ctypes.Structure):
+    _fields_ = [("start", ctypes.c_double), ("end", ctypes.c_double), ("offset", ctypes.c_double),
+                ("amp", ctypes.c_double), ("freq", ctypes.c_double)]
+
+
+class _Torque(ctypes.Structure):
+    _fields_ = [("n", ctypes.c_int), ("seg", ctypes.POINTER(_Segment))]
+
+
+class _Stats(ctypes.Structure):
+    _fields_ = [("steps", ctypes.c_long), ("rhs_evals", ctypes.c_long), ("jac_evals", ctypes.c_long),
+                ("rejected", ctypes.c_long)]
+
+
+class _Options(ctypes.Structure):
+    _fields_ = [("method", ctypes.c_int), ("rtol", ctypes.c_double), ("atol", ctypes.c_double),
+                ("dt", ctypes.c_double), ("max_steps", ctypes.c_long)]
+
+
+def cache_root() -> Path:
+    return Path(os.environ.get("FURUTAGEN_CACHE", Path.home() / ".cache" / "furutagen"))
+
+
+def build_library(files: dict[str, str], target: str = "libfuruta.so") -> Path:
+    """Compile the generated ``files`` (cached by content hash); returns the built target's path."""
+    if shutil.which(os.environ.get("CC", "gcc")) is None:
+        raise FurutaError("the c engine needs a C compiler (gcc) and libsundials-dev")
+    digest = hashlib.sha256("".join(f"{k}\0{v}\0" for k, v in sorted(files.items())).encode()).hexdigest()[:16]
+    final = cache_root() / digest
+    if (final / target).exists():
+        return final / target
+    cache_root().mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(dir=cache_root()) as tmp:
+        for name, text in files.items():
+            Path(tmp, name).write_text(text)
+        proc = subprocess.run(["make", "-s", "-C", tmp, target], capture_output=True, text=True)
+        if proc.returncode != 0:
+            raise FurutaError(f"building the generated C failed:\n{proc.stderr.strip()[-2000:]}")
+        try:
+            os.replace(tmp, final)
+        except OSError:  # another process won the race: use its build
+            pass
+        else:
+            os.makedirs(tmp)  # let TemporaryDirectory clean up an empty folder
+    return final / target
+
+
+@lru_cache(maxsize=None)
+def load(model: str = "paper"):
+    """The ctypes handle of the generated library for ``model`` (built on first use)."""
+    from . import generate
+
+    lib = ctypes.CDLL(str(build_library(generate(model))))
+    dbl = ctypes.POINTER(ctypes.c_double)
+    seg_fn = [ctypes.POINTER(ctypes.c_double), ctypes.c_double, ctypes.c_double, ctypes.POINTER(_Segment),
+              dbl, dbl, ctypes.c_int, dbl, ctypes.POINTER(_Options), ctypes.POINTER(_Stats),
+              ctypes.c_char_p, ctypes.c_size_t]
+    for name in ("furuta_idas_segment", "furuta_dopri_segment", "furuta_rk4_segment"):
+        getattr(lib, name).argtypes = seg_fn
+        getattr(lib, name).restype = ctypes.c_int
+    lib.furuta_simulate.argtypes = [dbl, dbl, ctypes.POINTER(_Torque), ctypes.c_double, ctypes.c_int,
+                                    ctypes.POINTER(_Options), dbl, ctypes.POINTER(_Stats),
+                                    ctypes.c_char_p, ctypes.c_size_t]
+    lib.furuta_simulate.restype = ctypes.c_int
+    lib.furuta_fd.argtypes = [dbl, ctypes.c_double, dbl, dbl]
+    lib.furuta_energy.argtypes = [dbl, dbl]
+    lib.furuta_energy.restype = ctypes.c_double
+    if lib.furuta_check_work() != 0:
+        raise FurutaError("generated C: CasADi work arrays larger than compiled in")
+    return lib
+
+
+def _ptr(a: np.ndarray):
+    return a.ctypes.data_as(ctypes.POINTER(ctypes.c_double))
+
+
+class CEngine:
+    """Engine for `furutagen.simulation.simulate`: one generated-C call per torque segment."""
+
+    def __init__(self, params: Params, model: str, rtol: float, atol: float, max_steps: int,
+                 method: str = "idas", dt: float = 1e-3):
+        if method not in C_METHODS:
+            raise InputError(f"unknown method {method!r} for the c engine; choose from {', '.join(C_METHODS)}")
+        self.lib = load(model)
+        self.fn = getattr(self.lib, f"furuta_{method}_segment")
+        self.p = np.array(params.vector(), dtype=float)
+        self.opt = _Options(C_METHODS[method], rtol, atol, dt, max_steps)
+
+    def integrate(self, x, a, b, seg, times):
+        x = np.array(x, dtype=float)
+        times = np.ascontiguousarray(times, dtype=float)
+        out = np.zeros((max(len(times), 1), 4))
+        s = _Segment(seg.start, seg.end, seg.offset, seg.amp, seg.freq)
+        stats = _Stats()
+        err = ctypes.create_string_buffer(512)
+        rc = self.fn(_ptr(x), a, b, ctypes.byref(s), _ptr(self.p), _ptr(times), len(times), _ptr(out),
+                     ctypes.byref(self.opt), ctypes.byref(stats), err, len(err))
+        if rc != 0:
+            raise SolverError(f"c engine: {err.value.decode(errors='replace')}")
+        return out[: len(times)], x, {"steps": stats.steps, "rhs_evals": stats.rhs_evals,
+                                      "jacobian_evals": stats.jac_evals,
+                                      "error_test_failures": stats.rejected}

@@ -1,0 +1,26 @@
+# @@BANNER@@
+# Builds libfuruta.a, libfuruta.so and furuta_sim. C99; IDAS needs Debian's libsundials-dev.
+CC      ?= gcc
+CFLAGS  ?= -O2
+# the strict flags apply whatever CFLAGS the caller passes (make CFLAGS=-O3 keeps them)
+STRICT  = -std=c99 -Wall -Wextra -Werror -pedantic -fPIC
+LDLIBS_IDAS = @@IDAS_LIBS@@
+OBJS    = @@OBJECTS@@
+
+.PHONY: all clean
+all: libfuruta.a libfuruta.so furuta_sim
+
+%.o: %.c furuta.h furuta_model.h
+	$(CC) $(CFLAGS) $(STRICT) -c $< -o $@
+
+libfuruta.a: $(OBJS)
+	ar rcs $@ $^
+
+libfuruta.so: $(OBJS)
+	$(CC) -shared -o $@ $^ $(LDLIBS_IDAS) -lm
+
+furuta_sim: furuta_sim.o libfuruta.a
+	$(CC) -o $@ furuta_sim.o libfuruta.a $(LDLIBS_IDAS) -lm
+
+clean:
+	rm -f *.o libfuruta.a libfuruta.so furuta_sim

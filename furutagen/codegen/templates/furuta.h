@@ -1,0 +1,130 @@
+/* @@BANNER@@ */
+/*
+ * furuta.h - friendly C API of the rotary inverted (Furuta) pendulum model.
+ *
+ * State     x = (theta0, theta1, dtheta0, dtheta1): arm angle, pendulum angle [rad]
+ *               (theta1 = 0 upright, pi hanging) and their rates [rad/s].
+ * Input     tau: motor torque on the arm [N m].
+ * Model     M(q) ddq + C(q, dq) dq + G(q) + D dq = B tau, B = (1, 0), D = diag(b0, b1).
+ * Params    p[FURUTA_NP] in the order of furuta_param_names (SI units); the defaults
+ *           furuta_default_params are the "@@PRESET@@" preset, model "@@MODEL@@".
+ * Matrices  column-major, as CasADi stores them.
+ * Returns   0 on success (the functions of the model cannot fail otherwise).
+ */
+#ifndef FURUTA_H
+#define FURUTA_H
+
+#include <stddef.h>
+
+#ifdef __cplusplus
+extern "C" {
+#endif
+
+#define FURUTA_NX 4
+#define FURUTA_NQ 2
+#define FURUTA_NP @@NP@@
+#define FURUTA_SINGLE_PRECISION @@SINGLE@@
+
+#if FURUTA_SINGLE_PRECISION
+typedef float furuta_real;
+#else
+typedef double furuta_real;
+#endif
+
+extern const char *const furuta_param_names[FURUTA_NP];
+extern const furuta_real furuta_default_params[FURUTA_NP];
+extern const char *const furuta_model_name;
+
+/* Index of a parameter by name, or -1. */
+int furuta_param_index(const char *name);
+
+/* Forward dynamics xdot = f(x, tau, p). */
+int furuta_fd(const furuta_real x[FURUTA_NX], furuta_real tau, const furuta_real p[FURUTA_NP],
+              furuta_real xdot[FURUTA_NX]);
+/* Implicit residual F = [dq - v; M dv + C v + G + D v - B tau] (zero on solutions). */
+int furuta_residual(const furuta_real x[FURUTA_NX], const furuta_real xdot[FURUTA_NX], furuta_real tau,
+                    const furuta_real p[FURUTA_NP], furuta_real F[FURUTA_NX]);
+/* The Jacobian IDAS wants: J = dF/dx + cj dF/dxdot, 4x4 column-major. */
+int furuta_jac(const furuta_real x[FURUTA_NX], const furuta_real xdot[FURUTA_NX], furuta_real tau,
+               const furuta_real p[FURUTA_NP], furuta_real cj, furuta_real J[FURUTA_NX * FURUTA_NX]);
+/* M(q), C(q, dq) (Christoffel) 2x2 column-major; G(q) (2). Only q (and dq) of x are used. */
+int furuta_mass(const furuta_real x[FURUTA_NX], const furuta_real p[FURUTA_NP], furuta_real M[4]);
+int furuta_coriolis(const furuta_real x[FURUTA_NX], const furuta_real p[FURUTA_NP], furuta_real C[4]);
+int furuta_gravity(const furuta_real x[FURUTA_NX], const furuta_real p[FURUTA_NP], furuta_real G[2]);
+/* Total energy T + U, U = m1 g l1 (cos theta1 - 1) [J]. */
+furuta_real furuta_energy(const furuta_real x[FURUTA_NX], const furuta_real p[FURUTA_NP]);
+/* A = df/dx (4x4), B = df/dtau (4) at (x, tau), e.g. at an equilibrium (0, k pi, 0, 0). */
+int furuta_linear(const furuta_real x[FURUTA_NX], furuta_real tau, const furuta_real p[FURUTA_NP],
+                  furuta_real A[FURUTA_NX * FURUTA_NX], furuta_real B[FURUTA_NX]);
+/* 0 if the compiled work-array sizes cover what CasADi's *_work() functions ask for. */
+int furuta_check_work(void);
+
+/* ---- torque profiles: zero | pulse:AMP:WIDTH | step:AMP:T0 | sine:AMP:FREQ_HZ | csv:FILE ---- */
+typedef struct {
+    double start, end;        /* segment [start, end) in s; end may be HUGE_VAL */
+    double offset, amp, freq; /* tau(t) = offset + amp sin(2 pi freq t) [N m] */
+} furuta_segment;
+
+typedef struct {
+    int n;
+    furuta_segment *seg;
+} furuta_torque;
+
+/* Parse SPEC; returns 0, or -1 with a message in err. Free with furuta_torque_free. */
+int furuta_torque_parse(const char *spec, furuta_torque *out, char *err, size_t errlen);
+void furuta_torque_free(furuta_torque *torque);
+double furuta_torque_value(const furuta_torque *torque, double t);
+double furuta_segment_value(const furuta_segment *seg, double t);
+
+/* ---- integrators ---- */
+typedef struct {
+    long steps, rhs_evals, jac_evals, rejected;
+} furuta_stats;
+
+typedef enum { FURUTA_IDAS = 0, FURUTA_DOPRI = 1, FURUTA_RK4 = 2 } furuta_method;
+
+typedef struct {
+    furuta_method method;
+    double rtol, atol;   /* idas, dopri */
+    double dt;           /* rk4 fixed step, s */
+    long max_steps;      /* per segment */
+} furuta_options;
+
+/* One classic Runge-Kutta 4 step of length dt with constant tau: for a control loop. */
+void furuta_rk4_step(const furuta_real x[FURUTA_NX], furuta_real tau, const furuta_real p[FURUTA_NP],
+                     furuta_real dt, furuta_real xout[FURUTA_NX]);
+
+/* Integrate x (in/out) over [a, b] under one torque segment, writing the state at the m output
+   times (a < times[i] <= b, increasing) into out (m x 4, row-major). 0 on success, else a
+   negative code with the reason in err. */
+int furuta_dopri_segment(furuta_real x[FURUTA_NX], double a, double b, const furuta_segment *seg,
+                         const furuta_real p[FURUTA_NP], const double *times, int m, furuta_real *out,
+                         const furuta_options *opt, furuta_stats *stats, char *err, size_t errlen);
+int furuta_rk4_segment(furuta_real x[FURUTA_NX], double a, double b, const furuta_segment *seg,
+                       const furuta_real p[FURUTA_NP], const double *times, int m, furuta_real *out,
+                       const furuta_options *opt, furuta_stats *stats, char *err, size_t errlen);
+#if !FURUTA_SINGLE_PRECISION
+/* SUNDIALS IDAS on the implicit residual with the analytic Jacobian (furuta_idas.c). */
+int furuta_idas_segment(furuta_real x[FURUTA_NX], double a, double b, const furuta_segment *seg,
+                        const furuta_real p[FURUTA_NP], const double *times, int m, furuta_real *out,
+                        const furuta_options *opt, furuta_stats *stats, char *err, size_t errlen);
+/* A reusable IDAS solver: furuta_idas_run re-initializes it (IDAReInit) at each new segment. */
+typedef struct furuta_idas furuta_idas;
+furuta_idas *furuta_idas_new(const furuta_options *opt, char *err, size_t errlen);
+int furuta_idas_run(furuta_idas *solver, furuta_real x[FURUTA_NX], double a, double b,
+                    const furuta_segment *seg, const furuta_real p[FURUTA_NP], const double *times, int m,
+                    furuta_real *out, furuta_stats *stats, char *err, size_t errlen);
+void furuta_idas_free(furuta_idas *solver);
+#endif
+
+/* Whole simulation on the uniform grid t_i = i t_final / (n - 1), restarting at every torque
+   breakpoint. out: n x 4 row-major (out[0..3] = x0). 0 on success. */
+int furuta_simulate(const furuta_real x0[FURUTA_NX], const furuta_real p[FURUTA_NP],
+                    const furuta_torque *torque, double t_final, int n, const furuta_options *opt,
+                    furuta_real *out, furuta_stats *stats, char *err, size_t errlen);
+
+#ifdef __cplusplus
+}
+#endif
+
+#endif /* FURUTA_H */

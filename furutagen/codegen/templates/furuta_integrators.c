@@ -1,0 +1,213 @@
+/* @@BANNER@@ */
+/* Dependency-free integrators (libm only): adaptive Dormand-Prince 5(4) and fixed-step RK4,
+   and furuta_simulate, which restarts at every torque breakpoint. */
+#include "furuta.h"
+
+#include <math.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+#define NX FURUTA_NX
+
+static void rhs(double t, const furuta_real *x, const furuta_segment *seg, const furuta_real *p,
+                furuta_real *dx, furuta_stats *stats) {
+    furuta_fd(x, (furuta_real)furuta_segment_value(seg, t), p, dx);
+    stats->rhs_evals++;
+}
+
+void furuta_rk4_step(const furuta_real x[NX], furuta_real tau, const furuta_real p[FURUTA_NP],
+                     furuta_real dt, furuta_real xout[NX]) {
+    furuta_real k1[NX], k2[NX], k3[NX], k4[NX], y[NX];
+    int i;
+    furuta_fd(x, tau, p, k1);
+    for (i = 0; i < NX; i++) y[i] = x[i] + dt / 2 * k1[i];
+    furuta_fd(y, tau, p, k2);
+    for (i = 0; i < NX; i++) y[i] = x[i] + dt / 2 * k2[i];
+    furuta_fd(y, tau, p, k3);
+    for (i = 0; i < NX; i++) y[i] = x[i] + dt * k3[i];
+    furuta_fd(y, tau, p, k4);
+    for (i = 0; i < NX; i++) xout[i] = x[i] + dt / 6 * (k1[i] + 2 * k2[i] + 2 * k3[i] + k4[i]);
+}
+
+/* RK4 with time-dependent torque (the segment's sine), one step from t. */
+static void rk4_step_t(double t, furuta_real *x, const furuta_segment *seg, const furuta_real *p,
+                       double h, furuta_stats *stats) {
+    furuta_real k1[NX], k2[NX], k3[NX], k4[NX], y[NX];
+    int i;
+    rhs(t, x, seg, p, k1, stats);
+    for (i = 0; i < NX; i++) y[i] = x[i] + (furuta_real)(h / 2) * k1[i];
+    rhs(t + h / 2, y, seg, p, k2, stats);
+    for (i = 0; i < NX; i++) y[i] = x[i] + (furuta_real)(h / 2) * k2[i];
+    rhs(t + h / 2, y, seg, p, k3, stats);
+    for (i = 0; i < NX; i++) y[i] = x[i] + (furuta_real)h * k3[i];
+    rhs(t + h, y, seg, p, k4, stats);
+    for (i = 0; i < NX; i++) x[i] += (furuta_real)(h / 6) * (k1[i] + 2 * k2[i] + 2 * k3[i] + k4[i]);
+    stats->steps++;
+}
+
+int furuta_rk4_segment(furuta_real x[NX], double a, double b, const furuta_segment *seg,
+                       const furuta_real p[FURUTA_NP], const double *times, int m, furuta_real *out,
+                       const furuta_options *opt, furuta_stats *stats, char *err, size_t errlen) {
+    double t = a;
+    int j = 0;
+    if (!(opt->dt > 0)) {
+        if (err && errlen) snprintf(err, errlen, "rk4: dt must be > 0");
+        return -1;
+    }
+    /* Step to each output time (and to b) in equal substeps no longer than dt. */
+    while (t < b) {
+        double target = j < m ? times[j] : b;
+        long k, n = (long)ceil((target - t) / opt->dt - 1e-9);
+        double h;
+        if (n < 1) n = 1;
+        h = (target - t) / (double)n;
+        for (k = 0; k < n; k++) rk4_step_t(t + (double)k * h, x, seg, p, h, stats);
+        t = target;
+        if (j < m) memcpy(out + NX * j++, x, sizeof(furuta_real) * NX);
+    }
+    return 0;
+}
+
+/* Dormand-Prince 5(4) tableau. */
+static const double C2 = 1.0 / 5, C3 = 3.0 / 10, C4 = 4.0 / 5, C5 = 8.0 / 9;
+static const double A21 = 1.0 / 5;
+static const double A31 = 3.0 / 40, A32 = 9.0 / 40;
+static const double A41 = 44.0 / 45, A42 = -56.0 / 15, A43 = 32.0 / 9;
+static const double A51 = 19372.0 / 6561, A52 = -25360.0 / 2187, A53 = 64448.0 / 6561, A54 = -212.0 / 729;
+static const double A61 = 9017.0 / 3168, A62 = -355.0 / 33, A63 = 46732.0 / 5247, A64 = 49.0 / 176,
+                    A65 = -5103.0 / 18656;
+static const double B1 = 35.0 / 384, B3 = 500.0 / 1113, B4 = 125.0 / 192, B5 = -2187.0 / 6784, B6 = 11.0 / 84;
+static const double E1 = 71.0 / 57600, E3 = -71.0 / 16695, E4 = 71.0 / 1920, E5 = -17253.0 / 339200,
+                    E6 = 22.0 / 525, E7 = -1.0 / 40;
+
+int furuta_dopri_segment(furuta_real x[NX], double a, double b, const furuta_segment *seg,
+                         const furuta_real p[FURUTA_NP], const double *times, int m, furuta_real *out,
+                         const furuta_options *opt, furuta_stats *stats, char *err, size_t errlen) {
+    furuta_real k1[NX], k2[NX], k3[NX], k4[NX], k5[NX], k6[NX], k7[NX], y[NX], ynew[NX];
+    double t = a, h, span = b - a;
+    long steps = 0;
+    int i, j = 0;
+    rhs(t, x, seg, p, k1, stats);
+    /* initial step: h = 0.01 |x| / |f| in the scaled norm (Hairer's first guess), capped */
+    {
+        double d0 = 0, d1 = 0;
+        for (i = 0; i < NX; i++) {
+            double sc = opt->atol + opt->rtol * fabs((double)x[i]);
+            d0 += (x[i] / sc) * (x[i] / sc);
+            d1 += (k1[i] / sc) * (k1[i] / sc);
+        }
+        h = (d0 < 1e-10 || d1 < 1e-10) ? 1e-6 : 0.01 * sqrt(d0 / d1);
+        if (h > span) h = span;
+    }
+    while (t < b) {
+        double target = j < m ? times[j] : b, err_norm = 0, h_free = h;
+        int hit = 0;
+        if (steps++ >= opt->max_steps) {
+            if (err && errlen) snprintf(err, errlen, "dopri: more than %ld steps between t = %g and %g s",
+                                        opt->max_steps, a, b);
+            return -2;
+        }
+        if (t + h >= target - 1e-12 * (fabs(target) + 1)) { h = target - t; hit = 1; }
+        if (h < 1e-14 * (fabs(t) + 1)) {
+            if (err && errlen) snprintf(err, errlen, "dopri: step size underflow at t = %.17g s", t);
+            return -3;
+        }
+        for (i = 0; i < NX; i++) y[i] = x[i] + (furuta_real)h * (furuta_real)(A21 * k1[i]);
+        rhs(t + C2 * h, y, seg, p, k2, stats);
+        for (i = 0; i < NX; i++) y[i] = x[i] + (furuta_real)(h * (A31 * k1[i] + A32 * k2[i]));
+        rhs(t + C3 * h, y, seg, p, k3, stats);
+        for (i = 0; i < NX; i++) y[i] = x[i] + (furuta_real)(h * (A41 * k1[i] + A42 * k2[i] + A43 * k3[i]));
+        rhs(t + C4 * h, y, seg, p, k4, stats);
+        for (i = 0; i < NX; i++)
+            y[i] = x[i] + (furuta_real)(h * (A51 * k1[i] + A52 * k2[i] + A53 * k3[i] + A54 * k4[i]));
+        rhs(t + C5 * h, y, seg, p, k5, stats);
+        for (i = 0; i < NX; i++)
+            y[i] = x[i] + (furuta_real)(h * (A61 * k1[i] + A62 * k2[i] + A63 * k3[i] + A64 * k4[i] + A65 * k5[i]));
+        rhs(t + h, y, seg, p, k6, stats);
+        for (i = 0; i < NX; i++)
+            ynew[i] = x[i] + (furuta_real)(h * (B1 * k1[i] + B3 * k3[i] + B4 * k4[i] + B5 * k5[i] + B6 * k6[i]));
+        rhs(t + h, ynew, seg, p, k7, stats);
+        for (i = 0; i < NX; i++) {
+            double e = h * (E1 * k1[i] + E3 * k3[i] + E4 * k4[i] + E5 * k5[i] + E6 * k6[i] + E7 * k7[i]);
+            double big = fabs((double)x[i]) > fabs((double)ynew[i]) ? fabs((double)x[i]) : fabs((double)ynew[i]);
+            double sc = opt->atol + opt->rtol * big;
+            err_norm += (e / sc) * (e / sc);
+        }
+        err_norm = sqrt(err_norm / NX);
+        if (err_norm <= 1.0) {
+            double fac;
+            t = hit ? target : t + h;
+            memcpy(x, ynew, sizeof ynew);
+            memcpy(k1, k7, sizeof k7); /* first same as last */
+            stats->steps++;
+            if (hit && j < m) memcpy(out + NX * j++, x, sizeof(furuta_real) * NX);
+            fac = err_norm > 0 ? 0.9 * pow(err_norm, -0.2) : 5.0;
+            h *= fac > 5.0 ? 5.0 : fac < 0.2 ? 0.2 : fac;
+            if (hit && h < h_free) h = h_free; /* a step cut short to hit an output says nothing */
+        } else {
+            double fac = 0.9 * pow(err_norm, -0.2);
+            stats->rejected++;
+            h *= fac < 0.2 ? 0.2 : fac;
+        }
+    }
+    return 0;
+}
+
+int furuta_simulate(const furuta_real x0[NX], const furuta_real p[FURUTA_NP], const furuta_torque *torque,
+                    double t_final, int n, const furuta_options *opt, furuta_real *out,
+                    furuta_stats *stats, char *err, size_t errlen) {
+    furuta_real x[NX];
+    double *grid;
+    int s, i, i0 = 1, rc = 0;
+    memset(stats, 0, sizeof *stats);
+    if (n < 2 || !(t_final > 0)) {
+        if (err && errlen) snprintf(err, errlen, "need n >= 2 points and t_final > 0");
+        return -1;
+    }
+    grid = (double *)malloc(sizeof(double) * (size_t)n);
+    if (!grid) {
+        if (err && errlen) snprintf(err, errlen, "out of memory");
+        return -1;
+    }
+    for (i = 0; i < n; i++) grid[i] = i == n - 1 ? t_final : t_final * (double)i / (double)(n - 1);
+    memcpy(x, x0, sizeof x);
+    memcpy(out, x0, sizeof x);
+#if !FURUTA_SINGLE_PRECISION
+    furuta_idas *idas = NULL;
+    if (opt->method == FURUTA_IDAS && !(idas = furuta_idas_new(opt, err, errlen))) {
+        free(grid);
+        return -1;
+    }
+#endif
+    for (s = 0; s < torque->n && rc == 0; s++) {
+        const furuta_segment *seg = &torque->seg[s];
+        double a = seg->start > 0 ? seg->start : 0.0, b = seg->end < t_final ? seg->end : t_final;
+        int i1 = i0, m;
+        if (!(b > a)) continue;
+        while (i1 < n && grid[i1] <= b) i1++;  /* outputs in (a, b] */
+        m = i1 - i0;
+        switch (opt->method) {
+        case FURUTA_DOPRI:
+            rc = furuta_dopri_segment(x, a, b, seg, p, grid + i0, m, out + NX * i0, opt, stats, err, errlen);
+            break;
+        case FURUTA_RK4:
+            rc = furuta_rk4_segment(x, a, b, seg, p, grid + i0, m, out + NX * i0, opt, stats, err, errlen);
+            break;
+#if !FURUTA_SINGLE_PRECISION
+        case FURUTA_IDAS:
+            rc = furuta_idas_run(idas, x, a, b, seg, p, grid + i0, m, out + NX * i0, stats, err, errlen);
+            break;
+#endif
+        default:
+            if (err && errlen) snprintf(err, errlen, "this method is not available in this build");
+            rc = -1;
+        }
+        i0 = i1;
+    }
+#if !FURUTA_SINGLE_PRECISION
+    furuta_idas_free(idas);
+#endif
+    free(grid);
+    return rc;
+}

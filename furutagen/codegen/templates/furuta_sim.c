@@ -1,0 +1,172 @@
+/* @@BANNER@@ */
+/* furuta_sim: simulate the pendulum and print t,theta0,theta1,dtheta0,dtheta1,tau,energy as CSV.
+   Flags mirror `furutagen simulate`; the defaults are the paper's experiment. Exit codes:
+   0 success, 1 solver failure, 2 bad flags. */
+#include "furuta.h"
+
+#include <errno.h>
+#include <math.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+static const char *USAGE =
+    "usage: furuta_sim [--x0 th0,th1,dth0,dth1] [--torque SPEC] [--t-final S] [--points N]\n"
+    "                  [--method idas|dopri|rk4] [--rtol R] [--atol A] [--dt S] [--max-steps N]\n"
+    "                  [--set NAME=VALUE]... [--repeat N]\n"
+    "  state x = (theta0, theta1, dtheta0, dtheta1) in rad, rad/s; theta1 = 0 upright, pi hanging\n"
+    "  SPEC: zero | pulse:AMP:WIDTH | step:AMP:T0 | sine:AMP:FREQ_HZ | csv:FILE  (N m, s)\n"
+    "  defaults: --x0 0,pi,0,0 --torque pulse:0.5:0.2 --t-final 5 --points 1001 --method "
+    "@@DEFAULT_METHOD@@\n"
+    "            rtol = atol = @@TOL_IDAS@@ (idas), @@TOL_DOPRI@@ (dopri); rk4 --dt 0.001\n";
+
+static int bad(const char *msg, const char *value) {
+    fprintf(stderr, "furuta_sim: %s%s%s\n%s", msg, value ? ": " : "", value ? value : "", USAGE);
+    return 2;
+}
+
+static int known_flag(const char *flag) {
+    static const char *const flags[] = {"--x0", "--torque", "--t-final", "--points", "--method", "--rtol",
+                                        "--atol", "--dt", "--max-steps", "--repeat", "--set"};
+    size_t i;
+    for (i = 0; i < sizeof flags / sizeof flags[0]; i++)
+        if (!strcmp(flag, flags[i])) return 1;
+    return 0;
+}
+
+static int parse_double(const char *text, double *out) {
+    char *end;
+    errno = 0;
+    *out = strtod(text, &end);
+    return end != text && *end == '\0' && errno != ERANGE && isfinite(*out) ? 0 : -1;
+}
+
+static int parse_long(const char *text, long *out) {
+    char *end;
+    errno = 0;
+    *out = strtol(text, &end, 10);
+    return end != text && *end == '\0' && errno != ERANGE ? 0 : -1;
+}
+
+int main(int argc, char **argv) {
+    furuta_real x0[FURUTA_NX] = {0, (furuta_real)3.14159265358979323846, 0, 0}, p[FURUTA_NP];
+    const char *spec = "pulse:0.5:0.2";
+    double t_final = 5.0, rtol = -1, atol = -1;
+    long points = 1001, repeat = 1, r;
+    furuta_options opt;
+    furuta_torque torque;
+    furuta_stats stats;
+    furuta_real *out;
+    char err[512];
+    int i, rc = 0;
+    memcpy(p, furuta_default_params, sizeof p);
+    opt.method = @@DEFAULT_METHOD_ENUM@@;
+    opt.dt = 1e-3;
+    opt.max_steps = 500000;
+    for (i = 1; i < argc; i++) {
+        const char *flag = argv[i], *value = i + 1 < argc ? argv[i + 1] : NULL;
+        if (!strcmp(flag, "--help") || !strcmp(flag, "-h")) {
+            fputs(USAGE, stdout);
+            return 0;
+        }
+        if (strncmp(flag, "--", 2) != 0) return bad("unexpected argument", flag);
+        if (!known_flag(flag)) return bad("unknown flag", flag);
+        if (!value) return bad("missing value after", flag);
+        i++;
+        if (!strcmp(flag, "--x0")) {
+            char buf[256], *tok;
+            int k = 0;
+            double v;
+            if (strlen(value) >= sizeof buf) return bad("--x0 too long", NULL);
+            strcpy(buf, value);
+            for (tok = strtok(buf, ","); tok; tok = strtok(NULL, ",")) {
+                if (k >= FURUTA_NX || parse_double(tok, &v)) return bad("--x0 expects four finite numbers", value);
+                x0[k++] = (furuta_real)v;
+            }
+            if (k != FURUTA_NX) return bad("--x0 expects four finite numbers", value);
+        } else if (!strcmp(flag, "--torque")) {
+            spec = value;
+        } else if (!strcmp(flag, "--t-final")) {
+            if (parse_double(value, &t_final) || !(t_final > 0)) return bad("--t-final must be > 0", value);
+        } else if (!strcmp(flag, "--points")) {
+            if (parse_long(value, &points) || points < 2 || points > 100000000) return bad("--points must be >= 2", value);
+        } else if (!strcmp(flag, "--method")) {
+            if (!strcmp(value, "dopri")) opt.method = FURUTA_DOPRI;
+            else if (!strcmp(value, "rk4")) opt.method = FURUTA_RK4;
+            else if (!strcmp(value, "idas")) {
+#if FURUTA_SINGLE_PRECISION
+                return bad("idas is not available in the single-precision build", NULL);
+#else
+                opt.method = FURUTA_IDAS;
+#endif
+            } else return bad("--method must be idas, dopri or rk4", value);
+        } else if (!strcmp(flag, "--rtol")) {
+            if (parse_double(value, &rtol) || !(rtol > 0 && rtol < 1)) return bad("--rtol must lie in (0, 1)", value);
+        } else if (!strcmp(flag, "--atol")) {
+            if (parse_double(value, &atol) || !(atol > 0 && atol < 1)) return bad("--atol must lie in (0, 1)", value);
+        } else if (!strcmp(flag, "--dt")) {
+            if (parse_double(value, &opt.dt) || !(opt.dt > 0)) return bad("--dt must be > 0", value);
+        } else if (!strcmp(flag, "--max-steps")) {
+            if (parse_long(value, &opt.max_steps) || opt.max_steps < 1) return bad("--max-steps must be >= 1", value);
+        } else if (!strcmp(flag, "--repeat")) {
+            if (parse_long(value, &repeat) || repeat < 1) return bad("--repeat must be >= 1", value);
+        } else if (!strcmp(flag, "--set")) {
+            char name[64];
+            const char *eq = strchr(value, '=');
+            double v;
+            int k;
+            if (!eq || (size_t)(eq - value) >= sizeof name) return bad("--set expects NAME=VALUE", value);
+            memcpy(name, value, (size_t)(eq - value));
+            name[eq - value] = '\0';
+            k = furuta_param_index(name);
+            if (k < 0) return bad("unknown parameter (known: g L0 l1 L1 m1 I0 I1 I1n I1r b0 b1)", name);
+            if (parse_double(eq + 1, &v)) return bad("--set value is not a finite number", value);
+            p[k] = (furuta_real)v;
+        }
+    }
+    for (i = 0; i < FURUTA_NP; i++) {
+        int must_be_positive = i < 7; /* g L0 l1 L1 m1 I0 I1 > 0; I1n I1r b0 b1 >= 0 */
+        if (must_be_positive ? !(p[i] > 0) : !(p[i] >= 0)) {
+            fprintf(stderr, "furuta_sim: parameter %s must be %s 0\n", furuta_param_names[i],
+                    must_be_positive ? ">" : ">=");
+            return 2;
+        }
+    }
+    if (p[2] > p[3]) {
+        fprintf(stderr, "furuta_sim: parameter l1 exceeds the pendulum length L1\n");
+        return 2;
+    }
+    opt.rtol = rtol > 0 ? rtol : opt.method == FURUTA_IDAS ? @@TOL_IDAS@@ : @@TOL_DOPRI@@;
+    opt.atol = atol > 0 ? atol : opt.method == FURUTA_IDAS ? @@TOL_IDAS@@ : @@TOL_DOPRI@@;
+    if (furuta_check_work()) {
+        fprintf(stderr, "furuta_sim: CasADi work arrays larger than compiled in\n");
+        return 1;
+    }
+    if (furuta_torque_parse(spec, &torque, err, sizeof err)) return bad(err, NULL);
+    out = (furuta_real *)malloc(sizeof(furuta_real) * FURUTA_NX * (size_t)points);
+    if (!out) {
+        furuta_torque_free(&torque);
+        fprintf(stderr, "furuta_sim: out of memory\n");
+        return 1;
+    }
+    for (r = 0; r < repeat && rc == 0; r++)
+        rc = furuta_simulate(x0, p, &torque, t_final, (int)points, &opt, out, &stats, err, sizeof err);
+    if (rc) {
+        fprintf(stderr, "furuta_sim: solver failure: %s\n", err);
+        free(out);
+        furuta_torque_free(&torque);
+        return 1;
+    }
+    printf("t,theta0,theta1,dtheta0,dtheta1,tau,energy\n");
+    for (i = 0; i < points; i++) {
+        double t = i == points - 1 ? t_final : t_final * (double)i / (double)(points - 1);
+        const furuta_real *x = out + FURUTA_NX * i;
+        printf("%.17g,%.17g,%.17g,%.17g,%.17g,%.17g,%.17g\n", t, (double)x[0], (double)x[1], (double)x[2],
+               (double)x[3], furuta_torque_value(&torque, t), (double)furuta_energy(x, p));
+    }
+    fprintf(stderr, "furuta_sim: %ld steps, %ld rhs/residual evaluations, %ld Jacobians, %ld rejected\n",
+            stats.steps, stats.rhs_evals, stats.jac_evals, stats.rejected);
+    free(out);
+    furuta_torque_free(&torque);
+    return 0;
+}
