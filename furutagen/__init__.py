@@ -19,6 +19,7 @@ _JOBS = {
     "dynamics_from_urdf": "chain",
     "check": "crosscheck",
     "simulate": "simulation",
+    "simulate_batch": "batch",
     "linearize": "linearization",
     "phase_portrait": "phase",
 }

@@ -29,8 +29,22 @@ from . import symbols as S
 from .dynamics import Dynamics
 
 
-def sympy_to_casadi(expr, table: dict):
-    """Exact conversion of a sympy expression tree; ``table`` maps sympy Symbols to SX."""
+def sympy_to_casadi(expr, table: dict, memo: dict | None = None):
+    """Exact conversion of a sympy expression tree; ``table`` maps sympy Symbols to SX.
+
+    ``memo`` maps already-converted subexpressions to their SX node, so that a subexpression
+    shared in sympy (sin(theta1), say) becomes one node of the graph, not one per occurrence.
+    """
+    if memo is None:
+        memo = {}
+    if expr in memo:
+        return memo[expr]
+    out = _convert(expr, table, memo)
+    memo[expr] = out
+    return out
+
+
+def _convert(expr, table, memo):
     if expr.is_Symbol:
         return table[expr]
     if expr.is_Integer:
@@ -41,7 +55,7 @@ def sympy_to_casadi(expr, table: dict):
         return ca.SX(float(expr))
     if expr is sp.pi:
         return ca.SX(float(sp.pi))
-    args = [sympy_to_casadi(a, table) for a in expr.args]
+    args = [sympy_to_casadi(a, table, memo) for a in expr.args]
     if expr.is_Add:
         out = args[0]
         for a in args[1:]:
@@ -67,13 +81,18 @@ def sympy_to_casadi(expr, table: dict):
     raise TypeError(f"cannot convert {expr.func.__name__} to CasADi: {expr}")
 
 
-def _matrix(m: sp.MatrixBase, table) -> ca.SX:
+def _matrix(m: sp.MatrixBase, table, memo) -> ca.SX:
     out = ca.SX(m.shape[0], m.shape[1])
     for i in range(m.shape[0]):
         for j in range(m.shape[1]):
             if m[i, j] != 0:
-                out[i, j] = sympy_to_casadi(m[i, j], table)
+                out[i, j] = sympy_to_casadi(_single_angles(m[i, j]), table, memo)
     return out
+
+
+def _single_angles(e):
+    """sin(2 a) -> 2 sin(a) cos(a): the graph then needs only sin and cos of each angle once."""
+    return sp.expand_trig(e) if e.has(sp.sin, sp.cos) else e
 
 
 def _solve(M: ca.SX, b: ca.SX) -> ca.SX:
@@ -125,11 +144,12 @@ def build(dyn: Dynamics, prefix: str = "furuta_") -> CasadiModel:
     table = {s: x[i] for i, s in enumerate(dyn.q)}
     table.update({s: x[n + i] for i, s in enumerate(dyn.dq)})
     table.update({s: p[i] for i, s in enumerate(S.params)})
-    M, C, G = _matrix(dyn.M, table), _matrix(dyn.C, table), _matrix(dyn.G, table)
-    D, B = _matrix(dyn.D, table), _matrix(dyn.B, table)
-    E = sympy_to_casadi(dyn.energy, table)
+    memo: dict = {}
+    M, C, G = (_matrix(m, table, memo) for m in (dyn.M, dyn.C, dyn.G))
+    D, B = _matrix(dyn.D, table, memo), _matrix(dyn.B, table, memo)
+    E = sympy_to_casadi(_single_angles(dyn.energy), table, memo)
     v = x[n:]
-    accel = _solve(M, B * tau - ca.mtimes(C, v) - G - ca.mtimes(D, v))
+    accel = ca.cse(_solve(M, B * tau - ca.mtimes(C, v) - G - ca.mtimes(D, v)))
     f = ca.vertcat(v, accel)
     F = ca.vertcat(xdot[:n] - v, ca.mtimes(M, xdot[n:]) + ca.mtimes(C, v) + G + ca.mtimes(D, v) - B * tau)
     J = ca.jacobian(F, x) + cj * ca.jacobian(F, xdot)

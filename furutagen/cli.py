@@ -173,12 +173,13 @@ def _parse_x0(text):
               type=click.Path(file_okay=False), help="Output folder.")
 @click.option("--max-steps", default=500_000, show_default=True, type=int,
               help="Step budget per segment (idas, cvodes, c).")
+@click.option("--dt", default=1e-3, show_default=True, type=float, help="Step of --engine c --method rk4, s.")
 @click.option("--no-plots", is_flag=True, help="Only trajectory.csv and the JSON files.")
 @click.option("--animate", is_flag=True, help="Also write motion.gif.")
 @click.option("--quiet", is_flag=True, help="No progress messages.")
 @handle_errors
 def simulate(model, preset, params_file, sets, x0, torque, t_final, points, engine, method, rtol,
-             atol, compares, out_dir, max_steps, no_plots, animate, quiet):
+             atol, compares, out_dir, max_steps, dt, no_plots, animate, quiet):
     """Simulate the pendulum (default: the paper's experiment) and write CSV, JSON and figures."""
     params = load_model_params(preset, params_file, sets)
     from .files import prepare_dir
@@ -193,7 +194,7 @@ def simulate(model, preset, params_file, sets, x0, torque, t_final, points, engi
             click.echo(f"\r  simulated {100 * frac:5.1f} %", nl=frac >= 1, err=True)
 
     result = run(model, params, state, torque, t_final, points, engine, rtol, atol, method,
-                 progress=progress, max_steps=max_steps)
+                 progress=progress, max_steps=max_steps, dt=dt)
     from . import outputs
 
     others = []
@@ -279,9 +280,11 @@ def linearize(model, preset, params_file, sets, k_values, fmt, out):
 @click.option("--range", "theta_range", default="-3pi,3pi", show_default=True,
               help="theta1 window LO,HI in rad (the suffix 'pi' is allowed: -3pi,3pi).")
 @click.option("--t-final", default=5.0, show_default=True, type=float, help="Trajectory length, s.")
+@click.option("--trajectories", default=0, show_default=True, type=click.IntRange(min=0),
+              help="A further grid of about N trajectories for a dense portrait (batch, generated C).")
 @click.option("--out", "out_dir", default="phase", show_default=True, type=click.Path(file_okay=False))
 @handle_errors
-def phase(model, preset, params_file, sets, p0, arm_locked, theta_range, t_final, out_dir):
+def phase(model, preset, params_file, sets, p0, arm_locked, theta_range, t_final, trajectories, out_dir):
     """Potential (Fig. 20) and phase portrait (Fig. 21) in the plane and on the cylinder S1 x R."""
     params = load_model_params(preset, params_file, sets)
     lo, hi = _parse_range(theta_range)
@@ -291,12 +294,15 @@ def phase(model, preset, params_file, sets, p0, arm_locked, theta_range, t_final
     from . import outputs
     from .phase import phase_portrait
 
-    portrait = phase_portrait(model, params, p0, arm_locked, (lo, hi), t_final=t_final)
+    portrait = phase_portrait(model, params, p0, arm_locked, (lo, hi), t_final=t_final,
+                              points_per_second=200 if trajectories else 1000,
+                              extra_trajectories=trajectories)
     paths = outputs.write(out_dir, outputs.render_phase(portrait))
     sep = portrait.separatrix_energy
-    click.echo(f"separatrix energy {sep:.6g} J; " + ", ".join(
-        f"{t.kind} (period {t.period:.4g} s)" if t.period else t.kind for t in portrait.trajectories),
-        err=True)
+    kinds = [t.kind for t in portrait.trajectories]
+    click.echo(f"separatrix energy {sep:.6g} J; {len(kinds)} trajectories: "
+               + ", ".join(f"{kinds.count(k)} {k}" for k in ("libration", "rotation", "separatrix")),
+               err=True)
     click.echo(f"wrote {len(paths)} files to {out_dir}", err=True)
 
 
@@ -342,6 +348,55 @@ def codegen(model, preset, out_dir, single, check):
         return
     paths = cg.write(out_dir, cg.generate(model, preset, single))
     click.echo(f"wrote {len(paths)} files to {out_dir}; build with: make -C {out_dir}", err=True)
+
+
+@main.command()
+@model_options
+@click.option("--grid", "grids", multiple=True, metavar="NAME=LO:HI:N",
+              help="Sweep axis over a state (theta0 theta1 dtheta0 dtheta1) or a parameter; "
+                   "repeatable, the runs are the Cartesian product. Also NAME=v1,v2,...")
+@click.option("--x0", default="0,3.141592653589793,0,0", show_default=True,
+              help="Base initial state; grid axes over states replace its entries.")
+@click.option("--torque", default="pulse:0.5:0.2", show_default=True)
+@click.option("--t-final", default=5.0, show_default=True, type=float)
+@click.option("--points", default=1001, show_default=True, type=int)
+@click.option("--method", type=click.Choice(["dopri", "idas", "rk4"]), default="dopri", show_default=True)
+@click.option("--rtol", type=float, default=None)
+@click.option("--atol", type=float, default=None)
+@click.option("--dt", type=float, default=1e-3, show_default=True, help="rk4 step, s.")
+@click.option("--jobs", type=int, default=None, help="Threads (default: every core).")
+@click.option("--out", default="sweep.npz", show_default=True, type=click.Path(dir_okay=False),
+              help="One NPZ: t, x (runs x points x 4), energy, x0, params and index_<axis> per run.")
+@handle_errors
+def sweep(model, preset, params_file, sets, grids, x0, torque, t_final, points, method, rtol, atol,
+          dt, jobs, out):
+    """Simulate a grid of initial states and/or parameters on the generated C engine, in parallel."""
+    import itertools
+
+    import numpy as np
+
+    params = load_model_params(preset, params_file, sets)
+    base = _parse_x0(x0)
+    from .batch import parse_grid, simulate_batch
+
+    axes = parse_grid(grids)
+    names = list(axes)
+    states = ("theta0", "theta1", "dtheta0", "dtheta1")
+    x0s, plist, index = [], [], {n: [] for n in names}
+    for combo in itertools.product(*(axes[n] for n in names)):
+        x, changes = list(base), {}
+        for name, value in zip(names, combo):
+            index[name].append(value)
+            if name in states:
+                x[states.index(name)] = float(value)
+            else:
+                changes[name] = float(value)
+        x0s.append(x)
+        plist.append(params.replace(**changes) if changes else params)
+    result = simulate_batch(np.array(x0s), plist, model, torque, t_final, points, method, rtol, atol,
+                            dt, jobs)
+    result.save_npz(out, index)
+    click.echo(f"{len(x0s)} runs ({method}) in {result.wall_time:.3f} s; wrote {out}", err=True)
 
 
 @main.command()

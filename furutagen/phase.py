@@ -149,8 +149,8 @@ def default_initial_states(phase_minimum_energy, sep, u_am, m_eff):
 
 def phase_portrait(model: str = "paper", params: Params | None = None, p0: float = 0.0,
                    arm_locked: bool = False, theta_range=(-3 * math.pi, 3 * math.pi),
-                   initial_states=None, t_final: float = 5.0, points_per_second: int = 1000
-                   ) -> PhasePortrait:
+                   initial_states=None, t_final: float = 5.0, points_per_second: int = 1000,
+                   extra_trajectories: int = 0) -> PhasePortrait:
     """Compute the portrait: critical points, separatrix, simulated and classified trajectories.
 
     Parameters
@@ -158,6 +158,8 @@ def phase_portrait(model: str = "paper", params: Params | None = None, p0: float
     p0 : arm angular momentum, N m s (ignored with ``arm_locked``)
     theta_range : (lo, hi), rad — the theta1 window of the figures
     initial_states : list of (theta1, dtheta1); default spans librations and rotations
+    extra_trajectories : a further grid of about this many starts over the window, for a dense
+        portrait (simulated as one batch on the generated C engine)
     """
     from .simulation import simulate
 
@@ -181,27 +183,65 @@ def phase_portrait(model: str = "paper", params: Params | None = None, p0: float
         d2 = float((u_am(th + h) - 2 * u_am(th) + u_am(th - h)) / h**2)
         crit.append({"k": k, "theta1": th, "type": "saddle" if d2 < 0 else "center",
                      "potential": "maximum" if d2 < 0 else "minimum", "energy": float(u_am(th))})
+    starts = list(initial_states or default_initial_states(e_min, sep, u_am, m_eff))
+    if extra_trajectories:
+        starts += _grid_states(extra_trajectories, sep, e_min, m_eff)
     points = int(t_final * points_per_second) + 1
+    if arm_locked:
+        runs = [_simulate_locked(params, [th1, dth1], t_final, points) for th1, dth1 in starts]
+        x0s = [(0.0, th1, 0.0, dth1) for th1, dth1 in starts]
+    else:
+        x0s, runs = _simulate_free(model, params, p0, num, starts, t_final, points)
     trajectories = []
     scale = sep - e_min
-    for th1, dth1 in (initial_states or default_initial_states(e_min, sep, u_am, m_eff)):
-        if arm_locked:
-            t, th, dth = _simulate_locked(params, [th1, dth1], t_final, points)
-            x0 = (0.0, th1, 0.0, dth1)
-        else:
-            M = num.M(np.array([0.0, th1]))
-            x0 = (0.0, float(th1), float((p0 - M[0, 1] * dth1) / M[0, 0]), float(dth1))
-            r = simulate(model, params, x0, "zero", t_final, points, engine="cvodes",
-                         rtol=1e-12, atol=1e-12)
-            t, th, dth = r.t, r.x[:, 1], r.x[:, 3]
+    for x0, (t, th, dth) in zip(x0s, runs):
         E = m_eff(th) * dth**2 / 2 + u_am(th)
         E0 = float(E[0])
         kind = "separatrix" if abs(E0 - sep) <= 1e-4 * scale else "libration" if E0 < sep else "rotation"
-        trajectories.append(Trajectory(x0, E0, kind, _period(t, th, dth, kind, th1),
+        trajectories.append(Trajectory(x0, E0, kind, _period(t, th, dth, kind, x0[1]),
                                        float(np.max(np.abs(E - E0)) / scale), t, th, dth))
     small = _small_oscillation(model, params, p0, arm_locked, m_eff, u_am, num)
     return PhasePortrait(model, params, float(p0), arm_locked, (lo, hi), crit, sep, e_min,
                          trajectories, small, m_eff, u_am, U)
+
+
+def _grid_states(n: int, sep: float, e_min: float, m_eff) -> list:
+    """About n starts on a (theta1, dtheta1) grid covering librations and rotations."""
+    side = max(1, int(round(math.sqrt(n))))
+    vmax = 1.3 * math.sqrt(2 * (sep - e_min) / float(m_eff(math.pi)))
+    ths = np.linspace(-math.pi, math.pi, side, endpoint=False) + math.pi / side
+    vs = np.linspace(-vmax, vmax, side)
+    return [(float(a), float(v)) for a in ths for v in vs]
+
+
+def _simulate_free(model, params, p0, num, starts, t_final, points):
+    """Full 4-state runs from (theta1, dtheta1) starts at arm momentum p0.
+
+    One batch on the generated C engine (DOPRI5, tol 1e-10); without a C toolchain, CVODES
+    through CasADi one run at a time.
+    """
+    from .errors import FurutaError
+
+    x0s = []
+    for th1, dth1 in starts:
+        M = num.M(np.array([0.0, th1]))
+        x0s.append((0.0, float(th1), float((p0 - M[0, 1] * dth1) / M[0, 0]), float(dth1)))
+    try:
+        from .batch import simulate_batch
+
+        r = simulate_batch(x0s, params, model, "zero", t_final, points, method="dopri",
+                           rtol=1e-10, atol=1e-10, with_energy=False)
+        return x0s, [(r.t, r.x[i, :, 1], r.x[i, :, 3]) for i in range(len(x0s))]
+    except FurutaError as exc:
+        if "C compiler" not in str(exc) and "building" not in str(exc):
+            raise
+    from .simulation import simulate
+
+    runs = []
+    for x0 in x0s:
+        r = simulate(model, params, x0, "zero", t_final, points, engine="cvodes", rtol=1e-12, atol=1e-12)
+        runs.append((r.t, r.x[:, 1], r.x[:, 3]))
+    return x0s, runs
 
 
 def _small_oscillation(model, params, p0, arm_locked, m_eff, u_am, num):

@@ -158,6 +158,11 @@ def potential(portrait, ax=None, title="Potential energy of the pendulum (paper 
     return fig
 
 
+def _stride(samples, dense: bool) -> int:
+    """Draw at most ~150 points per curve in a dense portrait (the figure cannot show more)."""
+    return max(1, len(samples) // 150) if dense else 1
+
+
 _CLASS_COLOURS = {"libration": "tab:blue", "rotation": "tab:orange", "separatrix": "tab:red"}
 
 
@@ -171,16 +176,22 @@ def phase_plane(portrait, ax=None, title=None):
     levels = np.linspace(portrait.minimum_energy, portrait.separatrix_energy
                          + 1.5 * (portrait.separatrix_energy - portrait.minimum_energy), 16)
     ax.contour(th, dth, E, levels=levels, colors="0.75", linewidths=0.7)
-    ax.contour(th, dth, E, levels=[portrait.separatrix_energy], colors="tab:red", linewidths=1.8)
+    ax.contour(th, dth, E, levels=[portrait.separatrix_energy], colors="tab:red", linewidths=1.8, zorder=5)
     ax.plot([], [], color="0.75", lw=0.7, label="energy levels E = const")
     ax.plot([], [], color="tab:red", lw=1.8, label=f"separatrix E = {portrait.separatrix_energy:.4g} J")
-    seen = set()
-    for tr in portrait.trajectories:
-        w, jumps = _wrap_into(tr.theta1, lo, hi)
-        v = np.insert(tr.dtheta1.astype(float), jumps + 1, np.nan)
-        label = f"simulated {tr.kind}" if tr.kind not in seen else None
-        seen.add(tr.kind)
-        ax.plot(w, v, "--", color=_CLASS_COLOURS[tr.kind], lw=1.0, label=label)
+    from matplotlib.collections import LineCollection
+
+    dense = len(portrait.trajectories) >= 50
+    for kind, colour in _CLASS_COLOURS.items():
+        lines = []
+        for tr in (t for t in portrait.trajectories if t.kind == kind):
+            step = _stride(tr.theta1, dense)
+            w, jumps = _wrap_into(tr.theta1[::step], lo, hi)
+            lines.append(np.column_stack([w, np.insert(tr.dtheta1[::step].astype(float), jumps + 1, np.nan)]))
+        if lines:
+            ax.add_collection(LineCollection(lines, colors=colour, linewidths=0.25 if dense else 1.0,
+                                             linestyles="-" if dense else "--", alpha=0.4 if dense else 1.0,
+                                             zorder=1, label=f"simulated {kind} ({len(lines)})"))
     for c in portrait.critical_points:
         ax.plot(c["theta1"], 0, "x" if c["type"] == "saddle" else "o",
                 color="tab:red" if c["type"] == "saddle" else "tab:green", ms=7)
@@ -214,11 +225,21 @@ def phase_cylinder(portrait, title="Phase space on the cylinder $S^1 \\times R$"
     for j, line in enumerate(gen.lines(portrait.separatrix_energy)):
         ax.plot(np.cos(line[:, 0]), np.sin(line[:, 0]), line[:, 1], color="tab:red", lw=1.8,
                 label="separatrix" if j == 0 else None)
-    seen = set()
-    for tr in portrait.trajectories:
-        ax.plot(np.cos(tr.theta1), np.sin(tr.theta1), tr.dtheta1, "--", lw=0.9,
-                color=_CLASS_COLOURS[tr.kind], label=f"simulated {tr.kind}" if tr.kind not in seen else None)
-        seen.add(tr.kind)
+    from mpl_toolkits.mplot3d.art3d import Line3DCollection
+
+    dense = len(portrait.trajectories) >= 50
+    lw = 0.3 if dense else 0.9
+    # 3D projection is slow and a cylinder shows no more than ~200 curves: draw an even subset
+    shown = portrait.trajectories[:: max(1, len(portrait.trajectories) // 200)]
+    for kind, colour in _CLASS_COLOURS.items():
+        total = sum(t.kind == kind for t in portrait.trajectories)
+        lines = [np.column_stack([np.cos(t.theta1), np.sin(t.theta1), t.dtheta1])[::_stride(t.theta1, dense)]
+                 for t in shown if t.kind == kind]
+        if lines:
+            count = f"{len(lines)} of {total}" if len(lines) < total else f"{total}"
+            ax.add_collection3d(Line3DCollection(lines, colors=colour, linewidths=lw,
+                                                 linestyles="-" if dense else "--",
+                                                 label=f"simulated {kind} ({count})"))
     ax.scatter([np.cos(np.pi)], [0], [0], color="tab:green", s=50, label=r"minimum $\theta_1 = \pi$ (hanging)")
     ax.scatter([1.0], [0], [0], color="tab:red", marker="x", s=60, label=r"maximum $\theta_1 = 0$ (upright)")
     ax.set(xlabel=r"$\cos\theta_1$", ylabel=r"$\sin\theta_1$", zlabel=r"$\dot\theta_1$ [rad/s]", title=title)

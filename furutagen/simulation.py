@@ -225,8 +225,9 @@ class _ScipyEngine:
         return X, sol.y[:, -1], stats
 
 
-def _grid(t_final: float, points: int) -> np.ndarray:
-    t = np.linspace(0.0, t_final, points)
+def output_grid(t_final: float, points: int) -> np.ndarray:
+    """Uniform grid ``t_i = t_final i / (points - 1)``, computed as the generated C does."""
+    t = t_final * np.arange(points, dtype=float) / (points - 1)
     t[-1] = t_final
     return t
 
@@ -236,7 +237,7 @@ def simulate(model: str = "paper", params: Params | None = None, x0=PAPER_X0,
              engine: str = "idas", rtol: float | None = None, atol: float | None = None,
              method: str | None = None, dynamics=None,
              progress: Callable[[float], None] | None = None,
-             max_steps: int = 500_000) -> SimulationResult:
+             max_steps: int = 500_000, dt: float = 1e-3) -> SimulationResult:
     """Simulate the pendulum.
 
     Parameters
@@ -251,6 +252,7 @@ def simulate(model: str = "paper", params: Params | None = None, x0=PAPER_X0,
     dynamics : a `Dynamics` to use instead of the hand model (e.g. from a URDF)
     progress : called with the fraction of simulated time done
     max_steps : step budget per segment of the SUNDIALS engines (idas, cvodes, c)
+    dt : fixed step of the c engine's rk4 method, s
 
     Returns
     -------
@@ -290,9 +292,11 @@ def simulate(model: str = "paper", params: Params | None = None, x0=PAPER_X0,
 
         if dynamics is not None:
             raise InputError("the c engine runs the generated paper/rigid models, not a custom Dynamics")
-        runner = CEngine(params, model, rtol, atol, max_steps, method or "idas")
+        if not (math.isfinite(dt) and dt > 0):
+            raise InputError(f"dt must be > 0, got {dt!r}")
+        runner = CEngine(params, model, rtol, atol, max_steps, method or "idas", dt)
 
-    t = _grid(float(t_final), points)
+    t = output_grid(float(t_final), points)
     X = np.empty((points, 4))
     X[0] = x0
     stats: dict = {}

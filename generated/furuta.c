@@ -22,15 +22,15 @@ int furuta_param_index(const char *name) {
 #define SZ_ARG_CORIOLIS 2
 #define SZ_RES_CORIOLIS 1
 #define SZ_IW_CORIOLIS 0
-#define SZ_W_CORIOLIS 7
+#define SZ_W_CORIOLIS 8
 #define SZ_ARG_ENERGY 2
 #define SZ_RES_ENERGY 1
 #define SZ_IW_ENERGY 0
-#define SZ_W_ENERGY 11
+#define SZ_W_ENERGY 13
 #define SZ_ARG_FD 3
 #define SZ_RES_FD 1
 #define SZ_IW_FD 0
-#define SZ_W_FD 13
+#define SZ_W_FD 15
 #define SZ_ARG_GRAVITY 2
 #define SZ_RES_GRAVITY 1
 #define SZ_IW_GRAVITY 0
@@ -38,19 +38,19 @@ int furuta_param_index(const char *name) {
 #define SZ_ARG_JAC 5
 #define SZ_RES_JAC 1
 #define SZ_IW_JAC 0
-#define SZ_W_JAC 27
+#define SZ_W_JAC 23
 #define SZ_ARG_LINEAR 3
 #define SZ_RES_LINEAR 2
 #define SZ_IW_LINEAR 0
-#define SZ_W_LINEAR 37
+#define SZ_W_LINEAR 29
 #define SZ_ARG_MASS 2
 #define SZ_RES_MASS 1
 #define SZ_IW_MASS 0
-#define SZ_W_MASS 7
+#define SZ_W_MASS 8
 #define SZ_ARG_RESIDUAL 4
 #define SZ_RES_RESIDUAL 1
 #define SZ_IW_RESIDUAL 0
-#define SZ_W_RESIDUAL 13
+#define SZ_W_RESIDUAL 15
 
 int furuta_fd(const furuta_real x[FURUTA_NX], furuta_real tau, const furuta_real p[FURUTA_NP],
               furuta_real xdot[FURUTA_NX]) {
