@@ -77,11 +77,13 @@ def sweep(run, settings, reference):
     return settings[-1], err
 
 
-def peak_rss_kib(args):
-    code = ("import resource, subprocess, sys; subprocess.run(sys.argv[1:], stdout=subprocess.DEVNULL, "
-            "stderr=subprocess.DEVNULL, check=True); print(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss)")
-    return int(subprocess.run([sys.executable, "-c", code, *args], capture_output=True, text=True,
-                              check=True).stdout)
+def peak_rss_kib(args, build_dir):
+    """ru_maxrss of the command, measured from the small C parent bench/maxrss.c."""
+    exe = build_dir / "maxrss"
+    if not exe.exists():
+        subprocess.run(["gcc", "-O2", "-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic",
+                        str(ROOT / "bench" / "maxrss.c"), "-o", str(exe)], check=True)
+    return int(subprocess.run([str(exe), *args], capture_output=True, text=True, check=True).stdout)
 
 
 def fd_costs(build_dir, quick):
@@ -169,7 +171,7 @@ def main(argv=None):
             _, _, stats = run(setting)
             flag = ["--dt", repr(setting)] if settings is dts else ["--rtol", repr(setting), "--atol", repr(setting)]
             method = label.split()[1].lower().replace("dopri5", "dopri")
-            peak = peak_rss_kib([str(binary), "--method", method, *flag]) / 1024
+            peak = peak_rss_kib([str(binary), "--method", method, *flag], build) / 1024
             memory = f"{peak:.1f} MiB max RSS"
             peak_mib = peak
         else:

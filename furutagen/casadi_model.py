@@ -98,8 +98,8 @@ def _single_angles(e):
 def _solve(M: ca.SX, b: ca.SX) -> ca.SX:
     """``M^-1 b``; Cramer's rule for 2x2 (short, exact, no pivoting branches in the C)."""
     if M.shape == (2, 2):
-        det = M[0, 0] * M[1, 1] - M[0, 1] * M[1, 0]
-        return ca.vertcat(M[1, 1] * b[0] - M[0, 1] * b[1], M[0, 0] * b[1] - M[1, 0] * b[0]) / det
+        inv_det = 1 / (M[0, 0] * M[1, 1] - M[0, 1] * M[1, 0])  # one division, not two
+        return ca.vertcat(M[1, 1] * b[0] - M[0, 1] * b[1], M[0, 0] * b[1] - M[1, 0] * b[0]) * inv_det
     return ca.solve(M, b)
 
 
