@@ -69,46 +69,41 @@ def prototype_urdf(params: Params, model: str = "rigid") -> str:
       <geometry><cylinder radius="0.02" length="0.1"/></geometry>
     </visual>
   </link>
-  <joint name="theta0" type="revolute">
-    <parent link="base"/>
-    <child link="arm"/>
-    <origin xyz="0 0 0" rpy="0 0 0"/>
-    <axis xyz="0 0 1"/>
-    <limit lower="{_f(-_JOINT_LIMIT)}" upper="{_f(_JOINT_LIMIT)}" effort="10.0" velocity="100.0"/>
-    <dynamics damping="{_f(p.b0)}" friction="0.0"/>
-  </joint>
-  <link name="arm">
-    <inertial>
-      <origin xyz="{_v(p.L0 / 2, 0, 0)}" rpy="0 0 0"/>
-      <mass value="{_f(m0)}"/>
-      <inertia ixx="0.0" ixy="0.0" ixz="0.0" iyy="{_f(arm_izz)}" iyz="0.0" izz="{_f(arm_izz)}"/>
-    </inertial>
-    <visual>
-      <origin xyz="{_v(p.L0 / 2, 0, 0)}" rpy="{_v(0, math.pi / 2, 0)}"/>
-      <geometry><cylinder radius="{_f(arm_r)}" length="{_f(p.L0)}"/></geometry>
-    </visual>
-  </link>
-  <joint name="theta1" type="revolute">
-    <parent link="arm"/>
-    <child link="pendulum"/>
-    <origin xyz="{_v(p.L0, 0, 0)}" rpy="0 0 0"/>
-    <axis xyz="-1 0 0"/>
-    <limit lower="{_f(-_JOINT_LIMIT)}" upper="{_f(_JOINT_LIMIT)}" effort="0.0" velocity="100.0"/>
-    <dynamics damping="{_f(p.b1)}" friction="0.0"/>
-  </joint>
-  <link name="pendulum">
-    <inertial>
-      <origin xyz="{_v(0, 0, p.l1)}" rpy="0 0 0"/>
-      <mass value="{_f(p.m1)}"/>
-      <inertia ixx="{_f(pend[0])}" ixy="0.0" ixz="0.0" iyy="{_f(pend[1])}" iyz="0.0" izz="{_f(pend[2])}"/>
-    </inertial>
-    <visual>
-      <origin xyz="{_v(0, 0, p.L1 / 2)}" rpy="0 0 0"/>
-      <geometry><cylinder radius="{_f(rod_r)}" length="{_f(p.L1)}"/></geometry>
-    </visual>
-  </link>
+{_joint("theta0", "base", "arm", (0.0, 0.0, 0.0), "0 0 1", 10.0, p.b0)}
+{_link("arm", (p.L0 / 2, 0, 0), m0, (0.0, arm_izz, arm_izz), (0, math.pi / 2, 0), arm_r, p.L0)}
+{_joint("theta1", "arm", "pendulum", (p.L0, 0, 0), "-1 0 0", 0.0, p.b1)}
+{_link("pendulum", (0, 0, p.l1), p.m1, pend, (0.0, 0.0, 0.0), rod_r, p.L1, (0, 0, p.L1 / 2))}
 </robot>
 """
+
+
+def _joint(name, parent, child, xyz, axis, effort, damping) -> str:
+    return f"""  <joint name="{name}" type="revolute">
+    <parent link="{parent}"/>
+    <child link="{child}"/>
+    <origin xyz="{_v(*xyz) if any(xyz) else '0 0 0'}" rpy="0 0 0"/>
+    <axis xyz="{axis}"/>
+    <limit lower="{_f(-_JOINT_LIMIT)}" upper="{_f(_JOINT_LIMIT)}" effort="{_f(effort)}" velocity="100.0"/>
+    <dynamics damping="{_f(damping)}" friction="0.0"/>
+  </joint>"""
+
+
+def _link(name, com, mass, principal, visual_rpy, radius, length, visual_xyz=None) -> str:
+    """A link with its inertial at ``com`` (principal axes = link axes) and a visual cylinder."""
+    ixx, iyy, izz = principal
+    visual_xyz = com if visual_xyz is None else visual_xyz
+    rpy = _v(*visual_rpy) if any(visual_rpy) else "0 0 0"
+    return f"""  <link name="{name}">
+    <inertial>
+      <origin xyz="{_v(*com)}" rpy="0 0 0"/>
+      <mass value="{_f(mass)}"/>
+      <inertia ixx="{_f(ixx)}" ixy="0.0" ixz="0.0" iyy="{_f(iyy)}" iyz="0.0" izz="{_f(izz)}"/>
+    </inertial>
+    <visual>
+      <origin xyz="{_v(*visual_xyz)}" rpy="{rpy}"/>
+      <geometry><cylinder radius="{_f(radius)}" length="{_f(length)}"/></geometry>
+    </visual>
+  </link>"""
 
 
 def committed_urdf_path(model: str) -> Path:
