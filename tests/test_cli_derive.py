@@ -131,3 +131,16 @@ def test_reproduce_writes_report(runner, tmp_path):
     assert r"\dot{\theta}_{0}" in report and "eq. (24)" in report
     assert "Pinocchio cross-check" in report and "multibody, rigid URDF" in report
     assert (tmp_path / "res" / "simulation" / "theta1.png").exists()
+
+
+def test_import_is_light():
+    import subprocess
+    import sys
+
+    code = ("import sys, furutagen; heavy = [m for m in ('sympy', 'casadi', 'pinocchio', 'matplotlib') "
+            "if m in sys.modules]; print(','.join(heavy))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == ""
+    code = "import sys, furutagen.cli; print('casadi' in sys.modules or 'sympy' in sys.modules)"
+    assert subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          check=True).stdout.strip() == "False"
