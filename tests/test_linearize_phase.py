@@ -167,3 +167,12 @@ def test_cli_phase_writes_figures(runner, tmp_path):
     assert {c["type"] for c in data["critical_points"]} == {"saddle", "center"}
     assert all(t["class"] in ("libration", "rotation", "separatrix") for t in data["trajectories"])
     assert "linearized_period_s" in data["small_oscillation"]
+
+
+def test_to_statespace_gives_a_python_control_system():
+    control = pytest.importorskip("control")
+    eq = linearize("paper", DAMPED, [1])[0]
+    sys_ = eq.to_statespace()
+    assert isinstance(sys_, control.StateSpace)
+    assert np.allclose(np.sort_complex(sys_.poles()), np.sort_complex(eq.eigenvalues))
+    assert sys_.noutputs == 2 and sys_.ninputs == 1
