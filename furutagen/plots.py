@@ -154,7 +154,8 @@ def potential(portrait, ax=None, title="Potential energy of the pendulum (paper 
                           {0: "0", 1: r"$\pi$", -1: r"$-\pi$"}[c["k"]] for c in portrait.critical_points])
     ax.set(xlabel=r"pendulum angle $\theta_1$ [rad]", ylabel="potential energy [J]", title=title)
     ax.grid(alpha=0.3)
-    ax.legend(loc="lower right", fontsize="small")
+    # below the axes: the curve fills the whole box and a legend inside would hide critical points
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=3, fontsize="small", frameon=False)
     return fig
 
 
