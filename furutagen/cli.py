@@ -209,8 +209,10 @@ def simulate(model, preset, params_file, sets, x0, torque, t_final, points, engi
         click.echo(f"{engine}: {len(result.t)} points to t = {result.t_final:g} s in "
                    f"{result.wall_time:.3f} s ({result.stats.get('steps', 0)} steps); final state "
                    f"({fs[0]:.6f}, {fs[1]:.6f}, {fs[2]:.6f}, {fs[3]:.6f})", err=True)
+        from .simulation import compare
+
         for o in others:
-            c = outputs.compare(result, o)
+            c = compare(result, o)
             click.echo(f"  vs {c['b']}: max abs error " + ", ".join(
                 f"{k} {v:.3g}" for k, v in c["max_abs_error"].items()), err=True)
         click.echo(f"wrote {len(paths)} files to {out_dir}", err=True)

@@ -14,7 +14,7 @@ import sympy as sp
 
 from . import symbols as S
 from .errors import InputError
-from .params import PARAM_NAMES, Params
+from .params import Params
 
 
 @dataclass(frozen=True)
@@ -166,4 +166,4 @@ def assert_positive_definite(dyn: Dynamics, samples: int = 64, seed: int = 0) ->
 
 
 __all__ = ["Dynamics", "christoffel_C", "seed_factorization", "standard_damping_and_input",
-           "assert_positive_definite", "mass_matrix_function", "PARAM_NAMES"]
+           "assert_positive_definite", "mass_matrix_function"]

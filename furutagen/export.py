@@ -62,7 +62,7 @@ def to_text(deriv: Derivation, params: Params, errata, steps: bool = False) -> s
             lines.append(f"  ({s.eq}) {s.name}:")
             lines.extend("      " + row for row in _text_block(s.expr))
         lines.append("")
-    for lhs, name, m in _final(deriv):
+    for _lhs, name, m in _final(deriv):
         lines.append(f"{name}:")
         lines.extend("  " + row for row in _text_block(m))
     lines.append("kinetic energy T = " + S.unicode(deriv.dynamics.T))

@@ -13,7 +13,7 @@ import numpy as np
 from . import plots
 from .errors import InputError
 from .files import prepare_dir, write_bytes
-from .simulation import SimulationResult, compare, simulate  # noqa: F401 (compare re-exported)
+from .simulation import SimulationResult, compare, simulate
 
 #: The paper's Figure 5 snapshot times, s.
 FIGURE5_TIMES = (0.0, 0.212227, 0.798791, 1.22854, 3.33321, 5.0)

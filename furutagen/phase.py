@@ -161,7 +161,6 @@ def phase_portrait(model: str = "paper", params: Params | None = None, p0: float
     extra_trajectories : a further grid of about this many starts over the window, for a dense
         portrait (simulated as one batch on the generated C engine)
     """
-    from .simulation import simulate
 
     params = params or PRESETS["paper"]
     lo, hi = (float(v) for v in theta_range)

@@ -203,6 +203,7 @@ def _codegen(ctx: Context) -> str:
     import io
     import shutil
     import subprocess
+    import time
 
     import numpy as np
 
@@ -230,7 +231,6 @@ def _codegen(ctx: Context) -> str:
               "(rtol = atol = 1e-13) and against furutagen's own IDAS run:", "",
               "| furuta_sim method | steps | max abs error vs reference | vs Python IDAS | wall time [ms] |",
               "|---|---|---|---|---|"]
-    import time
     for method in ("idas", "dopri", "rk4"):
         t0 = time.perf_counter()
         run = subprocess.run([str(gen_dir / "furuta_sim"), "--method", method, *sets],

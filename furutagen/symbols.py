@@ -39,7 +39,7 @@ def coordinate_symbols(n: int):
 def to_plain(expr):
     """Replace theta_i(t) and its first two time derivatives by plain symbols."""
     subs = {}
-    for f, s, ds, dds in zip(q_of_t, q, dq, ddq):
+    for f, ds, dds in zip(q_of_t, dq, ddq):
         subs[f.diff(t, 2)] = dds
         subs[f.diff(t)] = ds
     out = expr.subs(subs)  # derivatives first (dict order), then the functions themselves

@@ -89,7 +89,9 @@ def test_unknown_preset():
 
 
 def test_params_frozen():
-    with pytest.raises(Exception):
+    import dataclasses
+
+    with pytest.raises(dataclasses.FrozenInstanceError):
         PRESETS["paper"].m1 = 1.0  # type: ignore[misc]
 
 

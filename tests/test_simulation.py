@@ -6,14 +6,11 @@ import math
 
 import numpy as np
 import pytest
-import sympy as sp
 from click.testing import CliRunner
 
 from furutagen import casadi_model
-from furutagen import symbols as S
 from furutagen.cli import main
 from furutagen.derivation import derive
-from furutagen.errors import InputError
 from furutagen.numeric import NumericModel
 from furutagen.params import PRESETS
 from furutagen.simulation import CSV_HEADER, simulate
