@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import json
 import platform
+import shutil
 import statistics
 import subprocess
 import sys
@@ -195,6 +196,7 @@ def main(argv=None):
         r["speedup_vs_scipy_RK45"] = base / r["median_wall_s"] if r["median_wall_s"] > 0 else float("inf")
     fd = fd_costs(build, quick)
     phase = phase_cost(200 if quick else 2000)
+    shutil.rmtree(build, ignore_errors=True)
 
     lines = [f"Paper experiment (pulse 0.5 N m for 0.2 s, 5 s, 1001 points), target final-state error "
              f"<= {TARGET:g}; {platform.processor() or platform.machine()}, Python {platform.python_version()}"

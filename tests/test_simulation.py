@@ -17,8 +17,8 @@ from furutagen.simulation import CSV_HEADER, simulate
 from furutagen.torque import parse_torque
 
 P = PRESETS["paper"]
-ENGINES = [("idas", None), ("cvodes", None), ("scipy", "RK45"), ("scipy", "DOP853"),
-           ("scipy", "LSODA"), ("pinocchio", None)]
+ENGINES = [("idas", None), ("cvodes", None), ("scipy", "RK45"), ("scipy", "RK23"), ("scipy", "DOP853"),
+           ("scipy", "Radau"), ("scipy", "BDF"), ("scipy", "LSODA"), ("pinocchio", None)]
 
 
 def reference(**kw):
