@@ -106,7 +106,8 @@ def fd_costs(build_dir, quick):
         "pinocchio.aba from Python": timeit.timeit(lambda: pin.forward(q, v, 0.1), number=n) / n * 1e9,
     }
     exe = build_dir / "fd_loop"
-    subprocess.run(["gcc", "-O2", "-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-I", str(build_dir),
+    # the generated Makefile's default flags (-O2 -flto), so the wrapper inlines into the loop
+    subprocess.run(["gcc", "-O2", "-flto", "-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-I", str(build_dir),
                     str(ROOT / "bench" / "fd_loop.c"), str(build_dir / "libfuruta.a"), "-o", str(exe),
                     *codegen.IDAS_LIBS.split(), "-lm"], check=True)
     calls = 1_000_000 if quick else 20_000_000
