@@ -333,22 +333,24 @@ def _parse_range(text):
 
 
 @main.command()
-@click.option("--model", type=click.Choice(MODEL_CHOICES), default="paper", show_default=True)
-@click.option("--preset", default="paper", show_default=True,
-              help="Preset whose values become the default parameter vector.")
+@model_options
 @click.option("--out", "out_dir", default="generated", show_default=True, type=click.Path(file_okay=False))
 @click.option("--float", "single", is_flag=True, help="Single precision (for microcontrollers; no IDAS).")
 @click.option("--check", is_flag=True, help="Regenerate in memory; exit 1 if DIR differs.")
 @handle_errors
-def codegen(model, preset, out_dir, single, check):
-    """Emit C: model functions, IDAS simulator, dependency-free integrators, build files."""
+def codegen(model, preset, params_file, sets, out_dir, single, check):
+    """Emit C: model functions, IDAS simulator, dependency-free integrators, build files.
+
+    The parameters stay a run-time vector; the preset (with --params/--set) gives its defaults.
+    """
+    params = load_model_params(preset, params_file, sets)
     from . import codegen as cg
 
     if check:
-        cg.check(out_dir, model, preset, single)
+        cg.check(out_dir, model, preset, single, params)
         click.echo(f"{out_dir} is up to date", err=True)
         return
-    paths = cg.write(out_dir, cg.generate(model, preset, single))
+    paths = cg.write(out_dir, cg.generate(model, preset, single, params))
     click.echo(f"wrote {len(paths)} files to {out_dir}; build with: make -C {out_dir}", err=True)
 
 

@@ -195,3 +195,16 @@ def test_cli_simulate_engine_c(tmp_path):
                                   "--quiet"])
     assert r.exit_code == 0, r.output
     assert (tmp_path / "c" / "trajectory.csv").read_text().startswith("t,theta0")
+
+
+def test_codegen_set_changes_only_the_defaults(tmp_path):
+    out = tmp_path / "g"
+    r = CliRunner().invoke(main, ["codegen", "--out", str(out), "--set", "m1=0.3"])
+    assert r.exit_code == 0, r.output
+    base = codegen.generate()
+    changed = [n for n, t in codegen.generate(params=P.replace(m1=0.3)).items() if base[n] != t]
+    assert sorted(changed) == ["MANIFEST.json", "furuta.c"]
+    assert "0.3," in (out / "furuta.c").read_text()
+    assert CliRunner().invoke(main, ["codegen", "--out", str(out), "--check"]).exit_code == 1
+    assert CliRunner().invoke(main, ["codegen", "--out", str(out), "--check", "--set", "m1=0.3"]).exit_code == 0
+    assert CliRunner().invoke(main, ["codegen", "--out", str(out), "--set", "m1=-1"]).exit_code == 2

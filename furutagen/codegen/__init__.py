@@ -143,8 +143,13 @@ def _wrapper_source(model: str, preset: str, params: Params, work: dict, single:
     return "\n".join(lines)
 
 
-def generate(model: str = "paper", preset: str = "paper", single: bool = False) -> dict[str, str]:
-    """All generated files, name -> text, deterministic and sorted by name."""
+def generate(model: str = "paper", preset: str = "paper", single: bool = False,
+             params: Params | None = None) -> dict[str, str]:
+    """All generated files, name -> text, deterministic and sorted by name.
+
+    ``params`` (default: the preset's values) become ``furuta_default_params``; the parameters
+    stay a run-time vector either way.
+    """
     import casadi as ca
     import sympy
 
@@ -152,7 +157,7 @@ def generate(model: str = "paper", preset: str = "paper", single: bool = False) 
 
     if preset not in PRESETS:
         raise InputError(f"unknown preset {preset!r}; known presets: {', '.join(PRESETS)}")
-    params = PRESETS[preset]
+    params = params if params is not None else PRESETS[preset]
     c_text, h_text, work = _casadi_sources(model, single)
     files = {
         # CasADi's generated functions keep a uniform signature (iw, w, mem) whether they use
@@ -209,11 +214,12 @@ def stale_files(out_dir: str | Path, files: dict[str, str]) -> list[str]:
     return stale
 
 
-def check(out_dir: str | Path, model: str = "paper", preset: str = "paper", single: bool = False) -> None:
+def check(out_dir: str | Path, model: str = "paper", preset: str = "paper", single: bool = False,
+          params: Params | None = None) -> None:
     """Raise `VerificationError` naming the stale or hand-edited files of ``out_dir``."""
     if not Path(out_dir).is_dir():
         raise VerificationError(f"{out_dir} does not exist: run 'furutagen codegen --out {out_dir}'")
-    stale = stale_files(out_dir, generate(model, preset, single))
+    stale = stale_files(out_dir, generate(model, preset, single, params))
     if stale:
         raise VerificationError(f"{out_dir} is stale or hand-edited: {', '.join(stale)} "
                                 f"differ from what 'furutagen codegen' writes")
