@@ -64,8 +64,14 @@ def _vee(W):
     return sp.Matrix([W[2, 1], W[0, 2], W[1, 0]])
 
 
+# cos^2 -> 1 - sin^2 for both angles (as functions of time and as plain symbols): with the
+# expansion this is all the trigonometry the derivation needs, and much faster than trigsimp.
+_PYTHAGORAS = {sp.cos(a) ** 2: 1 - sp.sin(a) ** 2 for a in (*S.q, *S.q_of_t)}
+
+
 def _tidy(e):
-    return sp.trigsimp(sp.expand(e))
+    """Expand and apply sin^2 + cos^2 = 1 (keeps the paper's sin^2 theta1 and sin cos forms)."""
+    return sp.expand(sp.expand(e).subs(_PYTHAGORAS))
 
 
 @lru_cache(maxsize=None)
@@ -141,7 +147,7 @@ def derive(model: str = "paper") -> Derivation:
     M = sp.hessian(KT, S.dq).applyfunc(_tidy)
     G = sp.Matrix([_tidy(U.diff(qi)) for qi in S.q])
     h = sp.Matrix([sp.expand(el[i] - (M[i, :] * sp.Matrix(S.ddq))[0] - G[i]) for i in range(2)])
-    C = christoffel_C(M, S.q, S.dq)
+    C = christoffel_C(M, S.q, S.dq, simplify=lambda e: sp.factor_terms(_tidy(e)))
     C_seed = seed_factorization(h, S.dq)
     D, B = standard_damping_and_input(2)
     add("35 M", "mass matrix", "M(q)", sp.ImmutableMatrix(M))
