@@ -4,7 +4,8 @@ Engines (all restart at the torque's breakpoints, integrating segment by segment
 
 ``idas``       SUNDIALS IDAS through CasADi, on the implicit model: states (q, v), algebraic
                accelerations a with ``M(q) a + C v + G + D v - B tau = 0`` (index 1), exact
-               Jacobians by CasADi's AD, consistent initial values by IDACalcIC. The default.
+               Jacobians by CasADi's AD, consistent initial values by IDACalcIC, the error test on
+               the states only (the accelerations follow from them). The default.
 ``cvodes``     SUNDIALS CVODES (BDF, Newton) through CasADi on the explicit ODE.
 ``scipy``      ``scipy.integrate.solve_ivp`` (``method``: RK45, DOP853, Radau, LSODA, ...) on a
                numpy right-hand side: the baseline most users know.
@@ -36,7 +37,7 @@ PAPER_TORQUE = "pulse:0.5:0.2"
 #: (rtol, atol) per engine: each meets a final-state error <= 1e-6 on the paper's experiment.
 #: BDF methods (idas, cvodes) need tighter tolerances than Runge-Kutta for the same error.
 DEFAULT_TOLERANCES = {
-    "idas": (1e-10, 1e-10),
+    "idas": (1e-11, 1e-11),           # error test on the states only (suppress_algebraic)
     "cvodes": (1e-11, 1e-11),
     "scipy": (1e-9, 1e-9),            # RK45, RK23, DOP853
     "scipy:Radau": (1e-10, 1e-10),
@@ -166,6 +167,8 @@ class _CasadiEngine:
         self.accel = ca.Function("accel", [x, p_all, t], [ca.substitute(cm.expressions["accel"], cm.tau, tau)])
         self.p = list(params.vector())
         self.opts = {"abstol": atol, "reltol": rtol, "max_num_steps": max_steps}
+        if plugin == "idas":  # the accelerations follow from the state: keep them out of the error test
+            self.opts["suppress_algebraic"] = True
 
     def integrate(self, x, a, b, seg, times):
         ca = self.ca

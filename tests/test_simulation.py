@@ -211,3 +211,19 @@ def test_solver_failure_exits_1_with_reason(runner, tmp_path, engine):
     assert f"{engine} failed between t = 0 and 0.2 s" in r.output and "TOO_MUCH_WORK" in r.output
     assert "Traceback" not in r.output
     assert not (tmp_path / "f" / "trajectory.csv").exists()
+
+
+def test_urdf_dynamics_simulate_downstream():
+    # The generic URDF derivation is a Dynamics like the hand one: simulate accepts it as is.
+    import example_robot_data
+
+    from furutagen.chain import dynamics_from_urdf
+    from furutagen.urdf import read_urdf
+
+    dyn = dynamics_from_urdf(read_urdf(example_robot_data.load("double_pendulum").urdf)[1])
+    kw = dict(dynamics=dyn, x0=(0.3, -0.2, 0.0, 0.0), torque="zero", t_final=2.0, points=201)
+    a = simulate(engine="idas", **kw)
+    b = simulate(engine="scipy", method="DOP853", rtol=1e-12, atol=1e-12, **kw)
+    assert np.max(np.abs(a.x - b.x)) < 1e-6
+    assert np.all(np.diff(b.energy) <= 1e-12)       # the URDF's joint damping only removes energy
+    assert b.energy[-1] < b.energy[0]
