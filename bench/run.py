@@ -89,7 +89,7 @@ def peak_rss_kib(args, build_dir):
 
 def fd_costs(build_dir, quick):
     from furutagen import casadi_model
-    from furutagen.crosscheck import PinocchioModel
+    from furutagen.multibody import PinocchioModel
     from furutagen.derivation import derive
     from furutagen.numeric import NumericModel
     from furutagen.urdf import prototype_urdf

@@ -23,3 +23,9 @@ class SolverError(FurutaError, RuntimeError):
     """An integrator or nonlinear solve failed; the message carries the solver's reason: exit 1."""
 
     exit_code = 1
+
+
+class ToolchainError(FurutaError):
+    """The generated C cannot be built here (no compiler, no SUNDIALS, a failed build): exit 1."""
+
+    exit_code = 1

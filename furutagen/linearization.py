@@ -206,13 +206,19 @@ def potential_check(params: Params | None = None, ks=range(-3, 4)) -> list[dict]
     return rows
 
 
+def format_eigenvalues(e: Equilibrium, unit: str = "j", digits: int = 4) -> str:
+    """Eigenvalues as text, the structural ones in brackets."""
+    def one(z):
+        return f"{z.real:.{digits}g}{z.imag:+.{digits}g}{unit}"
+    return ", ".join(f"[{one(z)}]" if i in e.structural else one(z) for i, z in enumerate(e.eigenvalues))
+
+
 def format_table(eqs: list[Equilibrium]) -> str:
     """Readable table of the equilibria."""
     lines = [f"{'k':>3} {'theta1':>9}  {'U [J]':>9}  {'U':<8} {'type':<15} {'stability':<22} "
              f"{'ctrb':<5} {'obsv':<5} eigenvalues (structural in [])"]
     for e in eqs:
-        eig = ", ".join((f"[{z.real:.4g}{z.imag:+.4g}j]" if i in e.structural else f"{z.real:.4g}{z.imag:+.4g}j")
-                        for i, z in enumerate(e.eigenvalues))
+        eig = format_eigenvalues(e)
         lines.append(f"{e.k:>3} {e.theta1:>9.4f}  {e.potential:>9.4f}  {e.potential_kind:<8} {e.type:<15} "
                      f"{e.stability:<22} {'yes' if e.controllable else 'NO':<5} "
                      f"{'yes' if e.observable else 'NO':<5} {eig}")

@@ -57,7 +57,7 @@ class PhasePortrait:
 
     def energy(self, theta1, dtheta1):
         """Reduced energy E on arrays (broadcast), J."""
-        return 0.5 * self.m_eff(theta1) * np.asarray(dtheta1) ** 2 + self.u_amended(theta1)
+        return _reduced_energy(self.m_eff, self.u_amended, theta1, dtheta1)
 
     def to_json(self) -> dict:
         return {"model": self.model, "parameters": self.params.as_dict(), "p0": self.p0,
@@ -100,6 +100,16 @@ def _reduced(model: str, params: Params, p0: float, arm_locked: bool):
         return U(th) + p0**2 / (2.0 * M00(th))
 
     return m_eff, u_am, U, num
+
+
+def _reduced_energy(m_eff, u_am, theta1, dtheta1):
+    """E = 1/2 m_eff(theta1) dtheta1^2 + U_amended(theta1), J."""
+    return 0.5 * m_eff(theta1) * np.asarray(dtheta1) ** 2 + u_am(theta1)
+
+
+def _second_derivative(f, x: float, h: float = 1e-4) -> float:
+    """Central second difference of f at x (the amended potential has no closed form here)."""
+    return float((f(x + h) - 2 * f(x) + f(x - h)) / h**2)
 
 
 def _crossing_times(t, y, level=0.0, upward=True):
@@ -178,8 +188,8 @@ def phase_portrait(model: str = "paper", params: Params | None = None, p0: float
     e_min = float(np.min(u_am(grid)))
     crit = []
     for k in range(math.ceil(lo / math.pi - 1e-9), math.floor(hi / math.pi + 1e-9) + 1):
-        th, h = k * math.pi, 1e-4
-        d2 = float((u_am(th + h) - 2 * u_am(th) + u_am(th - h)) / h**2)
+        th = k * math.pi
+        d2 = _second_derivative(u_am, th)
         crit.append({"k": k, "theta1": th, "type": "saddle" if d2 < 0 else "center",
                      "potential": "maximum" if d2 < 0 else "minimum", "energy": float(u_am(th))})
     starts = list(initial_states or default_initial_states(e_min, sep, u_am, m_eff))
@@ -194,7 +204,7 @@ def phase_portrait(model: str = "paper", params: Params | None = None, p0: float
     trajectories = []
     scale = sep - e_min
     for x0, (t, th, dth) in zip(x0s, runs):
-        E = m_eff(th) * dth**2 / 2 + u_am(th)
+        E = _reduced_energy(m_eff, u_am, th, dth)
         E0 = float(E[0])
         kind = "separatrix" if abs(E0 - sep) <= 1e-4 * scale else "libration" if E0 < sep else "rotation"
         trajectories.append(Trajectory(x0, E0, kind, _period(t, th, dth, kind, x0[1]),
@@ -219,7 +229,7 @@ def _simulate_free(model, params, p0, num, starts, t_final, points):
     One batch on the generated C engine (DOPRI5, tol 1e-10); without a C toolchain, CVODES
     through CasADi one run at a time.
     """
-    from .errors import FurutaError
+    from .errors import ToolchainError
 
     x0s = []
     for th1, dth1 in starts:
@@ -231,9 +241,8 @@ def _simulate_free(model, params, p0, num, starts, t_final, points):
         r = simulate_batch(x0s, params, model, "zero", t_final, points, method="dopri",
                            rtol=1e-10, atol=1e-10, with_energy=False)
         return x0s, [(r.t, r.x[i, :, 1], r.x[i, :, 3]) for i in range(len(x0s))]
-    except FurutaError as exc:
-        if "C compiler" not in str(exc) and "building" not in str(exc):
-            raise
+    except ToolchainError:
+        pass
     from .simulation import simulate
 
     runs = []
@@ -247,8 +256,7 @@ def _small_oscillation(model, params, p0, arm_locked, m_eff, u_am, num):
     """Period of a 1 mrad oscillation about the hanging position, measured, against 2 pi / omega."""
     from .simulation import simulate
 
-    h = 1e-4
-    d2 = float((u_am(math.pi + h) - 2 * u_am(math.pi) + u_am(math.pi - h)) / h**2)
+    d2 = _second_derivative(u_am, math.pi)
     omega = math.sqrt(d2 / float(m_eff(math.pi)))
     amplitude, t_final = 1e-3, 10 * 2 * math.pi / omega
     points = 20001

@@ -134,7 +134,7 @@ def _simulation(ctx: Context) -> str:
 
 
 def _linearization(ctx: Context) -> str:
-    from .linearization import linearize, potential_check
+    from .linearization import format_eigenvalues, linearize, potential_check
 
     lines = ["## 5. Equilibria θ1 = kπ and their stability (paper §7)", "",
              "A and B are the exact Jacobians of the forward dynamics (sympy), cross-checked against "
@@ -146,8 +146,7 @@ def _linearization(ctx: Context) -> str:
     for model in ("paper", "rigid"):
         ctx.progress(f"  linearizing the {model} model")
         for e in linearize(model, ctx.params, range(-2, 3)):
-            eig = ", ".join((f"[{z.real:.3g}{z.imag:+.3g}i]" if i in e.structural else f"{z.real:.4g}{z.imag:+.4g}i")
-                            for i, z in enumerate(e.eigenvalues))
+            eig = format_eigenvalues(e, unit="i")
             lines.append(f"| {model} | {e.k} | {e.theta1:.4f} | {e.potential:.4f} | {e.potential_kind} | {eig} | "
                          f"{e.type} | {e.stability} | {'yes' if e.controllable else 'no'} "
                          f"({e.controllability_sigma_min:.3g}) | {'yes' if e.observable else 'no'} | "

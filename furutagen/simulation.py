@@ -328,7 +328,7 @@ def simulate(model: str = "paper", params: Params | None = None, x0=PAPER_X0,
 
 def _pinocchio_engine(model: str, params: Params, dyn, rtol, atol):
     """Pinocchio's ABA on the URDF of ``model``, integrated by DOP853; damping as joint torque."""
-    from .crosscheck import PinocchioModel
+    from .multibody import PinocchioModel
     from .urdf import prototype_urdf
 
     pin = PinocchioModel(prototype_urdf(params, model), params.g)

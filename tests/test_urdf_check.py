@@ -9,9 +9,10 @@ from click.testing import CliRunner
 
 from furutagen.chain import dynamics_from_urdf
 from furutagen.cli import main
-from furutagen.crosscheck import PinocchioModel, check
+from furutagen.crosscheck import check
 from furutagen.derivation import derive
 from furutagen.errors import InputError
+from furutagen.multibody import PinocchioModel
 from furutagen.numeric import NumericModel
 from furutagen.params import PRESETS
 from furutagen.urdf import (committed_urdf_path, is_prototype_shape, params_from_urdf, parse_urdf,

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import FurutaError, InputError, SolverError
+from ..errors import FurutaError, InputError, SolverError, ToolchainError
 from ..params import Params
 
 C_METHODS = {"idas": 0, "dopri": 1, "rk4": 2}
@@ -49,7 +49,7 @@ def cache_root() -> Path:
 def build_library(files: dict[str, str], target: str = "libfuruta.so") -> Path:
     """Compile the generated ``files`` (cached by content hash); returns the built target's path."""
     if shutil.which(os.environ.get("CC", "gcc")) is None:
-        raise FurutaError("the c engine needs a C compiler (gcc) and libsundials-dev")
+        raise ToolchainError("the c engine needs a C compiler (gcc) and libsundials-dev")
     digest = hashlib.sha256("".join(f"{k}\0{v}\0" for k, v in sorted(files.items())).encode()).hexdigest()[:16]
     final = cache_root() / digest
     if (final / target).exists():
@@ -60,7 +60,7 @@ def build_library(files: dict[str, str], target: str = "libfuruta.so") -> Path:
             Path(tmp, name).write_text(text)
         proc = subprocess.run(["make", "-s", "-C", tmp, target], capture_output=True, text=True)
         if proc.returncode != 0:
-            raise FurutaError(f"building the generated C failed:\n{proc.stderr.strip()[-2000:]}")
+            raise ToolchainError(f"building the generated C failed:\n{proc.stderr.strip()[-2000:]}")
         try:
             os.replace(tmp, final)
         except OSError:  # another process won the race: use its build
