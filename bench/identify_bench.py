@@ -7,7 +7,7 @@ user writes: the paper model's right-hand side as plain scalar Python (math.sin/
 solve by hand), an RK4 loop over the samples, ``scipy.optimize.least_squares`` (trf, finite
 differences). Reported: wall time and the final cost 1/2 sum((log - model) / sigma)^2 of each.
 
-    python bench/identify_bench.py [--json bench/identify_results.json]
+    python bench/identify_bench.py [--pairs 3] [--json bench/identify_results.json]
 """
 from __future__ import annotations
 
@@ -101,20 +101,27 @@ def single_shooting(base, log, x_init):
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--json", help="write the results here")
+    ap.add_argument("--pairs", type=int, default=3, help="interleaved pairs (furutagen, scipy), default 3")
     args = ap.parse_args()
     base, true, log = make_log()
-    fit = identify(base, log, list(FREE), encoder_counts=COUNTS)
-    ms_cost = 0.5 * log.n * (fit.rms_residual["theta0"] ** 2 + fit.rms_residual["theta1"] ** 2) / SIGMA ** 2
     vel = np.gradient(log.theta, log.t, axis=0)[0]
     x_init = np.array([*log.theta[0], *vel])
-    ss = single_shooting(base, log, x_init)
+    pairs = []
+    for _ in range(args.pairs):          # A B A B: both see the same machine load
+        fit = identify(base, log, list(FREE), encoder_counts=COUNTS)
+        ss = single_shooting(base, log, x_init)
+        pairs.append({"furutagen_s": fit.wall_time_s, "scipy_s": ss["wall_time_s"],
+                      "ratio": ss["wall_time_s"] / fit.wall_time_s})
+    ms_cost = 0.5 * log.n * (fit.rms_residual["theta0"] ** 2 + fit.rms_residual["theta1"] ** 2) / SIGMA ** 2
+    ratios = [p["ratio"] for p in pairs]
     truth = {n: getattr(true.params, n) for n in FREE}
     res = {"log": "qube2, 8 s multisine at 1 kHz, 2048 counts", "free": list(FREE), "truth": truth,
            "furutagen_multiple_shooting": {"wall_time_s": fit.wall_time_s, "cost": ms_cost,
                                            "iterations": fit.iterations, "estimates": fit.estimates,
                                            "std_errors": fit.std_errors},
            "scipy_least_squares_single_shooting": ss,
-           "speedup": ss["wall_time_s"] / fit.wall_time_s}
+           "pairs": pairs,
+           "speedup": {"median": float(np.median(ratios)), "min": min(ratios), "max": max(ratios)}}
     print(json.dumps(res, indent=2))
     if args.json:
         with open(args.json, "w") as fh:

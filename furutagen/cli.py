@@ -348,9 +348,14 @@ def simulate(model, preset, params_file, sets, urdf_file, convention, x0, torque
                    f"({fs[0]:.6f}, {fs[1]:.6f}, {fs[2]:.6f}, {fs[3]:.6f})", err=True)
         if result.controller is not None:
             c = result.controller
-            click.echo(f"  {c['kind']}: catch time {c['catch_time']}, settled (within 2 deg) at "
-                       f"{c['settled_time']}, peak |u| {c['peak_u']:.3g} {plant.input_unit}, arm "
-                       f"excursion {c['arm_excursion']:.3g} rad", err=True)
+
+            caught = "not caught" if c["catch_time"] is None else f"caught at {c['catch_time']:.6g} s"
+            held = ("not held within 2 deg" if c["settled_time"] is None
+                    else f"within 2 deg from {c['settled_time']:.6g} s")
+            if c["kind"] == "lqr":      # no swing phase: nothing to catch
+                caught = "balancing"
+            click.echo(f"  {c['kind']}: {caught}, {held}, peak |u| {c['peak_u']:.3g} {plant.input_unit}, "
+                       f"arm excursion {c['arm_excursion']:.3g} rad", err=True)
         from .simulation import compare
 
         for o in others:

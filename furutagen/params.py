@@ -236,13 +236,21 @@ _PAPER = Preset(
 # (QUBE-Servo 2 rotary pendulum lab, parameter script qube2_rotpen_param.m): Jr = mr Lr^2/12
 # taken about the motor axis, Jp = mp Lp^2/12 about the pendulum's centre, COM at Lp/2,
 # pendulum joint at Lr, no hub or rotor inertia.
+# The damping is not the courseware's: its Dp = 5e-4 ("tuned heuristically", for the linear
+# balance model) halves a free swing every 0.37 s, while the rig's pendulum rings for many
+# seconds, and with it no 5 V (or 10 V) swing-up can reach the upright (README, control). The
+# later QUBE-Servo 2 simulation models give Dr = 2.7e-4, Dp = 5e-5, and a maximum-likelihood fit
+# to a rig's logs (JuliaComputing/QuanserInterface.jl) finds lighter still (4.9e-5, 3.3e-6).
+# examples/qube2-courseware.toml restores the courseware values (Quanser's workbook model).
 _QUANSER = "Quanser QUBE-Servo 2 courseware, rotary pendulum model (qube2_rotpen_param.m)"
+_DAMPING = ("QUBE-Servo 2 simulation models (courseware's heuristic value: {courseware}; "
+            "examples/qube2-courseware.toml)")
 _mr, _Lr, _mp, _Lp = 0.095, 0.085, 0.024, 0.129
 _QUBE2 = Preset(
     name="qube2",
     params=Params(g=9.81, L0=_Lr, l1=_Lp / 2, L1=_Lp, m1=_mp,
                   I0=bar_inertia_about_centre(_mr, _Lr), I1=bar_inertia_about_centre(_mp, _Lp),
-                  I1n=bar_inertia_about_centre(_mp, _Lp), I1r=0.0, b0=0.0015, b1=0.0005,
+                  I1n=bar_inertia_about_centre(_mp, _Lp), I1r=0.0, b0=2.7e-4, b1=5e-5,
                   fc0=0.0, fc1=0.0, Rm=8.4, km=0.042, Kg=1.0, eta=1.0, u_max=10.0),
     actuator="dcmotor",
     description="Quanser QUBE-Servo 2 with its rotary pendulum: DC motor driven by voltage",
@@ -253,7 +261,8 @@ _QUBE2 = Preset(
              "I1": f"{_QUANSER}: Jp = mp Lp^2/12 about the centre of mass",
              "I1n": "slender rod: I1n = Jp (Quanser's model has no such term; rigid model only)",
              "I1r": "slender rod: no inertia about the rod's own axis",
-             "b0": f"{_QUANSER}: Dr = 0.0015 N m s/rad", "b1": f"{_QUANSER}: Dp = 0.0005 N m s/rad",
+             "b0": "Dr = 2.7e-4 N m s/rad, " + _DAMPING.format(courseware="Dr = 1.5e-3"),
+             "b1": "Dp = 5e-5 N m s/rad, " + _DAMPING.format(courseware="Dp = 5e-4"),
              "fc0": "not in Quanser's model (0); identify it from a log (furutagen identify)",
              "fc1": "not in Quanser's model (0)",
              "Rm": f"{_QUANSER}: Rm = 8.4 ohm", "km": f"{_QUANSER}: km = kt = 0.042",

@@ -323,16 +323,6 @@ def _control(ctx: Context) -> str:
                  f"hanging {-2 * plant.params.m1 * plant.params.g * plant.params.l1:.4g} J); the damping "
                  f"b1 = {plant.params.b1:g} N·m·s/rad takes energy away as fast as the limited motor "
                  "adds it."), "", "![swing-up](control/swingup.png)", ""]
-    if not c["captured_at_end"]:
-        light = plant.with_params(plant.params.replace(b0=2.7e-4, b1=5e-5))
-        lctrl = make_controller(light, "swingup", DEFAULT_DT)
-        lrun = simulate(light, x0=(0.0, math.pi - 0.05, 0.0, 0.0), controller=lctrl, t_final=8.0, engine=engine)
-        lc = lrun.controller
-        ctx.files.add("control/swingup_light_damping.png", outputs.render(lrun, [], plots_on=True)["control.png"])
-        lines += ["With the lighter damping of a freely swinging QUBE pendulum (b0 = 2.7e-4, b1 = 5e-5): "
-                  + (f"caught at t = {lc['catch_time']:.3f} s, within 2° from t = {lc['settled_time']:.3f} s, "
-                     f"peak |u| {lc['peak_u']:.3g} V." if lc["captured_at_end"] else "not caught either."),
-                  "", "![swing-up, light damping](control/swingup_light_damping.png)", ""]
     ctx.progress("  basin of attraction of the LQR (41 x 41 runs on the generated C)")
     try:
         lqr = make_controller(plant, "lqr", DEFAULT_DT)

@@ -19,7 +19,7 @@ from furutagen.simulation import simulate
 
 #: The QUBE with the pendulum damping of a freely swinging rod. The courseware's Dp = 5e-4 N m s/rad
 #: takes the pendulum's energy away faster than a 5 V motor can pump it in (see the README).
-LIGHT = dict(u_max=5.0, b0=2.7e-4, b1=5e-5)
+QUBE_5V = dict(u_max=5.0)     # the target: the qube2 preset as it is, 5 V
 
 
 @pytest.fixture
@@ -82,7 +82,7 @@ def test_lqr_from_a_tilt_settles_without_saturating_for_long():
 def test_rows_carry_the_held_input_and_the_plant_obeys_it():
     # Re-simulate the logged closed loop interval by interval, open loop, from each logged state
     # with the logged (held) input: the next logged state comes out.
-    plant = qube(**LIGHT)
+    plant = qube(**QUBE_5V)
     r = simulate(plant, x0=(0, math.pi - 0.05, 0, 0), controller="swingup", t_final=2.0, engine="cvodes")
     dt = r.controller["dt"]
     assert np.allclose(np.diff(r.t), dt)
@@ -93,11 +93,12 @@ def test_rows_carry_the_held_input_and_the_plant_obeys_it():
     assert np.all(np.abs(r.u) <= plant.params.u_max)
 
 
-@pytest.mark.parametrize("preset, changes", [("paper", {}), ("qube2", LIGHT)])
-def test_swingup_catches_and_holds_the_upright(preset, changes):
+@pytest.mark.parametrize("preset, changes, offset", [("paper", {}, -0.05), ("qube2", QUBE_5V, -0.05),
+                                                     ("qube2", QUBE_5V, 0.01), ("qube2", QUBE_5V, 0.3)])
+def test_swingup_catches_and_holds_the_upright(preset, changes, offset):
     plant = preset_plant(preset)
     plant = plant.with_params(plant.params.replace(**changes))
-    r = simulate(plant, x0=(0, math.pi - 0.05, 0, 0), controller="swingup", t_final=8.0, engine="c")
+    r = simulate(plant, x0=(0, math.pi + offset, 0, 0), controller="swingup", t_final=8.0, engine="c")
     c = r.controller
     assert c["captured_at_end"] and c["settled_time"] is not None and c["settled_time"] < 8.0
     assert c["catch_time"] is not None and c["catch_time"] <= c["settled_time"]
@@ -113,7 +114,7 @@ def test_swingup_catches_and_holds_the_upright(preset, changes):
 
 @pytest.mark.parametrize("kind, x0, changes", [
     ("lqr", (0.3, 0.15, 0.0, -0.5), {"u_max": 5.0}),
-    ("swingup", (0, math.pi - 0.05, 0, 0), LIGHT),
+    ("swingup", (0, math.pi - 0.05, 0, 0), QUBE_5V),
 ])
 def test_c_and_python_closed_loops_agree(kind, x0, changes):
     plant = qube(**changes)
@@ -194,8 +195,8 @@ def test_cli_control_lqr_json_and_text(runner):
 
 def test_cli_simulate_with_controller(runner, tmp_path):
     out = tmp_path / "cl"
-    r = runner.invoke(main, ["simulate", "--preset", "qube2", "--controller", "swingup", "--set", "b0=2.7e-4",
-                             "--set", "b1=5e-5", "--u-max", "5", "--x0", "0,pi-0.05,0,0", "--t-final", "4",
+    r = runner.invoke(main, ["simulate", "--preset", "qube2", "--controller", "swingup",
+                             "--u-max", "5", "--x0", "0,pi-0.05,0,0", "--t-final", "4",
                              "--engine", "c", "--out", str(out), "--quiet"])
     assert r.exit_code == 0, r.output
     summary = json.loads((out / "summary.json").read_text())["controller"]

@@ -5,6 +5,7 @@ import json
 import math
 import shutil
 import subprocess
+from pathlib import Path
 
 import casadi as ca
 import numpy as np
@@ -47,23 +48,31 @@ def quanser_workbook_model(Rm, km, Mr, Lr, Dr, Mp, Lp, Dp, g=9.81):
 
 
 WORKBOOK = dict(Rm=8.4, km=0.042, Mr=0.095, Lr=0.085, Dr=0.0015, Mp=0.024, Lp=0.129, Dp=0.0005)
+COURSEWARE = Path(__file__).resolve().parents[1] / "examples" / "qube2-courseware.toml"
 
 
 @pytest.mark.parametrize("model", ["paper", "rigid"])
-def test_quanser_workbook_model_in_quanser_convention(model):
-    A_q, B_q = quanser_workbook_model(**WORKBOOK)
-    eq = linearize(make_plant(model, preset="qube2"), None, [0])[0]
+@pytest.mark.parametrize("damping", ["preset", "courseware"])
+def test_quanser_workbook_model_in_quanser_convention(model, damping):
+    """The workbook's formulas, with the preset's damping or (the example TOML) the courseware's."""
+    if damping == "preset":
+        params = QUBE
+        A_q, B_q = quanser_workbook_model(**{**WORKBOOK, "Dr": QUBE.b0, "Dp": QUBE.b1})
+    else:
+        params = load_config("paper", COURSEWARE).params
+        A_q, B_q = quanser_workbook_model(**WORKBOOK)
+    eq = linearize(make_plant(model, params, preset="qube2"), None, [0])[0]
     A, B = get_convention("quanser").system_out(eq.A, eq.B)
     assert np.allclose(A, A_q, rtol=1e-12, atol=1e-12)
     assert np.allclose(B.ravel(), B_q, rtol=1e-12, atol=1e-12)
-    # the familiar numbers of the workbook
+    # the familiar numbers of the workbook (damping-free entries)
     assert A[2, 1] == pytest.approx(149.2751, abs=1e-4) and A[3, 1] == pytest.approx(261.6091, abs=1e-4)
     assert B[2, 0] == pytest.approx(49.7275, abs=1e-4) and B[3, 0] == pytest.approx(49.1493, abs=1e-4)
 
 
-def test_cli_linearize_qube2_quanser_prints_the_workbook_model(runner):
+def test_cli_linearize_courseware_quanser_prints_the_workbook_model(runner):
     A_q, B_q = quanser_workbook_model(**WORKBOOK)
-    r = runner.invoke(main, ["linearize", "--preset", "qube2", "--convention", "quanser", "--k", "0",
+    r = runner.invoke(main, ["linearize", "--params", str(COURSEWARE), "--convention", "quanser", "--k", "0",
                              "--format", "json"])
     assert r.exit_code == 0, r.output
     data = json.loads(r.output)
@@ -71,8 +80,8 @@ def test_cli_linearize_qube2_quanser_prints_the_workbook_model(runner):
     eq = data["equilibria"][0]
     assert np.allclose(eq["A"], A_q, rtol=1e-12, atol=1e-12)
     assert np.allclose(np.ravel(eq["B"]), B_q, rtol=1e-12, atol=1e-12)
-    text = runner.invoke(main, ["linearize", "--preset", "qube2", "--convention", "quanser", "--k", "0"])
-    assert "149.275" in text.output and "261.609" in text.output and "49.7275" in text.output
+    text = runner.invoke(main, ["linearize", "--params", str(COURSEWARE), "--convention", "quanser", "--k", "0"])
+    assert "-17.0068" in text.output and "149.275" in text.output and "261.609" in text.output and "49.7275" in text.output
 
 
 def test_motor_torque_by_hand():
