@@ -16,7 +16,7 @@ import numpy as np
 
 from .errors import InputError, SolverError
 from .params import PARAM_NAMES, Params
-from .simulation import default_tolerances, output_grid, validate_x0
+from .simulation import DEFAULT_MAX_STEPS, default_tolerances, output_grid, validate_x0
 from .torque import Torque, parse_torque
 
 
@@ -93,7 +93,7 @@ CHUNK_BYTES = 32 * 2**20
 def simulate_batch(x0s, params: Params | list | None = None, plant="paper", u=None,
                    t_final: float = 5.0, points: int = 1001,
                    method: str = "dopri", rtol: float | None = None, atol: float | None = None,
-                   dt: float = 1e-3, jobs: int | None = None, max_steps: int = 10_000_000,
+                   dt: float = 1e-3, jobs: int | None = None, max_steps: int = DEFAULT_MAX_STEPS,
                    with_energy: bool = True, *, torque=None, voltage=None,
                    progress=None, keep: str = "full", chunk_runs: int | None = None,
                    scheduler=None, on_failure: str = "raise", on_chunk=None, skip_chunks=()) -> BatchResult:

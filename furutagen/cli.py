@@ -276,8 +276,9 @@ def _parse_x0(text, convention=None):
               help="Also run WHAT and compare: paper | rigid | pinocchio | pinocchio:MODEL | ENGINE.")
 @click.option("--out", "out_dir", default="simulation", show_default=True,
               type=click.Path(file_okay=False), help="Output folder.")
-@click.option("--max-steps", default=500_000, show_default=True, type=int,
-              help="Step budget per segment (every engine).")
+@click.option("--max-steps", default=None, type=int,
+              help="Step budget per input segment (every engine).  [default: 10^7, "
+                   "furutagen.simulation.DEFAULT_MAX_STEPS]")
 @click.option("--dt", default=1e-3, show_default=True, type=float, help="Step of --engine c --method rk4, s.")
 @click.option("--controller", type=click.Choice(["lqr", "swingup"]), default=None,
               help="Close the loop: LQR balance or energy swing-up (sampled, zero-order hold; the "
@@ -307,8 +308,9 @@ def simulate(model, preset, params_file, sets, urdf_file, convention, x0, torque
     conv = get_convention(convention)
     from .errors import InputError
     from .files import check_output_dir
-    from .simulation import resolve_input, simulate as run
+    from .simulation import DEFAULT_MAX_STEPS, resolve_input, simulate as run
 
+    max_steps = DEFAULT_MAX_STEPS if max_steps is None else max_steps
     state = _parse_x0(x0, conv) if x0 is not None else None
     if controller is None:
         if control_dt is not None or encoder_counts is not None:

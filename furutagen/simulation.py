@@ -79,6 +79,10 @@ CSV_HEADER = "t,theta0,theta1,dtheta0,dtheta1,u,tau,energy"
 BREAKPOINT_SNAP = 1e-12
 
 
+#: Step budget per input segment of every engine: enough for ``--t-final 5000`` of the paper
+#: experiment (about 5e6 IDAS steps), still a bound on a run that stalls.
+DEFAULT_MAX_STEPS = 10_000_000
+
 def default_tolerances(engine: str, method: str | None = None) -> tuple[float, float]:
     """(rtol, atol) that meet a final-state error <= 1e-6 on the paper's experiment."""
     return DEFAULT_TOLERANCES.get(f"{engine}:{method}", DEFAULT_TOLERANCES.get(engine, (1e-9, 1e-9)))
@@ -442,7 +446,7 @@ def resolve_input(plant, u=None, torque=None, voltage=None):
 def simulate(plant="paper", x0=None, u=None, t_final: float | None = None, points: int = 1001,
              engine: str | None = None, rtol: float | None = None, atol: float | None = None,
              method: str | None = None, *, params: Params | None = None, torque=None, voltage=None,
-             progress: Callable[[float], None] | None = None, max_steps: int = 500_000,
+             progress: Callable[[float], None] | None = None, max_steps: int = DEFAULT_MAX_STEPS,
              dt: float = 1e-3, controller=None, control_dt: float | None = None,
              encoder_counts: int | None = None, accuracy: float | None = None) -> SimulationResult:
     """Simulate a plant.

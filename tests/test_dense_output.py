@@ -104,6 +104,12 @@ def test_t_final_5000_with_the_default_step_budget(built):
     assert n > 500_000   # past the old default budget
 
 
+def test_python_simulate_t_final_5000_with_the_default_step_budget():
+    # the same default budget from Python: the c engine's dopri needs about 6e5 steps here
+    r = simulate(preset_plant("paper"), t_final=5000.0, points=11, engine="c", method="dopri")
+    assert r.t[-1] == 5000.0 and np.all(np.isfinite(r.x)) and r.stats["steps"] > 500_000
+
+
 def test_budget_counts_steps_not_outputs(built):
     n, _ = steps(sim(built, "--method", "dopri", "--points", "2"))
     # the longer segment needs most of the n steps: a budget of n passes whatever the grid ...
