@@ -9,6 +9,14 @@ CFLAGS  ?= -O2 -flto -ffat-lto-objects
 STRICT  = -std=c99 -Wall -Wextra -Werror -pedantic -fPIC
 LDLIBS_IDAS = -lsundials_idas -lsundials_nvecserial -lsundials_sunmatrixdense -lsundials_sunlinsoldense
 OBJS    = furuta.o furuta_control.o furuta_idas.o furuta_integrators.o furuta_model.o furuta_torque.o
+# make WITH_IDAS=0: no SUNDIALS, libm only (furuta_sim offers dopri and rk4). Code that includes
+# furuta.h and links this library must then be compiled with -DFURUTA_HAVE_IDAS=0 too.
+WITH_IDAS ?= 1
+ifeq ($(WITH_IDAS),0)
+OBJS    := $(filter-out furuta_idas.o,$(OBJS))
+LDLIBS_IDAS =
+STRICT  += -DFURUTA_HAVE_IDAS=0
+endif
 
 .PHONY: all clean
 all: libfuruta.a libfuruta.so furuta_sim

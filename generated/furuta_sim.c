@@ -250,7 +250,7 @@ int main(int argc, char **argv) {
             else if (!strcmp(value, "idas")) {
 #if !FURUTA_HAVE_IDAS
                 return bad(FURUTA_SINGLE_PRECISION ? "idas is not available in the single-precision build: use dopri or rk4"
-                                                   : "this build has no IDAS (FURUTA_WITH_IDAS=OFF): use dopri or rk4", NULL);
+                                                   : "this build has no IDAS (FURUTA_WITH_IDAS=OFF or make WITH_IDAS=0): use dopri or rk4", NULL);
 #else
                 opt.method = FURUTA_IDAS;
 #endif

@@ -132,6 +132,31 @@ def test_two_prefixed_models_link_into_one_program_by_add_subdirectory(paper, ri
     assert out[0].startswith("t,theta0") and len(out) == 12
 
 
+@pytest.mark.needs_cc
+def test_makefile_without_idas_needs_only_libm(paper, tmp_path):
+    src = tmp_path / "src"
+    codegen.write(src, codegen.generate(paper))
+    run(["make", "-s", "-C", src, "WITH_IDAS=0"])
+    for lib in ("libfuruta.a", "libfuruta.so"):
+        undefined = run(["nm", "-u", *(["-D"] if lib.endswith(".so") else []), src / lib]).stdout
+        assert "IDA" not in undefined and "N_V" not in undefined, lib
+    assert "sundials" not in run(["ldd", src / "furuta_sim"]).stdout
+    proc = subprocess.run([src / "furuta_sim", "--method", "idas"], capture_output=True, text=True)
+    assert proc.returncode == 2 and "WITH_IDAS=0" in proc.stderr
+    out = run([src / "furuta_sim", "--t-final", "1", "--points", "11"]).stdout.splitlines()   # dopri
+    assert out[0].startswith("t,theta0") and len(out) == 12
+    app = tmp_path / "app.c"       # a user's program, compiled as the generated README says
+    app.write_text('#include <stdio.h>\n#include "furuta.h"\nint main(void) {\n'
+                   "    double x[FURUTA_NX] = {0.1, 0.2, -0.3, 0.4}, xdot[FURUTA_NX];\n"
+                   "    furuta_fd(x, 0.0, furuta_default_params, xdot);\n"
+                   '    printf("%.17g\\n", xdot[3]);\n    return FURUTA_HAVE_IDAS;\n}\n')
+    run(["gcc", *STRICT, "-DFURUTA_HAVE_IDAS=0", "-I", src, app, src / "libfuruta.a", "-lm", "-o",
+         tmp_path / "app"])
+    got = float(run([tmp_path / "app"]).stdout)
+    want = float(np.array(paper.casadi.fd([0.1, 0.2, -0.3, 0.4], 0.0, paper.params.vector())).reshape(-1)[3])
+    assert got == pytest.approx(want, rel=1e-12, abs=1e-12)
+
+
 @needs_cmake
 def test_release_default_install_and_find_package(rigid, tmp_path):
     src = tmp_path / "src"

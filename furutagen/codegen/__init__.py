@@ -295,6 +295,7 @@ def generate(plant=None, single: bool = False, prefix: str = DEFAULT_PREFIX) -> 
         "DEFAULT_METHOD_ENUM": "FURUTA_DOPRI" if single else "FURUTA_IDAS",
         "TOL_IDAS": repr(TOL["idas"]), "TOL_DOPRI": repr(TOL["float" if single else "dopri"]),
         "IDAS_LIBS": "" if single else IDAS_LIBS,
+        "WITH_IDAS": "0" if single else "1",
         "OBJECTS": " ".join(n[:-2] + ".o" for n in c_files),
         "SOURCES": " ".join(c_files),
         "IDAS_ROW": "" if single else "| `furuta_idas.c` | SUNDIALS IDAS on the implicit residual with the analytic Jacobian |\n",

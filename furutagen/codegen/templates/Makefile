@@ -9,6 +9,14 @@ CFLAGS  ?= -O2 -flto -ffat-lto-objects
 STRICT  = -std=c99 -Wall -Wextra -Werror -pedantic@@STRICT_EXTRA@@ -fPIC
 LDLIBS_IDAS = @@IDAS_LIBS@@
 OBJS    = @@OBJECTS@@
+# make WITH_IDAS=0: no SUNDIALS, libm only (furuta_sim offers dopri and rk4). Code that includes
+# furuta.h and links this library must then be compiled with -DFURUTA_HAVE_IDAS=0 too.
+WITH_IDAS ?= @@WITH_IDAS@@
+ifeq ($(WITH_IDAS),0)
+OBJS    := $(filter-out furuta_idas.o,$(OBJS))
+LDLIBS_IDAS =
+STRICT  += -DFURUTA_HAVE_IDAS=0
+endif
 
 .PHONY: all clean
 all: libfuruta.a libfuruta.so furuta_sim
