@@ -229,36 +229,33 @@ def run_batch_chunk(task: dict) -> dict:
     segs = (_Segment * len(task["segments"]))(*[_Segment(*s) for s in task["segments"]])
     c_torque = _Torque(len(task["segments"]), segs)
     opt = _Options(C_METHODS[task["method"]], task["rtol"], task["atol"], task["dt"], task["max_steps"])
-    rows, points = np.asarray(task["rows"]), int(task["points"])
+    rows = np.ascontiguousarray(task["rows"], dtype=np.int_)
     X0, P = np.ascontiguousarray(task["X0"], dtype=float), np.ascontiguousarray(task["P"], dtype=float)
-    k = len(X0)
-    x = np.full((k, len(rows), 4), np.nan)
-    energy = np.full((k, len(rows)), np.nan)
-    stats = np.zeros((k, 4), dtype=np.int64)
-    failure: list = [None] * k
-    buf = np.zeros((points, 4))
+    k, n_rows = len(X0), len(rows)
+    x = np.full((k, n_rows, 4), np.nan)
+    energy = np.full((k, n_rows), np.nan) if task["with_energy"] else None
+    work = np.zeros((int(task["points"]), 4))
+    stats, rc = (_Stats * k)(), np.zeros(k, dtype=np.intc)
+    errlen = 256
+    err = ctypes.create_string_buffer(errlen * k)
     dbl = ctypes.POINTER(ctypes.c_double)
-    # everything the loop passes to C is made once per chunk: for short runs the Python side
-    # of each call (holding the GIL) is what limits the threads
-    st, err = _Stats(), ctypes.create_string_buffer(512)
-    buf_p, kept = buf.ctypes.data_as(dbl), np.empty((len(rows), 4))
-    kept_p, e = kept.ctypes.data_as(dbl), np.empty(len(rows))
-    e_p, t_final, n_rows = e.ctypes.data_as(dbl), float(task["t_final"]), len(rows)
-    torque_p, opt_p, st_p = ctypes.byref(c_torque), ctypes.byref(opt), ctypes.byref(st)
-    simulate, energy_rows = lib.furuta_simulate, lib.furuta_energy_rows
-    for i in range(k):
-        x0_p, p_p = X0[i].ctypes.data_as(dbl), P[i].ctypes.data_as(dbl)
-        rc = simulate(x0_p, p_p, torque_p, t_final, points, opt_p, buf_p, st_p, err, 512)
-        stats[i] = (st.steps, st.rhs_evals, st.jac_evals, st.rejected)
-        if rc != 0:
-            failure[i] = err.value.decode(errors="replace")
-            continue
-        kept[:] = buf[rows]
-        x[i] = kept
-        if task["with_energy"]:
-            energy_rows(kept_p, n_rows, p_p, e_p)
-            energy[i] = e
-    return {"x": x, "energy": energy, "stats": stats, "failure": failure}
+    # the whole chunk in one C call: the GIL is released for all of it, so threads scale even
+    # when each run is far shorter than a Python-side call
+    lib.furuta_simulate_many(
+        k, X0.ctypes.data_as(dbl), P.ctypes.data_as(dbl), ctypes.byref(c_torque), float(task["t_final"]),
+        int(task["points"]), ctypes.byref(opt), rows.ctypes.data_as(ctypes.POINTER(ctypes.c_long)), n_rows,
+        work.ctypes.data_as(dbl), x.ctypes.data_as(dbl),
+        None if energy is None else energy.ctypes.data_as(dbl), stats,
+        rc.ctypes.data_as(ctypes.POINTER(ctypes.c_int)), err, errlen)
+    failure: list = [None] * k
+    for i in np.flatnonzero(rc):
+        x[i] = np.nan          # C leaves a failed run's rows alone: they stay "not computed"
+        failure[i] = err.raw[i * errlen:(i + 1) * errlen].split(b"\0", 1)[0].decode(errors="replace")
+    if energy is None:
+        energy = np.full((k, n_rows), np.nan)
+    return {"x": x, "energy": energy,
+            "stats": np.frombuffer(stats, dtype=np.dtype(ctypes.c_long)).reshape(k, 4).astype(np.int64),
+            "failure": failure}
 
 
 def _check_steps(method: str, t_final: float, dt, max_steps) -> None:

@@ -173,6 +173,17 @@ int furuta_simulate(const furuta_real x0[FURUTA_NX], const furuta_real p[FURUTA_
                     const furuta_torque *torque, double t_final, int n, const furuta_options *opt,
                     furuta_real *out, furuta_stats *stats, char *err, size_t errlen);
 
+/* Many runs of furuta_simulate with one input and one set of options: run i starts at
+   x0s[i * 4] with parameters ps[i * FURUTA_NP] and keeps the rows rows[0..nrows) of its n-point
+   output in out[i * nrows * 4] and, unless energy is NULL, their energies in energy[i * nrows].
+   work holds one run's n x 4 output. stats[i] and rc[i] (0 or -1) per run; a failed run's reason
+   is at err + i * errlen and its rows are left alone. Returns the number of failed runs. One call
+   per batch lets a caller from an interpreter run the batch without a call (and a lock) per run. */
+long furuta_simulate_many(long nruns, const furuta_real *x0s, const furuta_real *ps,
+                          const furuta_torque *torque, double t_final, int n, const furuta_options *opt,
+                          const long *rows, long nrows, furuta_real *work, furuta_real *out,
+                          furuta_real *energy, furuta_stats *stats, int *rc, char *err, size_t errlen);
+
 #ifdef __cplusplus
 }
 #endif

@@ -103,6 +103,12 @@ def bind(path):
                                     ctypes.POINTER(_Options), dbl, ctypes.POINTER(_Stats),
                                     ctypes.c_char_p, ctypes.c_size_t]
     lib.furuta_simulate.restype = ctypes.c_int
+    lng = ctypes.POINTER(ctypes.c_long)
+    lib.furuta_simulate_many.argtypes = [ctypes.c_long, dbl, dbl, ctypes.POINTER(_Torque), ctypes.c_double,
+                                         ctypes.c_int, ctypes.POINTER(_Options), lng, ctypes.c_long, dbl,
+                                         dbl, dbl, ctypes.POINTER(_Stats), ctypes.POINTER(ctypes.c_int),
+                                         ctypes.c_char_p, ctypes.c_size_t]
+    lib.furuta_simulate_many.restype = ctypes.c_long
     lib.furuta_fd.argtypes = [dbl, ctypes.c_double, dbl, dbl]
     lib.furuta_energy.argtypes = [dbl, dbl]
     lib.furuta_energy.restype = ctypes.c_double

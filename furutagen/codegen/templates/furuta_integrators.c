@@ -373,3 +373,24 @@ int furuta_simulate(const furuta_real x0[NX], const furuta_real p[FURUTA_NP], co
     free(grid);
     return rc;
 }
+
+long furuta_simulate_many(long nruns, const furuta_real *x0s, const furuta_real *ps,
+                          const furuta_torque *torque, double t_final, int n, const furuta_options *opt,
+                          const long *rows, long nrows, furuta_real *work, furuta_real *out,
+                          furuta_real *energy, furuta_stats *stats, int *rc, char *err, size_t errlen) {
+    long i, r, failed = 0;
+    for (i = 0; i < nruns; i++) {
+        const furuta_real *p = ps + (size_t)FURUTA_NP * (size_t)i;
+        furuta_real *kept = out + (size_t)NX * (size_t)nrows * (size_t)i;
+        char *why = err ? err + errlen * (size_t)i : NULL;
+        rc[i] = furuta_simulate(x0s + (size_t)NX * (size_t)i, p, torque, t_final, n, opt, work, stats + i,
+                                why, why ? errlen : 0);
+        if (rc[i] != 0) {
+            failed++;
+            continue;
+        }
+        for (r = 0; r < nrows; r++) memcpy(kept + NX * r, work + NX * rows[r], sizeof(furuta_real) * NX);
+        if (energy) furuta_energy_rows(kept, nrows, p, energy + (size_t)nrows * (size_t)i);
+    }
+    return failed;
+}
