@@ -93,11 +93,20 @@ def urdf_option(fn):
                              "URDF, the motor on its first joint.")(fn)
 
 
+def u_max_option(fn):
+    return click.option("--u-max", type=float, default=None,
+                        help="Input limit in the input's unit (same as --set u_max=U).")(fn)
+
+
+def with_u_max(sets, u_max):
+    """The --set list with --u-max applied last."""
+    return sets if u_max is None else (*sets, f"u_max={u_max!r}")
+
+
 def closed_loop_options(fn):
     """--control-dt and --u-max of the closed-loop batch commands (basin, montecarlo)."""
-    fn = click.option("--u-max", type=float, default=None, help="Input limit (same as --set u_max=U).")(fn)
     return click.option("--control-dt", type=float, default=None,
-                        help="Controller sample time, s (default 0.002).")(fn)
+                        help="Controller sample time, s (default 0.002).")(u_max_option(fn))
 
 
 def scale_options(fn):
@@ -266,7 +275,8 @@ def _parse_x0(text, convention=None):
               ["idas", "cvodes", "scipy", "pinocchio", "c"]),
               help="c: the generated C, compiled and cached.")
 @click.option("--method", default=None,
-              help="scipy: RK45 (default), RK23, DOP853, Radau, BDF, LSODA; c: idas (default), dopri, rk4.")
+              help="scipy: RK45 (default), RK23, DOP853, Radau, BDF, LSODA; c: idas (default; dopri with "
+                   "--controller), dopri, rk4.")
 @click.option("--rtol", type=float, default=None, help="Relative tolerance (default per engine).")
 @click.option("--atol", type=float, default=None, help="Absolute tolerance (default per engine).")
 @click.option("--accuracy", type=float, default=None, metavar="TOL",
@@ -279,7 +289,8 @@ def _parse_x0(text, convention=None):
 @click.option("--max-steps", default=None, type=int,
               help="Step budget per input segment (every engine).  [default: 10^7, "
                    "furutagen.simulation.DEFAULT_MAX_STEPS]")
-@click.option("--dt", default=1e-3, show_default=True, type=float, help="Step of --engine c --method rk4, s.")
+@click.option("--dt", default=1e-3, show_default=True, type=float,
+              help="Largest step of --engine c --method rk4, s (with --controller: at most --control-dt).")
 @click.option("--controller", type=click.Choice(["lqr", "swingup"]), default=None,
               help="Close the loop: LQR balance or energy swing-up (sampled, zero-order hold; the "
                    "CSV rows are then the sample times).")
@@ -287,8 +298,7 @@ def _parse_x0(text, convention=None):
               help="Controller sample time, s (default 0.002).")
 @click.option("--encoder-counts", type=int, default=None,
               help="Quantise the measured angles to 2 pi / N and estimate the velocities from them.")
-@click.option("--u-max", type=float, default=None,
-              help="Input limit in the input's unit (same as --set u_max=U).")
+@u_max_option
 @click.option("--no-plots", is_flag=True, help="Only trajectory.csv and the JSON files.")
 @click.option("--animate", is_flag=True, help="Also write motion.gif.")
 @click.option("--quiet", is_flag=True, help="No progress messages.")
@@ -302,8 +312,7 @@ def simulate(model, preset, params_file, sets, urdf_file, convention, x0, torque
     trajectory.csv has t,theta0,theta1,dtheta0,dtheta1,u,tau,energy: u the applied input after
     saturation (N m or V), tau the actuator's torque on the arm (N m).
     """
-    if u_max is not None:
-        sets = (*sets, f"u_max={u_max!r}")
+    sets = with_u_max(sets, u_max)
     plant = resolve_plant(model, preset, params_file, sets, urdf_file, quiet)
     conv = get_convention(convention)
     from .errors import InputError
@@ -746,13 +755,14 @@ def _floats(text, what, n=None):
 @click.option("--r", "r_value", type=float, default=None, help="Weight R on the input (default per preset).")
 @click.option("--dt", type=float, default=None,
               help="Sample time for the discrete design with zero-order hold, s (default: continuous).")
+@u_max_option
 @click.option("--format", "fmt", type=click.Choice(["text", "json"]), default="text", show_default=True,
               help="text: the gain and its properties; json: the contract's object.")
 @click.option("--out", type=click.Path(dir_okay=False), help="Write here instead of stdout.")
 @handle_errors
-def control_lqr(model, preset, params_file, sets, urdf_file, convention, q_text, r_value, dt, fmt, out):
+def control_lqr(model, preset, params_file, sets, urdf_file, convention, q_text, r_value, dt, u_max, fmt, out):
     """LQR gain K of u = -K x about the upright: closed-loop eigenvalues and margins."""
-    plant = resolve_plant(model, preset, params_file, sets, urdf_file)
+    plant = resolve_plant(model, preset, params_file, with_u_max(sets, u_max), urdf_file)
     conv = get_convention(convention)
     from .control.lqr import design_lqr
 
@@ -780,19 +790,23 @@ def control_lqr(model, preset, params_file, sets, urdf_file, convention, q_text,
 
 @control.command("swingup")
 @model_options
+@convention_option
+@u_max_option
 @click.option("--format", "fmt", type=click.Choice(["text", "json"]), default="text", show_default=True,
               help="text or json.")
 @handle_errors
-def control_swingup(model, preset, params_file, sets, fmt):
+def control_swingup(model, preset, params_file, sets, convention, u_max, fmt):
     """Print the energy swing-up's settings (defaults per preset) and the LQR it catches with."""
-    plant = resolve_plant(model, preset, params_file, sets)
+    plant = resolve_plant(model, preset, params_file, with_u_max(sets, u_max))
+    conv = get_convention(convention)
     from .control.loop import make_controller
     from .control.lqr import DEFAULT_DT
     from .control.swingup import pendulum_constants
 
     ctrl = make_controller(plant, "swingup", DEFAULT_DT)
     J1, mgl, c = pendulum_constants(plant.params)
-    data = {"plant": plant.describe(), "settings": ctrl.settings.to_json(), "K": ctrl.K.tolist(),
+    K = [float(k) for k in conv.gain_out(ctrl.K)]
+    data = {"plant": plant.describe(), "convention": conv.name, "settings": ctrl.settings.to_json(), "K": K,
             "dt": DEFAULT_DT, "pendulum": {"J1": J1, "m1_g_l1": mgl, "coupling_m1_L0_l1": c,
                                            "energy_hanging": -2 * mgl},
             "law": "arm acceleration a = energy_gain (energy_ref - E)(-dtheta1 cos theta1) - centre_gain "
@@ -807,7 +821,8 @@ def control_swingup(model, preset, params_file, sets, fmt):
              f"  E = 1/2 J1 dtheta1^2 + m1 g l1 (cos theta1 - 1), J1 = {J1:.6g} kg m^2, "
              f"hanging at rest E = {-2 * mgl:.6g} J", "  " + data["law"]]
     lines += [f"  {k:<15} = {v:g}" for k, v in data["settings"].items()]
-    lines.append(f"  catch LQR K = [{', '.join(f'{v:.6g}' for v in ctrl.K)}], sampled every {DEFAULT_DT:g} s")
+    lines.append(f"  catch LQR K = [{', '.join(f'{v:.6g}' for v in K)}] (u = -K x, x = ({', '.join(conv.names)})), "
+                 f"sampled every {DEFAULT_DT:g} s")
     emit("\n".join(lines) + "\n", None)
 
 
@@ -837,8 +852,7 @@ def basin(model, preset, params_file, sets, convention, controller, grid, theta1
 
     On the cylinder S1 x R, from closed-loop runs on the generated C.
     """
-    if u_max is not None:
-        sets = (*sets, f"u_max={u_max!r}")
+    sets = with_u_max(sets, u_max)
     plant = resolve_plant(model, preset, params_file, sets, quiet=quiet)
     conv = get_convention(convention)
     from .control.basin import basin as run_basin
@@ -855,7 +869,7 @@ def basin(model, preset, params_file, sets, convention, controller, grid, theta1
     th_range = pair(theta1_range, "--theta1")
     v_range = pair(dtheta1_range, "--dtheta1") if dtheta1_range is not None else None
     check_output_dir(out_dir)
-    ctrl = make_controller(plant, controller, control_dt or DEFAULT_DT)
+    ctrl = make_controller(plant, controller, DEFAULT_DT if control_dt is None else control_dt)
     show = not quiet and sys.stderr.isatty()
 
     def progress(frac):
@@ -1020,8 +1034,7 @@ def montecarlo(model, preset, params_file, sets, controller, varies, runs, seed,
 
     import numpy as np
 
-    if u_max is not None:
-        sets = (*sets, f"u_max={u_max!r}")
+    sets = with_u_max(sets, u_max)
     plant = resolve_plant(model, preset, params_file, sets, quiet=quiet)
     from .control.loop import make_controller
     from .control.lqr import DEFAULT_DT
@@ -1034,7 +1047,7 @@ def montecarlo(model, preset, params_file, sets, controller, varies, runs, seed,
     state = _parse_x0(x0) if x0 is not None else (
         (0.0, 0.1, 0.0, 0.0) if controller == "lqr" else (0.0, math.pi - 0.05, 0.0, 0.0))
     check_output_dir(out_dir)
-    ctrl = make_controller(plant, controller, control_dt or DEFAULT_DT)
+    ctrl = make_controller(plant, controller, DEFAULT_DT if control_dt is None else control_dt)
     progress = Progress(runs, not quiet and sys.stderr.isatty(), lambda m, nl: click.echo(m, nl=nl, err=True))
     result = run_mc(plant, ctrl, vary, runs, state, t_final, seed, scheduler=scheduler, jobs=jobs,
                     chunk=chunk, progress=progress)

@@ -37,7 +37,8 @@ class Convention:
 
     def states_out(self, x):
         """furutagen states (..., 4) -> this convention."""
-        return np.asarray(x, dtype=float) * np.array(self.signs, dtype=float)
+        # + 0.0: a flipped zero is written as 0, not -0
+        return np.asarray(x, dtype=float) * np.array(self.signs, dtype=float) + 0.0
 
     def states_in(self, x):
         """This convention's states (..., 4) -> furutagen's (S is its own inverse)."""
@@ -46,11 +47,11 @@ class Convention:
     def system_out(self, A, B):
         """(A, B) of xdot = A x + B u in furutagen's states -> this convention's."""
         S = self.S
-        return S @ np.asarray(A) @ S, S @ np.asarray(B)
+        return S @ np.asarray(A) @ S + 0.0, S @ np.asarray(B) + 0.0
 
     def gain_out(self, K):
         """A gain of u = -K x in furutagen's states -> this convention's."""
-        return np.asarray(K) @ self.S
+        return np.asarray(K) @ self.S + 0.0
 
     def gain_in(self, K):
         return self.gain_out(K)

@@ -163,7 +163,9 @@ class SimulationResult:
         if self.plant.actuator == "torque":
             out["torque"] = self.input  # the paper-era key, kept for torque-driven plants
         if self.controller is not None:
-            out["controller"] = self.controller
+            out["controller"] = dict(self.controller)
+            if convention is not None and "K" in self.controller:     # u = -K x in the file's states
+                out["controller"]["K"] = [float(k) for k in convention.gain_out(self.controller["K"])]
         if self.accuracy is not None:
             out["accuracy"] = self.accuracy
         return out
@@ -340,6 +342,8 @@ class _ScipyEngine:
             if calls[0] > budget:
                 raise _Budget()
             u = feedback(t, y) if feedback is not None else float(seg.value(t))
+            if not math.isfinite(u):    # a NaN input would make the step control shrink for ever
+                raise SolverError(f"the input u(t, x) is {float(u)} at t = {t:.6g} s")
             tau = plant.torque(plant.saturate(u), y[n])
             return np.concatenate([y[n:], self.accel(y[:n], y[n:], float(tau))])
 
@@ -464,11 +468,16 @@ def simulate(plant="paper", x0=None, u=None, t_final: float | None = None, point
     rtol, atol : default `DEFAULT_TOLERANCES[engine]`
     progress : called with the fraction of simulated time done
     max_steps : step budget per segment of every engine (scipy: 20x this in evaluations)
-    dt : fixed step of the c engine's rk4 method, s
-    controller : "lqr", "swingup", a furutagen controller (`furutagen.control.loop`) or any
-        callable ``u(t, x)``, run sampled every ``control_dt`` s with zero-order hold (see
-        `furutagen.control.loop`); the rows are then the sample times
-    control_dt : sample time, s (default the controller's, else 0.002 s)
+    dt : largest step of the c engine's rk4 method, s (closed loop: at most ``control_dt``)
+    controller : "lqr", "swingup" (the default design for ``control_dt``), a furutagen controller
+        (`furutagen.control.make_controller(plant, kind, dt, q=, r=, settings=)` for your own
+        weights or swing-up settings) or any callable ``u(t, x)``, run sampled every
+        ``control_dt`` s with zero-order hold (see `furutagen.control.loop`); the rows are then the
+        sample times, ``points`` does not apply. ``x`` is what the controller measures: the true
+        state (angles unwrapped), or with ``encoder_counts`` the quantised angles and their
+        filtered velocity estimates; the result's ``controller`` dict is summary.json's block
+    control_dt : sample time, s (default the controller's, else 0.002 s); a furutagen controller
+        is refused at any other sample time than the one it was designed for
     encoder_counts : quantise the measured angles to 2 pi / N and estimate the velocities
     accuracy : a target final-state error (max abs over the four states, rad and rad/s) instead
         of ``rtol``/``atol``: see `ACCURACY_START`. The result's ``accuracy`` says what was done.
@@ -486,9 +495,13 @@ def simulate(plant="paper", x0=None, u=None, t_final: float | None = None, point
             torque=torque, voltage=voltage, progress=progress, max_steps=max_steps, dt=dt,
             controller=controller, control_dt=control_dt, encoder_counts=encoder_counts))
     preset = PRESET_INFO[plant.preset]
+    if isinstance(max_steps, bool) or not isinstance(max_steps, int) or not 1 <= max_steps <= 10**9:
+        raise InputError(f"max-steps must be an integer in [1, 1e9], got {max_steps!r}")
+    if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
+        raise InputError(f"dt must be a finite step > 0, got {dt!r}")
     if controller is not None:
         return _closed_loop(plant, controller, control_dt, encoder_counts, x0, u, torque, voltage,
-                            t_final, engine, rtol, atol, method, max_steps, progress)
+                            t_final, engine, rtol, atol, method, max_steps, dt, progress)
     profile = resolve_input(plant, u, torque, voltage)
     feedback = None if isinstance(profile, Torque) else profile
     if engine is None:
@@ -504,10 +517,6 @@ def simulate(plant="paper", x0=None, u=None, t_final: float | None = None, point
     rtol = d_rtol if rtol is None else float(rtol)
     atol = d_atol if atol is None else float(atol)
     _check_options(engine, method, t_final, points, rtol, atol)
-    if isinstance(max_steps, bool) or not isinstance(max_steps, int) or not 1 <= max_steps <= 10**9:
-        raise InputError(f"max-steps must be an integer in [1, 1e9], got {max_steps!r}")
-    if not (math.isfinite(dt) and dt > 0):
-        raise InputError(f"dt must be a finite step > 0, got {dt!r}")
     if engine == "c" and (method or "idas") == "rk4" and t_final / dt > 1e10:
         raise InputError(f"--dt {dt:g} s over {t_final:g} s is {t_final / dt:.3g} rk4 steps; "
                          "more than 1e10 is refused")
@@ -642,22 +651,26 @@ def _with_accuracy(target, rtol, atol, kwargs):
 
 
 def _closed_loop(plant, controller, control_dt, encoder_counts, x0, u, torque, voltage, t_final,
-                 engine, rtol, atol, method, max_steps, progress):
+                 engine, rtol, atol, method, max_steps, dt, progress):
     """`simulate` with a controller: build it, then run the sampled loop on the chosen engine."""
     from .control.loop import CallableController, Encoders, closed_loop, make_controller
     from .control.lqr import DEFAULT_DT
 
     if any(v is not None for v in (u, torque, voltage)):
         raise InputError("give an open-loop input or a controller, not both")
-    dt = control_dt if control_dt is not None else (getattr(controller, "dt", None) or DEFAULT_DT)
+    sample = control_dt if control_dt is not None else (getattr(controller, "dt", None) or DEFAULT_DT)
     if isinstance(controller, str):
-        ctrl = make_controller(plant, controller, dt)
+        ctrl = make_controller(plant, controller, sample)
     elif hasattr(controller, "reset") and hasattr(controller, "kind"):
         ctrl = controller
-        if control_dt is not None:
-            ctrl.dt = control_dt
+        if control_dt is not None and control_dt != ctrl.dt:
+            # its gain was designed for its own sample time: running it at another is a different
+            # controller (make_controller designs one for the new dt)
+            raise InputError(f"the {ctrl.kind} controller was designed for control-dt = {ctrl.dt!r} s, "
+                             f"not {control_dt!r} s: make_controller(plant, {ctrl.kind!r}, {control_dt!r}) "
+                             "designs one for that sample time")
     elif callable(controller):
-        ctrl = CallableController(controller, dt)
+        ctrl = CallableController(controller, sample)
     else:
         raise InputError(f"a controller is 'lqr', 'swingup', a furutagen controller or a callable "
                          f"u(t, x), got {controller!r}")
@@ -667,7 +680,7 @@ def _closed_loop(plant, controller, control_dt, encoder_counts, x0, u, torque, v
     engine = engine or "idas"
     encoders = Encoders(encoder_counts)
     return closed_loop(plant, ctrl, x0, t_final, engine, encoders, rtol, atol, method, max_steps,
-                       progress)
+                       progress, step=dt)
 
 
 def compare(a: SimulationResult, b: SimulationResult) -> dict:

@@ -31,7 +31,7 @@ static const double PI = 3.14159265358979323846;
 
 void furuta_default_controller(furuta_controller *c, int kind) {
     /* designed by furutagen for the "paper" preset: Q = diag(1, 10, 0.1, 0.1), R = 1, ZOH at dt = 0.002 s */
-    static const furuta_real K[NX] = {-0.931618, -9.0271, -0.632574, -1.20901};
+    static const furuta_real K[NX] = {-0.9316179349, -9.027098792, -0.6325742374, -1.209008915};
     memset(c, 0, sizeof *c);
     c->kind = kind;
     c->dt = 0.002;

@@ -12,13 +12,13 @@ from furutagen.cli import main
 from furutagen.control.loop import make_controller, wrap
 from furutagen.control.lqr import design_lqr, zoh
 from furutagen.control.swingup import pendulum_energy
-from furutagen.errors import InputError
+from furutagen.errors import InputError, SolverError
 from furutagen.linearization import linearize
 from furutagen.plant import preset_plant
 from furutagen.simulation import simulate
 
-#: The QUBE with the pendulum damping of a freely swinging rod. The courseware's Dp = 5e-4 N m s/rad
-#: takes the pendulum's energy away faster than a 5 V motor can pump it in (see the README).
+#: The courseware's Dp = 5e-4 N m s/rad takes the pendulum's energy away faster than a 5 V motor
+#: can pump it in (see the README); the preset has the lighter damping of Quanser's later models.
 QUBE_5V = dict(u_max=5.0)     # the target: the qube2 preset as it is, 5 V
 
 
@@ -218,15 +218,16 @@ def test_furuta_sim_closed_loop_matches_python(runner, tmp_path):
     out = tmp_path / "q"
     assert runner.invoke(main, ["codegen", "--preset", "qube2", "--out", str(out)]).exit_code == 0
     subprocess.run(["make", "-s", "-C", str(out)], check=True, capture_output=True)
-    proc = subprocess.run([str(out / "furuta_sim"), "--controller", "lqr", "--x0", "0,0.2,0,0",
-                           "--t-final", "2", "--u-max", "5", "--method", "dopri"], capture_output=True, text=True)
-    assert proc.returncode == 0, proc.stderr
-    X = np.loadtxt(io.StringIO(proc.stdout), delimiter=",", skiprows=1)
-    ref = simulate(qube(u_max=5.0), x0=(0, 0.2, 0, 0), controller="lqr", t_final=2.0, engine="c",
-                   method="dopri")
-    # the generated default gain is the design rounded to 6 significant digits
-    assert X.shape == (1001, 8) and np.max(np.abs(X[:, 1:5] - ref.x)) < 1e-4
-    assert np.max(np.abs(X[:, 5])) <= 5.0
+    for kind, x0 in (("lqr", (0, 0.2, 0, 0)), ("swingup", (0, math.pi - 0.05, 0, 0))):
+        proc = subprocess.run([str(out / "furuta_sim"), "--controller", kind, "--x0", ",".join(map(repr, x0)),
+                               "--t-final", "3", "--u-max", "5", "--method", "dopri"],
+                              capture_output=True, text=True)
+        assert proc.returncode == 0, proc.stderr
+        X = np.loadtxt(io.StringIO(proc.stdout), delimiter=",", skiprows=1)
+        ref = simulate(qube(u_max=5.0), x0=x0, controller=kind, t_final=3.0, engine="c", method="dopri")
+        # the generated default gain is the design to 10 significant digits
+        assert X.shape == (1501, 8) and np.max(np.abs(X[:, 1:5] - ref.x)) < 1e-6, kind
+        assert np.max(np.abs(X[:, 5] - ref.u)) < 1e-6 and np.max(np.abs(X[:, 5])) <= 5.0
     bad = subprocess.run([str(out / "furuta_sim"), "--controller", "lqr", "--voltage", "zero"],
                          capture_output=True, text=True)
     assert bad.returncode == 2
@@ -275,3 +276,59 @@ def test_generated_readme_controller_example_compiles(tmp_path):
                            str(tmp_path / "example.c"), "-I", str(tmp_path), "-o", str(tmp_path / "e.o")],
                           capture_output=True, text=True)
     assert proc.returncode == 0, proc.stderr
+
+
+def test_unweighted_arm_angle_is_a_design_failure(runner):
+    # the cyclic arm angle with zero weight keeps its eigenvalue at 0: no asymptotic stability
+    for dt in ([], ["--dt", "0.002"]):
+        r = runner.invoke(main, ["control", "lqr", "--preset", "qube2", "--q", "0,20,0.1,0.1", *dt])
+        assert r.exit_code == 1 and "not asymptotically stable" in r.output and "theta0" in r.output
+
+
+@pytest.mark.parametrize("engine", ["idas", "scipy"])
+def test_a_nan_from_the_controller_or_input_stops_the_run(engine):
+    nan = lambda t, x: float("nan")    # noqa: E731
+    with pytest.raises(SolverError, match="controller returned nan at t = 0"):
+        simulate(qube(), x0=(0, 0.2, 0, 0), controller=nan, t_final=0.1, engine=engine)
+    with pytest.raises(SolverError, match="input u\\(t, x\\) is nan"):
+        simulate(qube(), x0=(0, 0.2, 0, 0), u=nan, t_final=0.1, engine="scipy")
+
+
+def test_a_controller_is_neither_changed_nor_run_at_another_sample_time():
+    plant = qube()
+    ctrl = make_controller(plant, "lqr", 0.002)
+    with pytest.raises(InputError, match="designed for control-dt = 0.002"):
+        simulate(plant, x0=(0, 0.2, 0, 0), controller=ctrl, control_dt=0.01, t_final=0.5)
+    assert ctrl.dt == 0.002
+    r = simulate(plant, x0=(0, 0.2, 0, 0), controller=ctrl, control_dt=0.002, t_final=0.5)
+    assert np.allclose(np.diff(r.t), 0.002)
+
+
+def test_closed_loop_options_are_checked_and_named(runner, tmp_path):
+    cases = [(["simulate", "--controller", "lqr", "--t-final", "nan"], "t-final"),
+             (["simulate", "--controller", "lqr", "--control-dt", "0"], "--control-dt must be"),
+             (["simulate", "--controller", "lqr", "--control-dt", "0.5"], "--control-dt 0.5 s is too coarse"),
+             (["basin", "--control-dt", "0", "--grid", "5"], "--control-dt must be"),
+             (["simulate", "--controller", "lqr", "--engine", "c", "--method", "rk4", "--dt", "0"], "dt must be")]
+    for args, message in cases:
+        r = runner.invoke(main, [*args, "--preset", "qube2", "--out", str(tmp_path / "x")])
+        assert r.exit_code == 2 and message in r.output, (args, r.output)
+        assert not (tmp_path / "x").exists()
+
+
+@pytest.mark.needs_cc
+def test_closed_loop_rk4_takes_the_given_step():
+    steps = {dt: simulate(qube(), x0=(0, 0.2, 0, 0), controller="lqr", t_final=1.0, engine="c", method="rk4",
+                          dt=dt).stats["steps"] for dt in (1e-4, 1e-3, 0.01)}
+    assert steps == {1e-4: 10000, 1e-3: 1000, 0.01: 500}     # 0.01 s: no longer than a 2 ms sample
+
+
+def test_summary_gain_follows_the_convention(runner, tmp_path):
+    out = tmp_path / "q"
+    r = runner.invoke(main, ["simulate", "--preset", "qube2", "--controller", "lqr", "--x0", "0,-0.2,0,0",
+                             "--convention", "quanser", "--t-final", "0.5", "--no-plots", "--out", str(out)])
+    assert r.exit_code == 0, r.output
+    K = json.loads((out / "summary.json").read_text())["controller"]["K"]
+    lqr = json.loads(runner.invoke(main, ["control", "lqr", "--preset", "qube2", "--dt", "0.002",
+                                          "--convention", "quanser", "--format", "json"]).output)["K"]
+    assert np.allclose(K, lqr, rtol=1e-12) and K[1] > 0     # alpha = -theta1 flips the pendulum's gains

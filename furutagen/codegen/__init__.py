@@ -329,14 +329,14 @@ set(FURUTA_WITH_IDAS OFF)"""
 
 
 def _controller_context(plant, single: bool) -> dict:
-    """The default controllers baked into furuta_control.c: the LQR gain (6 significant digits:
-    the last digits of a Riccati solution differ between LAPACK builds, and generated/ must not)
-    and the swing-up settings of the preset."""
+    """The default controllers baked into furuta_control.c: the LQR gain (10 significant digits:
+    the last digits of a Riccati solution differ between LAPACK builds, and generated/ must not;
+    10 keep the C's closed loop within 1e-9 of Python's) and the swing-up settings of the preset."""
     from ..control.lqr import DEFAULT_DT, design_lqr
     from ..control.swingup import default_settings
 
     design = design_lqr(plant, dt=DEFAULT_DT)
-    K = [float(f"{k:.6g}") for k in design.K]
+    K = [float(f"{k:.10g}") for k in design.K]
     settings = default_settings(plant)
     fields = "\n".join(f"    c->{name} = {_c_number(value, single)};"
                        for name, value in settings.to_json().items())

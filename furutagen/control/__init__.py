@@ -4,4 +4,14 @@
 ``swingup``  Åström–Furuta energy pumping with arm centring and a hysteretic catch into the LQR
 ``loop``     the controllers as sampled systems (hold, saturation, encoders) and the closed loop
 ``basin``    the region of attraction on the cylinder S¹×R from batches on the generated C
+
+The entry points: ``design_lqr(plant, q, r, dt)`` (an `LQRDesign`), ``make_controller(plant,
+"lqr" | "swingup", dt, q=, r=, settings=)`` (what ``simulate(controller=...)`` runs),
+``SwingUpSettings`` and ``basin(plant, controller, grid=...)``.
 """
+from .basin import basin
+from .loop import make_controller
+from .lqr import LQRDesign, design_lqr
+from .swingup import SwingUpSettings
+
+__all__ = ["LQRDesign", "SwingUpSettings", "basin", "design_lqr", "make_controller"]

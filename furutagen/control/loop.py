@@ -183,7 +183,7 @@ def make_controller(plant, kind, dt, q=None, r=None, settings=None):
 
     if kind not in ("lqr", "swingup"):
         raise InputError(f"unknown controller {kind!r}; known controllers: lqr, swingup")
-    design = design_lqr(plant, q, r, dt)
+    design = design_lqr(plant, q, r, dt, dt_option="--control-dt")
     if kind == "lqr":
         return LQRController(design.K, dt, design)
     return SwingUpController(plant, design.K, dt, settings)
@@ -205,12 +205,13 @@ def settled_time(t, x):
 
 def closed_loop(plant, controller, x0, t_final: float, engine: str = "idas",
                 encoders: Encoders | None = None, rtol=None, atol=None, method=None,
-                max_steps: int = 500_000, progress=None):
+                max_steps: int = 500_000, progress=None, step: float = 1e-3):
     """Run ``controller`` sampled every ``controller.dt`` on ``plant`` (see the module docstring).
 
     ``engine`` is a Python engine (idas, cvodes, scipy, pinocchio: the loop runs here, one
     integration per sample interval) or ``c`` (the generated controller and loop,
-    ``furuta_closed_loop``, method dopri by default). Returns a
+    ``furuta_closed_loop``, method dopri by default; ``step`` is rk4's largest step, s, taken no
+    longer than the sample time). Returns a
     `furutagen.simulation.SimulationResult` whose rows are the sample times, with ``controller``
     (the summary block) and ``mode`` (per row) filled in.
     """
@@ -227,8 +228,8 @@ def closed_loop(plant, controller, x0, t_final: float, engine: str = "idas",
     d_rtol, d_atol = default_tolerances(engine, method)
     rtol = d_rtol if rtol is None else float(rtol)
     atol = d_atol if atol is None else float(atol)
-    samples = math.ceil(t_final / dt - 1e-9)
-    _check_options(engine, method if engine in ("scipy", "c") else None, t_final, samples + 1, rtol, atol)
+    _check_options(engine, method if engine in ("scipy", "c") else None, t_final, 2, rtol, atol)
+    samples = math.ceil(t_final / dt - 1e-9)     # the rows: one per sample, whatever --points says
     if samples > 5_000_000:
         raise InputError(f"{samples} control samples (t-final / control-dt) are more than 5e6")
     x0 = validate_x0(x0)
@@ -236,7 +237,8 @@ def closed_loop(plant, controller, x0, t_final: float, engine: str = "idas",
     t = sample_times(t_final, dt)
     start = time.perf_counter()
     if engine == "c":
-        X, U, modes, stats = _run_c(plant, controller, encoders, x0, t_final, method, rtol, atol, max_steps)
+        X, U, modes, stats = _run_c(plant, controller, encoders, x0, t_final, method, rtol, atol, max_steps,
+                                    step)
     else:
         X, U, modes, stats = _run_python(plant, controller, encoders, x0, t, engine, method, rtol, atol,
                                          max_steps, progress)
@@ -273,6 +275,9 @@ def _run_python(plant, controller, encoders, x0, t, engine, method, rtol, atol, 
         if isinstance(controller, CallableController):
             controller.t = t[k]
         U[k] = float(plant.saturate(controller(encoders.measure(state, dt))))
+        if not math.isfinite(U[k]):
+            from ..errors import SolverError
+            raise SolverError(f"the controller returned {float(U[k])} at t = {t[k]:.6g} s")
         modes.append(controller.mode)
         if k == samples:
             break
@@ -285,7 +290,7 @@ def _run_python(plant, controller, encoders, x0, t, engine, method, rtol, atol, 
     return X, U, modes, stats
 
 
-def _run_c(plant, controller, encoders, x0, t_final, method, rtol, atol, max_steps):
+def _run_c(plant, controller, encoders, x0, t_final, method, rtol, atol, max_steps, step):
     """The loop in the generated C (``furuta_closed_loop``): the same controller and semantics."""
     import ctypes
 
@@ -294,8 +299,7 @@ def _run_c(plant, controller, encoders, x0, t_final, method, rtol, atol, max_ste
 
     lib = _bind_control(load(plant.model, plant.actuator))
     c = c_controller(controller, encoders)
-    opt = _Options(C_METHODS[method], rtol, atol, 1e-3 if method != "rk4" else min(1e-3, controller.dt),
-                   max_steps)
+    opt = _Options(C_METHODS[method], rtol, atol, min(step, controller.dt), max_steps)
     n = int(lib.furuta_closed_loop_samples(float(t_final), float(controller.dt))) + 1
     X, U, xf = np.zeros((n, 4)), np.zeros(n), np.zeros(4)
     modes = (ctypes.c_int * n)()

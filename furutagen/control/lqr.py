@@ -13,6 +13,7 @@ the continuous design; sampling erodes both).
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -136,13 +137,15 @@ def _weights(plant, q, r):
     if len(q) != 4:
         raise InputError(f"--q needs four diagonal weights (theta0, theta1, dtheta0, dtheta1), got {len(q)}")
     if not all(math.isfinite(v) and v >= 0 for v in q) or not any(v > 0 for v in q):
-        raise InputError(f"Q must be positive semi-definite and nonzero: diagonal weights >= 0, got {list(q)}")
+        raise InputError(f"Q must be positive semi-definite and nonzero: diagonal weights finite and >= 0, "
+                         f"got {list(q)}")
     if not (isinstance(r, (int, float)) and math.isfinite(r) and r > 0):
         raise InputError(f"R must be positive definite (a number > 0), got {r!r}")
     return np.diag(np.array(q, dtype=float)), float(r)
 
 
-def design_lqr(plant, q=None, r=None, dt: float | None = None, convention=None) -> LQRDesign:
+def design_lqr(plant, q=None, r=None, dt: float | None = None, convention=None,
+               dt_option: str = "--dt") -> LQRDesign:
     """LQR about the upright for ``plant``.
 
     Parameters
@@ -150,6 +153,7 @@ def design_lqr(plant, q=None, r=None, dt: float | None = None, convention=None) 
     q : 4 diagonal weights on (theta0, theta1, dtheta0, dtheta1) (in ``convention``'s signs,
         which do not change a diagonal weight); default per preset (`DEFAULT_WEIGHTS`)
     r : weight on the input (its unit squared); dt : sample time for the ZOH design, s
+    dt_option : the option the messages about ``dt`` name (``--control-dt`` for a closed loop)
     """
     from scipy.linalg import solve_continuous_are, solve_discrete_are
 
@@ -163,28 +167,37 @@ def design_lqr(plant, q=None, r=None, dt: float | None = None, convention=None) 
     Rm = np.array([[R]])
     if dt is not None:
         if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
-            raise InputError(f"--dt must be a sample time > 0, got {dt!r}")
+            raise InputError(f"{dt_option} must be a sample time > 0, got {dt!r}")
         fastest = max(z.real for z in eq.eigenvalues)     # the unstable pole at the upright
         if dt * fastest > 0.5:
-            raise InputError(f"--dt {dt:g} s is too coarse for this plant: its unstable pole "
+            raise InputError(f"{dt_option} {dt:g} s is too coarse for this plant: its unstable pole "
                              f"{fastest:.3g} 1/s doubles the tilt every {math.log(2) / fastest:.3g} s; "
                              f"sample at least 4x faster than that (dt <= {0.5 / fastest:.3g} s)")
-    try:
-        if dt is None:
-            P = solve_continuous_are(A, B, Q, Rm)
-            K = np.linalg.solve(Rm, B.T @ P)
-            cl = np.linalg.eigvals(A - B @ K)
-            ceq = cl
-        else:
-            Ad, Bd = zoh(A, B, dt)
-            P = solve_discrete_are(Ad, Bd, Q, Rm)
-            K = np.linalg.solve(Rm + Bd.T @ P @ Bd, Bd.T @ P @ Ad)
-            cl = np.linalg.eigvals(Ad - Bd @ K)
-            ceq = np.log(cl.astype(complex)) / dt
-    except (np.linalg.LinAlgError, ValueError) as exc:
-        raise SolverError(f"the Riccati equation has no stabilizing solution: {exc}") from None
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)   # overflow in a huge Q: reported below
+        try:
+            if dt is None:
+                P = solve_continuous_are(A, B, Q, Rm)
+                K = np.linalg.solve(Rm, B.T @ P)
+                cl = np.linalg.eigvals(A - B @ K)
+                ceq = cl
+            else:
+                Ad, Bd = zoh(A, B, dt)
+                P = solve_discrete_are(Ad, Bd, Q, Rm)
+                K = np.linalg.solve(Rm + Bd.T @ P @ Bd, Bd.T @ P @ Ad)
+                cl = np.linalg.eigvals(Ad - Bd @ K)
+                ceq = np.log(cl.astype(complex)) / dt
+        except (np.linalg.LinAlgError, ValueError) as exc:
+            raise SolverError(f"the Riccati equation has no stabilizing solution: {exc}") from None
     if not np.all(np.isfinite(K)):
         raise SolverError("the Riccati solution is not finite")
+    if not _stable(Ad - Bd @ K if dt is not None else A - B @ K, dt is not None):
+        # a state Q does not weight and the plant does not damp (the cyclic arm angle) keeps its
+        # eigenvalue: LQR has no reason to move it, and the arm would drift for ever
+        slow = ceq[np.argmax(np.real(ceq))]
+        hint = " (theta0 has weight 0: the arm angle is cyclic, give it a weight > 0)" if Q[0, 0] == 0 else ""
+        raise SolverError(f"the LQR closed loop is not asymptotically stable: it keeps the eigenvalue "
+                          f"{slow.real:.3g}{slow.imag:+.3g}j{hint}")
     order = np.argsort(-np.real(ceq))
     return LQRDesign(K.ravel(), Q, R, dt, A, B, cl[order], ceq[order], margins(A, B, K, dt),
                      plant.input_unit)

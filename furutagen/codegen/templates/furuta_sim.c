@@ -143,6 +143,10 @@ static int run_closed_loop(int kind, double control_dt, long encoder_counts, con
     char err[512];
     long n, k;
     furuta_default_controller(&c, kind);
+    if (control_dt > 0 && control_dt != c.dt && !gain)   /* say so: the gain is not redesigned here */
+        fprintf(stderr, "furuta_sim: note: the default LQR gain was designed for dt = %g s, not the "
+                        "--control-dt %g s: pass a gain designed for it with --gain (furutagen control "
+                        "lqr --dt %g)\n", c.dt, control_dt, control_dt);
     if (control_dt > 0) c.dt = control_dt;
     if (gain) memcpy(c.K, gain, sizeof c.K);
     c.encoder_counts = encoder_counts;
