@@ -64,10 +64,19 @@ def basin_cylinder(result, title=None):
     stride = max(1, int(np.ceil(th.shape[0] / 120)))
     ax.plot_surface(np.cos(th[::stride, ::stride]), np.sin(th[::stride, ::stride]), dth[::stride, ::stride],
                     facecolors=colours[::stride, ::stride], linewidth=0, antialiased=False, shade=False)
-    ax.scatter([1.0], [0.0], [0.0], color="tab:red", marker="*", s=120, depthshade=False, zorder=10)
+    from matplotlib.lines import Line2D
+
     handles = [Patch(color=(0.2, 0.6, 0.3), label=f"captured ({100 * result.fraction:.1f} %)"),
-               Patch(color=(0.8, 0.8, 0.8), label="not captured"),
-               Patch(color="tab:red", label=r"upright $\theta_1 = 0$")]
+               Patch(color=(0.8, 0.8, 0.8), label="not captured")]
+    if cap.shape[0] > 1 and cap.shape[1] > 1 and 0 < cap.mean() < 1:
+        # the plane's boundary (the 0.5 level of the captured map), wrapped onto the cylinder
+        from contourpy import contour_generator
+
+        for line in contour_generator(result.theta1, result.dtheta1, cap.T.astype(float)).lines(0.5):
+            ax.plot(np.cos(line[:, 0]), np.sin(line[:, 0]), line[:, 1], color="k", lw=0.6, zorder=5)
+        handles.append(Line2D([], [], color="k", lw=0.6, label="basin boundary"))
+    ax.scatter([1.0], [0.0], [0.0], color="tab:red", marker="*", s=120, depthshade=False, zorder=10)
+    handles.append(Line2D([], [], color="tab:red", marker="*", ms=11, ls="none", label=r"upright $\theta_1 = 0$"))
     ax.legend(handles=handles, loc="upper left", fontsize=8)
     ax.set(xlabel=r"$\cos\theta_1$", ylabel=r"$\sin\theta_1$", zlabel=r"$\dot\theta_1$ [rad/s]",
            title=title or r"Basin on the cylinder $S^1 \times R$")
