@@ -68,12 +68,14 @@ class PhasePortrait:
                 "small_oscillation": self.small_oscillation, "integrator": self.integrator}
 
 
-def _theta_function(plant, p0: float = 0.0, arm_locked: bool = False):
+def _theta_function(plant, p0: float = 0.0, arm_locked: bool = False, outputs=range(5)):
     """CasADi Function theta1 -> (m_eff, U_amended, U, U_amended'', h'') with the plant's numbers.
 
     M depends on theta1 only; h = 1/(2 M00) and U_amended = U + p0^2 h. The curvatures are exact
     (CasADi's AD), so no sympy and no finite difference is needed. With the arm locked the
-    reduced inertia is M11 and there is no p0 term.
+    reduced inertia is M11 and there is no p0 term. ``outputs`` keeps some of them, in that
+    order: a Function of fewer outputs evaluates only what they need, on the same expressions
+    (so to the same bits).
     """
     import casadi as ca
 
@@ -88,29 +90,45 @@ def _theta_function(plant, p0: float = 0.0, arm_locked: bool = False):
     else:
         m_eff, u_am = M[1, 1] - M[0, 1] ** 2 / M[0, 0], U + p0 ** 2 * h
     d2 = ca.jacobian(ca.jacobian(u_am, th), th)
-    return ca.Function("reduced", [th], [m_eff, u_am, U, d2, h2])
+    out = [m_eff, u_am, U, d2, h2]
+    return ca.Function("reduced", [th], [out[k] for k in outputs])
 
 
 class _OnArrays:
     """The outputs of a scalar CasADi Function of theta1, evaluated over numpy arrays.
 
-    One mapped Function per array size (every trajectory has the same length) and one
-    evaluation per array, shared by the outputs asked for on the same array.
+    Converting millions of samples to CasADi's DM and back costs more than evaluating them,
+    so the Function, mapped over a block of samples, reads and writes numpy memory through a
+    FunctionBuffer. A map is built once per block size (the build grows with the size: hence
+    blocks). The last array's outputs are kept: the outputs asked for on one array share one
+    evaluation.
     """
+
+    BLOCK = 4096
 
     def __init__(self, f):
         self.f, self.maps, self.last = f, {}, (None, None)
+
+    def _evaluate(self, flat, outs):
+        n = flat.size
+        if n not in self.maps:
+            self.maps[n] = self.f.map(n).buffer()
+        buf, run = self.maps[n]
+        buf.set_arg(0, memoryview(flat))
+        for k, o in enumerate(outs):
+            buf.set_res(k, memoryview(o))
+        run()
 
     def values(self, th):
         if self.last[0] is th:
             return self.last[1]
         arr = np.asarray(th, dtype=float)
-        flat = arr.reshape(1, -1)
-        n = flat.shape[1]
-        if n not in self.maps:
-            self.maps[n] = self.f.map(n)
-        outs = [np.array(v).reshape(arr.shape) for v in self.maps[n](flat)]
-        outs = [v if arr.shape else float(v) for v in outs]
+        flat = np.ascontiguousarray(arr).ravel()
+        outs = [np.empty(flat.size) for _ in range(self.f.n_out())]
+        for a in range(0, flat.size, self.BLOCK):
+            b = min(a + self.BLOCK, flat.size)
+            self._evaluate(flat[a:b], [o[a:b] for o in outs])
+        outs = [o.reshape(arr.shape) if arr.shape else float(o[0]) for o in outs]
         self.last = (th, outs)
         return outs
 
@@ -142,8 +160,10 @@ def _reduced(plant, p0: float, arm_locked: bool):
 
     The last is the exact second derivative of the amended potential (CasADi's AD).
     """
-    ev = _OnArrays(_theta_function(plant, p0, arm_locked))
-    return ev.output(0), ev.output(1), ev.output(2), plant.numeric, ev.output(3)
+    # the energy of every sample needs m_eff and U_amended only: the curvatures would double its cost
+    energy = _OnArrays(_theta_function(plant, p0, arm_locked, (0, 1)))
+    other = _OnArrays(_theta_function(plant, p0, arm_locked, (2, 3)))
+    return energy.output(0), energy.output(1), other.output(0), plant.numeric, other.output(1)
 
 
 def _reduced_energy(m_eff, u_am, theta1, dtheta1):
