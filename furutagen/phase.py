@@ -189,13 +189,13 @@ def _period(t, th, dth, kind, th_start):
         return float(2 * np.mean(np.diff(turns))) if len(turns) >= 2 else None
     if kind == "rotation":
         turns = np.sign(dth[0] or 1.0) * (th - th_start) / (2 * np.pi)
-        times, n = [0.0], 1
-        while True:
-            c = _crossing_times(t, turns, float(n), upward=True)
-            if not len(c):
-                break
-            times.append(float(c[0]))
-            n += 1
+        # the first upward crossing of each whole turn n = 1, 2, ... (interpolated as in
+        # `_crossing_times`): turns start at 0, so every n up to the most reached is crossed,
+        # first in the step that ends at the first sample of the running maximum past n
+        n = np.arange(1.0, np.floor(np.max(turns)) + 1)
+        i = np.searchsorted(np.maximum.accumulate(turns), n) - 1   # turns[i] < n <= turns[i + 1]
+        s0, s1 = turns[i] - n, turns[i + 1] - n
+        times = np.concatenate([[0.0], t[i] - s0 * (t[i + 1] - t[i]) / (s1 - s0)])
         return float(np.mean(np.diff(times))) if len(times) >= 2 else None
     return None
 

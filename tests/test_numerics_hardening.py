@@ -121,6 +121,18 @@ def test_period_from_less_than_two_upward_crossings():
     assert _period(t[:400], th[:400], dth[:400], "libration", math.pi) is None
 
 
+def test_rotation_period_from_whole_turns():
+    T = 0.37
+    t = np.linspace(0, 2.0, 4001)
+    for sign in (1, -1):                            # either way round; the speed wobbles
+        th = 1.0 + sign * (2 * math.pi * t / T + 0.5 * np.sin(2 * math.pi * t / T))
+        dth = np.gradient(th, t)
+        assert _period(t, th, dth, "rotation", 1.0) == pytest.approx(T, rel=1e-6)
+    # less than one turn: nothing to measure
+    short = t < 0.9 * T
+    assert _period(t[short], th[short], dth[short], "rotation", 1.0) is None
+
+
 def test_libration_period_shorter_than_the_run_is_reported():
     pp = phase_portrait("paper", P, arm_locked=True, initial_states=[(math.pi, 1.0)], t_final=1.0)
     J = P.I1 + P.m1 * P.l1**2
