@@ -130,9 +130,10 @@ def render_phase(portrait) -> dict[str, bytes]:
 
     from . import plots
 
-    return {"potential.png": plots.png(plots.potential(portrait)),
-            "phase_plane.png": plots.png(plots.phase_plane(portrait)),
-            "phase_cylinder.png": plots.png(plots.phase_cylinder(portrait)),
+    # laid out with fixed margins: each renders once (no tight box)
+    return {"potential.png": plots.png(plots.potential(portrait), tight=False),
+            "phase_plane.png": plots.png(plots.phase_plane(portrait), tight=False),
+            "phase_cylinder.png": plots.png(plots.phase_cylinder(portrait), tight=False),
             "phase.json": (json.dumps(portrait.to_json(), indent=2) + "\n").encode()}
 
 

@@ -17,19 +17,42 @@ STATE_LABELS = {
 STATE_INDEX = {"theta0": 0, "theta1": 1, "dtheta0": 2, "dtheta1": 3}
 
 
-def png(fig) -> bytes:
-    """The figure as PNG bytes, as every furutagen figure file is written (110 dpi, tight box)."""
+#: Resolution of every figure file, dots per inch.
+DPI = 110
+
+
+def png(fig, tight: bool = True) -> bytes:
+    """The figure as PNG bytes, as every furutagen figure file is written (`DPI` dots per inch).
+
+    ``tight`` crops the image to what is drawn, legends outside the axes included; matplotlib
+    finds that box with a measuring pass over every artist before the real render. A figure
+    laid out with fixed margins (`_margins`) has the room for them already and passes False:
+    it renders once, at its own size.
+    """
     import io
 
     buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
+    fig.savefig(buf, format="png", dpi=DPI, bbox_inches="tight" if tight else None)
     return buf.getvalue()
 
 
-def _axes(ax, figsize=(7, 3.6), projection=None):
+def _margins(fig, left, bottom, right, top):
+    """Place the subplots with fixed margins, in inches, for what lies outside the axes.
+
+    Text is sized in points, so margins in inches hold whatever the figure's size; the
+    figure needs no layout pass (see `png`).
+    """
+    w, h = fig.get_size_inches()
+    fig.subplots_adjust(left=left / w, bottom=bottom / h, right=1 - right / w, top=1 - top / h)
+
+
+def _axes(ax, figsize=(7, 3.6), projection=None, margins=None):
+    """The given axes and their figure, or a new figure of one axes (with `_margins` if given)."""
     if ax is not None:
         return ax.figure, ax
     fig = Figure(figsize=figsize)
+    if margins is not None:
+        _margins(fig, *margins)
     return fig, fig.add_subplot(1, 1, 1, projection=projection)
 
 
@@ -222,12 +245,23 @@ def animation(t, x, L0, L1, path, fps=25):
 
 
 def _wrap_into(theta, lo, hi):
-    """Wrap angles into [lo, hi) by multiples of 2 pi; NaN where the curve jumps (no wrap lines)."""
+    """Angles wrapped into [lo, hi) by multiples of 2 pi, and the indices i where the curve
+    jumps from one edge to the other between samples i and i + 1 (to break the line there)."""
     period = 2 * np.pi * max(1, round((hi - lo) / (2 * np.pi)))
-    w = lo + np.mod(np.asarray(theta) - lo, period)
-    w = w.astype(float)
-    jumps = np.nonzero(np.abs(np.diff(w)) > np.pi)[0]
-    return np.insert(w, jumps + 1, np.nan), jumps
+    w = (lo + np.mod(np.asarray(theta) - lo, period)).astype(float)
+    return w, np.nonzero(np.abs(np.diff(w)) > np.pi)[0]
+
+
+def _wrapped_curves(trajectories, lo, hi):
+    """Per trajectory, an (n + breaks, 2) array of (theta1 wrapped into [lo, hi), dtheta1) with a
+    NaN row wherever it leaves one edge for the other (no wrap lines): one pass over all the
+    samples, then views into it (thousands of small numpy calls cost more than the drawing)."""
+    ends = np.cumsum([len(t.theta1) for t in trajectories])
+    w, cuts = _wrap_into(np.concatenate([t.theta1 for t in trajectories]), lo, hi)
+    cuts = cuts[~np.isin(cuts + 1, ends)]          # not between one trajectory and the next
+    xy = np.column_stack([w, np.concatenate([t.dtheta1 for t in trajectories]).astype(float)])
+    xy = np.insert(xy, cuts + 1, np.nan, axis=0)
+    return np.split(xy, ends[:-1] + np.searchsorted(cuts + 1, ends[:-1]))
 
 
 def _pi_label(k: int) -> str:
@@ -244,7 +278,9 @@ def _pi_ticks(ax, lo, hi, most=13):
 
 def potential(portrait, ax=None, title="Potential energy of the pendulum (paper Fig. 20)"):
     """U(theta1) over the portrait's range with its critical points marked."""
-    fig, ax = _axes(ax, figsize=(7.5, 3.8))
+    # fixed margins (inches: left, bottom, right, top) around axes of 5.8 x 2.9 in; the bottom
+    # one holds the legend's rows
+    fig, ax = _axes(ax, figsize=(7.05, 4.4), margins=(1.0, 1.15, 0.25, 0.35))
     lo, hi = portrait.theta_range
     th = np.linspace(lo, hi, 1500)
     ax.plot(th, portrait.potential(th), color="tab:blue", label=r"$U = m_1 g l_1(\cos\theta_1 - 1)$")
@@ -261,13 +297,10 @@ def potential(portrait, ax=None, title="Potential energy of the pendulum (paper 
     ax.set(xlabel=r"pendulum angle $\theta_1$ [rad]", ylabel="potential energy [J]", title=title)
     ax.grid(alpha=0.3)
     # below the axes: the curve fills the whole box and a legend inside would hide critical points
-    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=3, fontsize="small", frameon=False)
+    # (with the amended potential: the two curves in one column, the two kinds of point in the other)
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=3 if portrait.p0 == 0 else 2,
+              fontsize="small", frameon=False)
     return fig
-
-
-def _stride(samples, dense: bool) -> int:
-    """Draw at most ~150 points per curve in a dense portrait (the figure cannot show more)."""
-    return max(1, len(samples) // 150) if dense else 1
 
 
 _CLASS_COLOURS = {"libration": "tab:blue", "rotation": "tab:orange", "separatrix": "tab:red"}
@@ -275,7 +308,9 @@ _CLASS_COLOURS = {"libration": "tab:blue", "rotation": "tab:orange", "separatrix
 
 def phase_plane(portrait, ax=None, title=None):
     """Level sets of the reduced energy with the simulated trajectories (paper Fig. 21)."""
-    fig, ax = _axes(ax, figsize=(8, 4.6))
+    # fixed margins (inches: left, bottom, right, top) around axes of 6.2 x 3.54 in; the right
+    # one holds the legend
+    fig, ax = _axes(ax, figsize=(8.75, 4.49), margins=(0.75, 0.6, 1.8, 0.35))
     lo, hi = portrait.theta_range
     vmax = 1.15 * max(np.max(np.abs(t.dtheta1)) for t in portrait.trajectories)
     th, dth = np.meshgrid(np.linspace(lo, hi, 500), np.linspace(-vmax, vmax, 300))
@@ -290,15 +325,13 @@ def phase_plane(portrait, ax=None, title=None):
 
     dense = len(portrait.trajectories) >= 50
     for kind, colour in _CLASS_COLOURS.items():
-        lines = []
-        for tr in (t for t in portrait.trajectories if t.kind == kind):
-            step = _stride(tr.theta1, dense)
-            w, jumps = _wrap_into(tr.theta1[::step], lo, hi)
-            lines.append(np.column_stack([w, np.insert(tr.dtheta1[::step].astype(float), jumps + 1, np.nan)]))
-        if lines:
+        trajectories = [t for t in portrait.trajectories if t.kind == kind]
+        if trajectories:
+            lines = _wrapped_curves(trajectories, lo, hi)
+            # the limits are set below: no need to measure thousands of curves for them
             ax.add_collection(LineCollection(lines, colors=colour, linewidths=0.25 if dense else 1.0,
                                              linestyles="-" if dense else "--", alpha=0.4 if dense else 1.0,
-                                             zorder=1))
+                                             zorder=1), autolim=False)
             _proxy(ax, colour, "-" if dense else "--", f"simulated {kind} ({len(lines)})")
     for c in portrait.critical_points:
         ax.plot(c["theta1"], 0, "x" if c["type"] == "saddle" else "o",
@@ -307,7 +340,7 @@ def phase_plane(portrait, ax=None, title=None):
     ax.plot([], [], "o", color="tab:green", label="centres (hanging)")
     mode = "arm locked" if portrait.arm_locked else f"arm free, p0 = {portrait.p0:g} N m s"
     ax.set(xlabel=r"pendulum angle $\theta_1$ [rad]", ylabel=r"$\dot\theta_1$ [rad/s]",
-           title=title or f"Pendulum phase space (paper Fig. 21), {mode}", xlim=(lo, hi))
+           title=title or f"Pendulum phase space (paper Fig. 21), {mode}", xlim=(lo, hi), ylim=(-vmax, vmax))
     _pi_ticks(ax, lo, hi)
     # outside the axes: the levels fill the whole box, any place inside covers curves
     ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize="x-small")
@@ -327,8 +360,9 @@ def phase_cylinder(portrait, title="Phase space on the cylinder $S^1 \\times R$"
     """The portrait on a cylinder: theta1 around it, dtheta1 along its axis."""
     import contourpy
 
-    fig = Figure(figsize=(7, 6.5))
-    ax = fig.add_subplot(1, 1, 1, projection="3d")
+    # fixed margins (inches: left, bottom, right, top) around axes of 5.4 x 5 in; the right one
+    # holds the legend
+    fig, ax = _axes(None, figsize=(7.4, 5.5), projection="3d", margins=(0.0, 0.15, 2.0, 0.35))
     # mplot3d sorts artists by depth and puts the markers behind hundreds of curves: draw in
     # the order given (zorder) instead, the markers last
     ax.computed_zorder = False
@@ -339,25 +373,25 @@ def phase_cylinder(portrait, title="Phase space on the cylinder $S^1 \\times R$"
     gen = contourpy.contour_generator(th, dth, portrait.energy(th, dth))
     levels = np.linspace(portrait.minimum_energy, portrait.separatrix_energy
                          + 1.5 * (portrait.separatrix_energy - portrait.minimum_energy), 12)
-    label = "energy levels E = const"
-    for level in levels:
-        for line in gen.lines(level):
-            ax.plot(np.cos(line[:, 0]), np.sin(line[:, 0]), line[:, 1], color="0.6", lw=0.6, label=label,
-                    zorder=1)
-            label = None
-    for j, line in enumerate(gen.lines(portrait.separatrix_energy)):
-        ax.plot(np.cos(line[:, 0]), np.sin(line[:, 0]), line[:, 1], color="tab:red", lw=1.8,
-                label="separatrix" if j == 0 else None, zorder=3)
     from mpl_toolkits.mplot3d.art3d import Line3DCollection
 
+    def on_cylinder(lines):
+        return [np.column_stack([np.cos(line[:, 0]), np.sin(line[:, 0]), line[:, 1]]) for line in lines]
+
+    # one collection per kind of curve: one artist to project and draw, not one per line
+    ax.add_collection3d(Line3DCollection(on_cylinder(ln for level in levels for ln in gen.lines(level)),
+                                         colors="0.6", linewidths=0.6, zorder=1))
+    ax.plot([], [], color="0.6", lw=0.6, label="energy levels E = const")
+    ax.add_collection3d(Line3DCollection(on_cylinder(gen.lines(portrait.separatrix_energy)),
+                                         colors="tab:red", linewidths=1.8, zorder=3))
+    ax.plot([], [], color="tab:red", lw=1.8, label="separatrix")
     dense = len(portrait.trajectories) >= 50
     lw = 0.3 if dense else 0.9
     # 3D projection is slow and a cylinder shows no more than ~200 curves: draw an even subset
     shown = portrait.trajectories[:: max(1, len(portrait.trajectories) // 200)]
     for kind, colour in _CLASS_COLOURS.items():
         total = sum(t.kind == kind for t in portrait.trajectories)
-        lines = [np.column_stack([np.cos(t.theta1), np.sin(t.theta1), t.dtheta1])[::_stride(t.theta1, dense)]
-                 for t in shown if t.kind == kind]
+        lines = on_cylinder(np.column_stack([t.theta1, t.dtheta1]) for t in shown if t.kind == kind)
         if lines:
             count = f"{len(lines)} of {total}" if len(lines) < total else f"{total}"
             ax.add_collection3d(Line3DCollection(lines, colors=colour, linewidths=lw,
@@ -369,5 +403,5 @@ def phase_cylinder(portrait, title="Phase space on the cylinder $S^1 \\times R$"
                zorder=11, depthshade=False, label=r"maximum $\theta_1 = 0$ (upright)")
     ax.set(xlabel=r"$\cos\theta_1$", ylabel=r"$\sin\theta_1$", zlabel=r"$\dot\theta_1$ [rad/s]", title=title)
     # outside the 3D box, which the cylinder fills
-    ax.legend(loc="upper left", bbox_to_anchor=(1.08, 0.95), fontsize="x-small")
+    ax.legend(loc="upper left", bbox_to_anchor=(1.02, 0.95), fontsize="x-small")
     return fig

@@ -268,6 +268,59 @@ def test_cylinder_upright_marker_on_top(locked):
     _labels_and_legend(fig)
 
 
+@pytest.fixture(scope="module")
+def free_p0():
+    return phase_portrait("paper", P, p0=0.05, t_final=1.0)
+
+
+@pytest.mark.parametrize("figure", ["potential", "phase_plane", "phase_cylinder"])
+def test_phase_figures_hold_everything_in_their_fixed_layout(locked, free_p0, figure):
+    """Written without a tight box: all that is drawn lies inside the figure, nothing is cut off,
+    and the legend sits clear of the axis labels."""
+    for pp in (locked, _dense(locked), free_p0):
+        fig = getattr(plots, figure)(pp)
+        r = _draw(fig)
+        drawn, box = fig.get_tightbbox(r), fig.bbox_inches
+        assert box.x0 <= drawn.x0 and box.y0 <= drawn.y0 and drawn.x1 <= box.x1 and drawn.y1 <= box.y1
+        ax = fig.axes[0]
+        legend = ax.get_legend().get_window_extent(r)
+        for axis in (ax.xaxis, ax.yaxis):
+            assert not legend.overlaps(axis.get_tightbbox(r))
+
+
+def test_phase_files_render_each_figure_once(locked, monkeypatch):
+    from matplotlib.figure import Figure
+
+    from furutagen import outputs
+
+    draws = []
+    real = Figure.draw
+    monkeypatch.setattr(Figure, "draw", lambda fig, renderer: draws.append(fig) or real(fig, renderer))
+    files = outputs.render_phase(locked)
+    assert sum(name.endswith(".png") for name in files) == len(draws) == len(set(map(id, draws))) == 3
+
+
+def test_phase_plane_draws_every_sample(locked):
+    pp = _dense(locked)
+    fig = plots.phase_plane(pp)
+    lo, hi = pp.theta_range
+    from matplotlib.collections import LineCollection
+    from matplotlib.contour import ContourSet
+
+    segments = [path.vertices for c in fig.axes[0].collections          # (get_segments drops NaNs)
+                if isinstance(c, LineCollection) and not isinstance(c, ContourSet) for path in c.get_paths()]
+    assert len(segments) == len(pp.trajectories)
+    by_kind = [t for kind in ("libration", "rotation", "separatrix") for t in pp.trajectories if t.kind == kind]
+    for tr, seg in zip(by_kind, segments):
+        breaks = np.isnan(seg[:, 0])
+        assert np.array_equal(seg[~breaks, 1], tr.dtheta1)           # every sample, in order
+        w = seg[~breaks, 0]
+        assert np.all((lo <= w) & (w < hi))
+        assert np.allclose(np.cos(w), np.cos(tr.theta1)) and np.allclose(np.sin(w), np.sin(tr.theta1))
+        # a break exactly where the wrapped curve jumps from one edge to the other
+        assert breaks.sum() == np.sum(np.abs(np.diff(w)) > math.pi)
+
+
 def test_potential_figure_keeps_labels_and_legend(locked):
     _labels_and_legend(plots.potential(locked))
 
