@@ -16,7 +16,7 @@ from furutagen.derivation import derive
 from furutagen.errors import InputError
 from furutagen.linearization import controllability, linearize, observability
 from furutagen.params import PRESETS
-from furutagen.phase import _period, phase_portrait
+from furutagen.phase import _crossing_times, _period, phase_portrait
 
 P = PRESETS["paper"]
 # light pendulum, short arm, heavy damping: the Kalman matrix's singular values span 1e11
@@ -131,6 +131,13 @@ def test_rotation_period_from_whole_turns():
     # less than one turn: nothing to measure
     short = t < 0.9 * T
     assert _period(t[short], th[short], dth[short], "rotation", 1.0) is None
+    # a speed that swings backwards, so each turn is crossed up to three times: the first
+    # crossing counts, interpolated as `_crossing_times` does for the librations
+    t = np.linspace(0, 2.0, 401)
+    turns = t / T + 0.3 * np.sin(6 * math.pi * t / T)
+    th = 1.0 + 2 * math.pi * turns
+    firsts = [_crossing_times(t, turns, float(n))[0] for n in range(1, int(turns.max()) + 1)]
+    assert _period(t, th, np.gradient(th, t), "rotation", 1.0) == np.mean(np.diff([0.0, *firsts]))
 
 
 def test_libration_period_shorter_than_the_run_is_reported():
