@@ -248,7 +248,8 @@ def _wrap_into(theta, lo, hi):
     """Angles wrapped into [lo, hi) by multiples of 2 pi, and the indices i where the curve
     jumps from one edge to the other between samples i and i + 1 (to break the line there)."""
     period = 2 * np.pi * max(1, round((hi - lo) / (2 * np.pi)))
-    w = (lo + np.mod(np.asarray(theta) - lo, period)).astype(float)
+    w = np.mod(np.asarray(theta, dtype=float) - lo, period)
+    w += lo
     return w, np.nonzero(np.abs(np.diff(w)) > np.pi)[0]
 
 
@@ -259,8 +260,11 @@ def _wrapped_curves(trajectories, lo, hi):
     ends = np.cumsum([len(t.theta1) for t in trajectories])
     w, cuts = _wrap_into(np.concatenate([t.theta1 for t in trajectories]), lo, hi)
     cuts = cuts[~np.isin(cuts + 1, ends)]          # not between one trajectory and the next
-    xy = np.column_stack([w, np.concatenate([t.dtheta1 for t in trajectories]).astype(float)])
-    xy = np.insert(xy, cuts + 1, np.nan, axis=0)
+    xy = np.full((len(w) + len(cuts), 2), np.nan)  # filled in place: millions of samples
+    sample = np.ones(len(xy), dtype=bool)
+    sample[cuts + 1 + np.arange(len(cuts))] = False
+    xy[sample, 0] = w
+    xy[sample, 1] = np.concatenate([t.dtheta1 for t in trajectories], dtype=float)
     return np.split(xy, ends[:-1] + np.searchsorted(cuts + 1, ends[:-1]))
 
 
