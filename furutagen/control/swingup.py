@@ -62,12 +62,14 @@ class SwingUpSettings:
 
 
 #: Defaults per preset, found by a grid search on the generated C (see the README's control
-#: section): the energy reference sits a little above the upright's so that the pumping does not
-#: stall against the damping on the way up.
+#: section): the energy reference sits above the upright's so that the pumping does not stall
+#: against the damping on the way up. qube2's were chosen for the pendulum damping from a rig's
+#: fit (3e-6) to three times the preset's (1.5e-4) and checked on damping, offsets and limits
+#: they were not chosen on.
 DEFAULTS = {
-    "qube2": SwingUpSettings(energy_gain=1000.0, swing_limit=5.0, centre_gain=20.0, centre_damping=3.0,
-                             catch_angle=0.3, release_angle=0.6, catch_energy=0.01,
-                             accel_limit=300.0, energy_ref=0.015),
+    "qube2": SwingUpSettings(energy_gain=1000.0, swing_limit=5.0, centre_gain=20.0, centre_damping=1.0,
+                             catch_angle=0.3, release_angle=0.6, catch_energy=0.02,
+                             accel_limit=300.0, energy_ref=0.025),
     "paper": SwingUpSettings(energy_gain=30.0, swing_limit=0.5, centre_gain=20.0, centre_damping=1.0,
                              catch_angle=0.3, release_angle=0.6, catch_energy=0.13,
                              accel_limit=100.0, energy_ref=0.087),
