@@ -270,7 +270,8 @@ def _parse_x0(text, convention=None):
 @click.option("--voltage", default=None, metavar="SPEC",
               help="Motor voltage, V (plants with a DC motor, e.g. --preset qube2); same SPEC forms.")
 @click.option("--t-final", default=None, type=float, help="Duration, s (default: the preset's).")
-@click.option("--points", default=1001, show_default=True, type=int, help="Output grid size.")
+@click.option("--points", default=None, type=int,
+              help="Output grid size [default: 1001]; with --controller the rows are the sample times.")
 @click.option("--engine", default="idas", show_default=True, type=click.Choice(
               ["idas", "cvodes", "scipy", "pinocchio", "c"]),
               help="c: the generated C, compiled and cached.")
@@ -321,6 +322,10 @@ def simulate(model, preset, params_file, sets, urdf_file, convention, x0, torque
 
     max_steps = DEFAULT_MAX_STEPS if max_steps is None else max_steps
     state = _parse_x0(x0, conv) if x0 is not None else None
+    if controller is not None and points is not None:
+        raise InputError("--points does not apply with --controller: the rows are the sample times "
+                         "(set --control-dt)")
+    points = 1001 if points is None else points
     if controller is None:
         if control_dt is not None or encoder_counts is not None:
             raise InputError("--control-dt and --encoder-counts need --controller lqr|swingup")
