@@ -319,7 +319,7 @@ def main(argv=None):
     candidates = [
         ("scipy RK45", fair_scipy("RK45"), tols),   # the baseline: scalar Python right-hand side
         ("scipy RK45 + numba rhs", fair_numba(), tols),
-        ("scipy RK45 (furutagen --engine scipy, lambdified)", furutagen_engine("scipy", "RK45"), tols),
+        ("scipy RK45 (furutagen --engine scipy: CasADi accel)", furutagen_engine("scipy", "RK45"), tols),
         ("CasADi IDAS", furutagen_engine("idas"), tols),
         ("C IDAS (ctypes)", ctypes_simulate("idas"), tols),
         ("C IDAS (furuta_sim)", furuta_sim(binary, "idas"), tols),

@@ -196,16 +196,13 @@ class Plant:
 
     @cached_property
     def numeric(self):
-        """numpy M, C, G with this plant's values: `furutagen.numeric.NumericModel` (lambdify)
-        when the sympy model is at hand, else `furutagen.numeric.CasadiNumeric` on the cached
-        CasADi Functions (no sympy)."""
-        from .numeric import CasadiNumeric, NumericModel
+        """numpy M, C, G with this plant's values: `furutagen.numeric.CasadiNumeric` on the
+        plant's CasADi graph, built or loaded from the cache — the same graph either way, so a
+        run gives the same bits whether the cache was cold or warm (`NumericModel`, sympy's
+        lambdify, rounds differently in the last digits and stays for cross-checks)."""
+        from .numeric import CasadiNumeric
 
-        if not self.dynamics_derived:
-            cm = self.casadi
-            if cm.loaded_from_cache:
-                return CasadiNumeric(cm, self.params)
-        return NumericModel(self.dynamics, self.params)
+        return CasadiNumeric(self.casadi, self.params)
 
     @property
     def urdf(self) -> str:

@@ -44,16 +44,24 @@ def cache(tmp_path_factory):
 @pytest.mark.needs_cc
 @pytest.mark.needs_sundials
 @pytest.mark.parametrize("engine", ["c", "idas", "scipy"])
-def test_second_simulate_imports_no_sympy(engine, cache, tmp_path):
+def test_second_simulate_imports_no_sympy(engine, tmp_path):
+    cold = tmp_path / "cache"          # its own, empty cache: the first run really is cold
     args = ["simulate", "--engine", engine, "--no-plots", "--out", str(tmp_path / "a")]
-    first = run_cli(args, cache)
-    second = run_cli([*args[:-1], str(tmp_path / "b")], cache)
+    first = run_cli(args, cold)
+    second = run_cli([*args[:-1], str(tmp_path / "b")], cold)
     assert "SYMPY_IMPORTED=False" in second.stdout, second.stderr
     assert "deriving" not in second.stderr
-    # the same trajectory, cold or warm
+    # the same trajectory to the bit, cold or warm
     assert (tmp_path / "a" / "trajectory.csv").read_text() == (tmp_path / "b" / "trajectory.csv").read_text()
-    if engine == "c":  # the very first run of the module's cache says what it builds
-        assert "deriving the paper model" in first.stderr and "(cached for next time)" in first.stderr
+    assert "deriving the paper model" in first.stderr and "(cached for next time)" in first.stderr
+
+
+def test_phase_is_the_same_cold_or_warm(tmp_path):
+    cold = tmp_path / "cache"
+    args = ["phase", "--preset", "qube2", "--trajectories", "60", "--out"]
+    run_cli([*args, str(tmp_path / "a")], cold)
+    run_cli([*args, str(tmp_path / "b")], cold)
+    assert (tmp_path / "a" / "phase.json").read_bytes() == (tmp_path / "b" / "phase.json").read_bytes()
 
 
 @pytest.mark.needs_cc
