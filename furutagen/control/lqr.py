@@ -144,14 +144,13 @@ def _weights(plant, q, r):
     return np.diag(np.array(q, dtype=float)), float(r)
 
 
-def design_lqr(plant, q=None, r=None, dt: float | None = None, convention=None,
-               dt_option: str = "--dt") -> LQRDesign:
+def design_lqr(plant, q=None, r=None, dt: float | None = None, dt_option: str = "--dt") -> LQRDesign:
     """LQR about the upright for ``plant``.
 
     Parameters
     ----------
-    q : 4 diagonal weights on (theta0, theta1, dtheta0, dtheta1) (in ``convention``'s signs,
-        which do not change a diagonal weight); default per preset (`DEFAULT_WEIGHTS`)
+    q : 4 diagonal weights on (theta0, theta1, dtheta0, dtheta1) (the same in every sign
+        convention: a diagonal weight does not change sign); default per preset (`DEFAULT_WEIGHTS`)
     r : weight on the input (its unit squared); dt : sample time for the ZOH design, s
     dt_option : the option the messages about ``dt`` name (``--control-dt`` for a closed loop)
     """
