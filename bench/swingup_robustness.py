@@ -25,6 +25,8 @@ SEARCH_OFFSETS = [-0.05, 0.3]                                     # rad from han
 HELD_OUT_DAMPINGS = [(1e-5, 1e-6), (1.5e-4, 2e-5), (5e-4, 8e-5), (2.7e-4, 1.2e-4), (2.7e-4, 1.3e-4),
                      (7e-4, 5e-5), (2.7e-4, 7e-5)]
 HELD_OUT_OFFSETS = [0.01, -0.2, 0.5, 1.0]
+#: The defaults before the search (what the README compares with).
+PREVIOUS = dict(energy_ref=0.015, centre_damping=3.0, catch_energy=0.01)
 GRID = dict(energy_ref=[0.015, 0.025, 0.04], energy_gain=[1000.0, 3000.0], accel_limit=[300.0, 500.0, 800.0],
             centre_gain=[5.0, 20.0], centre_damping=[1.0, 3.0], catch_energy=[0.01, 0.02])
 
@@ -58,9 +60,10 @@ def main():
         rows.sort(key=lambda r: (-r[0][0], r[0][2]))
         for (ok, n, slowest), values in rows[:10]:
             print(f"search: {ok}/{n} held, slowest {slowest:.2f} s: {values}")
-    for u_max in (5.0, 4.0, 6.0):
-        ok, n, slowest = held(default, HELD_OUT_DAMPINGS, HELD_OUT_OFFSETS, u_max)
-        print(f"held out, u_max {u_max:g}: {ok}/{n} held, slowest within 2 deg from {slowest:.2f} s")
+    for name, settings in (("defaults", default), ("previous defaults", replace(default, **PREVIOUS))):
+        for u_max in (5.0, 4.0, 6.0):
+            ok, n, slowest = held(settings, HELD_OUT_DAMPINGS, HELD_OUT_OFFSETS, u_max)
+            print(f"held out, {name}, u_max {u_max:g}: {ok}/{n} held, slowest within 2 deg from {slowest:.2f} s")
 
 
 if __name__ == "__main__":
