@@ -9,8 +9,8 @@ beforehand, best of several runs of one episode:
 - ``c``: the environment as registered (the generated C through ctypes), with the wrappers
   ``gymnasium.make`` adds (time limit, order enforcing, passive checker);
 - ``numpy``: the same environment and wrappers, the RK4 substeps done in numpy on the same
-  model (`furutagen.numeric.NumericModel`: M, C, G from sympy ``lambdify``, friction and motor
-  from `furutagen.plant.Plant`) - the "obvious" Python implementation;
+  model (`furutagen.model.numeric.NumericModel`: M, C, G from sympy ``lambdify``, friction and motor
+  from `furutagen.model.plant.Plant`) - the "obvious" Python implementation;
 - ``vector``: ``gymnasium.make_vec(..., vectorization_mode="vector_entry_point")`` with 1024
   copies stepped in one C call (steps counted per copy).
 

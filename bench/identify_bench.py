@@ -18,12 +18,12 @@ import time
 
 import numpy as np
 
-from furutagen.identify.estimator import identify
+from furutagen.identify.fit import identify
 from furutagen.identify.excite import signal
 from furutagen.identify.log import Log
-from furutagen.plant import preset_plant
-from furutagen.simulation import simulate
-from furutagen.torque import held
+from furutagen.model.plant import preset_plant
+from furutagen.sim.simulation import simulate
+from furutagen.sim.torque import held
 
 COUNTS = 2048
 Q = 2 * math.pi / COUNTS

@@ -40,8 +40,8 @@ sys.path.insert(0, str(ROOT / "bench"))
 
 import fair_rk45  # noqa: E402
 from furutagen import codegen  # noqa: E402
-from furutagen.params import PRESETS  # noqa: E402
-from furutagen.simulation import simulate  # noqa: E402
+from furutagen.model.params import PRESETS  # noqa: E402
+from furutagen.sim.simulation import simulate  # noqa: E402
 
 TARGET = 1e-6
 P = PRESETS["paper"]
@@ -239,11 +239,11 @@ def whole_process(commands):
 
 
 def fd_costs(build_dir, quick):
-    from furutagen import casadi_model
-    from furutagen.derivation import derive
-    from furutagen.multibody import PinocchioModel
-    from furutagen.numeric import NumericModel
-    from furutagen.urdf import prototype_urdf
+    from furutagen.model import casadi_model
+    from furutagen.model.derivation import derive
+    from furutagen.model.multibody import PinocchioModel
+    from furutagen.model.numeric import NumericModel
+    from furutagen.model.urdf import prototype_urdf
 
     dyn = derive("paper").dynamics
     num = NumericModel(dyn, P)
@@ -265,8 +265,8 @@ def fd_costs(build_dir, quick):
 
 
 def phase_cost(trajectories):
-    from furutagen import outputs
-    from furutagen.phase import phase_portrait
+    from furutagen.output import sim_files
+    from furutagen.analysis.phase import phase_portrait
 
     phase_portrait(t_final=0.5)  # warm: derivation, CasADi, the C library
     t0 = time.perf_counter()
@@ -281,7 +281,7 @@ def phase_cost(trajectories):
 def batch_cost(runs):
     """A streaming batch keeping final states: wall time and peak RSS, in a fresh process."""
     code = ("import sys, time, resource, numpy as np; sys.path.insert(0, %r)\n"
-            "from furutagen.batch import simulate_batch\n"
+            "from furutagen.sim.batch import simulate_batch\n"
             "n = %d; th = np.linspace(0.1, 6.2, n)\n"
             "x0 = np.column_stack([np.zeros(n), th, np.zeros(n), np.zeros(n)])\n"
             "simulate_batch(x0[:4], keep='final', t_final=5.0)\n"

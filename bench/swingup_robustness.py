@@ -16,8 +16,8 @@ from dataclasses import replace
 
 from furutagen.control.loop import make_controller
 from furutagen.control.swingup import DEFAULTS
-from furutagen.plant import preset_plant
-from furutagen.simulation import simulate
+from furutagen.model.plant import preset_plant
+from furutagen.sim.simulation import simulate
 
 SEARCH_DAMPINGS = [(4.9e-5, 3.3e-6), (2.7e-4, 5e-5), (2.7e-4, 1e-4), (2.7e-4, 1.5e-4), (2.7e-4, 2e-4),
                    (1e-3, 5e-5)]                                  # (b0, b1), N m s/rad

@@ -8,20 +8,20 @@ shadows the function.
 """
 from importlib import import_module
 
-from .errors import FurutaError, InputError, SolverError, VerificationError
-from .params import PARAM_NAMES, PRESETS, Params, load_params
+from furutagen.core.errors import FurutaError, InputError, SolverError, VerificationError
+from furutagen.model.params import PARAM_NAMES, PRESETS, Params, load_params
 
-__version__ = "0.1.0"
+from furutagen.core import __version__
 
 # job name -> module that defines it (loaded on first use)
 _JOBS = {
-    "derive": "derivation",
-    "dynamics_from_urdf": "chain",
-    "check": "crosscheck",
-    "simulate": "simulation",
-    "simulate_batch": "batch",
-    "linearize": "linearization",
-    "phase_portrait": "phase",
+    "derive": "model.derivation",
+    "dynamics_from_urdf": "model.chain",
+    "check": "analysis.crosscheck",
+    "simulate": "sim.simulation",
+    "simulate_batch": "sim.batch",
+    "linearize": "analysis.linearization",
+    "phase_portrait": "analysis.phase",
 }
 
 __all__ = ["FurutaError", "InputError", "SolverError", "VerificationError",

@@ -12,8 +12,8 @@ import pytest
 from click.testing import CliRunner
 
 from furutagen.cli import main
-from furutagen.params import PRESETS
-from furutagen.simulation import simulate
+from furutagen.model.params import PRESETS
+from furutagen.sim.simulation import simulate
 
 
 def _cases():
@@ -54,14 +54,14 @@ def test_accuracy_meets_its_target_on_held_out_states(engine, method, tol, refer
 
 def test_an_unreachable_target_fails_honestly(references):
     """CVODES cannot certify 1e-9 over 8 s of a free rigid motion even at rtol 1e-14: exit 1."""
-    from furutagen.errors import SolverError
+    from furutagen.core.errors import SolverError
 
     with pytest.raises(SolverError, match="do not agree"):
         simulate(engine="cvodes", accuracy=1e-9, **CASES[1])
 
 
 def test_accuracy_conflicts_with_explicit_tolerances():
-    from furutagen.errors import InputError
+    from furutagen.core.errors import InputError
 
     with pytest.raises(InputError, match="accuracy"):
         simulate(accuracy=1e-6, rtol=1e-8)

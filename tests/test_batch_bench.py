@@ -10,9 +10,9 @@ from click.testing import CliRunner
 
 import furutagen
 from furutagen.cli import main
-from furutagen.errors import InputError
-from furutagen.params import PRESETS
-from furutagen.simulation import simulate
+from furutagen.core.errors import InputError
+from furutagen.model.params import PRESETS
+from furutagen.sim.simulation import simulate
 
 pytestmark = [pytest.mark.needs_cc, pytest.mark.needs_sundials]
 P = PRESETS["paper"]

@@ -16,9 +16,9 @@ import numpy as np
 import pytest
 
 from furutagen import codegen
-from furutagen.errors import InputError
-from furutagen.plant import preset_plant
-from furutagen.torque import parse_torque
+from furutagen.core.errors import InputError
+from furutagen.model.plant import preset_plant
+from furutagen.sim.torque import parse_torque
 
 pytestmark = [pytest.mark.needs_cc, pytest.mark.needs_sundials]
 SANITIZE = ("CFLAGS=-O1 -g -fsanitize=address,undefined,float-cast-overflow "
@@ -168,7 +168,7 @@ def test_bad_specs(san, spec):
     failed(sim(san, "--torque", spec), 2)
 
 
-# ---- CSV input: one grammar with furutagen.torque._from_csv ----
+# ---- CSV input: one grammar with furutagen.sim.torque._from_csv ----
 
 CSV_CASES = {
     "plain": b"t,tau\n0,0.1\n0.5,0\n",
@@ -338,7 +338,7 @@ def test_valgrind_sees_no_error_and_no_leak(plain, args):
                                 dict(max_steps=1.5), dict(max_steps=True), dict(rtol=math.nan),
                                 dict(atol=0.0), dict(rtol=1e-16), dict(atol=1.0)])
 def test_simulate_batch_validates_options(kw):
-    from furutagen.batch import simulate_batch
+    from furutagen.sim.batch import simulate_batch
 
     with pytest.raises(InputError):
         simulate_batch([[0, 3.0, 0, 0]], method="rk4", t_final=0.1, points=11, **kw)

@@ -16,7 +16,7 @@ from click.testing import CliRunner
 
 from furutagen import codegen
 from furutagen.cli import main
-from furutagen.plant import make_plant, preset_plant
+from furutagen.model.plant import make_plant, preset_plant
 
 STRICT = ["-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic"]
 needs_cmake = pytest.mark.skipif(shutil.which("cmake") is None, reason="cmake is not installed")

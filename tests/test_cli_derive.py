@@ -6,10 +6,10 @@ import pytest
 import sympy as sp
 from click.testing import CliRunner
 
-from furutagen import symbols as S
+from furutagen.model import symbols as S
 from furutagen.cli import main
-from furutagen.derivation import derive
-from furutagen.errata import printed
+from furutagen.model.derivation import derive
+from furutagen.model.errata import printed
 
 
 @pytest.fixture

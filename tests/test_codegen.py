@@ -9,12 +9,13 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from furutagen import casadi_model, codegen
+from furutagen import codegen
+from furutagen.model import casadi_model
 from furutagen.cli import main
-from furutagen.plant import make_plant
-from furutagen.derivation import derive
-from furutagen.params import PRESETS
-from furutagen.simulation import simulate
+from furutagen.model.plant import make_plant
+from furutagen.model.derivation import derive
+from furutagen.model.params import PRESETS
+from furutagen.sim.simulation import simulate
 
 pytestmark = [pytest.mark.needs_cc, pytest.mark.needs_sundials]
 P = PRESETS["paper"]

@@ -12,10 +12,10 @@ from furutagen.cli import main
 from furutagen.control.loop import make_controller, wrap
 from furutagen.control.lqr import design_lqr, zoh
 from furutagen.control.swingup import pendulum_energy
-from furutagen.errors import InputError, SolverError
-from furutagen.linearization import linearize
-from furutagen.plant import preset_plant
-from furutagen.simulation import simulate
+from furutagen.core.errors import InputError, SolverError
+from furutagen.analysis.linearization import linearize
+from furutagen.model.plant import preset_plant
+from furutagen.sim.simulation import simulate
 
 #: The courseware's Dp = 5e-4 N m s/rad takes the pendulum's energy away faster than a 5 V motor
 #: can pump it in (see the README); the preset has the lighter damping of Quanser's later models.
@@ -164,11 +164,11 @@ def test_control_lqr_bad_input_exits_2(runner, args, message):
 
 def test_uncontrollable_plant_is_refused(monkeypatch):
     from furutagen.control import lqr as lqr_module
-    from furutagen.linearization import Equilibrium
+    from furutagen.analysis.linearization import Equilibrium
 
     plant = preset_plant("qube2")
     eq = linearize(plant, None, [0])[0]
-    monkeypatch.setattr("furutagen.linearization.linearize",
+    monkeypatch.setattr("furutagen.analysis.linearization.linearize",
                         lambda *a, **k: [Equilibrium(**{**eq.__dict__, "controllable": False})])
     with pytest.raises(InputError, match="not controllable"):
         lqr_module.design_lqr(plant)
@@ -234,7 +234,7 @@ def test_furuta_sim_closed_loop_matches_python(runner, tmp_path):
 
 
 def test_basin_cli_and_thread_independence(runner, tmp_path):
-    from furutagen.control.basin import basin
+    from furutagen.scale.basin import basin
 
     plant = qube(u_max=5.0)
     ctrl = make_controller(plant, "lqr", 0.002)

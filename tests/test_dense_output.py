@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 
 from furutagen import codegen
-from furutagen.plant import preset_plant
-from furutagen.simulation import simulate
+from furutagen.model.plant import preset_plant
+from furutagen.sim.simulation import simulate
 
 pytestmark = [pytest.mark.needs_cc, pytest.mark.needs_sundials]
 TIMEOUT = 300

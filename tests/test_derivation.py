@@ -3,12 +3,12 @@ import numpy as np
 import pytest
 import sympy as sp
 
-from furutagen import symbols as S
-from furutagen.derivation import derive
-from furutagen.dynamics import assert_positive_definite
-from furutagen.errata import PRINTED, differences, find_errata
-from furutagen.errors import InputError
-from furutagen.params import PRESETS
+from furutagen.model import symbols as S
+from furutagen.model.derivation import derive
+from furutagen.model.dynamics import assert_positive_definite
+from furutagen.model.errata import PRINTED, differences, find_errata
+from furutagen.core.errors import InputError
+from furutagen.model.params import PRESETS
 
 MODELS = ["paper", "rigid"]
 

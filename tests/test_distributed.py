@@ -12,7 +12,7 @@ import pytest
 from click.testing import CliRunner
 
 from furutagen.cli import main
-from furutagen.errors import SolverError
+from furutagen.core.errors import SolverError
 
 distributed = pytest.importorskip("distributed")
 pytestmark = [pytest.mark.needs_cc, pytest.mark.slow]
@@ -77,7 +77,7 @@ def test_sweep_on_a_local_cluster_equals_threads(tmp_path):
 
 
 def test_sweep_against_a_scheduler_with_a_worker_killed(tmp_path, cluster):
-    from furutagen.batch import simulate_batch
+    from furutagen.sim.batch import simulate_batch
 
     address, workers = cluster
     run(["sweep", *GRID, "--out", str(tmp_path / "threads.npz"), "--quiet"])

@@ -9,8 +9,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from furutagen.cli import main
-from furutagen.plant import preset_plant
-from furutagen.simulation import simulate
+from furutagen.model.plant import preset_plant
+from furutagen.sim.simulation import simulate
 
 PAPER = preset_plant("paper")
 HAVE_CC = shutil.which("gcc") is not None

@@ -113,7 +113,7 @@ def test_balance_terminates_outside_the_band_and_swingup_by_time():
 
 def test_one_period_equals_the_plant_simulated_with_the_held_input():
     """One control period is RK4 on the same model as `furutagen simulate --engine c --method rk4`."""
-    from furutagen.simulation import simulate
+    from furutagen.sim.simulation import simulate
 
     env = gymnasium.make("furutagen/FurutaSwingup-v0", preset="qube2")
     x0 = np.array([0.1, 3.0, -0.2, 0.4])

@@ -17,7 +17,7 @@ STEP_TIME, STEP_V, T_FINAL = 0.5, 2.0, 3.0
 
 @pytest.fixture(scope="module")
 def qube2():
-    from furutagen.plant import preset_plant
+    from furutagen.model.plant import preset_plant
 
     return preset_plant("qube2")
 
@@ -34,7 +34,7 @@ def qube_fmu(qube2, tmp_path_factory):
 @pytest.fixture(scope="module")
 def reference(qube2):
     """`furutagen simulate --preset qube2 --voltage step:2:0.5 --t-final 3 --points 301` (IDAS)."""
-    from furutagen.simulation import simulate
+    from furutagen.sim.simulation import simulate
 
     return simulate(qube2, None, f"step:{STEP_V}:{STEP_TIME}", T_FINAL, 301, "idas", rtol=1e-11, atol=1e-11)
 
@@ -49,7 +49,7 @@ def test_fmpy_validates_the_fmu(qube_fmu):
 
 
 def test_layout_variables_and_start_values(qube_fmu, qube2):
-    from furutagen.params import PARAM_NAMES, PRESET_INFO
+    from furutagen.model.params import PARAM_NAMES, PRESET_INFO
 
     with zipfile.ZipFile(qube_fmu) as z:
         names = sorted(z.namelist())

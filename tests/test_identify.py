@@ -6,14 +6,14 @@ import pytest
 from click.testing import CliRunner
 
 from furutagen.cli import main
-from furutagen.errors import SolverError
-from furutagen.identify.estimator import identify
+from furutagen.core.errors import SolverError
+from furutagen.identify.fit import identify
 from furutagen.identify.excite import signal
 from furutagen.identify.log import Log
-from furutagen.params import load_config
-from furutagen.plant import preset_plant
-from furutagen.simulation import simulate
-from furutagen.torque import held
+from furutagen.model.params import load_config
+from furutagen.model.plant import preset_plant
+from furutagen.sim.simulation import simulate
+from furutagen.sim.torque import held
 
 BASE = preset_plant("qube2")
 COUNTS = 2048
@@ -148,7 +148,7 @@ def test_excite_writes_a_signal_that_keeps_the_pendulum_near_hanging(tmp_path):
 
 
 def test_free_run_follows_a_log_that_does_not_start_at_zero():
-    from furutagen.identify.estimator import free_run
+    from furutagen.identify.fit import free_run
 
     log, _ = synthetic_log(BASE, duration=1.0, rate=250.0)
     fit = identify(BASE, log, ["b1"], encoder_counts=COUNTS)

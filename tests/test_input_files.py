@@ -8,7 +8,7 @@ import pytest
 from click.testing import CliRunner
 
 from furutagen.cli import main
-from furutagen.torque import parse_torque
+from furutagen.sim.torque import parse_torque
 
 SIM = ["simulate", "--no-plots", "--t-final", "0.2", "--points", "11", "--quiet", "--engine", "scipy"]
 

@@ -7,11 +7,11 @@ import pytest
 from click.testing import CliRunner
 
 from furutagen.cli import main
-from furutagen.derivation import derive
-from furutagen.linearization import classify, linearize, potential_check, structural_states
-from furutagen.numeric import NumericModel
-from furutagen.params import PRESETS
-from furutagen.phase import phase_portrait
+from furutagen.model.derivation import derive
+from furutagen.analysis.linearization import classify, linearize, potential_check, structural_states
+from furutagen.model.numeric import NumericModel
+from furutagen.model.params import PRESETS
+from furutagen.analysis.phase import phase_portrait
 
 P = PRESETS["paper"]
 DAMPED = P.replace(b0=0.01, b1=0.001)

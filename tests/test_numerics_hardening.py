@@ -9,14 +9,14 @@ import pytest
 import sympy as sp
 from click.testing import CliRunner
 
-from furutagen import plots
-from furutagen import symbols as S
+from furutagen.output import plots
+from furutagen.model import symbols as S
 from furutagen.cli import main
-from furutagen.derivation import derive
-from furutagen.errors import InputError
-from furutagen.linearization import controllability, linearize, observability
-from furutagen.params import PRESETS
-from furutagen.phase import _crossing_times, _period, phase_portrait
+from furutagen.model.derivation import derive
+from furutagen.core.errors import InputError
+from furutagen.analysis.linearization import controllability, linearize, observability
+from furutagen.model.params import PRESETS
+from furutagen.analysis.phase import _crossing_times, _period, phase_portrait
 
 P = PRESETS["paper"]
 # light pendulum, short arm, heavy damping: the Kalman matrix's singular values span 1e11
@@ -298,7 +298,7 @@ def test_phase_figures_hold_everything_in_their_fixed_layout(locked, free_p0, fi
 def test_phase_files_render_each_figure_once(locked, monkeypatch):
     from matplotlib.figure import Figure
 
-    from furutagen import outputs
+    from furutagen.output import sim_files
 
     draws = []
     real = Figure.draw

@@ -1,4 +1,4 @@
-"""Output integrity: every command writes through one layer (`furutagen.files`).
+"""Output integrity: every command writes through one layer (`furutagen.core.files`).
 
 A failed or interrupted run leaves the output as it was (no new empty folder, no mix of new
 and old files, no hidden temporary files); a rerun removes only the stale files an earlier
@@ -17,7 +17,7 @@ from pathlib import Path
 import pytest
 from click.testing import CliRunner
 
-from furutagen import files
+from furutagen.core import files
 from furutagen.cli import main
 
 SIM = ["simulate", "--no-plots", "--t-final", "0.2", "--points", "11", "--quiet", "--engine", "scipy"]
@@ -90,7 +90,7 @@ def test_conflicting_entry_leaves_the_folder_as_it_was(tmp_path):
 
 
 def test_unwritable_out_fails_before_any_work(tmp_path, monkeypatch):
-    import furutagen.simulation as simulation
+    import furutagen.sim.simulation as simulation
 
     def never(*args, **kwargs):
         raise AssertionError("simulated although --out cannot be written")
@@ -295,7 +295,7 @@ def test_failure_while_swapping_in_rolls_back(tmp_path, monkeypatch):
 
 SLOW_WRITER = """
 import sys, time
-from furutagen import files
+from furutagen.core import files
 
 def slow(fd, data):
     print("writing", flush=True)
@@ -332,8 +332,8 @@ def test_signal_during_write_leaves_no_temporary_file(tmp_path, signum, kind, na
 # --- 5. reproduce writes everything in one transaction -----------------------------------
 
 def test_reproduce_is_one_transaction(tmp_path, monkeypatch):
-    from furutagen import report
-    from furutagen.errors import SolverError
+    from furutagen.output import report
+    from furutagen.core.errors import SolverError
 
     def figures(ctx):
         ctx.files.add_all({"a.png": b"png"}, under="simulation")

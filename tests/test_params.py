@@ -2,8 +2,8 @@ import math
 
 import pytest
 
-from furutagen.errors import InputError
-from furutagen.params import (PARAM_NAMES, PRESETS, Params, bar_inertia_about_centre,
+from furutagen.core.errors import InputError
+from furutagen.model.params import (PARAM_NAMES, PRESETS, Params, bar_inertia_about_centre,
                               bar_inertia_about_end, load_params, parse_set, read_toml)
 
 

@@ -13,14 +13,14 @@ import pytest
 import sympy as sp
 from click.testing import CliRunner
 
-from furutagen import symbols as S
+from furutagen.model import symbols as S
 from furutagen.cli import main
-from furutagen.conventions import get_convention
-from furutagen.errors import InputError
-from furutagen.linearization import linearize
-from furutagen.params import PRESET_INFO, PRESETS, Params, load_config, to_toml
-from furutagen.plant import make_plant, preset_plant
-from furutagen.simulation import CSV_HEADER, simulate
+from furutagen.model.conventions import get_convention
+from furutagen.core.errors import InputError
+from furutagen.analysis.linearization import linearize
+from furutagen.model.params import PRESET_INFO, PRESETS, Params, load_config, to_toml
+from furutagen.model.plant import make_plant, preset_plant
+from furutagen.sim.simulation import CSV_HEADER, simulate
 
 QUBE = PRESETS["qube2"]
 
@@ -291,7 +291,7 @@ def test_generated_c_takes_voltage(runner, tmp_path):
 
 
 def test_pose_snapshots_follow_the_run_length():
-    from furutagen.outputs import FIGURE5_TIMES, snapshot_times
+    from furutagen.output.sim_files import FIGURE5_TIMES, snapshot_times
 
     assert snapshot_times(5.0) == list(FIGURE5_TIMES)
     assert snapshot_times(3.0)[-1] == 3.0 and len(snapshot_times(3.0)) == 6

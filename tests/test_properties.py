@@ -5,10 +5,10 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from furutagen import casadi_model
-from furutagen.derivation import derive
-from furutagen.params import PRESETS
-from furutagen.torque import parse_torque
+from furutagen.model import casadi_model
+from furutagen.model.derivation import derive
+from furutagen.model.params import PRESETS
+from furutagen.sim.torque import parse_torque
 
 positive = st.floats(min_value=1e-3, max_value=2.0, allow_nan=False)
 angle = st.floats(min_value=-10.0, max_value=10.0, allow_nan=False)

@@ -8,13 +8,13 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from furutagen import casadi_model
+from furutagen.model import casadi_model
 from furutagen.cli import main
-from furutagen.derivation import derive
-from furutagen.numeric import NumericModel
-from furutagen.params import PRESETS
-from furutagen.simulation import CSV_HEADER, simulate
-from furutagen.torque import parse_torque
+from furutagen.model.derivation import derive
+from furutagen.model.numeric import NumericModel
+from furutagen.model.params import PRESETS
+from furutagen.sim.simulation import CSV_HEADER, simulate
+from furutagen.sim.torque import parse_torque
 
 P = PRESETS["paper"]
 ENGINES = [("idas", None), ("cvodes", None), ("scipy", "RK45"), ("scipy", "RK23"), ("scipy", "DOP853"),
@@ -217,8 +217,8 @@ def test_urdf_dynamics_simulate_downstream():
     # The generic URDF derivation is a Dynamics like the hand one: simulate accepts it as is.
     import example_robot_data
 
-    from furutagen.chain import dynamics_from_urdf
-    from furutagen.urdf import read_urdf
+    from furutagen.model.chain import dynamics_from_urdf
+    from furutagen.model.urdf import read_urdf
 
     dyn = dynamics_from_urdf(read_urdf(example_robot_data.load("double_pendulum").urdf)[1])
     kw = dict(plant=dyn, x0=(0.3, -0.2, 0.0, 0.0), torque="zero", t_final=2.0, points=201)

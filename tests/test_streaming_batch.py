@@ -7,8 +7,8 @@ from click.testing import CliRunner
 
 import furutagen
 from furutagen.cli import main
-from furutagen.errors import InputError
-from furutagen.params import PRESETS
+from furutagen.core.errors import InputError
+from furutagen.model.params import PRESETS
 
 pytestmark = [pytest.mark.needs_cc, pytest.mark.needs_sundials]
 P = PRESETS["paper"]
@@ -36,7 +36,7 @@ def test_every_n_keeps_every_nth_sample():
 
 def test_energy_comes_from_the_c_library_and_matches_casadi():
     r = furutagen.simulate_batch(X0S[:3], P, t_final=0.5, points=11)
-    from furutagen.plant import preset_plant
+    from furutagen.model.plant import preset_plant
 
     cm = preset_plant("paper").casadi
     for i in range(3):
@@ -53,7 +53,7 @@ def test_jobs_and_chunks_do_not_change_results():
 
 def test_memory_of_keep_final_is_bounded_by_the_chunk():
     """2000 runs on 2001 points: full would hold 2000 x 2001 x 5 doubles (160 MB)."""
-    from furutagen.batch import CHUNK_BYTES
+    from furutagen.sim.batch import CHUNK_BYTES
 
     x0 = np.column_stack([np.zeros(2000), np.linspace(0.1, 6.2, 2000), np.zeros(2000), np.zeros(2000)])
     furutagen.simulate_batch(x0[:2], P, t_final=0.2, points=2001, keep="final")   # warm (build, load)

@@ -7,15 +7,15 @@ import pytest
 import sympy as sp
 from click.testing import CliRunner
 
-from furutagen.chain import dynamics_from_urdf
+from furutagen.model.chain import dynamics_from_urdf
 from furutagen.cli import main
-from furutagen.crosscheck import check
-from furutagen.derivation import derive
-from furutagen.errors import InputError
-from furutagen.multibody import PinocchioModel
-from furutagen.numeric import NumericModel
-from furutagen.params import PRESETS
-from furutagen.urdf import (committed_urdf_path, is_prototype_shape, params_from_urdf, parse_urdf,
+from furutagen.analysis.crosscheck import check
+from furutagen.model.derivation import derive
+from furutagen.core.errors import InputError
+from furutagen.model.multibody import PinocchioModel
+from furutagen.model.numeric import NumericModel
+from furutagen.model.params import PRESETS
+from furutagen.model.urdf import (committed_urdf_path, is_prototype_shape, params_from_urdf, parse_urdf,
                             prototype_urdf, read_urdf)
 
 P = PRESETS["paper"]

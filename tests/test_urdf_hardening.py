@@ -7,13 +7,13 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from furutagen.chain import ChainTooLarge, chain_model, dynamics_from_urdf, numeric_chain
+from furutagen.model.chain import ChainTooLarge, chain_model, dynamics_from_urdf, numeric_chain
 from furutagen.cli import main
-from furutagen.crosscheck import check
-from furutagen.errors import InputError
-from furutagen.multibody import PinocchioModel
-from furutagen.params import PRESETS
-from furutagen.urdf import parse_urdf, prototype_urdf, read_urdf
+from furutagen.analysis.crosscheck import check
+from furutagen.core.errors import InputError
+from furutagen.model.multibody import PinocchioModel
+from furutagen.model.params import PRESETS
+from furutagen.model.urdf import parse_urdf, prototype_urdf, read_urdf
 
 P = PRESETS["paper"]
 INERTIA = 'ixx="0.01" ixy="0" ixz="0" iyy="0.01" iyz="0" izz="0.01"'
@@ -256,7 +256,7 @@ def test_forty_link_chain_runs(runner, tmp_path):
 
 
 def test_chain_beyond_the_joint_limit_is_refused(runner, tmp_path):
-    from furutagen.chain import MAX_JOINTS
+    from furutagen.model.chain import MAX_JOINTS
 
     r = run_check(runner, tmp_path, serial_chain_urdf(MAX_JOINTS + 1), "--samples", "2")
     assert_refused(r, f"{MAX_JOINTS + 1} movable joints", f"limit of {MAX_JOINTS}")

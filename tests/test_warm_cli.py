@@ -1,4 +1,4 @@
-"""The on-disk model cache (`furutagen.modelcache`): a warm command line imports no sympy.
+"""The on-disk model cache (`furutagen.model.modelcache`): a warm command line imports no sympy.
 
 No timings are asserted here (bench/warm_cli.py measures them); these tests check what is
 imported, what is rebuilt and that a cached model computes what the derived one does.
@@ -12,8 +12,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from furutagen import modelcache
-from furutagen.params import PRESETS
+from furutagen.model import modelcache
+from furutagen.model.params import PRESETS
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -101,8 +101,8 @@ def _built(monkeypatch):
 
 
 def test_cached_model_equals_derived_model(fresh_cache, rng):
-    from furutagen import casadi_model
-    from furutagen.plant import make_plant
+    from furutagen.model import casadi_model
+    from furutagen.model.plant import make_plant
 
     for model, actuator, preset in (("paper", "torque", "paper"), ("rigid", "dcmotor", "qube2")):
         plant = make_plant(model, preset=preset)
@@ -121,7 +121,7 @@ def test_cached_model_equals_derived_model(fresh_cache, rng):
 
 
 def test_changed_key_inputs_rebuild(fresh_cache, monkeypatch):
-    from furutagen.plant import make_plant
+    from furutagen.model.plant import make_plant
 
     calls = _built(monkeypatch)
     modelcache.casadi_model(make_plant("paper"))
@@ -139,7 +139,7 @@ def test_changed_key_inputs_rebuild(fresh_cache, monkeypatch):
 
 
 def test_corrupted_cache_file_is_rebuilt(fresh_cache, monkeypatch):
-    from furutagen.plant import make_plant
+    from furutagen.model.plant import make_plant
 
     calls = _built(monkeypatch)
     first = modelcache.casadi_model(make_plant("paper"))
@@ -157,8 +157,8 @@ def test_corrupted_cache_file_is_rebuilt(fresh_cache, monkeypatch):
 def _write_many(args):
     cache, n = args
     os.environ["FURUTAGEN_CACHE"] = cache
-    from furutagen import modelcache as mc
-    from furutagen.plant import make_plant
+    from furutagen.model import modelcache as mc
+    from furutagen.model.plant import make_plant
 
     plant = make_plant("paper")
     fns = mc._build_functions(plant)
@@ -177,7 +177,7 @@ def test_concurrent_writers_leave_a_valid_file(fresh_cache):
 
 
 def test_lazy_plant_derives_only_when_asked(fresh_cache):
-    from furutagen.plant import make_plant
+    from furutagen.model.plant import make_plant
 
     plant = make_plant("paper")
     assert not plant.dynamics_derived
@@ -189,8 +189,8 @@ def test_lazy_plant_derives_only_when_asked(fresh_cache):
 
 
 def test_scipy_engine_on_cached_model_matches_lambdify(fresh_cache):
-    from furutagen.plant import make_plant
-    from furutagen.simulation import simulate
+    from furutagen.model.plant import make_plant
+    from furutagen.sim.simulation import simulate
 
     modelcache.casadi_model(make_plant("rigid"))              # warm the cache
     warm = make_plant("rigid", PRESETS["paper"].replace(b0=0.01, fc0=0.003))

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import FurutaError, InputError, SolverError, ToolchainError
+from furutagen.core.errors import FurutaError, InputError, SolverError, ToolchainError
 
 C_METHODS = {"idas": 0, "dopri": 1, "rk4": 2}
 
@@ -45,7 +45,7 @@ def cached_build(key: str, target: str, build) -> Path:
     """``$FURUTAGEN_CACHE/<hash of key>/target``, made once: ``build(folder)`` writes ``target``
     into a fresh folder that is renamed into place, so a failed or concurrent build never leaves
     a broken one behind (the loser of a race uses the winner's)."""
-    from ..modelcache import cache_root
+    from furutagen.model.modelcache import cache_root
 
     final = cache_root() / hashlib.sha256(key.encode()).hexdigest()[:16]
     if (final / target).exists():
@@ -84,7 +84,7 @@ def canonical_plant(model: str, actuator: str):
     The C takes the parameters at run time, so only the structure (model, actuator) matters;
     one canonical set of defaults keeps one cached build per structure.
     """
-    from ..plant import make_plant
+    from furutagen.model.plant import make_plant
 
     return make_plant(model, preset="qube2" if actuator == "dcmotor" else "paper")
 
@@ -124,12 +124,12 @@ def bind(path):
 def load(model: str = "paper", actuator: str = "torque"):
     """The ctypes handle of the generated library for ``model`` and ``actuator``.
 
-    Warm (a run in any process recorded where this library lives, `furutagen.modelcache`): bind
+    Warm (a run in any process recorded where this library lives, `furutagen.model.modelcache`): bind
     it directly, with no derivation and no code generation. Cold: generate, compile into the
     content-hash cache, and record it.
     """
-    from .. import modelcache
-    from . import generate
+    from furutagen.model import modelcache
+    from furutagen.codegen import generate
 
     recorded = modelcache.recorded_c_library(model, actuator)
     if recorded is not None:
@@ -150,7 +150,7 @@ def _ptr(a: np.ndarray):
 
 
 class CEngine:
-    """Engine for `furutagen.simulation.simulate`: one generated-C call per torque segment."""
+    """Engine for `furutagen.sim.simulation.simulate`: one generated-C call per torque segment."""
 
     def __init__(self, plant, rtol: float, atol: float, max_steps: int,
                  method: str = "idas", dt: float = 1e-3):

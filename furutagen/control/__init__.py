@@ -9,9 +9,9 @@ The entry points: ``design_lqr(plant, q, r, dt)`` (an `LQRDesign`), ``make_contr
 "lqr" | "swingup", dt, q=, r=, settings=)`` (what ``simulate(controller=...)`` runs),
 ``SwingUpSettings`` and ``basin(plant, controller, grid=...)``.
 """
-from .basin import basin
-from .loop import make_controller
-from .lqr import LQRDesign, design_lqr
-from .swingup import SwingUpSettings
+from furutagen.scale.basin import basin
+from furutagen.control.loop import make_controller
+from furutagen.control.lqr import LQRDesign, design_lqr
+from furutagen.control.swingup import SwingUpSettings
 
 __all__ = ["LQRDesign", "SwingUpSettings", "basin", "design_lqr", "make_controller"]

@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..errors import InputError
+from furutagen.core.errors import InputError
 
 CAPTURE_ANGLE = math.radians(2.0)   # the basin's "captured": |wrap(theta1)| < 2 deg
 CAPTURE_RATE = 0.5                  # and |dtheta1| < 0.5 rad/s
@@ -59,7 +59,7 @@ class SwingUpController:
     kind = "swingup"
 
     def __init__(self, plant, K, dt: float | None, settings=None):
-        from .swingup import default_settings, pendulum_constants
+        from furutagen.control.swingup import default_settings, pendulum_constants
 
         self.settings = (settings or default_settings(plant)).validate()
         self.lqr = LQRController(K, dt)
@@ -179,7 +179,7 @@ class Encoders:
 
 def make_controller(plant, kind, dt, q=None, r=None, settings=None):
     """A furutagen controller by name ("lqr", "swingup") with the default or given design."""
-    from .lqr import design_lqr
+    from furutagen.control.lqr import design_lqr
 
     if kind not in ("lqr", "swingup"):
         raise InputError(f"unknown controller {kind!r}; known controllers: lqr, swingup")
@@ -212,10 +212,10 @@ def closed_loop(plant, controller, x0, t_final: float, engine: str = "idas",
     integration per sample interval) or ``c`` (the generated controller and loop,
     ``furuta_closed_loop``, method dopri by default; ``step`` is rk4's largest step, s, taken no
     longer than the sample time). Returns a
-    `furutagen.simulation.SimulationResult` whose rows are the sample times, with ``controller``
+    `furutagen.sim.simulation.SimulationResult` whose rows are the sample times, with ``controller``
     (the summary block) and ``mode`` (per row) filled in.
     """
-    from ..simulation import SimulationResult, _check_options, default_tolerances, sample_times, validate_x0
+    from furutagen.sim.simulation import SimulationResult, _check_options, default_tolerances, sample_times, validate_x0
 
     dt = controller.dt
     if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
@@ -244,7 +244,7 @@ def closed_loop(plant, controller, x0, t_final: float, engine: str = "idas",
                                          max_steps, progress)
     wall = time.perf_counter() - start
     if not np.all(np.isfinite(X)):
-        from ..errors import SolverError
+        from furutagen.core.errors import SolverError
         raise SolverError(f"{engine}: the closed loop became non-finite")
     tau = plant.torque(U, X[:, 2])
     energy = np.array(plant.casadi.energy.map(len(t))(X.T, plant.params.vector())).reshape(-1)
@@ -258,8 +258,8 @@ def closed_loop(plant, controller, x0, t_final: float, engine: str = "idas",
 
 def _run_python(plant, controller, encoders, x0, t, engine, method, rtol, atol, max_steps, progress):
     """The loop in Python: measure, control, hold, integrate one interval, for every sample."""
-    from ..simulation import python_engine
-    from ..torque import Segment
+    from furutagen.sim.simulation import python_engine
+    from furutagen.sim.torque import Segment
 
     runner = python_engine(plant, engine, method, rtol, atol, max_steps)
     dt, samples = controller.dt, len(t) - 1
@@ -276,7 +276,7 @@ def _run_python(plant, controller, encoders, x0, t, engine, method, rtol, atol, 
             controller.t = t[k]
         U[k] = float(plant.saturate(controller(encoders.measure(state, dt))))
         if not math.isfinite(U[k]):
-            from ..errors import SolverError
+            from furutagen.core.errors import SolverError
             raise SolverError(f"the controller returned {float(U[k])} at t = {t[k]:.6g} s")
         modes.append(controller.mode)
         if k == samples:
@@ -294,8 +294,8 @@ def _run_c(plant, controller, encoders, x0, t_final, method, rtol, atol, max_ste
     """The loop in the generated C (``furuta_closed_loop``): the same controller and semantics."""
     import ctypes
 
-    from ..codegen.engine import C_METHODS, _Options, _ptr, _Stats, _bind_control, c_controller, load
-    from ..errors import SolverError
+    from furutagen.codegen.engine import C_METHODS, _Options, _ptr, _Stats, _bind_control, c_controller, load
+    from furutagen.core.errors import SolverError
 
     lib = _bind_control(load(plant.model, plant.actuator))
     c = c_controller(controller, encoders)

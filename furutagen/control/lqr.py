@@ -1,7 +1,7 @@
 """LQR balance about the upright: ``u = -K (x - x_eq)``, ``x_eq = 0``, continuous or sampled.
 
 The gain comes from scipy's Riccati solvers (``solve_continuous_are``, ``solve_discrete_are``)
-on the exact linearization of `furutagen.linearization` at theta1 = 0. The discrete design
+on the exact linearization of `furutagen.analysis.linearization` at theta1 = 0. The discrete design
 holds the input over each sample (zero-order hold): ``(Ad, Bd) = expm([[A, B], [0, 0]] dt)``.
 
 Margins are at the plant input, for the loop broken there: the gain margin is the interval of
@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import InputError, SolverError
+from furutagen.core.errors import InputError, SolverError
 
 #: Default weights per preset: Q on (theta0, theta1, dtheta0, dtheta1), R on u (the input's unit).
 #: Chosen so that the gain balances a 0.2 rad tilt within the preset's input limit.
@@ -156,7 +156,7 @@ def design_lqr(plant, q=None, r=None, dt: float | None = None, dt_option: str = 
     """
     from scipy.linalg import solve_continuous_are, solve_discrete_are
 
-    from ..linearization import linearize
+    from furutagen.analysis.linearization import linearize
 
     Q, R = _weights(plant, q, r)
     eq = linearize(plant, None, [0])[0]

@@ -24,7 +24,7 @@ from __future__ import annotations
 import math
 from dataclasses import asdict, dataclass
 
-from ..errors import InputError
+from furutagen.core.errors import InputError
 
 
 @dataclass(frozen=True)

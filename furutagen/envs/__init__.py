@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import gymnasium
 
-from .furuta import FurutaBalanceEnv, FurutaEnv, FurutaSwingupEnv  # noqa: F401
+from furutagen.envs.furuta import FurutaBalanceEnv, FurutaEnv, FurutaSwingupEnv  # noqa: F401
 
 IDS = {"furutagen/FurutaBalance-v0": ("FurutaBalanceEnv", "FurutaBalanceVectorEnv", 500),
        "furutagen/FurutaSwingup-v0": ("FurutaSwingupEnv", "FurutaSwingupVectorEnv", 1000)}

@@ -15,7 +15,7 @@ from importlib import resources
 
 import numpy as np
 
-from ..errors import InputError
+from furutagen.core.errors import InputError
 
 OBS_NAMES = ("cos_theta0", "sin_theta0", "cos_theta1", "sin_theta1", "dtheta0", "dtheta1")
 ENV_SOURCE = "furuta_env.c"
@@ -24,9 +24,9 @@ ENV_SOURCE = "furuta_env.c"
 @lru_cache(maxsize=None)
 def library(model: str, actuator: str):
     """ctypes handle of the environments' library for this plant structure (built on first use)."""
-    from .. import codegen
-    from ..codegen.engine import canonical_plant
-    from ..interop.cbuild import cached_shared
+    from furutagen import codegen
+    from furutagen.codegen.engine import canonical_plant
+    from furutagen.interop.cbuild import cached_shared
 
     files = codegen.generate(canonical_plant(model, actuator))
     text = resources.files("furutagen.codegen").joinpath("templates", "envs", ENV_SOURCE).read_text(encoding="utf-8")
@@ -43,10 +43,10 @@ def library(model: str, actuator: str):
 def resolve_plant(preset="qube2", model="paper", plant=None, sets=()):
     """The environment's `Plant`: a given one, or the preset's (with ``--set``-style overrides)."""
     if plant is not None:
-        from ..plant import as_plant
+        from furutagen.model.plant import as_plant
 
         return as_plant(plant)
-    from ..plant import resolve
+    from furutagen.model.plant import resolve
 
     return resolve(model, preset, None, (sets,) if isinstance(sets, str) else tuple(sets))
 

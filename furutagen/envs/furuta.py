@@ -6,14 +6,14 @@ import math
 import gymnasium
 import numpy as np
 
-from .core import Balance, Setup, Swingup, Task
+from furutagen.envs.core import Balance, Setup, Swingup, Task
 
 class FurutaEnv(gymnasium.Env):
     """The Furuta pendulum as a Gymnasium environment, stepping the generated C.
 
     Parameters
     ----------
-    preset, model : the plant (`furutagen.plant.resolve`), default ``qube2`` / ``paper``
+    preset, model : the plant (`furutagen.model.plant.resolve`), default ``qube2`` / ``paper``
     plant : a resolved `Plant` instead (overrides ``preset``/``model``)
     sets : ``("NAME=VALUE", ...)`` parameter overrides, as ``--set``
     u_max : the action bound in the actuator's unit (default the plant's ``u_max``)
@@ -86,7 +86,7 @@ class FurutaEnv(gymnasium.Env):
         if self.render_mode != "rgb_array":
             return None
         if self._renderer is None:
-            from .render import RigRenderer
+            from furutagen.envs.render import RigRenderer
 
             self._renderer = RigRenderer(self.plant.params)
         return self._renderer.draw(self.state)

@@ -13,7 +13,7 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from .core import Balance, Setup, Swingup, Task, observe
+from furutagen.envs.core import Balance, Setup, Swingup, Task, observe
 
 
 class FurutaVectorEnv(VectorEnv):
@@ -96,7 +96,7 @@ class FurutaVectorEnv(VectorEnv):
         if self.render_mode != "rgb_array":
             return None
         if self._renderer is None:
-            from .render import RigRenderer
+            from furutagen.envs.render import RigRenderer
 
             self._renderer = RigRenderer(self.setup.plant.params)
         return self._renderer.draw(self.states[0])

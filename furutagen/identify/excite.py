@@ -15,7 +15,7 @@ import math
 
 import numpy as np
 
-from ..errors import InputError, SolverError
+from furutagen.core.errors import InputError, SolverError
 
 KINDS = ("chirp", "multisine", "prbs")
 
@@ -61,9 +61,9 @@ def _lfsr(order: int, seed: int) -> list[int]:
 
 def check_near_hanging(plant, t, u, max_swing: float):
     """Simulate from hanging at rest under (t, u); returns the largest swing from hanging, rad."""
-    from ..control.loop import wrap
-    from ..simulation import simulate
-    from ..torque import held
+    from furutagen.control.loop import wrap
+    from furutagen.sim.simulation import simulate
+    from furutagen.sim.torque import held
 
     if np.max(np.abs(u)) > plant.params.u_max:
         raise InputError(f"--amplitude {np.max(np.abs(u)):g} exceeds the plant's limit u_max = "

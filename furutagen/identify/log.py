@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import InputError
+from furutagen.core.errors import InputError
 
 REQUIRED = ("t", "theta0", "theta1", "u")
 MIN_SAMPLES = 20

@@ -15,7 +15,7 @@ import subprocess
 import tempfile
 from pathlib import Path
 
-from ..errors import ToolchainError
+from furutagen.core.errors import ToolchainError
 
 #: The generated sources the wrappers link (no IDAS, no controller, no furuta_sim).
 MODEL_SOURCES = ("furuta.c", "furuta_model.c", "furuta_integrators.c", "furuta_torque.c")
@@ -67,7 +67,7 @@ def _run(cmd: list[str]) -> None:
 
 def cached_shared(files: dict[str, str], wrapper: str, target: str) -> Path:
     """`compile_shared` into the content-hash build cache, built once per content."""
-    from ..codegen.engine import cached_build
+    from furutagen.codegen.engine import cached_build
 
     key = "".join(f"{k}\0{v}\0" for k, v in sorted(files.items())) + " ".join(CFLAGS + LDFLAGS)
     return cached_build(f"{target}\0{key}", target, lambda folder: compile_shared(files, wrapper, folder / target))

@@ -1,7 +1,7 @@
 """Exports for control toolchains: a python-control ``NonlinearIOSystem`` of the plant and the
 CasADi functions serialised as ``.casadi`` files (for CasADi and acados users).
 
-The linearisation about an equilibrium is `furutagen.linearization.Equilibrium.to_statespace`;
+The linearisation about an equilibrium is `furutagen.analysis.linearization.Equilibrium.to_statespace`;
 this module gives the nonlinear plant around it. Both read the same CasADi graph
 (``plant.casadi``) as every other engine: the input is saturated at ``u_max`` inside it.
 """
@@ -19,7 +19,7 @@ def nonlinear_iosystem(plant, name: str = "furuta"):
 
     Parameters
     ----------
-    plant : a `furutagen.plant.Plant` (its parameters are frozen into the system)
+    plant : a `furutagen.model.plant.Plant` (its parameters are frozen into the system)
     name : the system's name
 
     Returns
@@ -33,7 +33,7 @@ def nonlinear_iosystem(plant, name: str = "furuta"):
         import control
     except ImportError:
         raise ImportError("nonlinear_iosystem needs python-control: pip install 'furutagen[control]'") from None
-    from ..plant import as_plant
+    from furutagen.model.plant import as_plant
 
     plant = as_plant(plant)
     fd = plant.casadi.fd
@@ -53,7 +53,7 @@ def nonlinear_iosystem(plant, name: str = "furuta"):
 def casadi_functions(plant) -> dict:
     """name -> ``casadi.Function`` of the plant's model (fd, residual, jac, mass, coriolis, gravity,
     energy, linear, actuator), named ``furuta_<name>``, inputs in the fixed order ``(x, [xdot,] u, p)``."""
-    from ..plant import as_plant
+    from furutagen.model.plant import as_plant
 
     plant = as_plant(plant)
     return {f.name()[len("furuta_"):]: f for f in plant.casadi.functions()}
@@ -64,7 +64,7 @@ def save_casadi(plant, out_dir) -> list[Path]:
     (``casadi.Function.save``; read back with ``casadi.Function.load``). Returns the paths."""
     import tempfile
 
-    from ..files import write_folder
+    from furutagen.core.files import write_folder
 
     files = {}
     with tempfile.TemporaryDirectory() as tmp:   # CasADi writes its own format to a file

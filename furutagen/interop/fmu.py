@@ -12,7 +12,7 @@ Variables (value references in brackets)::
     u                             [8]     input, the actuator's unit (V for a DC motor, else N m)
     tau                           [9]     output, the actuator's torque on the arm, N m
     energy                        [10]    output, T + U, J
-    g L0 ... u_max                [100+i] tunable parameters (`furutagen.params.PARAM_NAMES`
+    g L0 ... u_max                [100+i] tunable parameters (`furutagen.model.params.PARAM_NAMES`
                                           order), start = the plant's values
 
 Co-simulation holds ``u`` over each communication step and integrates it with RK4 substeps of
@@ -32,8 +32,8 @@ from importlib import resources
 from pathlib import Path
 from xml.sax.saxutils import quoteattr
 
-from ..errors import InputError, ToolchainError
-from ..params import DESCRIPTIONS, PARAM_NAMES, PRESET_INFO, UNITS
+from furutagen.core.errors import InputError, ToolchainError
+from furutagen.model.params import DESCRIPTIONS, PARAM_NAMES, PRESET_INFO, UNITS
 
 KINDS = ("cs", "me", "both")
 METHODS = ("rk4", "dopri")
@@ -156,7 +156,7 @@ def model_description(plant, x0, kind: str, identifier: str, guid: str, method: 
 
 
 def _wrapper_source(plant, x0, kind, method, dt, rtol, atol) -> str:
-    from ..codegen import BANNER, _c_number, _render
+    from furutagen.codegen import BANNER, _c_number, _render
 
     text = resources.files("furutagen.codegen").joinpath("templates", "fmu", WRAPPER).read_text(encoding="utf-8")
     return _render(text, {
@@ -175,7 +175,7 @@ def fmu_sources(plant, x0=None, kind: str = "both", method: str = "rk4", dt: flo
     """What `build_fmu` compiles and zips, without compiling: (C files, modelDescription.xml,
     GUID, modelIdentifier). The GUID hashes the description (before the GUID goes in) and every
     C source, so it changes with any parameter's start value, option or generated line."""
-    from .. import codegen
+    from furutagen import codegen
 
     x0 = tuple(float(v) for v in (PRESET_INFO[plant.preset].x0 if x0 is None else x0))
     identifier = identifier or _identifier(plant)
@@ -201,7 +201,7 @@ def build_fmu(plant, x0=None, kind: str = "both", method: str = "rk4", dt: float
     method, dt, rtol, atol : the co-simulation integrator (see the module docstring)
     identifier : modelIdentifier (default ``furuta_<preset>_<model>``)
     """
-    from .cbuild import compile_shared
+    from furutagen.interop.cbuild import compile_shared
 
     files, xml, guid, identifier = fmu_sources(plant, x0, kind, method, dt, rtol, atol, identifier)
     with tempfile.TemporaryDirectory(prefix="furutagen-fmu-") as tmp:
@@ -227,8 +227,8 @@ def _zip(entries: dict[str, bytes]) -> bytes:
 
 
 def write_fmu(path, plant, **options) -> Path:
-    """`build_fmu` written atomically to ``path`` (through `furutagen.files.write_file`)."""
-    from ..files import check_output_file, write_file
+    """`build_fmu` written atomically to ``path`` (through `furutagen.core.files.write_file`)."""
+    from furutagen.core.files import check_output_file, write_file
 
     check_output_file(path)   # an unwritable --out fails before the build
     data = build_fmu(plant, **options)

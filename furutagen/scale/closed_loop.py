@@ -9,7 +9,7 @@ import numpy as np
 
 def controller_task(controller, encoders) -> dict:
     """The controller as plain data (the fields of the C struct furuta_controller)."""
-    from ..codegen.engine import c_controller
+    from furutagen.codegen.engine import c_controller
 
     c = c_controller(controller, encoders)
     return {name: (list(getattr(c, name)) if name == "K" else getattr(c, name)) for name, _ in c._fields_}
@@ -19,8 +19,8 @@ def run_closed_loop_chunk(task: dict) -> dict:
     """``task``: model, actuator, controller (dict), t_final, method, rtol, atol, step, max_steps,
     X0 (k, 4), P (k, 19) — one run per row. Returns final (k, 4), peak_u (k,), catch_time (k,)
     (NaN when not caught by the swing-up's LQR at the end), rc (k,) the C return codes."""
-    from ..codegen.engine import C_METHODS, _Controller, _Options, _ptr, _Stats, _bind_control, load
-    from ..simulation import sample_times
+    from furutagen.codegen.engine import C_METHODS, _Controller, _Options, _ptr, _Stats, _bind_control, load
+    from furutagen.sim.simulation import sample_times
 
     lib = _bind_control(load(task["model"], task["actuator"]))
     c = _Controller()

@@ -21,7 +21,7 @@ import time
 from concurrent.futures import ThreadPoolExecutor
 from typing import Callable, Iterable
 
-from ..errors import InputError, SolverError
+from furutagen.core.errors import InputError, SolverError
 
 
 def plan_chunks(runs: int, cost_per_run: float, chunk: int | None = None, target_s: float = 0.5) -> list:

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import InputError
+from furutagen.core.errors import InputError
 
 
 def inputs_hash(**inputs) -> str:

@@ -1,5 +1,5 @@
 /* @@BANNER@@ */
-/* Input profiles with the SPECs and the CSV grammar of `furutagen simulate` (furutagen/torque.py):
+/* Input profiles with the SPECs and the CSV grammar of `furutagen simulate` (furutagen/sim/torque.py):
    zero | pulse:AMP:WIDTH | step:AMP:T0 | sine:AMP:FREQ_HZ | csv:FILE. A CSV file is UTF-8 text
    (an optional BOM, no NUL byte) read like Python's csv module (excel dialect: quotes, CR, LF
    or CRLF line ends, fields of at most 131072 characters); rows of whitespace only are

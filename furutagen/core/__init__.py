@@ -1,0 +1,9 @@
+"""The foundation every layer stands on: the error types and the atomic output primitives.
+
+``errors``  `FurutaError` and its kinds (bad input -> exit 2, solver/verification failure -> exit 1)
+``files``   atomic files and staged folders, refusal of outputs that are not regular files
+
+May import: the standard library and numpy only. Everything else in furutagen may import it.
+"""
+
+__version__ = "0.1.0"

@@ -1,0 +1,487 @@
+"""The one output layer: every file and folder a command writes goes through here.
+
+Single files (``derive --out``, ``sweep --out x.npz``, ...) use `write_file`: the content
+goes to a temporary file next to the target, which is then renamed over it, so a failure
+never leaves a half-written file (the design contract). ``-`` and ``/dev/stdout`` mean standard
+output; an existing FIFO or character device is opened and written, never renamed over.
+
+Folders (``simulate --out``, ``phase``, ``codegen``, ``reproduce``) use an `OutputFolder`
+transaction: files are staged in a hidden folder on the same file system and swapped in
+only when every one of them is ready; if anything fails (an error, Ctrl-C, SIGTERM) the
+swap is undone and the staging folder removed, so the output folder is left exactly as it
+was. Each folder keeps a manifest, ``.furutagen-files``, of the names the last run wrote;
+a rerun removes those it does not write again (a stale ``comparison.json``) and never
+touches a file the tool did not write.
+
+Paths are validated before anything is created (`check_output_file`, `check_output_dir`),
+so a command can refuse an impossible ``--out`` before its long work.
+"""
+from __future__ import annotations
+
+import errno
+import functools
+import os
+import shutil
+import signal
+import stat
+import sys
+import tempfile
+import threading
+from pathlib import Path
+
+from furutagen.core.errors import FurutaError, InputError
+
+#: The manifest of a folder output: the names the last run wrote, one per line.
+MANIFEST = ".furutagen-files"
+#: Paths that mean "standard output" for a single-file output.
+STDOUT_NAMES = ("-", "/dev/stdout")
+#: Kernel pseudo file systems: creating a file there fails, even as root (whom
+#: ``os.access`` always answers "writable"), so refuse them up front.
+PSEUDO_FS = ("/proc", "/sys")
+_TMP_PREFIX = ".furutagen-"   # short: a temporary name must fit NAME_MAX even for long targets
+
+# errno values that mean "this path cannot be written" (bad --out: exit 2) rather than an
+# I/O failure of the machine (disk full, I/O error: exit 1).
+_PATH_ERRNOS = {errno.EACCES, errno.EPERM, errno.EROFS, errno.ENOENT, errno.ENOTDIR,
+                errno.EISDIR, errno.ENAMETOOLONG, errno.EEXIST, errno.ELOOP, errno.EXDEV}
+
+
+class OutputError(FurutaError):
+    """Writing the output failed for a reason outside the user's input (disk full, I/O): exit 1."""
+
+    exit_code = 1
+
+
+class _Terminated(BaseException):
+    """SIGTERM arrived while output was being written; raised so that cleanup runs."""
+
+
+# --- validation (creates nothing) --------------------------------------------------------
+
+def _show(path) -> str:
+    """``path`` quoted for a message, with absurdly long names shortened (still recognizable)."""
+    parts = [p if len(p) <= 40 else f"{p[:20]}...({len(os.fsencode(p))} bytes)"
+             for p in str(path).split("/")]
+    return repr("/".join(parts))
+
+
+def _as_path(path) -> Path:
+    if path is None or str(path) == "":
+        raise InputError("the output path is empty")
+    return Path(path)
+
+
+def _nearest_existing(path: Path) -> tuple[Path, list[str]]:
+    """The nearest existing ancestor of ``path`` and the names below it still to create."""
+    missing = []
+    current = path
+    while not os.path.lexists(current):
+        missing.append(current.name)
+        if current.parent == current:
+            break
+        current = current.parent
+    return current, list(reversed(missing))
+
+
+def _check_creatable(path: Path, what: str) -> None:
+    """Raise `InputError` unless the missing components of ``path`` can be created."""
+    ancestor, missing = _nearest_existing(path.absolute())
+    if not ancestor.is_dir():
+        raise InputError(f"cannot create {what} {_show(path)}: {_show(ancestor)} is not a folder")
+    real = os.path.realpath(ancestor)
+    if any(real == p or real.startswith(p + "/") for p in PSEUDO_FS):
+        raise InputError(f"cannot create {what} {_show(path)}: {real} is a kernel pseudo file system")
+    if not os.access(ancestor, os.W_OK | os.X_OK):
+        raise InputError(f"cannot create {what} {_show(path)}: {_show(ancestor)} is not writable")
+    try:
+        name_max = os.pathconf(ancestor, "PC_NAME_MAX")
+    except (OSError, ValueError):
+        name_max = 255
+    for name in missing:
+        if len(os.fsencode(name)) > name_max:
+            raise InputError(f"cannot create {what} {_show(path)}: a name is longer than the "
+                             f"file system allows ({name_max} bytes)")
+
+
+def check_output_dir(path) -> Path:
+    """Validate a folder output without creating anything.
+
+    Parameters
+    ----------
+    path : str or Path — the ``--out`` folder; it may exist (and must be a writable folder)
+        or not (its nearest existing ancestor must be a writable folder on a real file system).
+
+    Returns
+    -------
+    Path — ``path``.
+
+    Raises
+    ------
+    InputError — empty path, not a folder, not writable, under /proc or /sys, name too long.
+    """
+    path = _as_path(path)
+    if os.path.lexists(path):
+        if not path.is_dir():
+            raise InputError(f"cannot create output folder {_show(path)}: it exists and is not a folder")
+        real = os.path.realpath(path)
+        if any(real == p or real.startswith(p + "/") for p in PSEUDO_FS):
+            raise InputError(f"output folder {_show(path)} is on a kernel pseudo file system")
+        if not os.access(path, os.W_OK | os.X_OK):
+            raise InputError(f"output folder {_show(path)} is not writable")
+    else:
+        _check_creatable(path, "output folder")
+    return path
+
+
+def check_output_file(path) -> str:
+    """Validate a single-file output without creating anything; return how it will be written.
+
+    Returns
+    -------
+    str — ``"stdout"`` (``-``, ``/dev/stdout``), ``"through"`` (an existing FIFO or character
+    device: opened and written) or ``"replace"`` (a regular file, new or existing: atomic rename).
+
+    Raises
+    ------
+    InputError — empty path, a folder, a block device or socket, an impossible location.
+    """
+    path = _as_path(path)
+    if str(path) in STDOUT_NAMES:
+        return "stdout"
+    try:
+        mode = os.stat(path).st_mode          # follows a symlink to its target
+    except FileNotFoundError:
+        mode = None                           # new file (or a dangling link, replaced)
+    except OSError as exc:
+        if exc.errno != errno.ENAMETOOLONG:
+            raise InputError(f"cannot write {_show(path)}: {exc.strerror}") from None
+        mode = None                           # cannot exist: _check_creatable says why
+    if mode is None:
+        _check_creatable(path, "output file")
+        return "replace"
+    if stat.S_ISDIR(mode):
+        raise InputError(f"cannot write {_show(path)}: it is a folder")
+    if stat.S_ISFIFO(mode) or stat.S_ISCHR(mode):
+        return "through"
+    if not stat.S_ISREG(mode):
+        raise InputError(f"cannot write {_show(path)}: it is neither a regular file, a FIFO nor a "
+                         "character device")
+    if not os.access(path, os.W_OK) or not os.access(Path(os.path.realpath(path)).parent, os.W_OK):
+        raise InputError(f"cannot write {_show(path)}: not writable")
+    return "replace"
+
+
+# --- low-level writing -------------------------------------------------------------------
+
+def _write_all(fd: int, data: bytes) -> None:
+    """Write every byte of ``data`` to ``fd`` (a seam for the interruption tests)."""
+    view = memoryview(data)
+    while view:
+        view = view[os.write(fd, view):]
+
+
+@functools.lru_cache(maxsize=None)
+def _default_mode() -> int:
+    """The mode ``open()`` gives a new file: 0666 less the umask (mkstemp would give 0600).
+
+    Read once: reading the umask means setting it, which must not race with other threads.
+    """
+    mask = os.umask(0)
+    os.umask(mask)
+    return 0o666 & ~mask
+
+
+def _encode(data) -> bytes:
+    return data.encode("utf-8") if isinstance(data, str) else bytes(data)
+
+
+def _os_error(exc: OSError, path) -> FurutaError:
+    """One clear message for a failed write: exit 2 for an impossible path, 1 otherwise."""
+    cls = InputError if exc.errno in _PATH_ERRNOS else OutputError
+    return cls(f"cannot write {_show(path)}: {exc.strerror or exc}")
+
+
+class _SigtermRaises:
+    """Within the block, SIGTERM raises `_Terminated` instead of killing at once.
+
+    Python's default for SIGTERM is to die on the spot, leaving temporary files behind; as an
+    exception it unwinds through the cleanup code like Ctrl-C's KeyboardInterrupt. Once the
+    cleanup has run, the previous handler is restored and the signal sent again, so the
+    process still ends as terminated. Only the main thread can set handlers; elsewhere this
+    does nothing.
+    """
+
+    def __enter__(self):
+        self.active = threading.current_thread() is threading.main_thread()
+        if self.active:
+            self.previous = signal.signal(signal.SIGTERM, self._raise)
+        return self
+
+    @staticmethod
+    def _raise(signum, frame):
+        raise _Terminated
+
+    def __exit__(self, exc_type, exc, tb):
+        if self.active:
+            signal.signal(signal.SIGTERM, self.previous)
+            if exc_type is _Terminated:
+                os.kill(os.getpid(), signal.SIGTERM)
+        return False
+
+
+def _stage(folder: Path, data: bytes, mode: int) -> str:
+    """Write ``data`` to a new temporary file in ``folder``; return its path."""
+    fd, tmp = tempfile.mkstemp(dir=folder, prefix=_TMP_PREFIX, suffix=".tmp")
+    try:
+        try:
+            _write_all(fd, data)
+            os.fchmod(fd, mode)
+            os.fsync(fd)                       # content on disk before the rename makes it visible
+        finally:
+            os.close(fd)
+    except BaseException:
+        os.unlink(tmp)
+        raise
+    return tmp
+
+
+# --- single files ------------------------------------------------------------------------
+
+def write_file(path, data) -> Path | None:
+    """Write one output file: atomically, keeping an existing file's permissions.
+
+    Parameters
+    ----------
+    path : str or Path — ``-`` or ``/dev/stdout`` for standard output; an existing FIFO or
+        character device is written through; anything else is replaced by a rename.
+    data : bytes or str (UTF-8)
+
+    Returns
+    -------
+    Path of the file written, or None for standard output.
+    """
+    data = _encode(data)
+    kind = check_output_file(path)
+    if kind == "stdout":
+        sys.stdout.flush()
+        binary = getattr(sys.stdout, "buffer", None)
+        if binary is None:                     # a text-only stream (some test harnesses)
+            sys.stdout.write(data.decode("utf-8", "replace"))
+        else:
+            binary.write(data)
+            binary.flush()
+        return None
+    path = Path(path)
+    try:
+        if kind == "through":
+            fd = os.open(path, os.O_WRONLY)   # no O_CREAT: never make a regular file by accident
+            try:
+                _write_all(fd, data)
+            finally:
+                os.close(fd)
+            return path
+        # Replace the file a symlink points to, not the link.
+        target = Path(os.path.realpath(path)) if path.is_symlink() and path.exists() else path
+        with _SigtermRaises():
+            created = _make_dirs(target.parent)
+            try:
+                mode = stat.S_IMODE(target.stat().st_mode) if target.exists() else _default_mode()
+                tmp = _stage(target.parent, data, mode)
+                try:
+                    os.replace(tmp, target)
+                except BaseException:
+                    os.unlink(tmp)
+                    raise
+            except BaseException:
+                _remove_dirs(created)
+                raise
+    except OSError as exc:
+        raise _os_error(exc, path) from None
+    return path
+
+
+def _make_dirs(folder: Path) -> list[Path]:
+    """Create ``folder`` and missing parents; return the ones created, outermost first."""
+    created = []
+    for d in reversed([folder, *folder.parents]):
+        if not os.path.lexists(d):
+            os.mkdir(d)
+            created.append(d)
+    return created
+
+
+def _remove_dirs(created: list[Path]) -> None:
+    """Undo `_make_dirs` (innermost first; only folders that are still empty)."""
+    for d in reversed(created):
+        try:
+            os.rmdir(d)
+        except OSError:
+            pass
+
+
+# --- folders -----------------------------------------------------------------------------
+
+class OutputFolder:
+    """A transaction over an output folder: all of a run's files appear, or none.
+
+    Use as a context manager::
+
+        with OutputFolder("simulation") as out:   # validates; creates only a hidden staging folder
+            out.add("trajectory.csv", csv_bytes)
+            out.add_all(figures, under="figures")
+            subprocess.run(["make", "-C", out.staging / "generated"])   # tools may write too
+        # normal exit: swapped in; an exception, Ctrl-C or SIGTERM: the folder is left as it was
+
+    Everything under `staging` when the block ends is the run's output (so files a tool such
+    as ``make`` wrote there count as written by the run).
+
+    Parameters
+    ----------
+    path : str or Path — the output folder; validated at once by `check_output_dir`.
+    """
+
+    def __init__(self, path):
+        self.path = check_output_dir(path)
+        self.staging: Path | None = None
+        self.written: list[Path] = []
+        self._signals = None
+
+    # The staging folder lives in the output folder if it exists, else in its nearest existing
+    # ancestor: the same file system, so the final moves are renames.
+    def __enter__(self) -> "OutputFolder":
+        self._signals = _SigtermRaises().__enter__()
+        host = self.path if self.path.is_dir() else _nearest_existing(self.path.absolute())[0]
+        try:
+            self.staging = Path(tempfile.mkdtemp(dir=host, prefix=_TMP_PREFIX, suffix=".tmp"))
+        except OSError as exc:
+            self._signals.__exit__(None, None, None)
+            raise _os_error(exc, self.path) from None
+        return self
+
+    def add(self, name: str, data) -> None:
+        """Stage one file; ``name`` is relative to the output folder (``a/b.png`` allowed)."""
+        rel = Path(name)
+        if rel.is_absolute() or ".." in rel.parts or not rel.parts:
+            raise ValueError(f"output name {name!r} must be relative and inside the folder")
+        dest, old = self.staging / rel, self.path / rel
+        try:
+            dest.parent.mkdir(parents=True, exist_ok=True)
+            fd = os.open(dest, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+            try:
+                _write_all(fd, _encode(data))
+                os.fsync(fd)
+            finally:
+                os.close(fd)
+            # Keep the permissions of the file this one replaces (open()'s default otherwise).
+            keep = old.is_file() and not old.is_symlink()
+            os.chmod(dest, stat.S_IMODE(old.stat().st_mode) if keep else _default_mode())
+        except OSError as exc:
+            raise _os_error(exc, old) from None
+
+    def add_all(self, files: dict, under: str = "") -> None:
+        """Stage ``name -> bytes or str`` for each item, below the subfolder ``under``."""
+        for name, data in files.items():
+            self.add(f"{under}/{name}" if under else name, data)
+
+    def __exit__(self, exc_type, exc, tb):
+        try:
+            if exc_type is None:
+                self.written = _commit(self.path, self.staging)
+        except OSError as err:
+            shutil.rmtree(self.staging, ignore_errors=True)
+            self._signals.__exit__(None, None, None)
+            raise _os_error(err, err.filename or self.path) from None
+        except BaseException as err:
+            shutil.rmtree(self.staging, ignore_errors=True)
+            self._signals.__exit__(type(err), err, err.__traceback__)
+            raise
+        shutil.rmtree(self.staging, ignore_errors=True)
+        self._signals.__exit__(exc_type, exc, tb)
+        return False
+
+
+def _staged_names(staging: Path) -> list[str]:
+    """Every file below ``staging`` as a relative POSIX name, sorted."""
+    names = []
+    for root, dirs, fnames in os.walk(staging):
+        dirs.sort()
+        for f in fnames:
+            names.append((Path(root) / f).relative_to(staging).as_posix())
+    return sorted(names)
+
+
+def read_manifest(folder: Path) -> list[str]:
+    """The names the last run wrote into ``folder`` (none if it has no manifest)."""
+    try:
+        lines = (Path(folder) / MANIFEST).read_text(encoding="utf-8").splitlines()
+    except (OSError, UnicodeDecodeError):
+        return []
+    # Only plain relative names: a damaged manifest must never delete outside the folder.
+    return [n for n in lines if n and not Path(n).is_absolute() and ".." not in Path(n).parts]
+
+
+def _commit(out: Path, staging: Path) -> list[Path]:
+    """Swap the staged files into ``out``; on any failure undo every step and re-raise."""
+    names = [n for n in _staged_names(staging) if n != MANIFEST]
+    # 1. Refuse before changing anything if an entry is in the way.
+    for name in names:
+        target = out / name
+        for parent in list(Path(name).parents)[:-1]:
+            if os.path.lexists(out / parent) and not (out / parent).is_dir():
+                raise InputError(f"cannot write {_show(out / name)}: {_show(out / parent)} is not a folder")
+        if os.path.lexists(target):
+            mode = target.lstat().st_mode
+            if stat.S_ISDIR(mode):
+                raise InputError(f"cannot replace {_show(target)}: it is a folder")
+            if not (stat.S_ISREG(mode) or stat.S_ISLNK(mode)):
+                raise InputError(f"cannot replace {_show(target)}: it is not a regular file")
+    stale = [n for n in read_manifest(out) if n not in names and (out / n).is_file()
+             and not (out / n).is_symlink()]
+    (staging / MANIFEST).write_text("".join(n + "\n" for n in names), encoding="utf-8")
+    os.chmod(staging / MANIFEST, _default_mode())
+    backup = Path(tempfile.mkdtemp(dir=staging, prefix=_TMP_PREFIX))
+    undo = []                                  # callables, run in reverse on failure
+    try:
+        for d in _make_dirs(out):
+            undo.append(lambda d=d: os.rmdir(d))
+        for i, name in enumerate([*names, MANIFEST]):
+            target = out / name
+            for d in _make_dirs(target.parent):
+                undo.append(lambda d=d: os.rmdir(d))
+            if os.path.lexists(target):        # keep the old file until the whole run is in
+                saved = backup / str(i)
+                os.replace(target, saved)
+                undo.append(lambda s=saved, t=target: os.replace(s, t))
+            os.replace(staging / name, target)
+            undo.append(lambda s=staging / name, t=target: os.replace(t, s))
+        for i, name in enumerate(stale):
+            saved = backup / f"stale-{i}"
+            os.replace(out / name, saved)
+            undo.append(lambda s=saved, t=out / name: os.replace(s, t))
+    except BaseException:
+        for step in reversed(undo):
+            try:
+                step()
+            except OSError:
+                pass                           # best effort: restore as much as possible
+        raise
+    # Committed. Folders that only held stale files go too (never the output folder itself).
+    for name in stale:
+        for parent in list(Path(name).parents)[:-1]:
+            try:
+                os.rmdir(out / parent)
+            except OSError:
+                break
+    return [out / n for n in names]
+
+
+def write_folder(path, files: dict) -> list[Path]:
+    """Write ``name -> bytes or str`` into the folder ``path`` as one transaction.
+
+    Returns
+    -------
+    list of Path — the files written (the manifest not included).
+    """
+    with OutputFolder(path) as out:
+        out.add_all(files)
+    return out.written

@@ -1,0 +1,268 @@
+"""Parameters of a rig from its log: multiple shooting in CasADi, solved by its bundled IPOPT.
+
+The unknowns are the free parameters (scaled by their base values) and the state at shooting
+nodes every ``node_every`` samples; between nodes the model is integrated sample by sample by
+classic RK4 with the logged input held over each sample (zero-order hold), all inside the CasADi
+graph, so IPOPT gets exact derivatives. The cost is the weighted sum of squared angle residuals
+(weights ``1/sigma``: with ``encoder_counts`` the quantisation's ``sigma = (2 pi / N) / sqrt(12)``,
+else 1 and sigma is estimated from the residuals); continuity at the nodes is a constraint.
+
+Uncertainty is the Gauss–Newton covariance of the equality-constrained least squares: with the
+residual Jacobian ``J`` and the constraint Jacobian ``A`` at the solution, ``Cov = sigma^2
+Z (Z^T J^T J Z)^-1 Z^T`` (``Z`` a null-space basis of ``A``). When the free set cannot be seen
+from the log, that matrix is singular: the fit exits 1 and names the combinations of parameters
+that the log does determine.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from furutagen.core.errors import InputError, SolverError
+from furutagen.model.params import PARAM_NAMES
+
+#: Free parameters a fit may take: the ones that shape the motion. g and L1 (geometry only),
+#: v_eps (a smoothing choice) and u_max (a limit) are fixed by structure.
+FITTABLE = ("L0", "l1", "m1", "I0", "I1", "I1n", "I1r", "b0", "b1", "fc0", "fc1", "Rm", "km", "Kg", "eta")
+#: Scale of a parameter whose base value is 0 (friction): the fit's unknown is value / scale.
+ZERO_SCALE = {"b0": 1e-3, "b1": 1e-4, "fc0": 1e-3, "fc1": 1e-4, "I1n": 1e-5, "I1r": 1e-6}
+
+
+@dataclass
+class Fit:
+    """The result of `identify` (keys of the JSON as in the contract)."""
+
+    free: list
+    estimates: dict
+    std_errors: dict
+    correlation: list
+    rms_residual: dict
+    converged: bool
+    status: str
+    iterations: int
+    wall_time_s: float
+    initial_state: list
+    sigma: float
+    params: object            # the fitted Params
+    plant: object             # the fitted Plant
+    samples: int
+    notes: list = field(default_factory=list)
+
+    def to_json(self) -> dict:
+        return {"free": self.free, "estimates": self.estimates, "std_errors": self.std_errors,
+                "correlation": self.correlation, "rms_residual": self.rms_residual,
+                "converged": self.converged, "status": self.status, "iterations": self.iterations,
+                "wall_time_s": self.wall_time_s, "initial_state": self.initial_state,
+                "sigma_rad": self.sigma, "samples": self.samples, "notes": self.notes}
+
+
+def parse_free(text: str, plant) -> list[str]:
+    names = [n.strip() for n in text.split(",") if n.strip()]
+    if not names:
+        raise InputError("--free needs at least one parameter name, e.g. --free I1,b1")
+    for n in names:
+        if n not in PARAM_NAMES:
+            raise InputError(f"--free: unknown parameter {n!r}; fittable: {', '.join(FITTABLE)}")
+        if n not in FITTABLE:
+            raise InputError(f"--free: {n} is fixed by structure ({'gravity' if n == 'g' else 'geometry or a setting'}),"
+                             f" not fitted; fittable: {', '.join(FITTABLE)}")
+        if plant.actuator != "dcmotor" and n in ("Rm", "km", "Kg", "eta"):
+            raise InputError(f"--free: {n} belongs to a DC motor; this plant is driven by a torque")
+        if plant.model == "paper" and n in ("I1n", "I1r"):
+            raise InputError(f"--free: the paper model has no {n} (use --model rigid)")
+    if len(set(names)) != len(names):
+        raise InputError("--free lists a parameter twice")
+    return names
+
+
+def _rk4_step(plant):
+    import casadi as ca
+
+    cm = plant.casadi
+    x, u, p, h = ca.SX.sym("x", 4), ca.SX.sym("u"), ca.SX.sym("p", len(PARAM_NAMES)), ca.SX.sym("h")
+    k1 = cm.fd(x, u, p)
+    k2 = cm.fd(x + h / 2 * k1, u, p)
+    k3 = cm.fd(x + h / 2 * k2, u, p)
+    k4 = cm.fd(x + h * k3, u, p)
+    return ca.Function("rk4", [x, u, p, h], [x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)])
+
+
+def _velocity_guess(t, theta):
+    """Velocities at the samples from central differences of the logged angles."""
+    return np.gradient(theta, t, axis=0)
+
+
+def identify(plant, log, free: list[str], encoder_counts: int | None = None, node_every: int = 50,
+             max_iter: int = 200) -> Fit:
+    """Fit ``free`` parameters of ``plant`` to ``log`` (see the module docstring)."""
+    import casadi as ca
+
+    if encoder_counts is not None and not (isinstance(encoder_counts, int) and 4 <= encoder_counts <= 10**9):
+        raise InputError(f"--encoder-counts must be an integer in [4, 1e9], got {encoder_counts!r}")
+    if len(log.t) > 200_000:
+        raise InputError(f"the log has {len(log.t)} samples; at most 200000 are fitted (decimate it)")
+    start = time.perf_counter()
+    base = plant.params
+    idx = [PARAM_NAMES.index(n) for n in free]
+    scale = np.array([getattr(base, n) if getattr(base, n) != 0 else ZERO_SCALE.get(n, 1.0) for n in free])
+    step = _rk4_step(plant)
+    n = len(log.t)
+    h = np.diff(log.t)
+    nodes = list(range(0, n - 1, node_every)) + [n - 1]
+    N = len(nodes) - 1
+    sigma = (2 * math.pi / encoder_counts) / math.sqrt(12) if encoder_counts else 1.0
+
+    z = ca.MX.sym("z", len(free))
+    X = ca.MX.sym("X", 4, N + 1)
+    p_list = [ca.MX(v) for v in base.vector()]
+    for k, i in enumerate(idx):
+        p_list[i] = z[k] * scale[k]
+    P = ca.vertcat(*p_list)
+    residuals, gaps = [X[:2, 0] - log.theta[0]], []
+    accs: dict = {}
+    for j in range(N):
+        a, b = nodes[j], nodes[j + 1]
+        L = b - a
+        acc = accs.setdefault(L, step.mapaccum("acc", L))
+        Xs = acc(X[:, j], log.u[a:b].reshape(1, -1), ca.repmat(P, 1, L), h[a:b].reshape(1, -1))
+        pred = ca.horzcat(Xs[:2, :-1], X[:2, j + 1])     # samples a+1 .. b (b from the node)
+        residuals.append(ca.vec(pred - log.theta[a + 1:b + 1].T))
+        gaps.append(Xs[:, -1] - X[:, j + 1])
+    r = ca.vertcat(*residuals) / sigma
+    g = ca.vertcat(*gaps)
+    w = ca.vertcat(z, ca.vec(X))
+    lb_z = np.where([n in ("b0", "b1", "fc0", "fc1", "I1n", "I1r") for n in free], 0.0, 1e-6 / np.maximum(scale, 1e-300))
+    lbw = np.concatenate([lb_z, -np.inf * np.ones(4 * (N + 1))])
+    ubw = np.inf * np.ones(len(lbw))
+    if "eta" in free:
+        ubw[free.index("eta")] = 1.0 / scale[free.index("eta")]
+    vel = _velocity_guess(log.t, log.theta)
+    X0 = np.vstack([log.theta[nodes].T, vel[nodes].T])
+    w0 = np.concatenate([np.ones(len(free)), X0.T.ravel()])
+    nlp = {"x": w, "f": 0.5 * ca.sumsqr(r), "g": g}
+    opts = {"ipopt": {"print_level": 0, "max_iter": max_iter, "tol": 1e-10, "acceptable_tol": 1e-8,
+                      "sb": "yes"}, "print_time": False}
+    # Gauss-Newton Hessian J^T J of the least squares (the residuals' and the continuity
+    # constraints' second derivatives dropped): first derivatives only, so each IPOPT iteration
+    # is cheap; it is exact at a zero-residual fit and quadratic near small-residual ones.
+    Jr = ca.jacobian(r, w)
+    lam_f, lam_g = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", g.shape[0])
+    opts["hess_lag"] = ca.Function("nlp_hess_l", [w, ca.MX.sym("p", 0), lam_f, lam_g],
+                                   [lam_f * ca.triu(ca.mtimes(Jr.T, Jr))],
+                                   ["x", "p", "lam_f", "lam_g"], ["hess_gamma_x_x"])
+    solver = ca.nlpsol("fit", "ipopt", nlp, opts)
+    try:
+        sol = solver(x0=w0, lbx=lbw, ubx=ubw, lbg=0, ubg=0)
+    except RuntimeError as exc:
+        raise SolverError(f"IPOPT failed: {str(exc).splitlines()[-1]}") from None
+    stats = solver.stats()
+    status = stats.get("return_status", "unknown")
+    converged = bool(stats.get("success", False))
+    ws = np.array(sol["x"]).ravel()
+    # (a free set the log cannot see is named below, converged or not: IPOPT may wander along
+    # the flat direction without converging, and the reason is then the useful message)
+    # Gauss-Newton covariance of the equality-constrained least squares
+    J = ca.Function("J", [w], [Jr])(ws).sparse()          # scipy CSC: (residuals, unknowns)
+    A = np.array(ca.Function("A", [w], [ca.jacobian(g, w)])(ws))
+    rv = np.array(ca.Function("r", [w], [r])(ws)).ravel()
+    JtJ = (J.T @ J).toarray()
+    m, nw = J.shape
+    dof = max(1, m - len(free) - 4)
+    s2 = float(rv @ rv) / dof
+    scale_s2 = 1.0 if encoder_counts else s2        # known quantisation noise, else estimated
+    from scipy.linalg import null_space
+
+    Z = null_space(A)
+    F = Z.T @ JtJ @ Z
+    evals, evecs = np.linalg.eigh(0.5 * (F + F.T))
+    params_fitted = ws[:len(free)] * scale
+    null = [Z @ evecs[:, k] for k in range(len(evals)) if evals[k] <= 1e-10 * evals.max()]
+    null_params = [v[:len(free)] for v in null if np.linalg.norm(v[:len(free)]) > 1e-3 * np.linalg.norm(v)]
+    if null_params:
+        # directions in relative (log) changes of the parameters: d log p = d z / z
+        z_sol = ws[:len(free)]
+        raise SolverError(_not_identifiable(plant, free, params_fitted, [v / z_sol for v in null_params]))
+    if not converged:
+        raise SolverError(f"the fit did not converge: IPOPT {status} after {stats.get('iter_count')} iterations")
+    Cw = Z @ np.linalg.solve(F, Z.T) * scale_s2
+    Cz = Cw[:len(free), :len(free)]
+    C = Cz * np.outer(scale, scale)
+    se = np.sqrt(np.maximum(np.diag(C), 0.0))
+    corr = C / np.outer(np.maximum(se, 1e-300), np.maximum(se, 1e-300))
+    values = dict(zip(free, params_fitted.tolist()))
+    fitted = base.replace(**values)
+    Xsol = ws[len(free):].reshape(N + 1, 4)
+    res = rv.reshape(-1) * sigma
+    rms = {"theta0": float(np.sqrt(np.mean(res[0::2] ** 2))), "theta1": float(np.sqrt(np.mean(res[1::2] ** 2)))}
+    notes = []
+    if encoder_counts:
+        notes.append(f"weights from the encoder resolution: sigma = (2 pi / {encoder_counts}) / sqrt(12) = "
+                     f"{sigma:.3g} rad; residual variance ratio {s2:.3g} (1 means the residuals are the "
+                     "quantisation alone)")
+    else:
+        notes.append(f"unit weights; sigma estimated from the residuals: {math.sqrt(s2):.3g} rad")
+    return Fit(free, values, dict(zip(free, se.tolist())), corr.tolist(), rms, converged, status,
+               int(stats.get("iter_count", 0)), time.perf_counter() - start, Xsol[0].tolist(),
+               float(sigma if encoder_counts else math.sqrt(s2)), fitted, plant.with_params(fitted), n, notes)
+
+
+def free_run(fit: Fit, log):
+    """The fitted model run freely from its estimated initial state under the logged input.
+
+    Returns (t (N,) s on the log's clock, logged angles (N, 2), simulated angles (N, 2)).
+    """
+    from furutagen.sim.simulation import simulate
+    from furutagen.sim.torque import held
+
+    t0 = float(log.t[0])
+    sim = simulate(fit.plant, fit.initial_state, held(log.t - t0, log.u, "log"), float(log.t[-1] - t0),
+                   min(log.n, 20001), engine="cvodes")
+    t = sim.t + t0
+    theta_log = np.column_stack([np.interp(t, log.t, log.theta[:, i]) for i in range(2)])
+    return t, theta_log, sim.x[:, :2]
+
+
+def _combinations():
+    """Named parameter combinations that shape the motion (sympy), for naming what is seen."""
+    import sympy as sp
+
+    from furutagen.model import symbols as S
+
+    P = S.P
+    return {"I0 + m1 L0^2": P["I0"] + P["m1"] * P["L0"] ** 2, "m1 l1^2 (+ I1n - I1r)":
+            P["m1"] * P["l1"] ** 2 + P["I1n"] - P["I1r"], "m1 L0 l1": P["m1"] * P["L0"] * P["l1"],
+            "I1 + m1 l1^2": P["I1"] + P["m1"] * P["l1"] ** 2, "m1 l1": P["m1"] * P["l1"],
+            "I1r": P["I1r"] + 0 * P["m1"],
+            "b0": P["b0"] + 0 * P["m1"], "b1": P["b1"] + 0 * P["m1"], "fc0": P["fc0"] + 0 * P["m1"],
+            "fc1": P["fc1"] + 0 * P["m1"],
+            "eta Kg km / Rm": P["eta"] * P["Kg"] * P["km"] / P["Rm"],
+            "eta Kg^2 km^2 / Rm": P["eta"] * P["Kg"] ** 2 * P["km"] ** 2 / P["Rm"]}, sp
+
+
+def _not_identifiable(plant, free, values, null_dirs) -> str:
+    """The message naming which combinations of the free parameters the log determines."""
+    combos, sp = _combinations()
+    from furutagen.model import symbols as S
+
+    point = {S.P[k]: v for k, v in plant.params.as_dict().items()}
+    point.update({S.P[n]: v for n, v in zip(free, values)})
+    seen, unseen = [], []
+    for name, expr in combos.items():
+        syms = [S.P[n] for n in free]
+        if not any(expr.has(s) for s in syms):
+            continue
+        grad = np.array([float(sp.diff(expr, s).xreplace(point)) * float(point[s]) for s in syms])
+        if not np.any(grad):
+            continue
+        # seen: the combination does not change along any direction the log cannot see
+        orth = all(abs(grad @ v) <= 1e-3 * np.linalg.norm(grad) * np.linalg.norm(v) for v in null_dirs)
+        (seen if orth else unseen).append(name)
+    dirs = "; ".join(", ".join(f"{c:+.2f} {n}" for c, n in zip(v / np.max(np.abs(v)), free)) for v in null_dirs)
+    msg = (f"the free set {', '.join(free)} is not identifiable from this log: the fit is flat along "
+           f"{dirs} (relative changes)")
+    if seen:
+        msg += f"; only these combinations can be seen: {', '.join(seen)}"
+    return msg + " — fix some parameters or log a richer experiment (furutagen excite)"

@@ -1,0 +1,197 @@
+"""The derived model on disk, so that a second command imports neither sympy nor the derivation.
+
+Next to the C build cache (``$FURUTAGEN_CACHE``, default ``~/.cache/furutagen``)::
+
+    models/<key>/<model>-<actuator>.casadi   the 9 CasADi Functions of `furutagen.model.casadi_model`
+                                             (one plant structure; the parameters are the runtime
+                                             vector p), in CasADi's own serialization
+    models/<ckey>/c-<model>-<actuator>.path  the path of the generated C library built for it
+
+``key`` hashes furutagen's version, the casadi and sympy versions and the source of the modules
+that produce the Functions (`MODEL_SOURCES`); ``ckey`` hashes every source file and C template
+of the package (what `furutagen.codegen.generate` depends on). Any change of those gives a new
+key and a rebuild. Files are written to a temporary name in the same folder and renamed into
+place (atomic: concurrent writers leave one complete file); a file that does not load (truncated,
+corrupted, another CasADi) is rebuilt, never an error.
+"""
+from __future__ import annotations
+
+import hashlib
+import os
+import tempfile
+from functools import lru_cache
+from importlib import metadata
+from pathlib import Path
+
+PACKAGE = Path(__file__).resolve().parent
+#: Modules whose source decides the CasADi Functions of a hand-derived plant.
+MODEL_SOURCES = ("symbols.py", "dynamics.py", "derivation.py", "plant.py", "params.py",
+                 "casadi_model.py", "modelcache.py")
+#: Called with a message when something is built (the CLI prints it on stderr).
+announce = None
+
+
+def _say(message: str) -> None:
+    if announce is not None:
+        announce(message)
+
+
+def cache_root() -> Path:
+    """``$FURUTAGEN_CACHE`` or ``~/.cache/furutagen`` (shared with the C build cache)."""
+    return Path(os.environ.get("FURUTAGEN_CACHE", Path.home() / ".cache" / "furutagen"))
+
+
+def _versions() -> dict:
+    from furutagen.core import __version__
+
+    out = {"furutagen": __version__}
+    for dist in ("casadi", "sympy"):
+        try:
+            out[dist] = metadata.version(dist)
+        except metadata.PackageNotFoundError:  # pragma: no cover - both are dependencies
+            out[dist] = "absent"
+    return out
+
+
+def _source_bytes(names) -> bytes:
+    return b"".join(n.encode() + b"\0" + (PACKAGE / n).read_bytes() + b"\0" for n in names)
+
+
+@lru_cache(maxsize=None)
+def _all_sources() -> tuple:
+    files = [p for p in PACKAGE.rglob("*") if p.is_file() and "__pycache__" not in p.parts
+             and p.suffix not in (".pyc", ".so", ".o")]
+    return tuple(sorted(str(p.relative_to(PACKAGE)) for p in files))
+
+
+def _digest(parts: bytes) -> str:
+    return hashlib.sha256(parts).hexdigest()[:20]
+
+
+def model_key() -> str:
+    """Hash of the versions and `MODEL_SOURCES` (the folder name under ``models/``)."""
+    v = _versions()
+    return _digest(repr(sorted(v.items())).encode() + _source_bytes(MODEL_SOURCES))
+
+
+def c_key() -> str:
+    """Hash of the versions and every source file of the package (the generated C's inputs)."""
+    v = _versions()
+    return _digest(b"c\0" + repr(sorted(v.items())).encode() + _source_bytes(_all_sources()))
+
+
+def model_path(model: str, actuator: str) -> Path:
+    return cache_root() / "models" / model_key() / f"{model}-{actuator}.casadi"
+
+
+# ----------------------------------------------------------------------------- CasADi Functions
+
+FUNCTION_NAMES = ("fd", "residual", "jac", "mass", "coriolis", "gravity", "energy", "linear",
+                  "actuator")
+
+
+def _build_functions(plant) -> list:
+    """Derive (sympy) and build the graph: the Functions in `FUNCTION_NAMES` order."""
+    from furutagen.model import casadi_model
+
+    return casadi_model.build(plant).functions()
+
+
+def _atomic_write(path: Path, write) -> None:
+    """``write(tmp_path)`` then rename onto ``path`` (same folder: atomic on POSIX)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-", suffix=path.suffix)
+    os.close(fd)
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        raise
+
+
+def save_functions(path: Path, functions: list) -> None:
+    import casadi as ca
+
+    def write(tmp):
+        s = ca.FileSerializer(tmp)
+        s.pack(list(functions))
+        del s   # flushes and closes the file
+
+    _atomic_write(Path(path), write)
+
+
+def load_functions(path: Path):
+    """The Functions stored at ``path``, or None when absent or unreadable."""
+    path = Path(path)
+    if not path.is_file() or path.stat().st_size == 0:
+        return None
+    import casadi as ca
+
+    try:
+        functions = ca.FileDeserializer(str(path)).unpack()
+    except Exception:   # truncated / corrupted / another CasADi's format
+        return None
+    if (not isinstance(functions, (list, tuple)) or len(functions) != len(FUNCTION_NAMES)
+            or not all(isinstance(f, ca.Function) for f in functions)):
+        return None
+    return list(functions)
+
+
+def casadi_model(plant):
+    """`furutagen.model.casadi_model.CasadiModel` of ``plant``: from the cache, else built and saved.
+
+    Only the hand models of `furutagen.model.plant.make_plant` are cached (by model and actuator); URDF
+    mechanics and any other `Dynamics` are always built.
+    """
+    from furutagen.model.casadi_model import from_functions
+
+    if not plant.hand_model:
+        from furutagen.model import casadi_model as cm
+
+        return cm.build(plant)
+    path = model_path(plant.model, plant.actuator)
+    functions = load_functions(path)
+    if functions is not None:
+        return from_functions(plant, functions, loaded_from_cache=True)
+    if not plant.dynamics_derived:
+        _say(f"deriving the {plant.model} model and building its CasADi graph (cached for next time)")
+    functions = _build_functions(plant)
+    try:
+        save_functions(path, functions)
+    except OSError:   # a read-only cache: work without it
+        pass
+    return from_functions(plant, functions, loaded_from_cache=False)
+
+
+# ----------------------------------------------------------------------------- generated C
+
+def c_record_path(model: str, actuator: str) -> Path:
+    return cache_root() / "models" / c_key() / f"c-{model}-{actuator}.path"
+
+
+def record_c_library(model: str, actuator: str, path) -> Path:
+    """Remember where the built library for (model, actuator) lives (atomically)."""
+    target = Path(path)
+    try:
+        _atomic_write(c_record_path(model, actuator), lambda tmp: Path(tmp).write_text(str(target)))
+    except OSError:   # a read-only cache: work without the record
+        pass
+    return target
+
+
+def recorded_c_library(model: str, actuator: str):
+    """The recorded library path for (model, actuator), or None (not recorded, or gone)."""
+    try:
+        target = Path(c_record_path(model, actuator).read_text().strip())
+    except (OSError, ValueError):
+        return None
+    return target if target.is_file() else None
+
+
+def say(message: str) -> None:
+    """Tell the user on stderr what a cold run is building."""
+    _say(message)

@@ -1,0 +1,10 @@
+"""The output layer: figures and the files of the jobs, and the paper's report.
+
+``plots``           matplotlib primitives and the simulation/phase figures (no physics)
+``control_plots``   figures of the closed loop, the basin, Monte Carlo
+``identify_plots``  the log against the fitted model
+``sim_files``       the files of ``furutagen simulate`` (CSV, summary.json, comparison, figures)
+``report``          ``furutagen reproduce``: every step of the paper with figures and tables
+
+May import: every layer below the command line.
+"""

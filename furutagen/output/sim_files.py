@@ -1,0 +1,151 @@
+"""Files of ``furutagen simulate``: trajectory.csv, summary.json, comparison.json and figures.
+
+Everything is rendered in memory first and then written as one transaction, so a failure
+leaves the output folder as it was.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from furutagen.core.errors import InputError
+from furutagen.core.files import write_folder
+from furutagen.sim.simulation import SimulationResult, compare, simulate
+
+#: The paper's Figure 5 snapshot times, s.
+FIGURE5_TIMES = (0.0, 0.212227, 0.798791, 1.22854, 3.33321, 5.0)
+STATES = ("theta0", "theta1", "dtheta0", "dtheta1")
+COMPARE_CHOICES = ("paper", "rigid", "pinocchio", "pinocchio:paper", "pinocchio:rigid",
+                   "idas", "cvodes", "scipy", "c")
+
+
+def comparison_run(what: str, base: SimulationResult) -> SimulationResult:
+    """The run named by ``--compare WHAT``, on ``base``'s grid, parameters, x0 and torque.
+
+    ``paper``/``rigid``: that model with the base engine; ``pinocchio``: the multibody run of
+    the base model's URDF; ``pinocchio:MODEL``: of that model's URDF (``pinocchio:rigid`` is the
+    physical body, the paper's CAD comparison); an engine name: the base model on that engine.
+    """
+    from furutagen.model.plant import make_plant
+
+    if base.controller is not None:
+        raise InputError("--compare runs open-loop inputs only, not a controller")
+    kwargs = dict(x0=base.x0, u=base.input, t_final=base.t_final, points=len(base.t))
+    plant = base.plant
+
+    def other(model):
+        if plant.urdf_text is not None:
+            raise InputError(f"--compare {what} needs the hand models; this run's mechanics are a URDF")
+        return make_plant(model, plant.params, plant.actuator, plant.preset)
+
+    if what in ("paper", "rigid"):
+        return simulate(other(what), engine=base.engine, method=base.method, **kwargs)
+    if what == "pinocchio":
+        return simulate(plant, engine="pinocchio", **kwargs)
+    if what.startswith("pinocchio:") and what.split(":", 1)[1] in ("paper", "rigid"):
+        return simulate(other(what.split(":", 1)[1]), engine="pinocchio", **kwargs)
+    if what in ("idas", "cvodes", "scipy", "c"):
+        return simulate(plant, engine=what, **kwargs)
+    raise InputError(f"unknown --compare {what!r}; choose from: {', '.join(COMPARE_CHOICES)}")
+
+
+def _label(r: SimulationResult) -> str:
+    eng = "multibody (Pinocchio ABA)" if r.engine == "pinocchio" else r.engine
+    return f"{r.model} model, {eng}"
+
+
+def render(result: SimulationResult, others: list[SimulationResult], plots_on: bool = True,
+           animate: bool = False, convention=None) -> dict[str, bytes]:
+    """File name -> content for everything `write` puts in the output folder.
+
+    ``convention`` (a `furutagen.model.conventions.Convention`) maps the states of the CSV and JSON
+    files; the figures stay in furutagen's convention (their axes say so).
+    """
+    import json
+
+    files = {"trajectory.csv": result.to_csv(convention).encode(),
+             "summary.json": (json.dumps(result.summary(convention), indent=2) + "\n").encode()}
+    if others:
+        comparisons = [compare(result, o) for o in others]
+        files["comparison.json"] = (json.dumps({"reference": _label(result),
+                                                "comparisons": comparisons}, indent=2) + "\n").encode()
+    if not plots_on:
+        return files
+    from furutagen.output import plots
+
+    t = result.t
+    if result.controller is not None:
+        from furutagen.control.swingup import pendulum_energy
+
+        ref = (result.controller.get("settings") or {}).get("energy_ref", 0.0)
+        files["control.png"] = plots.png(plots.closed_loop(
+            t, result.u, result.mode, pendulum_energy(result.params, result.x[:, 1], result.x[:, 3]),
+            ref, result.params.u_max, result.plant.input_unit,
+            title=f"Closed loop ({result.controller['kind']}, sampled every {result.controller['dt']:g} s)"))
+    # the paper's figure numbers only where the run is the paper's kind (open loop, torque input)
+    paper_like = result.controller is None and result.plant.actuator == "torque"
+    if result.plant.actuator == "dcmotor":
+        files["input.png"] = plots.png(plots.motor_input(t, result.u, result.tau))
+    else:
+        files["torque.png"] = plots.png(plots.torque(
+            t, result.tau, title="Motor torque" + (" (paper Fig. 7)" if paper_like else "")))
+    figure_numbers = {"theta1": 12, "theta0": 13, "dtheta1": 14, "dtheta0": 15}
+    for name, fig_no in figure_numbers.items():
+        i = plots.STATE_INDEX[name]
+        what = plots.STATE_LABELS[name][2].capitalize()
+        files[f"{name}.png"] = plots.png(plots.state(
+            t, result.x[:, i], name, _label(result), title=f"{what} (paper Fig. {fig_no})" if paper_like else what))
+    p = result.params
+    snap = snapshot_times(result.t_final)
+    states = np.array([np.interp(snap, t, result.x[:, i]) for i in range(4)]).T
+    files["poses.png"] = plots.png(plots.poses(snap, states, p.L0, p.L1))
+    for other in others:
+        tag = other.model + ("_pinocchio" if other.engine == "pinocchio" else f"_{other.engine}")
+        for name, fig_no in {"theta1": 16, "theta0": 17, "dtheta1": 18, "dtheta0": 19}.items():
+            i = plots.STATE_INDEX[name]
+            files[f"compare_{tag}_{name}.png"] = plots.png(plots.overlay(
+                t, [(_label(result), result.x[:, i]), (_label(other), other.x[:, i])], name,
+                title=f"{plots.STATE_LABELS[name][2].capitalize()}: comparison (paper Fig. {fig_no})"))
+        files[f"compare_{tag}_errors.png"] = plots.png(plots.errors(
+            t, {n: result.x[:, plots.STATE_INDEX[n]] - other.x[:, plots.STATE_INDEX[n]] for n in STATES},
+            title=f"{_label(result)} minus {_label(other)}"))
+    if animate:
+        import tempfile
+
+        with tempfile.TemporaryDirectory() as tmp:
+            gif = Path(tmp) / "motion.gif"
+            plots.animation(t, result.x, p.L0, p.L1, gif)
+            files["motion.gif"] = gif.read_bytes()
+    return files
+
+
+def snapshot_times(t_final: float) -> list[float]:
+    """The paper's Figure 5 times for its 5 s run; six evenly spread times for any other length."""
+    if abs(t_final - 5.0) < 1e-12:
+        return list(FIGURE5_TIMES)
+    return [float(v) for v in np.linspace(0.0, t_final, 6)]
+
+
+def render_phase(portrait) -> dict[str, bytes]:
+    """potential.png, phase_plane.png, phase_cylinder.png and phase.json of a `PhasePortrait`."""
+    import json
+
+    from furutagen.output import plots
+
+    # laid out with fixed margins: each renders once (no tight box)
+    return {"potential.png": plots.png(plots.potential(portrait), tight=False),
+            "phase_plane.png": plots.png(plots.phase_plane(portrait), tight=False),
+            "phase_cylinder.png": plots.png(plots.phase_cylinder(portrait), tight=False),
+            "phase.json": (json.dumps(portrait.to_json(), indent=2) + "\n").encode()}
+
+
+def write(out_dir, files: dict[str, bytes]) -> list[Path]:
+    """Write the rendered files into ``out_dir`` as one transaction (`files.write_folder`).
+
+    All of them appear or none; files an earlier run wrote and this one does not are removed.
+    """
+    return write_folder(out_dir, files)
+
+
+__all__ = ["render", "write", "comparison_run", "FIGURE5_TIMES", "COMPARE_CHOICES"]

@@ -1,0 +1,164 @@
+"""Closed-loop robustness under parameter uncertainty (Monte Carlo), locally or on a cluster.
+
+The controller is designed once for the nominal plant (what the rig runs); each run draws the
+*plant's* parameters from the stated distributions (seeded), starts from the same state, and
+runs the sampled closed loop on the generated C. A run succeeds when it ends captured (within 2°
+and 0.5 rad/s of the upright). A drawn parameter set that is not physical (a negative mass from a
+wide normal, say) is recorded as a failed run with its reason, not an error of the study.
+
+Distributions: ``normal:MEAN:STD``, ``uniform:LO:HI``, ``lognormal:MEDIAN:SIGMA`` (sigma of the
+log). The success rate comes with a 95 % Wilson score interval.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from furutagen.core.errors import InputError
+from furutagen.model.params import PARAM_NAMES, invalid_rows
+
+KINDS = ("normal", "uniform", "lognormal")
+
+
+def parse_vary(items) -> dict:
+    """``NAME=KIND:A:B`` (repeatable) -> name -> (kind, a, b)."""
+    from furutagen.model.params import parse_number
+
+    out = {}
+    for item in items:
+        name, sep, spec = item.partition("=")
+        name = name.strip()
+        parts = spec.split(":")
+        if not sep or name not in PARAM_NAMES or len(parts) != 3 or parts[0] not in KINDS:
+            raise InputError(f"--vary expects NAME=normal:MEAN:STD, NAME=uniform:LO:HI or "
+                             f"NAME=lognormal:MEDIAN:SIGMA with NAME a parameter; got {item!r}")
+        a, b = parse_number(parts[1], f"--vary {name}"), parse_number(parts[2], f"--vary {name}")
+        if not (math.isfinite(a) and math.isfinite(b)):
+            raise InputError(f"--vary {item!r}: the numbers must be finite")
+        if parts[0] in ("normal", "lognormal") and b < 0:
+            raise InputError(f"--vary {item!r}: the spread must be >= 0")
+        if parts[0] == "uniform" and not b >= a:
+            raise InputError(f"--vary {item!r}: uniform needs LO <= HI")
+        if parts[0] == "lognormal" and not a > 0:
+            raise InputError(f"--vary {item!r}: lognormal needs a median > 0")
+        if name in out:
+            raise InputError(f"--vary names {name} twice")
+        out[name] = (parts[0], a, b)
+    if not out:
+        raise InputError("give at least one --vary NAME=KIND:A:B")
+    return out
+
+
+def draw(base_vector, vary: dict, runs: int, seed: int) -> np.ndarray:
+    """(runs, 19) parameter vectors: the base with the varied entries drawn (seeded, in name order)."""
+    rng = np.random.default_rng(seed)
+    P = np.tile(np.asarray(base_vector, dtype=float), (runs, 1))
+    for name in sorted(vary):
+        kind, a, b = vary[name]
+        i = PARAM_NAMES.index(name)
+        if kind == "normal":
+            P[:, i] = rng.normal(a, b, runs)
+        elif kind == "uniform":
+            P[:, i] = rng.uniform(a, b, runs)
+        else:
+            P[:, i] = a * np.exp(rng.normal(0.0, b, runs))
+    return P
+
+
+def wilson(successes: int, n: int, z: float = 1.959963984540054) -> tuple[float, float]:
+    """95 % Wilson score interval of a binomial proportion."""
+    if n == 0:
+        return (0.0, 1.0)
+    p = successes / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    lo, hi = max(0.0, centre - half), min(1.0, centre + half)
+    # at the ends the interval closes exactly on the observed proportion (no round-off below it)
+    return (0.0 if successes == 0 else lo, 1.0 if successes == n else hi)
+
+
+@dataclass
+class MonteCarloResult:
+    params: np.ndarray          # (R, 19) drawn
+    success: np.ndarray         # (R,) bool
+    catch_time: np.ndarray      # (R,) s, NaN when not caught (or LQR)
+    peak_u: np.ndarray          # (R,) in the input's unit, NaN on failure
+    final: np.ndarray           # (R, 4)
+    failure: list               # (R,) reason or None
+    vary: dict
+    controller: dict
+    x0: tuple
+    t_final: float
+    seed: int
+    wall_time: float
+    plant: object
+
+    def summary(self) -> dict:
+        n = len(self.success)
+        k = int(self.success.sum())
+        lo, hi = wilson(k, n)
+        ct = self.catch_time[self.success & np.isfinite(self.catch_time)]
+        pu = self.peak_u[np.isfinite(self.peak_u)]
+
+        def stats(v):
+            if len(v) == 0:
+                return None
+            return {"mean": float(np.mean(v)), "median": float(np.median(v)), "p5": float(np.percentile(v, 5)),
+                    "p95": float(np.percentile(v, 95)), "max": float(np.max(v))}
+
+        reasons: dict = {}
+        for r in self.failure:
+            if r:
+                key = r.split(",")[0]
+                reasons[key] = reasons.get(key, 0) + 1
+        return {"runs": n, "successes": k, "success_rate": k / n, "ci95": [lo, hi],
+                "catch_time_s": stats(ct), "peak_u": stats(pu), "input_unit": self.plant.input_unit,
+                "vary": {name: {"kind": v[0], "a": v[1], "b": v[2]} for name, v in self.vary.items()},
+                "controller": self.controller, "x0": list(self.x0), "t_final": self.t_final, "seed": self.seed,
+                "failed_runs": reasons, "wall_time_s": self.wall_time,
+                "criterion": "success: |wrap(theta1)| < 2 deg and |dtheta1| < 0.5 rad/s at t_final"}
+
+
+def montecarlo(plant, controller, vary: dict, runs: int, x0, t_final: float = 8.0, seed: int = 0,
+               method: str = "rk4", step: float = 1e-3, scheduler=None, jobs=None, chunk=None,
+               progress=None) -> MonteCarloResult:
+    """Run the study (see the module docstring); ``scheduler`` as in `furutagen.scale.runner`."""
+    from furutagen.control.loop import Encoders, captured
+    from furutagen.scale.closed_loop import controller_task, run_closed_loop_chunk
+    from furutagen.scale.runner import plan_chunks, run_tasks
+    from furutagen.sim.simulation import default_tolerances, validate_x0
+
+    if isinstance(runs, bool) or not isinstance(runs, int) or not 1 <= runs <= 10**8:
+        raise InputError(f"--runs must be an integer in [1, 1e8], got {runs!r}")
+    if not (math.isfinite(t_final) and 0 < t_final <= 1000):
+        raise InputError(f"--t-final must be in (0, 1000] s, got {t_final!r}")
+    x0 = validate_x0(x0)
+    P = draw(plant.params.vector(), vary, runs, seed)
+    reasons = invalid_rows(P, plant.actuator)
+    ok = np.array([r is None for r in reasons])
+    rtol, atol = default_tolerances("c", method)
+    samples = math.ceil(t_final / controller.dt)
+    chunks = plan_chunks(runs, cost_per_run=2e-7 * samples * 4, chunk=chunk)
+    ctask = controller_task(controller, Encoders())
+    valid_p = np.where(ok[:, None], P, plant.params.vector())   # invalid rows run the nominal (discarded)
+    tasks = [{"model": plant.model, "actuator": plant.actuator, "controller": ctask, "t_final": float(t_final),
+              "method": method, "rtol": rtol, "atol": atol, "step": min(step, controller.dt),
+              "max_steps": 500_000, "X0": np.array([x0]), "P": valid_p[a:b]} for a, b in chunks]
+    start = time.perf_counter()
+    parts = run_tasks(run_closed_loop_chunk, tasks, scheduler, jobs, progress)
+    wall = time.perf_counter() - start
+    final = np.concatenate([p["final"] for p in parts])
+    peak = np.concatenate([p["peak_u"] for p in parts])
+    catch = np.concatenate([p["catch_time"] for p in parts])
+    rc = np.concatenate([p["rc"] for p in parts])
+    for i in np.nonzero((rc != 0) & ok)[0]:
+        reasons[i] = f"the integrator failed (code {int(rc[i])})"
+    ok &= rc == 0
+    success = ok & np.array([captured(f) for f in final])
+    peak[~ok] = np.nan
+    catch[~ok] = np.nan
+    return MonteCarloResult(P, success, catch, peak, final, reasons, vary, controller.describe(), x0,
+                            float(t_final), seed, wall, plant)

@@ -1,0 +1,313 @@
+"""``furutagen.simulate_batch``: many trajectories at once on the generated C engine.
+
+Each run is one call of the C library's ``furuta_simulate`` through ctypes. ctypes releases
+the GIL for the duration of a foreign call and the generated code keeps no global state
+(CasADi work arrays on the stack, one IDAS context per call), so a thread pool runs the
+simulations in parallel on every core. Results do not depend on the number of jobs.
+"""
+from __future__ import annotations
+
+import ctypes
+import math
+import os
+from dataclasses import dataclass
+
+import numpy as np
+
+from furutagen.core.errors import InputError, SolverError
+from furutagen.model.params import PARAM_NAMES, Params
+from furutagen.sim.simulation import DEFAULT_MAX_STEPS, default_tolerances, output_grid, validate_x0
+from furutagen.sim.torque import Torque, parse_torque
+
+
+@dataclass
+class BatchResult:
+    """Runs on one shared grid, the samples that ``keep`` kept.
+
+    Attributes
+    ----------
+    t : (K,) s — the kept times (K = N for keep="full", 1 for "final", ceil(N / n) for "every:n")
+    x : (R, K, 4) — per run, (theta0, theta1, dtheta0, dtheta1)
+    x0 : (R, 4) initial states;  params : (R, 11) parameter vectors (`PARAM_NAMES` order)
+    u : (K,) the applied input (after saturation), N m or V;  energy : (R, K) J
+    stats : (R, 4) int — steps, rhs evaluations, Jacobians, rejected steps
+    keep : "full", "final" or "every:n"
+    """
+
+    t: np.ndarray
+    x: np.ndarray
+    x0: np.ndarray
+    params: np.ndarray
+    u: np.ndarray
+    energy: np.ndarray
+    stats: np.ndarray
+    method: str
+    torque: str
+    rtol: float
+    atol: float
+    wall_time: float
+    keep: str = "full"
+    failure: list | None = None      # per run: None, or the reason it failed (on_failure="record")
+
+    def save_npz(self, path, extra_index: dict | None = None) -> None:
+        """One NPZ with the trajectories and the index of the runs (x0 and parameters per run)."""
+        import io
+
+        from furutagen.core.files import write_file
+
+        buf = io.BytesIO()
+        index = dict(extra_index or {})
+        np.savez_compressed(buf, t=self.t, x=self.x, u=self.u, energy=self.energy, x0=self.x0,
+                            params=self.params, param_names=np.array(PARAM_NAMES),
+                            state_names=np.array(["theta0", "theta1", "dtheta0", "dtheta1"]),
+                            stats=self.stats, stats_names=np.array(["steps", "rhs_evals", "jac_evals",
+                                                                    "rejected"]),
+                            method=np.array(self.method), torque=np.array(self.torque),
+                            keep=np.array(self.keep),
+                            failed=np.array([f is not None for f in (self.failure or [None] * len(self.x))]),
+                            failure=np.array([f or "" for f in (self.failure or [None] * len(self.x))]),
+                            **{f"index_{k}": np.asarray(v) for k, v in index.items()})
+        write_file(path, buf.getvalue())   # atomic; '-' or /dev/stdout: standard output
+
+
+def kept_rows(keep, points: int) -> np.ndarray:
+    """Indices of the output rows that ``keep`` ("full", "final", "every:n") keeps."""
+    if keep == "full":
+        return np.arange(points)
+    if keep == "final":
+        return np.array([points - 1])
+    if isinstance(keep, str) and keep.startswith("every:"):
+        try:
+            n = int(keep[6:])
+        except ValueError:
+            n = 0
+        if n >= 1:
+            return np.arange(0, points, n)
+    raise InputError(f"keep must be 'full', 'final' or 'every:N' (N >= 1), got {keep!r}")
+
+
+#: Trajectory bytes one chunk of runs may hold at once (runs x points x 4 doubles).
+CHUNK_BYTES = 32 * 2**20
+
+
+def simulate_batch(x0s, params: Params | list | None = None, plant="paper", u=None,
+                   t_final: float = 5.0, points: int = 1001,
+                   method: str = "dopri", rtol: float | None = None, atol: float | None = None,
+                   dt: float = 1e-3, jobs: int | None = None, max_steps: int = DEFAULT_MAX_STEPS,
+                   with_energy: bool = True, *, torque=None, voltage=None,
+                   progress=None, keep: str = "full", chunk_runs: int | None = None,
+                   scheduler=None, on_failure: str = "raise", on_chunk=None, skip_chunks=()) -> BatchResult:
+    """Simulate every initial state in ``x0s`` (R, 4) of ``plant`` on the generated C engine.
+
+    The runs go in chunks of ``chunk_runs`` (default: what fits in `CHUNK_BYTES` of full
+    trajectories); each chunk's trajectories are reduced to the ``keep`` rows and its energies
+    evaluated (C ``furuta_energy_rows``) before the next chunk starts, so memory beyond the kept
+    result stays bounded whatever the number of runs.
+
+    Parameters
+    ----------
+    x0s : (R, 4) array-like of initial states, or one state broadcast to ``params``' length
+    params : one `Params` for all runs or a list of R of them (default: the plant's)
+    plant : Plant or model name; its model and actuator choose the generated library
+    u, torque, voltage : the input SPEC (see `furutagen.sim.simulation.simulate`); default the
+        preset's experiment
+    method : "dopri" (default), "idas" or "rk4" (``dt``)
+    jobs : threads (default: every core); results are identical for any value (and any chunk size)
+    with_energy : also evaluate T + U at every kept sample (the generated C, per run)
+    progress : called now and then with the fraction of runs finished (about)
+    keep : "full" (every output row), "final" (the state at t_final) or "every:N" (rows 0, N, 2N, ...)
+    chunk_runs : runs per chunk (default from `CHUNK_BYTES`, and at least four chunks per thread)
+    scheduler : None (threads), "local[:N]" or "tcp://HOST:PORT" (Dask; see `furutagen.scale.runner`)
+    on_failure : "raise" (a failed run is a SolverError) or "record" (its reason in ``failure``)
+    on_chunk : called as ``on_chunk(j, start, stop, part)`` when chunk j arrives (to stream it)
+    skip_chunks : chunk indices already computed (a resumed sweep): not run, left empty
+    """
+    import time
+
+    from furutagen.codegen.engine import C_METHODS
+    from furutagen.model.plant import as_plant
+    from furutagen.sim.simulation import resolve_input
+
+    plant = as_plant(plant)
+    torque = resolve_input(plant, u, torque, voltage)
+    if not isinstance(torque, Torque):
+        raise InputError("simulate_batch takes an input SPEC, not a callable")
+
+    if method not in C_METHODS:
+        raise InputError(f"unknown method {method!r}; choose from {', '.join(C_METHODS)}")
+    if not (isinstance(t_final, (int, float)) and math.isfinite(t_final) and t_final > 0):
+        raise InputError(f"t-final must be > 0, got {t_final!r}")
+    if not isinstance(points, int) or points < 2:
+        raise InputError(f"points must be an integer >= 2, got {points!r}")
+    rows = kept_rows(keep, points)
+    jobs = os.cpu_count() or 1 if jobs is None else int(jobs)
+    if jobs < 1:
+        raise InputError(f"--jobs must be >= 1, got {jobs}")
+    if isinstance(params, np.ndarray):     # (R, 19) parameter vectors, checked by the caller
+        plist = None
+        P_given = np.atleast_2d(np.asarray(params, dtype=float))
+    else:
+        plist = [params or plant.params] if not isinstance(params, list) else params
+        P_given = None
+    X0 = np.atleast_2d(np.asarray(x0s, dtype=float))
+    if X0.shape[1] != 4:
+        raise InputError(f"x0s must have 4 columns (theta0, theta1, dtheta0, dtheta1), got {X0.shape}")
+    n_params = len(P_given) if P_given is not None else len(plist)
+    runs = max(len(X0), n_params)
+    if len(X0) not in (1, runs) or n_params not in (1, runs):
+        raise InputError(f"{len(X0)} initial states and {n_params} parameter sets do not match")
+    need = runs * len(rows) * 8 * (5 if with_energy else 4)
+    if need > MAX_BATCH_BYTES:
+        raise InputError(f"{runs} runs x {len(rows)} kept points keep {need / 2**30:.3g} GiB of trajectories "
+                         f"(limit {MAX_BATCH_BYTES / 2**30:g} GiB): fewer --points or runs, or --keep final|every:N")
+    chunk_runs_max = max(1, min(runs, CHUNK_BYTES // (len(rows) * 5 * 8)))
+    if chunk_runs is not None and (isinstance(chunk_runs, bool) or not isinstance(chunk_runs, (int, np.integer))
+                                   or chunk_runs < 1):
+        raise InputError(f"chunk_runs must be an integer >= 1, got {chunk_runs!r}")
+    if on_failure not in ("raise", "record"):
+        raise InputError(f"on_failure must be 'raise' or 'record', got {on_failure!r}")
+    bad = ~np.all(np.isfinite(X0) & (np.abs(X0) <= 1e6), axis=1)
+    if bad.any():
+        validate_x0(X0[np.argmax(bad)])   # its message names the values
+    X0 = np.broadcast_to(X0, (runs, 4)).copy()
+    P = P_given if P_given is not None else np.array([p.vector() for p in plist], dtype=float)
+    P = np.broadcast_to(P, (runs, len(PARAM_NAMES))).copy()
+    d_rtol, d_atol = default_tolerances("c", method)
+    rtol = d_rtol if rtol is None else float(rtol)
+    atol = d_atol if atol is None else float(atol)
+    for name, tol in (("rtol", rtol), ("atol", atol)):
+        if not (math.isfinite(tol) and 1e-15 <= tol < 1):
+            raise InputError(f"{name} must lie in [1e-15, 1), got {tol!r}")
+    _check_steps(method, float(t_final), dt, max_steps)
+    profile = parse_torque(torque) if isinstance(torque, str) else torque
+    if chunk_runs is None and scheduler is None:   # enough chunks for every thread, none too big
+        chunk_runs = max(1, min(chunk_runs_max, math.ceil(runs / (4 * jobs))))
+    elif chunk_runs is None:
+        chunk_runs = chunk_runs_max
+    base = {"model": plant.model, "actuator": plant.actuator,
+            "segments": [(s.start, s.end, s.offset, s.amp, s.freq) for s in profile.segments],
+            "t_final": float(t_final), "points": points, "method": method, "rtol": rtol, "atol": atol,
+            "dt": float(dt), "max_steps": int(max_steps), "rows": rows, "with_energy": with_energy}
+    chunks = [(a, min(runs, a + chunk_runs)) for a in range(0, runs, chunk_runs)]
+    tasks = [{**base, "X0": X0[a:b], "P": P[a:b]} for a, b in chunks]
+    x = np.zeros((runs, len(rows), 4))
+    energy = np.full((runs, len(rows)), np.nan)
+    stats = np.zeros((runs, 4), dtype=np.int64)
+    failure: list = [None] * runs
+
+    def store(j, part):  # put chunk j in its rows (and stream it on)
+        a, b = chunks[j]
+        x[a:b], energy[a:b], stats[a:b] = part["x"], part["energy"], part["stats"]
+        failure[a:b] = part["failure"]
+        if on_chunk is not None:
+            on_chunk(j, a, b, part)
+
+    from furutagen.scale.runner import run_tasks
+
+    start = time.perf_counter()
+    report = None if progress is None else (lambda done, total: progress(done / total))
+    run_tasks(run_batch_chunk, tasks, scheduler, jobs, report, on_result=store, done=skip_chunks)
+    wall = time.perf_counter() - start
+    failed = [(i, msg) for i, msg in enumerate(failure) if msg]
+    if failed and on_failure == "raise":
+        i, msg = failed[0]
+        raise SolverError(f"run {i} (x0 = {X0[i].tolist()}): {msg}")
+    t = output_grid(float(t_final), points)[rows]
+    result = BatchResult(t, x, X0, P, plant.saturate(profile.value(t)), energy, stats, method, profile.spec,
+                         rtol, atol, wall, keep)
+    result.failure = failure
+    return result
+
+
+def run_batch_chunk(task: dict) -> dict:
+    """One chunk of open-loop runs on the generated C, computed from the task alone (plain data:
+    a thread here or a Dask worker elsewhere does the same). Returns the kept rows ``x`` (k, K, 4),
+    ``energy`` (k, K), ``stats`` (k, 4) and ``failure`` (k,) — None or the C's reason."""
+    from furutagen.codegen.engine import C_METHODS, _Options, _Segment, _Stats, _Torque, load
+
+    lib = load(task["model"], task["actuator"])
+    segs = (_Segment * len(task["segments"]))(*[_Segment(*s) for s in task["segments"]])
+    c_torque = _Torque(len(task["segments"]), segs)
+    opt = _Options(C_METHODS[task["method"]], task["rtol"], task["atol"], task["dt"], task["max_steps"])
+    rows = np.ascontiguousarray(task["rows"], dtype=np.int_)
+    X0, P = np.ascontiguousarray(task["X0"], dtype=float), np.ascontiguousarray(task["P"], dtype=float)
+    k, n_rows = len(X0), len(rows)
+    x = np.full((k, n_rows, 4), np.nan)
+    energy = np.full((k, n_rows), np.nan) if task["with_energy"] else None
+    work = np.zeros((int(task["points"]), 4))
+    stats, rc = (_Stats * k)(), np.zeros(k, dtype=np.intc)
+    errlen = 256
+    err = ctypes.create_string_buffer(errlen * k)
+    dbl = ctypes.POINTER(ctypes.c_double)
+    # the whole chunk in one C call: the GIL is released for all of it, so threads scale even
+    # when each run is far shorter than a Python-side call
+    lib.furuta_simulate_many(
+        k, X0.ctypes.data_as(dbl), P.ctypes.data_as(dbl), ctypes.byref(c_torque), float(task["t_final"]),
+        int(task["points"]), ctypes.byref(opt), rows.ctypes.data_as(ctypes.POINTER(ctypes.c_long)), n_rows,
+        work.ctypes.data_as(dbl), x.ctypes.data_as(dbl),
+        None if energy is None else energy.ctypes.data_as(dbl), stats,
+        rc.ctypes.data_as(ctypes.POINTER(ctypes.c_int)), err, errlen)
+    failure: list = [None] * k
+    for i in np.flatnonzero(rc):
+        x[i] = np.nan          # C leaves a failed run's rows alone: they stay "not computed"
+        failure[i] = err.raw[i * errlen:(i + 1) * errlen].split(b"\0", 1)[0].decode(errors="replace")
+    if energy is None:
+        energy = np.full((k, n_rows), np.nan)
+    return {"x": x, "energy": energy,
+            "stats": np.frombuffer(stats, dtype=np.dtype(ctypes.c_long)).reshape(k, 4).astype(np.int64),
+            "failure": failure}
+
+
+def _check_steps(method: str, t_final: float, dt, max_steps) -> None:
+    """The rk4 step ``dt`` and the step budget, with the bounds of `furutagen.sim.simulation.simulate`.
+
+    ``max_steps`` goes to C as a ``long``: ctypes would wrap 2**63 to a negative budget silently.
+    """
+    if isinstance(max_steps, bool) or not isinstance(max_steps, (int, np.integer)) \
+            or not 1 <= max_steps <= 10**9:
+        raise InputError(f"max-steps must be an integer in [1, 1e9], got {max_steps!r}")
+    if isinstance(dt, bool) or not isinstance(dt, (int, float, np.floating, np.integer)) \
+            or not (math.isfinite(dt) and dt > 0):
+        raise InputError(f"dt must be a finite step > 0, got {dt!r}")
+    if method == "rk4" and t_final / dt > 1e10:
+        raise InputError(f"--dt {dt:g} s over {t_final:g} s is {t_final / dt:.3g} rk4 steps; "
+                         "more than 1e10 is refused")
+
+
+#: Trajectories kept in memory by one batch (runs x points x 4 doubles, and the energies).
+MAX_BATCH_BYTES = 4 * 2**30
+#: Points per sweep axis, and runs per sweep: beyond these the index alone outgrows memory.
+MAX_AXIS = 1_000_000
+MAX_RUNS = 10_000_000
+
+
+def parse_grid(items) -> dict[str, np.ndarray]:
+    """``NAME=LO:HI:N`` (N evenly spaced values) or ``NAME=v1,v2,...``; NAME a state or parameter."""
+    names = ("theta0", "theta1", "dtheta0", "dtheta1", *PARAM_NAMES)
+    axes = {}
+    for item in items:
+        name, sep, spec = item.partition("=")
+        if not sep or name not in names:
+            raise InputError(f"--grid expects NAME=LO:HI:N or NAME=v1,v2 with NAME one of "
+                             f"{', '.join(names)}; got {item!r}")
+        try:
+            if ":" in spec:
+                lo, hi, n = spec.split(":")
+                lo, hi, n = float(lo), float(hi), int(n)
+            else:
+                values = np.array([float(v) for v in spec.split(",")])
+        except ValueError:
+            raise InputError(f"--grid {item!r}: expected NAME=LO:HI:N (N >= 1) or NAME=v1,v2,...") from None
+        if ":" in spec:
+            if not 1 <= n <= MAX_AXIS:
+                raise InputError(f"--grid {item!r}: N must be an integer in [1, {MAX_AXIS}]")
+            values = np.linspace(lo, hi, n)
+        if not np.all(np.isfinite(values)) or len(values) == 0:
+            raise InputError(f"--grid {item!r}: values must be finite")
+        axes[name] = values
+    if not axes:
+        raise InputError("give at least one --grid NAME=LO:HI:N")
+    runs = int(np.prod([len(v) for v in axes.values()], dtype=float))
+    if runs > MAX_RUNS:
+        raise InputError(f"the grid has {runs:.3g} runs; at most {MAX_RUNS:.0e} fit in one sweep")
+    return axes
