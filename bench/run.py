@@ -272,7 +272,7 @@ def phase_cost(trajectories):
     t0 = time.perf_counter()
     pp = phase_portrait(extra_trajectories=trajectories, points_per_second=200)
     t1 = time.perf_counter()
-    outputs.render_phase(pp)
+    sim_files.render_phase(pp)
     t2 = time.perf_counter()
     return {"trajectories": len(pp.trajectories), "compute_s": t1 - t0, "figures_s": t2 - t1,
             "total_s": t2 - t0}

@@ -303,7 +303,7 @@ def test_phase_files_render_each_figure_once(locked, monkeypatch):
     draws = []
     real = Figure.draw
     monkeypatch.setattr(Figure, "draw", lambda fig, renderer: draws.append(fig) or real(fig, renderer))
-    files = outputs.render_phase(locked)
+    files = sim_files.render_phase(locked)
     assert sum(name.endswith(".png") for name in files) == len(draws) == len(set(map(id, draws))) == 3
 
 

@@ -105,10 +105,10 @@ def _simulation(ctx: Context) -> str:
     ctx.progress("  simulating the preset's experiment (IDAS)")
     base = simulate(ctx.plant_of("paper"), engine="idas")
     ctx.progress("  multibody runs (Pinocchio ABA on the URDFs)")
-    mb_rigid = outputs.comparison_run("pinocchio:rigid", base)
-    mb_paper = outputs.comparison_run("pinocchio:paper", base)
-    rigid = outputs.comparison_run("rigid", base)
-    files = outputs.render(base, [mb_rigid, mb_paper])
+    mb_rigid = sim_files.comparison_run("pinocchio:rigid", base)
+    mb_paper = sim_files.comparison_run("pinocchio:paper", base)
+    rigid = sim_files.comparison_run("rigid", base)
+    files = sim_files.render(base, [mb_rigid, mb_paper])
     input_figure = "input" if base.plant.actuator == "dcmotor" else "torque"
     ctx.files.add_all(files, under="simulation")
     fs = base.final_state
@@ -193,7 +193,7 @@ def _phase(ctx: Context) -> str:
 
     ctx.progress("  simulating phase-portrait trajectories")
     portrait = phase_portrait(ctx.plant_of("paper"))
-    ctx.files.add_all(outputs.render_phase(portrait), under="phase")
+    ctx.files.add_all(sim_files.render_phase(portrait), under="phase")
     so = portrait.small_oscillation
     lines = ["## 6. Potential and phase space (paper Figs. 20–21, the cylinder S¹×R)", "",
              "The arm is free: the pendulum's plane is the reduced system at fixed arm momentum "
@@ -312,7 +312,7 @@ def _control(ctx: Context) -> str:
                        engine="cvodes")
     c = run.controller
     E = pendulum_energy(plant.params, run.x[:, 1], run.x[:, 3])
-    files = outputs.render(run, [], plots_on=True)
+    files = sim_files.render(run, [], plots_on=True)
     ctx.files.add("control/swingup.png", files["control.png"])
     lines += [f"Energy swing-up from hanging (θ1 = π − 0.05), u limited to {ctrl.settings.swing_limit:g} V, "
               f"8 s on the {engine} engine: "

@@ -1,0 +1,4 @@
+"""``python -m furutagen.cli``."""
+from furutagen.cli import main
+
+main()

@@ -1,0 +1,152 @@
+"""The commands linearize and phase: equilibria, stability and phase space."""
+from __future__ import annotations
+
+import json
+
+import click
+
+from furutagen.cli.common import (
+    convention_option,
+    emit,
+    get_convention,
+    handle_errors,
+    model_options,
+    resolve_plant,
+    urdf_option,
+)
+from furutagen.cli.group import main
+
+
+def _parse_ks(values):
+    """--k: integers, comma lists ("-1,0,1") or ranges ("-2..2"); repeatable."""
+    from furutagen.core.errors import InputError
+
+    if not values:
+        return list(range(-2, 3))
+    ks = []
+    for value in values:
+        for part in value.split(","):
+            part = part.strip()
+            try:
+                if ".." in part:
+                    a, b = part.split("..")
+                    ks += list(range(int(a), int(b) + 1))
+                else:
+                    ks.append(int(part))
+            except ValueError:
+                raise InputError(f"--k expects integers (e.g. 1, -2..2, 0,1), got {value!r}") from None
+    if not ks:
+        raise InputError(f"--k {', '.join(values)!r} gives no equilibria")
+    return ks
+
+
+@main.command()
+@model_options
+@urdf_option
+@convention_option
+@click.option("--k", "k_values", multiple=True, metavar="K",
+              help="Equilibria theta1 = k pi: integers, lists 0,1 or ranges -2..2 (default -2..2).")
+@click.option("--format", "fmt", type=click.Choice(["text", "json", "latex"]), default="text",
+              show_default=True, help="text: a table with A and B; json: the contract's object; latex.")
+@click.option("--out", type=click.Path(dir_okay=False), help="Write here instead of stdout.")
+@handle_errors
+def linearize(model, preset, params_file, sets, urdf_file, convention, k_values, fmt, out):
+    """Linearize at the equilibria theta1 = k pi.
+
+    A, B, eigenvalues, classification, stability and controllability per equilibrium.
+    """
+    plant = resolve_plant(model, preset, params_file, sets, urdf_file)
+    conv = get_convention(convention)
+    ks = _parse_ks(k_values)
+    from furutagen.analysis.linearization import format_table, potential_check
+    from furutagen.analysis.linearization import linearize as run
+
+    eqs = run(plant, None, ks)
+    if fmt == "json":
+        data = {"model": plant.model, "plant": plant.describe(), "convention": conv.name,
+                "parameters": plant.params.as_json(), "state": list(conv.names),
+                "input": f"u ({plant.input_unit})",
+                "equilibria": [e.to_json(conv) for e in eqs],
+                "potential_critical_points": potential_check(plant.params, ks)}
+        emit(json.dumps(data, indent=2) + "\n", out)
+    elif fmt == "latex":
+        from furutagen.model.export import latex_matrix
+
+        if conv.name != "furutagen":
+            from furutagen.core.errors import InputError
+            raise InputError("--format latex prints the symbolic matrices in furutagen's convention only")
+        parts = [f"% furutagen linearize --model {plant.model}: x = (theta0, theta1, dtheta0, dtheta1)"]
+        for e in eqs:
+            parts.append(rf"\[ \theta_1 = {e.k}\pi:\quad A = {latex_matrix(e.A_sym)},\quad "
+                         rf"B = {latex_matrix(e.B_sym)} \]")
+        emit("\n".join(parts) + "\n", out)
+    else:
+        emit(format_table(eqs, conv, plant), out)
+
+
+@main.command()
+@model_options
+@click.option("--p0", default=0.0, show_default=True, type=float,
+              help="Arm angular momentum of the reduced system, N m s.")
+@click.option("--arm-locked", is_flag=True, help="Hold the arm still (a simple pendulum).")
+@click.option("--range", "theta_range", default="-3pi,3pi", show_default=True,
+              help="theta1 window LO,HI in rad (the suffix 'pi' is allowed: -3pi,3pi).")
+@click.option("--t-final", default=5.0, show_default=True, type=float, help="Trajectory length, s.")
+@click.option("--trajectories", default=0, show_default=True, type=click.IntRange(min=0),
+              help="A further grid of about N trajectories for a dense portrait (batch, generated C).")
+@click.option("--out", "out_dir", default="phase", show_default=True, type=click.Path(file_okay=False),
+              help="Output folder: potential.png, phase_plane.png, phase_cylinder.png, phase.json.")
+@click.option("--quiet", is_flag=True,
+              help="No progress messages or warnings on stderr (errors still print).")
+@handle_errors
+def phase(model, preset, params_file, sets, p0, arm_locked, theta_range, t_final, trajectories, out_dir,
+          quiet):
+    """Potential and phase portraits.
+
+    The potential (the paper's Fig. 20) and phase portraits (Fig. 21) in the plane and on the
+    cylinder S1 x R.
+    """
+    plant = resolve_plant(model, preset, params_file, sets, quiet=quiet)
+    lo, hi = _parse_range(theta_range)
+    from furutagen.core.files import check_output_dir
+
+    check_output_dir(out_dir)  # fail before the work; nothing is created
+    from furutagen.analysis.phase import phase_portrait
+    from furutagen.output import sim_files
+
+    portrait = phase_portrait(plant, None, p0, arm_locked, (lo, hi), t_final=t_final,
+                              points_per_second=200 if trajectories else 1000,
+                              extra_trajectories=trajectories)
+    paths = sim_files.write(out_dir, sim_files.render_phase(portrait))
+    sep = portrait.separatrix_energy
+    kinds = [t.kind for t in portrait.trajectories]
+    if quiet:
+        return
+    click.echo(f"separatrix energy {sep:.6g} J; {len(kinds)} trajectories: "
+               + ", ".join(f"{kinds.count(k)} {k}" for k in ("libration", "rotation", "separatrix")),
+               err=True)
+    click.echo(f"wrote {len(paths)} files to {out_dir}", err=True)
+
+
+def _parse_range(text):
+    import math
+
+    from furutagen.core.errors import InputError
+
+    def number(part):
+        part = part.strip()
+        try:
+            if part.endswith("pi"):
+                head = part[:-2].strip()
+                return (float(head) if head not in ("", "+", "-") else float(head + "1")) * math.pi
+            return float(part)
+        except ValueError:
+            raise InputError(f"--range expects LO,HI (e.g. -3pi,3pi), got {text!r}") from None
+
+    parts = text.split(",")
+    if len(parts) != 2:
+        raise InputError(f"--range expects LO,HI (e.g. -3pi,3pi), got {text!r}")
+    lo, hi = number(parts[0]), number(parts[1])
+    if not hi > lo:
+        raise InputError(f"--range {text!r} is empty: LO must be below HI")
+    return lo, hi

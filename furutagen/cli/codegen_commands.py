@@ -1,0 +1,81 @@
+"""The commands codegen and fmu: generated C and the FMU."""
+from __future__ import annotations
+
+import click
+
+from furutagen.cli.common import handle_errors, model_options, parse_x0, resolve_plant
+from furutagen.cli.group import main
+
+
+@main.command()
+@model_options
+@click.option("--out", "out_dir", default="generated", show_default=True, type=click.Path(file_okay=False),
+              help="Output folder of the C sources and build files (with --check: the folder compared).")
+@click.option("--float", "single", is_flag=True, help="Single precision (for microcontrollers; no IDAS).")
+@click.option("--check", is_flag=True, help="Regenerate in memory; exit 1 if DIR differs.")
+@click.option("--prefix", default="furuta", show_default=True, metavar="NAME",
+              help="Prefix of every C symbol, macro, header and library (NAME_fd, NAME.h, libNAME.a, "
+                   "CMake target NAME), so two models link into one program.")
+@click.option("--casadi", "casadi_dir", default=None, type=click.Path(file_okay=False), metavar="DIR",
+              help="Also write the CasADi functions as serialised DIR/NAME.casadi files (casadi.Function.load).")
+@handle_errors
+def codegen(model, preset, params_file, sets, out_dir, single, check, prefix, casadi_dir):
+    """Emit C code and its build files.
+
+    Model functions, IDAS simulator, dependency-free integrators, build files.
+
+    The parameters stay a run-time vector; the preset (with --params/--set) gives its defaults
+    and the actuator (--preset qube2: the input is a motor voltage).
+    """
+    from furutagen import codegen as cg
+    from furutagen.core.errors import InputError
+
+    cg.check_prefix(prefix)
+    plant = resolve_plant(model, preset, params_file, sets)
+    if check:
+        if casadi_dir is not None:
+            raise InputError("--check compares the C folder; give --casadi without --check")
+        cg.check(out_dir, plant, single, prefix)
+        click.echo(f"{out_dir} is up to date", err=True)
+        return
+    from furutagen.core.files import check_output_dir, write_folder
+
+    check_output_dir(out_dir)
+    if casadi_dir is not None:
+        check_output_dir(casadi_dir)
+    paths = write_folder(out_dir, cg.generate(plant, single, prefix))
+    click.echo(f"wrote {len(paths)} files to {out_dir}; build with: make -C {out_dir}", err=True)
+    if casadi_dir is not None:
+        from furutagen.interop.control import save_casadi
+
+        saved = save_casadi(plant, casadi_dir)
+        click.echo(f"wrote {len(saved)} CasADi functions to {casadi_dir} (casadi.Function.load)", err=True)
+
+
+@main.command()
+@model_options
+@click.option("--out", required=True, type=click.Path(dir_okay=False), help="The FMU file to write (FILE.fmu).")
+@click.option("--kind", type=click.Choice(["cs", "me", "both"]), default="both", show_default=True,
+              help="cs: co-simulation; me: model exchange; both: one FMU with both.")
+@click.option("--x0", default=None, help="Start values of the state th0,th1,dth0,dth1 (default: the preset's).")
+@click.option("--method", type=click.Choice(["rk4", "dopri"]), default="rk4", show_default=True,
+              help="Co-simulation integrator within each communication step (input held).")
+@click.option("--dt", default=1e-3, show_default=True, type=float, help="Largest RK4 substep, s.")
+@click.option("--rtol", default=1e-9, show_default=True, type=float, help="dopri relative tolerance.")
+@click.option("--atol", default=1e-9, show_default=True, type=float, help="dopri absolute tolerance.")
+@click.option("--identifier", default=None, help="modelIdentifier (default furuta_PRESET_MODEL).")
+@handle_errors
+def fmu(model, preset, params_file, sets, out, kind, x0, method, dt, rtol, atol, identifier):
+    """Build an FMI 2.0 FMU from the generated C.
+
+    Linux x86-64 binary; input u (V or N m), outputs theta0 theta1 dtheta0 dtheta1 tau energy,
+    every parameter tunable, the plant's values as start values. Simulink: FMU Import block;
+    OpenModelica: importFMU("FILE.fmu").
+    """
+    plant = resolve_plant(model, preset, params_file, sets)
+    from furutagen.interop.fmu import write_fmu
+
+    state = parse_x0(x0) if x0 is not None else None
+    write_fmu(out, plant, x0=state, kind=kind, method=method, dt=dt, rtol=rtol, atol=atol,
+              identifier=identifier)
+    click.echo(f"wrote {out} ({kind}, {plant.preset} {plant.model}, input in {plant.input_unit})", err=True)

@@ -1,0 +1,158 @@
+"""Shared pieces of the commands: error handling, the model options, plant resolution, output."""
+from __future__ import annotations
+
+import functools
+import os
+import sys
+
+import click
+
+from furutagen.core.errors import FurutaError
+
+MODEL_CHOICES = ("paper", "rigid")
+CONVENTION_CHOICES = ("furutagen", "quanser")
+
+def _fail(exc: FurutaError):
+    click.echo(f"Error: {exc}", err=True)
+    sys.exit(exc.exit_code)
+
+
+def _first_line(exc: BaseException, limit: int = 300) -> str:
+    text = " ".join(str(exc).split())
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def handle_errors(fn):
+    """Turn every failure into one ``Error: ...`` line and the contract's exit code.
+
+    furutagen's own errors carry their exit code (2 bad input, 1 a failure); running out of
+    memory is a failure of the run (1); anything else is a bug in furutagen, reported as one
+    "internal error" line with exit 1 (``FURUTAGEN_DEBUG=1`` re-raises it for the traceback).
+    click's own exceptions (usage errors, ``--help``, Ctrl-C) pass through to click.
+    """
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        try:
+            return fn(*args, **kwargs)
+        except FurutaError as exc:
+            _fail(exc)
+        except (click.ClickException, click.Abort, click.exceptions.Exit):
+            raise
+        except MemoryError as exc:
+            click.echo(f"Error: out of memory: {_first_line(exc) or 'an allocation failed'}",
+                       err=True)
+            sys.exit(1)
+        except Exception as exc:
+            if os.environ.get("FURUTAGEN_DEBUG"):
+                raise
+            click.echo(f"Error: internal error (a bug in furutagen; FURUTAGEN_DEBUG=1 shows the "
+                       f"traceback): {type(exc).__name__}: {_first_line(exc)}", err=True)
+            sys.exit(1)
+    return wrapper
+
+
+def _preset_help() -> str:
+    from furutagen.model.params import PRESET_INFO  # light: no sympy, no CasADi
+
+    return "Parameter preset: " + "; ".join(f"{n} ({p.description})" for n, p in PRESET_INFO.items()) + "."
+
+
+def model_options(fn):
+    """--model, --preset, --params, --set: shared by every model command (the design contract)."""
+    fn = click.option("--set", "sets", multiple=True, metavar="NAME=VALUE",
+                      help="Override one parameter (repeatable; applied last). Names, units and "
+                           "meanings: 'furutagen presets'. Values may use pi (e.g. pi/2).")(fn)
+    fn = click.option("--params", "params_file", type=click.Path(dir_okay=False),
+                      help="Parameter TOML: optional base = \"PRESET\", a [parameters] table, "
+                           "[arm]/[pendulum] geometry (overrides the base preset).")(fn)
+    fn = click.option("--preset", default="paper", show_default=True, help=_preset_help())(fn)
+    fn = click.option("--model", type=click.Choice(MODEL_CHOICES), default="paper",
+                      show_default=True,
+                      help="paper: eqs. (32)-(35) as published; rigid: full pendulum inertia.")(fn)
+    return fn
+
+
+def convention_option(fn):
+    return click.option("--convention", type=click.Choice(CONVENTION_CHOICES), default="furutagen",
+                        show_default=True,
+                        help="Sign convention of states and matrices read and written: quanser "
+                             "is alpha = -theta1 (zero upright), arm and input unchanged.")(fn)
+
+
+def urdf_option(fn):
+    return click.option("--urdf", "urdf_file", type=click.Path(dir_okay=False),
+                        help="Take the mechanics (masses, lengths, inertias, joint damping) from this "
+                             "URDF, the motor on its first joint.")(fn)
+
+
+def u_max_option(fn):
+    return click.option("--u-max", type=float, default=None,
+                        help="Input limit in the input's unit (same as --set u_max=U).")(fn)
+
+
+def with_u_max(sets, u_max):
+    """The --set list with --u-max applied last."""
+    return sets if u_max is None else (*sets, f"u_max={u_max!r}")
+
+
+def closed_loop_options(fn):
+    """--control-dt and --u-max of the closed-loop batch commands (basin, montecarlo)."""
+    return click.option("--control-dt", type=float, default=None,
+                        help="Controller sample time, s (default 0.002).")(u_max_option(fn))
+
+
+def scale_options(fn):
+    """--jobs, --scheduler and --chunk of the batch commands that can run on Dask."""
+    fn = click.option("--chunk", type=int, default=None,
+                      help="Runs per chunk (default: about 0.5 s of work).")(fn)
+    fn = click.option("--scheduler", default=None, metavar="tcp://HOST:PORT|local[:N]",
+                      help="Run the chunks on a Dask cluster (an address, or a local cluster of N "
+                           "processes).")(fn)
+    return click.option("--jobs", type=int, default=None, help="Threads (default: every core).")(fn)
+
+
+def resolve_plant(model, preset, params_file, sets, urdf_file=None, quiet=False):
+    """The model options resolved into one Plant; its warnings go to stderr.
+
+    The plant's derivation is deferred and its CasADi graph comes from the on-disk model cache
+    (`furutagen.model.modelcache`) when a previous run built it; what a cold run builds is said on
+    stderr (unless ``quiet``).
+    """
+    from furutagen.model import modelcache
+    from furutagen.model.plant import resolve
+
+    modelcache.announce = None if quiet else (lambda message: click.echo(message, err=True))
+    plant = resolve(model, preset, params_file, sets, urdf_file)
+    if not quiet:
+        for w in plant.warnings:
+            click.echo(f"warning: {w}", err=True)
+    return plant
+
+
+def get_convention(name):
+    from furutagen.model.conventions import get_convention as get
+    return get(name)
+
+
+def emit(text: str, out: str | None, quiet: bool = False):
+    """Write to ``out`` through the output layer (atomic; ``-``/``/dev/stdout``: stdout), or to stdout."""
+    if out is None:
+        click.echo(text, nl=False)
+        return
+    from furutagen.core.files import write_file
+
+    if write_file(out, text) is not None and not quiet:
+        click.echo(f"wrote {out}", err=True)
+
+
+def parse_x0(text, convention=None):
+    """th0,th1,dth0,dth1 (numbers or pi expressions) in ``convention`` -> furutagen's state."""
+    from furutagen.core.errors import InputError
+    from furutagen.model.params import parse_number
+    from furutagen.sim.simulation import validate_x0
+
+    parts = [p for p in text.replace(" ", "").split(",")]
+    if len(parts) != 4 or not all(parts):
+        raise InputError(f"--x0 expects four numbers th0,th1,dth0,dth1, got {text!r}")
+    values = validate_x0([parse_number(p, "--x0") for p in parts])
+    return tuple(convention.states_in(values).tolist()) if convention is not None else values

@@ -1,0 +1,257 @@
+"""The commands control lqr|swingup, basin, montecarlo: closing the loop."""
+from __future__ import annotations
+
+import json
+import sys
+
+import click
+
+from furutagen.cli.common import (
+    closed_loop_options,
+    convention_option,
+    emit,
+    get_convention,
+    handle_errors,
+    model_options,
+    parse_x0,
+    resolve_plant,
+    scale_options,
+    u_max_option,
+    urdf_option,
+    with_u_max,
+)
+from furutagen.cli.group import main
+
+
+@main.group()
+def control():
+    """Design controllers (LQR, swing-up).
+
+    LQR balance about the upright and the energy swing-up that hands over to it.
+    """
+
+
+def _floats(text, what, n=None):
+    from furutagen.core.errors import InputError
+    from furutagen.model.params import parse_number
+
+    parts = [p for p in text.split(",")]
+    if n is not None and len(parts) != n:
+        raise InputError(f"{what} expects {n} comma-separated numbers, got {text!r}")
+    return [parse_number(p, what) for p in parts]
+
+
+@control.command("lqr")
+@model_options
+@urdf_option
+@convention_option
+@click.option("--q", "q_text", default=None, metavar="D0,D1,D2,D3",
+              help="Diagonal of Q on (theta0, theta1, dtheta0, dtheta1) (default per preset).")
+@click.option("--r", "r_value", type=float, default=None, help="Weight R on the input (default per preset).")
+@click.option("--dt", type=float, default=None,
+              help="Sample time for the discrete design with zero-order hold, s (default: continuous).")
+@u_max_option
+@click.option("--format", "fmt", type=click.Choice(["text", "json"]), default="text", show_default=True,
+              help="text: the gain and its properties; json: the contract's object.")
+@click.option("--out", type=click.Path(dir_okay=False), help="Write here instead of stdout.")
+@handle_errors
+def control_lqr(model, preset, params_file, sets, urdf_file, convention, q_text, r_value, dt, u_max, fmt, out):
+    """LQR gain K of u = -K x about the upright: closed-loop eigenvalues and margins."""
+    plant = resolve_plant(model, preset, params_file, with_u_max(sets, u_max), urdf_file)
+    conv = get_convention(convention)
+    from furutagen.control.lqr import design_lqr
+
+    q = _floats(q_text, "--q", 4) if q_text is not None else None
+    design = design_lqr(plant, q, r_value, dt)
+    data = {"plant": plant.describe(), "convention": conv.name, "state": list(conv.names),
+            **design.to_json(conv)}
+    if fmt == "json":
+        emit(json.dumps(data, indent=2) + "\n", out)
+        return
+    m = design.margins
+    eig = ", ".join(f"{z.real:.4g}{z.imag:+.4g}j" for z in design.continuous_equivalent)
+    lines = [f"LQR about the upright ({'discrete, ZOH, dt = %g s' % dt if dt else 'continuous'}), "
+             f"{plant.preset} / {plant.model}, input u in {plant.input_unit}, {conv.name} convention",
+             f"Q = diag({', '.join(f'{v:g}' for v in data['Q'])}), R = {data['R']:g}",
+             f"K = [{', '.join(f'{v:.6g}' for v in data['K'])}]   (u = -K x, x = ({', '.join(conv.names)}))",
+             f"closed-loop eigenvalues{' (continuous equivalents)' if dt else ''}: {eig}",
+             f"gain margin at the input: k in [{m['gain_margin_low']:.3g}, "
+             f"{'inf' if m['gain_margin_high'] is None else format(m['gain_margin_high'], '.3g')}]; "
+             f"phase margin {'inf' if m['phase_margin_deg'] is None else format(m['phase_margin_deg'], '.1f')} deg",
+             f"input for a 0.2 rad tilt: {abs(design.K[1]) * 0.2:.3g} {plant.input_unit} "
+             f"(limit u_max = {plant.params.u_max:g})"]
+    emit("\n".join(lines) + "\n", out)
+
+
+@control.command("swingup")
+@model_options
+@convention_option
+@u_max_option
+@click.option("--format", "fmt", type=click.Choice(["text", "json"]), default="text", show_default=True,
+              help="text or json.")
+@handle_errors
+def control_swingup(model, preset, params_file, sets, convention, u_max, fmt):
+    """Print the energy swing-up's settings (defaults per preset) and the LQR it catches with."""
+    plant = resolve_plant(model, preset, params_file, with_u_max(sets, u_max))
+    conv = get_convention(convention)
+    from furutagen.control.loop import make_controller
+    from furutagen.control.lqr import DEFAULT_DT
+    from furutagen.control.swingup import pendulum_constants
+
+    ctrl = make_controller(plant, "swingup", DEFAULT_DT)
+    J1, mgl, c = pendulum_constants(plant.params)
+    K = [float(k) for k in conv.gain_out(ctrl.K)]
+    data = {"plant": plant.describe(), "convention": conv.name, "settings": ctrl.settings.to_json(), "K": K,
+            "dt": DEFAULT_DT, "pendulum": {"J1": J1, "m1_g_l1": mgl, "coupling_m1_L0_l1": c,
+                                           "energy_hanging": -2 * mgl},
+            "law": "arm acceleration a = energy_gain (energy_ref - E)(-dtheta1 cos theta1) - centre_gain "
+                   "theta0 - centre_damping dtheta0, limited to accel_limit, turned into u by the model's "
+                   "inverse (collocated partial feedback linearization), limited to swing_limit; the LQR "
+                   "inside |theta1| < catch_angle with |E - energy_ref| < catch_energy, released beyond "
+                   "release_angle"}
+    if fmt == "json":
+        emit(json.dumps(data, indent=2) + "\n", None)
+        return
+    lines = [f"energy swing-up for {plant.preset} / {plant.model} (input in {plant.input_unit}):",
+             f"  E = 1/2 J1 dtheta1^2 + m1 g l1 (cos theta1 - 1), J1 = {J1:.6g} kg m^2, "
+             f"hanging at rest E = {-2 * mgl:.6g} J", "  " + data["law"]]
+    lines += [f"  {k:<15} = {v:g}" for k, v in data["settings"].items()]
+    lines.append(f"  catch LQR K = [{', '.join(f'{v:.6g}' for v in K)}] (u = -K x, x = ({', '.join(conv.names)})), "
+                 f"sampled every {DEFAULT_DT:g} s")
+    emit("\n".join(lines) + "\n", None)
+
+
+@main.command()
+@model_options
+@convention_option
+@click.option("--controller", type=click.Choice(["lqr", "swingup"]), default="lqr", show_default=True,
+              help="The controller whose region of attraction is mapped.")
+@click.option("--grid", default=51, show_default=True, type=int, help="Grid points per axis (N x N runs).")
+@click.option("--theta1", "theta1_range", default="-pi,pi", show_default=True,
+              help="Range LO,HI of the initial pendulum angle, rad (pi allowed).")
+@click.option("--dtheta1", "dtheta1_range", default=None,
+              help="Range LO,HI of the initial pendulum rate, rad/s (default +-2.5 omega_0).")
+@click.option("--t-final", default=5.0, show_default=True, type=float, help="Length of each run, s.")
+@closed_loop_options
+@click.option("--method", type=click.Choice(["rk4", "dopri", "idas"]), default="rk4", show_default=True,
+              help="Generated-C integrator of each sample interval (rk4 at 1 ms).")
+@scale_options
+@click.option("--out", "out_dir", default="basin", show_default=True, type=click.Path(file_okay=False),
+              help="Output folder: basin.json, basin_plane.png, basin_cylinder.png.")
+@click.option("--no-plots", is_flag=True, help="Only basin.json.")
+@click.option("--quiet", is_flag=True, help="No progress messages.")
+@handle_errors
+def basin(model, preset, params_file, sets, convention, controller, grid, theta1_range, dtheta1_range,
+          t_final, control_dt, u_max, method, jobs, scheduler, chunk, out_dir, no_plots, quiet):
+    """Map a controller's region of attraction.
+
+    On the cylinder S1 x R, from closed-loop runs on the generated C.
+    """
+    sets = with_u_max(sets, u_max)
+    plant = resolve_plant(model, preset, params_file, sets, quiet=quiet)
+    conv = get_convention(convention)
+    from furutagen.control.loop import make_controller
+    from furutagen.control.lqr import DEFAULT_DT
+    from furutagen.core.files import check_output_dir, write_folder
+    from furutagen.scale.basin import basin as run_basin
+
+    def pair(text, what):
+        lo, hi = _floats(text, what, 2)
+        if conv.signs[1] < 0:  # given in the convention's pendulum sign
+            lo, hi = -hi, -lo
+        return lo, hi
+
+    th_range = pair(theta1_range, "--theta1")
+    v_range = pair(dtheta1_range, "--dtheta1") if dtheta1_range is not None else None
+    check_output_dir(out_dir)
+    ctrl = make_controller(plant, controller, DEFAULT_DT if control_dt is None else control_dt)
+    show = not quiet and sys.stderr.isatty()
+
+    def progress(frac):
+        if show:
+            click.echo(f"\r  {100 * frac:5.1f} % of the grid", nl=frac >= 1, err=True)
+
+    from furutagen.scale.runner import parse_scheduler
+
+    parse_scheduler(scheduler)  # a malformed address fails before any work
+    result = run_basin(plant, ctrl, grid, th_range, v_range, t_final, method, jobs=jobs, progress=progress,
+                       scheduler=scheduler, chunk=chunk)
+    files = {"basin.json": json.dumps(result.to_json(conv), indent=2) + "\n"}
+    if not no_plots:
+        from furutagen.output import control_plots as cplots
+        from furutagen.output.plots import png
+
+        files["basin_plane.png"] = png(cplots.basin_plane(result))
+        files["basin_cylinder.png"] = png(cplots.basin_cylinder(result))
+    paths = write_folder(out_dir, files)
+    if not quiet:
+        click.echo(f"{result.captured.size} runs ({method}) in {result.wall_time:.2f} s: "
+                   f"{100 * result.fraction:.1f} % captured; wrote {len(paths)} files to {out_dir}", err=True)
+
+
+@main.command()
+@model_options
+@click.option("--controller", type=click.Choice(["lqr", "swingup"]), default="lqr", show_default=True,
+              help="The controller, designed once for the nominal plant.")
+@click.option("--vary", "varies", multiple=True, required=True, metavar="NAME=KIND:A:B",
+              help="A plant parameter's distribution: normal:MEAN:STD, uniform:LO:HI or "
+                   "lognormal:MEDIAN:SIGMA (repeatable).")
+@click.option("--runs", type=int, default=1000, show_default=True, help="Number of runs.")
+@click.option("--seed", type=click.IntRange(0, 2**32 - 1), default=0, show_default=True,
+              help="Seed of the draws.")
+@click.option("--x0", default=None, help="Initial state (rad, rad/s; pi allowed). Default: 0,0.1,0,0 for "
+              "lqr, hanging with a 0.05 rad offset for swingup.")
+@click.option("--t-final", default=8.0, show_default=True, type=float, help="Length of each run, s.")
+@closed_loop_options
+@scale_options
+@click.option("--out", "out_dir", default="montecarlo", show_default=True, type=click.Path(file_okay=False),
+              help="Output folder: montecarlo.json, runs.npz, montecarlo.png.")
+@click.option("--no-plots", is_flag=True, help="No figure.")
+@click.option("--quiet", is_flag=True, help="No progress messages.")
+@handle_errors
+def montecarlo(model, preset, params_file, sets, controller, varies, runs, seed, x0, t_final, control_dt,
+               u_max, jobs, scheduler, chunk, out_dir, no_plots, quiet):
+    """Robustness under parameter uncertainty.
+
+    Closed-loop Monte Carlo: success rate with a 95 % confidence interval, catch time and peak input, on threads or Dask.
+    """
+    import io
+    import math
+
+    import numpy as np
+
+    sets = with_u_max(sets, u_max)
+    plant = resolve_plant(model, preset, params_file, sets, quiet=quiet)
+    from furutagen.control.loop import make_controller
+    from furutagen.control.lqr import DEFAULT_DT
+    from furutagen.core.files import check_output_dir, write_folder
+    from furutagen.scale.montecarlo import montecarlo as run_mc
+    from furutagen.scale.montecarlo import parse_vary
+    from furutagen.scale.runner import Progress, parse_scheduler
+
+    vary = parse_vary(varies)
+    parse_scheduler(scheduler)
+    state = parse_x0(x0) if x0 is not None else (
+        (0.0, 0.1, 0.0, 0.0) if controller == "lqr" else (0.0, math.pi - 0.05, 0.0, 0.0))
+    check_output_dir(out_dir)
+    ctrl = make_controller(plant, controller, DEFAULT_DT if control_dt is None else control_dt)
+    progress = Progress(runs, not quiet and sys.stderr.isatty(), lambda m, nl: click.echo(m, nl=nl, err=True))
+    result = run_mc(plant, ctrl, vary, runs, state, t_final, seed, scheduler=scheduler, jobs=jobs,
+                    chunk=chunk, progress=progress)
+    summary = {"plant": plant.describe(), **result.summary()}
+    files = {"montecarlo.json": json.dumps(summary, indent=2) + "\n"}
+    buf = io.BytesIO()
+    np.savez_compressed(buf, params=result.params, param_names=np.array(list(plant.params.as_dict())),
+                        success=result.success, catch_time=result.catch_time, peak_u=result.peak_u,
+                        final=result.final, failure=np.array([r or "" for r in result.failure]))
+    files["runs.npz"] = buf.getvalue()
+    if not no_plots:
+        from furutagen.output.control_plots import montecarlo_figure
+        from furutagen.output.plots import png
+
+        files["montecarlo.png"] = png(montecarlo_figure(result))
+    paths = write_folder(out_dir, files)
+    if not quiet:
+        lo, hi = summary["ci95"]
+        click.echo(f"{runs} runs in {result.wall_time:.2f} s: success {100 * summary['success_rate']:.1f} % "
+                   f"(95 % CI {100 * lo:.1f}-{100 * hi:.1f} %); wrote {len(paths)} files to {out_dir}", err=True)

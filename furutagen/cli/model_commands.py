@@ -1,0 +1,120 @@
+"""The commands derive, urdf, check, presets: the symbolic model, its URDF and its cross-check."""
+from __future__ import annotations
+
+import json
+import sys
+
+import click
+
+from furutagen.cli.common import emit, handle_errors, model_options, resolve_plant
+from furutagen.cli.group import main
+
+
+@main.command()
+@model_options
+@click.option("--format", "fmt", type=click.Choice(["text", "latex", "json"]), default="text",
+              show_default=True, help="text: readable equations; latex; json: the contract's object.")
+@click.option("--steps", is_flag=True, help="Include every intermediate step in the paper's order.")
+@click.option("--out", type=click.Path(dir_okay=False), help="Write to this file instead of stdout.")
+@handle_errors
+def derive(model, preset, params_file, sets, fmt, steps, out):
+    """Derive the Euler-Lagrange model symbolically.
+
+    M, C, C_seed, G, B, D, friction, motor and the paper's errata.
+    """
+    plant = resolve_plant(model, preset, params_file, sets)
+    from furutagen.model import export
+    from furutagen.model.derivation import derive as derive_model
+    from furutagen.model.errata import find_errata
+
+    deriv = derive_model(model)
+    errata = find_errata()
+    if fmt == "json":
+        text = json.dumps(export.to_json(deriv, plant, errata, steps), indent=2) + "\n"
+    elif fmt == "latex":
+        text = export.to_latex(deriv, plant, errata, steps)
+    else:
+        text = export.to_text(deriv, plant, errata, steps)
+    emit(text, out)
+
+
+@main.command()
+@model_options
+@click.option("--out", type=click.Path(dir_okay=False),
+              help="Write the URDF here (default: stdout).")
+@handle_errors
+def urdf(model, preset, params_file, sets, out):
+    """Write the prototype's URDF.
+
+    Links base, arm, pendulum; joints theta0, theta1.
+    """
+    plant = resolve_plant(model, preset, params_file, sets)
+    emit(plant.urdf, out)
+
+
+@main.command()
+@model_options
+@click.option("--urdf", "urdf_file", type=click.Path(dir_okay=False),
+              help="URDF to check, with its own masses and inertias (default: the prototype's, "
+                   "written for --model and the parameters).")
+@click.option("--samples", default=100, show_default=True, type=int, help="Random states.")
+@click.option("--seed", default=0, show_default=True, type=int, help="Seed of the random states (>= 0).")
+@click.option("--tol", default=1e-10, show_default=True, type=float, help="Max abs error allowed.")
+@click.option("--format", "fmt", type=click.Choice(["text", "json"]), default="text", show_default=True,
+              help="text: a table; json: the contract's object.")
+@click.option("--out", type=click.Path(dir_okay=False), help="Write the report here.")
+@click.option("--quiet", is_flag=True,
+              help="No progress messages or warnings on stderr (errors still print).")
+@handle_errors
+def check(model, preset, params_file, sets, urdf_file, samples, seed, tol, fmt, out, quiet):
+    """Cross-check the model against Pinocchio.
+
+    Compares the hand derivation, the generic URDF derivation and Pinocchio (M, C, C dq, G, ddq)
+    at seeded random states; exit 1 when an error exceeds --tol.
+    """
+    plant = resolve_plant(model, preset, params_file, sets, quiet=quiet)
+    from furutagen.analysis.crosscheck import check as run_check
+    from furutagen.analysis.crosscheck import format_table
+    from furutagen.model.urdf import read_urdf
+
+    text = source = None
+    if urdf_file:
+        text, _ = read_urdf(urdf_file)
+        source = urdf_file
+    result = run_check(plant, None, text, source, samples, seed, tol)
+    if fmt == "json":
+        emit(json.dumps(result.to_json(), indent=2) + "\n", out, quiet)
+    else:
+        emit(format_table(result), out, quiet)
+    if not result.passed:
+        click.echo("Error: check failed: " + "; ".join(result.failures), err=True)
+        sys.exit(1)
+
+
+@main.command()
+@click.option("--format", "fmt", type=click.Choice(["text", "json"]), default="text", show_default=True,
+              help="json: name -> parameters with value, unit, meaning and source.")
+@click.option("--out", type=click.Path(dir_okay=False), help="Write here instead of stdout.")
+@handle_errors
+def presets(fmt, out):
+    """List the presets and their parameters.
+
+    Every parameter's value, unit, meaning and source.
+    """
+    from furutagen.model.params import PRESET_INFO
+
+    data = {name: p.to_json() for name, p in PRESET_INFO.items()}
+    if fmt == "json":
+        emit(json.dumps(data, indent=2) + "\n", out)
+        return
+    lines = []
+    for name, info in data.items():
+        exp = info["default_experiment"]
+        lines += [f"{name}: {info['description']}",
+                  f"  actuator {info['actuator']} (input in {info['input_unit']}); default experiment: "
+                  f"x0 = {exp['x0']}, input {exp['input']}, {exp['t_final']:g} s"]
+        for pname, row in info["parameters"].items():
+            value = "inf" if row["value"] is None else f"{row['value']:.6g}"
+            lines.append(f"  {pname:<6} = {value:<12} {row['unit']:<10} {row['meaning']}  [{row['source']}]")
+        lines.append("")
+    emit("\n".join(lines), out)

@@ -1,0 +1,29 @@
+"""The commands reproduce: the whole paper."""
+from __future__ import annotations
+
+import click
+
+from furutagen.cli.common import handle_errors, model_options, resolve_plant
+from furutagen.cli.group import main
+
+
+@main.command()
+@model_options
+@click.option("--out", "out_dir", default="results", show_default=True, type=click.Path(file_okay=False),
+              help="Folder for report.md and its figures.")
+@click.option("--quiet", is_flag=True, help="No progress messages.")
+@handle_errors
+def reproduce(model, preset, params_file, sets, out_dir, quiet):
+    """Reproduce the paper into DIR/report.md.
+
+    Every step of the paper, with its figures and tables.
+    """
+    plant = resolve_plant(model, preset, params_file, sets, quiet=quiet)
+    from furutagen.output.report import reproduce as run_reproduce
+
+    def progress(msg):
+        if not quiet:
+            click.echo(msg, err=True)
+
+    path = run_reproduce(out_dir, plant=plant, progress=progress)
+    click.echo(f"wrote {path}")

@@ -1,0 +1,266 @@
+"""The commands simulate and sweep: runs of the plant."""
+from __future__ import annotations
+
+import sys
+
+import click
+
+from furutagen.cli.common import (
+    convention_option,
+    get_convention,
+    handle_errors,
+    model_options,
+    parse_x0,
+    resolve_plant,
+    u_max_option,
+    urdf_option,
+    with_u_max,
+)
+from furutagen.cli.group import main
+
+
+@main.command()
+@model_options
+@urdf_option
+@convention_option
+@click.option("--x0", default=None,
+              help="Initial state th0,th1,dth0,dth1 (rad, rad/s; pi allowed, e.g. 0,pi,0,0). "
+                   "Default: the preset's experiment (hanging at rest).")
+@click.option("--torque", default=None, metavar="SPEC",
+              help="Torque on the arm, N m (torque-source plants): zero | pulse:AMP:WIDTH | "
+                   "step:AMP:T0 | sine:AMP:FREQ_HZ | csv:FILE. Default: the preset's experiment.")
+@click.option("--voltage", default=None, metavar="SPEC",
+              help="Motor voltage, V (plants with a DC motor, e.g. --preset qube2); same SPEC forms.")
+@click.option("--t-final", default=None, type=float, help="Duration, s (default: the preset's).")
+@click.option("--points", default=None, type=int,
+              help="Output grid size [default: 1001]; with --controller the rows are the sample times.")
+@click.option("--engine", default="idas", show_default=True, type=click.Choice(
+              ["idas", "cvodes", "scipy", "pinocchio", "c"]),
+              help="c: the generated C, compiled and cached.")
+@click.option("--method", default=None,
+              help="scipy: RK45 (default), RK23, DOP853, Radau, BDF, LSODA; c: idas (default; dopri with "
+                   "--controller), dopri, rk4.")
+@click.option("--rtol", type=float, default=None, help="Relative tolerance (default per engine).")
+@click.option("--atol", type=float, default=None, help="Absolute tolerance (default per engine).")
+@click.option("--accuracy", type=float, default=None, metavar="TOL",
+              help="Target final-state error (rad, rad/s) instead of --rtol/--atol: tolerances are "
+                   "tightened until two runs 10x apart agree to TOL; the tighter run is kept (summary.json: accuracy).")
+@click.option("--compare", "compares", multiple=True, metavar="WHAT",
+              help="Also run WHAT and compare: paper | rigid | pinocchio | pinocchio:MODEL | ENGINE.")
+@click.option("--out", "out_dir", default="simulation", show_default=True,
+              type=click.Path(file_okay=False), help="Output folder.")
+@click.option("--max-steps", default=None, type=int,
+              help="Step budget per input segment (every engine).  [default: 10^7, "
+                   "furutagen.sim.simulation.DEFAULT_MAX_STEPS]")
+@click.option("--dt", default=1e-3, show_default=True, type=float,
+              help="Largest step of --engine c --method rk4, s (with --controller: at most --control-dt).")
+@click.option("--controller", type=click.Choice(["lqr", "swingup"]), default=None,
+              help="Close the loop: LQR balance or energy swing-up (sampled, zero-order hold; the "
+                   "CSV rows are then the sample times).")
+@click.option("--control-dt", type=float, default=None,
+              help="Controller sample time, s (default 0.002).")
+@click.option("--encoder-counts", type=int, default=None,
+              help="Quantise the measured angles to 2 pi / N and estimate the velocities from them.")
+@u_max_option
+@click.option("--no-plots", is_flag=True, help="Only trajectory.csv and the JSON files.")
+@click.option("--animate", is_flag=True, help="Also write motion.gif.")
+@click.option("--quiet", is_flag=True, help="No progress messages.")
+@handle_errors
+def simulate(model, preset, params_file, sets, urdf_file, convention, x0, torque, voltage, t_final,
+             points, engine, method, rtol, atol, accuracy, compares, out_dir, max_steps, dt, controller,
+             control_dt, encoder_counts, u_max, no_plots, animate, quiet):
+    """Simulate the plant and write its files.
+
+    CSV, JSON and figures; default: the preset's experiment.
+    trajectory.csv has t,theta0,theta1,dtheta0,dtheta1,u,tau,energy: u the applied input after
+    saturation (N m or V), tau the actuator's torque on the arm (N m).
+    """
+    sets = with_u_max(sets, u_max)
+    plant = resolve_plant(model, preset, params_file, sets, urdf_file, quiet)
+    conv = get_convention(convention)
+    from furutagen.core.errors import InputError
+    from furutagen.core.files import check_output_dir
+    from furutagen.sim.simulation import DEFAULT_MAX_STEPS, resolve_input
+    from furutagen.sim.simulation import simulate as run
+
+    max_steps = DEFAULT_MAX_STEPS if max_steps is None else max_steps
+    state = parse_x0(x0, conv) if x0 is not None else None
+    if controller is not None and points is not None:
+        raise InputError("--points does not apply with --controller: the rows are the sample times "
+                         "(set --control-dt)")
+    points = 1001 if points is None else points
+    if controller is None:
+        if control_dt is not None or encoder_counts is not None:
+            raise InputError("--control-dt and --encoder-counts need --controller lqr|swingup")
+        profile = resolve_input(plant, None, torque, voltage)
+    else:
+        if torque is not None or voltage is not None:
+            raise InputError("give --controller or an open-loop --torque/--voltage, not both")
+        if compares:
+            raise InputError("--compare runs open-loop inputs only, not with --controller")
+        profile = None
+    if accuracy is not None and (rtol is not None or atol is not None):
+        raise InputError("give --accuracy or --rtol/--atol, not both")
+    check_output_dir(out_dir)  # an unwritable --out fails before any work; nothing is created
+    show = not quiet and sys.stderr.isatty()
+
+    def progress(frac):
+        if show:
+            click.echo(f"\r  simulated {100 * frac:5.1f} %", nl=frac >= 1, err=True)
+
+    result = run(plant, state, profile, t_final, points, engine, rtol, atol, method,
+                 progress=progress, max_steps=max_steps, dt=dt, controller=controller,
+                 control_dt=control_dt, encoder_counts=encoder_counts, accuracy=accuracy)
+    from furutagen.output import sim_files
+
+    others = []
+    for what in compares:
+        if not quiet:
+            click.echo(f"comparing with {what} ...", err=True)
+        others.append(sim_files.comparison_run(what, result))
+    files = sim_files.render(result, others, plots_on=not no_plots, animate=animate, convention=conv)
+    paths = sim_files.write(out_dir, files)
+    if not quiet:
+        fs = conv.states_out(result.final_state)
+        click.echo(f"{engine}: {len(result.t)} points to t = {result.t_final:g} s in "
+                   f"{result.wall_time:.3f} s ({result.stats.get('steps', 0)} steps); final state "
+                   f"({fs[0]:.6f}, {fs[1]:.6f}, {fs[2]:.6f}, {fs[3]:.6f})", err=True)
+        if result.controller is not None:
+            c = result.controller
+
+            caught = "not caught" if c["catch_time"] is None else f"caught at {c['catch_time']:.6g} s"
+            held = ("not held within 2 deg" if c["settled_time"] is None
+                    else f"within 2 deg from {c['settled_time']:.6g} s")
+            if c["kind"] == "lqr":      # no swing phase: nothing to catch
+                caught = "balancing"
+            click.echo(f"  {c['kind']}: {caught}, {held}, peak |u| {c['peak_u']:.3g} {plant.input_unit}, "
+                       f"arm excursion {c['arm_excursion']:.3g} rad", err=True)
+        from furutagen.sim.simulation import compare
+
+        for o in others:
+            c = compare(result, o)
+            click.echo(f"  vs {c['b']}: max abs error " + ", ".join(
+                f"{k} {v:.3g}" for k, v in c["max_abs_error"].items()), err=True)
+        click.echo(f"wrote {len(paths)} files to {out_dir}", err=True)
+
+
+@main.command()
+@model_options
+@click.option("--grid", "grids", multiple=True, metavar="NAME=LO:HI:N",
+              help="Sweep axis over a state (theta0 theta1 dtheta0 dtheta1) or a parameter; "
+                   "repeatable, the runs are the Cartesian product. Also NAME=v1,v2,...")
+@convention_option
+@click.option("--x0", default="0,pi,0,0", show_default=True,
+              help="Base initial state (rad, rad/s; pi allowed); grid axes over states replace its entries.")
+@click.option("--torque", default=None, metavar="SPEC",
+              help="Torque SPEC, N m (torque-source plants); default the preset's experiment.")
+@click.option("--voltage", default=None, metavar="SPEC", help="Voltage SPEC, V (plants with a motor).")
+@click.option("--t-final", default=5.0, show_default=True, type=float, help="Duration of each run, s.")
+@click.option("--points", default=1001, show_default=True, type=int, help="Output grid size of each run.")
+@click.option("--method", type=click.Choice(["dopri", "idas", "rk4"]), default="dopri", show_default=True,
+              help="Generated-C integrator.")
+@click.option("--rtol", type=float, default=None, help="Relative tolerance (default per method).")
+@click.option("--atol", type=float, default=None, help="Absolute tolerance (default per method).")
+@click.option("--dt", type=float, default=1e-3, show_default=True, help="rk4 step, s.")
+@click.option("--jobs", type=int, default=None, help="Threads (default: every core).")
+@click.option("--out", default="sweep.npz", show_default=True, type=click.Path(),
+              help="NAME.npz: one NPZ with t, x (runs x kept points x 4), energy, x0, params, failed, "
+                   "failure and index_<axis> per run; NAME.zarr: the same arrays as a Zarr store.")
+@click.option("--keep", default="full", show_default=True, metavar="full|final|every:N",
+              help="Rows kept per run: every output, the final state, or rows 0, N, 2N, ... (memory stays "
+                   "bounded by the kept rows).")
+@click.option("--scheduler", default=None, metavar="tcp://HOST:PORT|local[:N]",
+              help="Run the chunks on a Dask cluster (an address, or a local cluster of N processes); "
+                   "the result equals the threaded run bit for bit.")
+@click.option("--chunk", type=click.IntRange(1, 10**7), default=None,
+              help="Runs per chunk (default: a few seconds of work, at most 32 MiB of kept rows).")
+@click.option("--resume", is_flag=True, help="Continue an interrupted .zarr sweep: compute only its missing chunks.")
+@click.option("--quiet", is_flag=True,
+              help="No progress messages or warnings on stderr (errors still print).")
+@handle_errors
+def sweep(model, preset, params_file, sets, convention, grids, x0, torque, voltage, t_final, points,
+          method, rtol, atol, dt, jobs, out, keep, scheduler, chunk, resume, quiet):
+    """Simulate a grid of states or parameters.
+
+    The runs are the Cartesian product of the --grid axes, on the generated C engine, on threads
+    or a Dask cluster. --out X.npz writes one NPZ; --out X.zarr a Zarr store written chunk by
+    chunk (resumable). A failed run is recorded with its reason, the sweep goes on.
+    """
+    import numpy as np
+
+    plant = resolve_plant(model, preset, params_file, sets, quiet=quiet)
+    conv = get_convention(convention)
+    from furutagen.core.errors import InputError
+    from furutagen.core.files import check_output_file
+    from furutagen.model.params import PARAM_NAMES, invalid_rows
+    from furutagen.scale.runner import Progress, parse_scheduler
+    from furutagen.sim.batch import CHUNK_BYTES, kept_rows, parse_grid, simulate_batch
+    from furutagen.sim.simulation import resolve_input
+
+    base = conv.states_out(np.array(parse_x0(x0, conv)))   # grid values are in the convention too
+    zarr_out = str(out).endswith(".zarr")
+    if resume and not zarr_out:
+        raise InputError("--resume continues a .zarr store; give --out NAME.zarr")
+    if not zarr_out:
+        check_output_file(out)  # an impossible --out fails before the runs
+    parse_scheduler(scheduler)
+    axes = parse_grid(grids)
+    names = list(axes)
+    mesh = [m.ravel() for m in np.meshgrid(*(axes[n] for n in names), indexing="ij")]
+    runs = len(mesh[0])
+    states = ("theta0", "theta1", "dtheta0", "dtheta1")
+    X = np.tile(base, (runs, 1))
+    P = np.tile(np.array(plant.params.vector()), (runs, 1))
+    for name, values in zip(names, mesh):
+        if name in states:
+            X[:, states.index(name)] = values
+        else:
+            P[:, PARAM_NAMES.index(name)] = values
+    for name in names:                    # one clear message for an axis value that is not physical
+        if name not in states:
+            for v in axes[name]:
+                plant.params.replace(**{name: float(v)})
+    reasons = [r for r in invalid_rows(P, plant.actuator) if r]
+    if reasons:
+        raise InputError(f"the grid holds parameter sets that are not physical: {reasons[0]}")
+    X = conv.states_in(X)
+    profile = resolve_input(plant, None, torque, voltage)
+    rows = kept_rows(keep, points)
+    if chunk is None:
+        chunk = int(max(1, min(runs, CHUNK_BYTES // (len(rows) * 5 * 8), max(64, runs // 256))))
+    store = None
+    if zarr_out:
+        from furutagen.scale.store import SweepStore, inputs_hash
+
+        chunks = [(a, min(runs, a + chunk)) for a in range(0, runs, chunk)]
+        digest = inputs_hash(model=plant.model, actuator=plant.actuator, X=X, P=P, input=profile.spec,
+                             t_final=t_final, points=points, method=method, rtol=rtol, atol=atol, dt=dt,
+                             keep=keep, chunks=chunks, convention=conv.name)
+        store = SweepStore(out, digest, runs, len(rows), chunks, resume,
+                           {"state_names": list(conv.names), "param_names": list(PARAM_NAMES),
+                            "method": method, "input": profile.spec, "keep": keep, "runs": runs})
+
+    def on_chunk(j, a, b, part):
+        if store is not None:
+            store.write(j, a, b, {**part, "x": conv.states_out(part["x"])})
+
+    skip = store.done_chunks() if (store is not None and resume) else ()
+    progress = Progress(runs, not quiet and sys.stderr.isatty(), lambda m, nl: click.echo(m, nl=nl, err=True))
+    result = simulate_batch(X, P, plant, profile, t_final, points, method, rtol, atol, dt, jobs,
+                            progress=lambda f: progress(int(round(f * 1000)), 1000), keep=keep,
+                            chunk_runs=chunk, scheduler=scheduler, on_failure="record", on_chunk=on_chunk,
+                            skip_chunks=skip)
+    failed = [f for f in result.failure if f]
+    index = {n: m for n, m in zip(names, mesh)}
+    if store is not None:
+        store.write_index({"t": result.t, "x0": conv.states_out(X), "params": P,
+                           **{f"index_{n}": m for n, m in index.items()}})
+        what = f"wrote {out} ({len(skip)} chunks resumed)" if resume else f"wrote {out}"
+    else:
+        result.x = conv.states_out(result.x)
+        result.x0 = conv.states_out(result.x0)
+        result.save_npz(out, index)
+        what = f"wrote {out}"
+    if not quiet:
+        note = f"; {len(failed)} runs failed (their reasons are in the output)" if failed else ""
+        click.echo(f"{runs} runs ({method}) in {result.wall_time:.3f} s{note}; {what}", err=True)
