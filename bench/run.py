@@ -240,6 +240,7 @@ def whole_process(commands):
 
 def fd_costs(build_dir, quick):
     from furutagen.model import casadi_model
+    from furutagen.model.plant import as_plant
     from furutagen.model.derivation import derive
     from furutagen.model.multibody import PinocchioModel
     from furutagen.model.numeric import NumericModel
@@ -247,7 +248,7 @@ def fd_costs(build_dir, quick):
 
     dyn = derive("paper").dynamics
     num = NumericModel(dyn, P)
-    cm = casadi_model.build(dyn)
+    cm = casadi_model.build(as_plant(dyn))
     pin = PinocchioModel(prototype_urdf(P, "paper"), P.g)
     q, v, x, p = np.array([0.1, 3.0]), np.array([0.2, -0.3]), np.array([0.1, 3.0, 0.2, -0.3]), P.vector()
     n = 2000 if quick else 20000

@@ -14,7 +14,7 @@ import itertools
 import math
 from dataclasses import replace
 
-from furutagen.control.loop import make_controller
+from furutagen.control.controllers import make_controller
 from furutagen.control.swingup import DEFAULTS
 from furutagen.model.plant import preset_plant
 from furutagen.sim.simulation import simulate

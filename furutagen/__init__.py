@@ -8,6 +8,8 @@ shadows the function.
 """
 from importlib import import_module
 
+from furutagen.sim import engines as _engines
+
 from furutagen.core.errors import FurutaError, InputError, SolverError, VerificationError
 from furutagen.model.params import PARAM_NAMES, PRESETS, Params, load_params
 
@@ -23,6 +25,14 @@ _JOBS = {
     "linearize": "analysis.linearization",
     "phase_portrait": "analysis.phase",
 }
+
+# The composition root: which higher-layer module provides which name to the simulation layer
+# (imported on first use, so `import furutagen` stays cheap; see furutagen.sim.engines).
+_engines.declare("open_loop", "c", "furutagen.codegen.engine")
+_engines.declare("closed_loop", "c", "furutagen.codegen.engine")
+_engines.declare("batch", "c", "furutagen.codegen.engine")
+for _kind in ("lqr", "swingup"):
+    _engines.declare("controller", _kind, "furutagen.control.controllers")
 
 __all__ = ["FurutaError", "InputError", "SolverError", "VerificationError",
            "PARAM_NAMES", "PRESETS", "Params", "load_params", "__version__", *_JOBS]

@@ -9,7 +9,8 @@ import pytest
 from click.testing import CliRunner
 
 from furutagen.cli import main
-from furutagen.control.loop import make_controller, wrap
+from furutagen.control.controllers import make_controller
+from furutagen.model.conventions import wrap
 from furutagen.control.lqr import design_lqr, zoh
 from furutagen.control.swingup import pendulum_energy
 from furutagen.core.errors import InputError, SolverError

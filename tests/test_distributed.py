@@ -179,7 +179,7 @@ def test_montecarlo_and_basin_on_a_local_cluster_equal_threads(tmp_path):
 
 
 def test_scheduler_errors_are_solver_errors():
-    from furutagen.scale.runner import run_tasks
+    from furutagen.core.executor import run_tasks
 
     with pytest.raises(SolverError, match="cannot reach"):
         run_tasks(abs, [1], scheduler="tcp://127.0.0.1:9", timeout=2)

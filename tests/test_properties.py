@@ -6,6 +6,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from furutagen.model import casadi_model
+from furutagen.model.plant import as_plant
 from furutagen.model.derivation import derive
 from furutagen.model.params import PRESETS
 from furutagen.sim.torque import parse_torque
@@ -13,7 +14,7 @@ from furutagen.sim.torque import parse_torque
 positive = st.floats(min_value=1e-3, max_value=2.0, allow_nan=False)
 angle = st.floats(min_value=-10.0, max_value=10.0, allow_nan=False)
 rate = st.floats(min_value=-20.0, max_value=20.0, allow_nan=False)
-CM = casadi_model.build(derive("rigid").dynamics)
+CM = casadi_model.build(as_plant(derive("rigid").dynamics))
 
 
 @st.composite

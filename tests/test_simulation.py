@@ -9,6 +9,7 @@ import pytest
 from click.testing import CliRunner
 
 from furutagen.model import casadi_model
+from furutagen.model.plant import as_plant
 from furutagen.cli import main
 from furutagen.model.derivation import derive
 from furutagen.model.numeric import NumericModel
@@ -33,7 +34,7 @@ def paper_reference():
 @pytest.mark.parametrize("model", ["paper", "rigid"])
 def test_casadi_graph_equals_lambdified_sympy(model, rng):
     dyn = derive(model).dynamics
-    cm = casadi_model.build(dyn)
+    cm = casadi_model.build(as_plant(dyn))
     num = NumericModel(dyn, P.replace(b0=0.01, b1=0.002))
     p = P.replace(b0=0.01, b1=0.002).vector()
     for _ in range(30):
@@ -51,7 +52,7 @@ def test_casadi_graph_equals_lambdified_sympy(model, rng):
 
 
 def test_dae_jacobian_against_finite_differences(rng):
-    cm = casadi_model.build(derive("rigid").dynamics)
+    cm = casadi_model.build(as_plant(derive("rigid").dynamics))
     p, h, cj = P.vector(), 1e-6, 37.0
     x = np.concatenate([rng.uniform(-np.pi, np.pi, 2), rng.uniform(-5, 5, 2)])
     xd, tau = rng.uniform(-5, 5, 4), 0.3

@@ -28,14 +28,16 @@ def codegen(model, preset, params_file, sets, out_dir, single, check, prefix, ca
     and the actuator (--preset qube2: the input is a motor voltage).
     """
     from furutagen import codegen as cg
+    from furutagen.control import controller_spec
     from furutagen.core.errors import InputError
 
     cg.check_prefix(prefix)
     plant = resolve_plant(model, preset, params_file, sets)
+    spec = controller_spec(plant)     # designed here, rendered by codegen
     if check:
         if casadi_dir is not None:
             raise InputError("--check compares the C folder; give --casadi without --check")
-        cg.check(out_dir, plant, single, prefix)
+        cg.check(out_dir, plant, single, prefix, spec)
         click.echo(f"{out_dir} is up to date", err=True)
         return
     from furutagen.core.files import check_output_dir, write_folder
@@ -43,7 +45,7 @@ def codegen(model, preset, params_file, sets, out_dir, single, check, prefix, ca
     check_output_dir(out_dir)
     if casadi_dir is not None:
         check_output_dir(casadi_dir)
-    paths = write_folder(out_dir, cg.generate(plant, single, prefix))
+    paths = write_folder(out_dir, cg.generate(plant, single, prefix, spec))
     click.echo(f"wrote {len(paths)} files to {out_dir}; build with: make -C {out_dir}", err=True)
     if casadi_dir is not None:
         from furutagen.interop.control import save_casadi

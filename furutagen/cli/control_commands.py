@@ -94,7 +94,7 @@ def control_swingup(model, preset, params_file, sets, convention, u_max, fmt):
     """Print the energy swing-up's settings (defaults per preset) and the LQR it catches with."""
     plant = resolve_plant(model, preset, params_file, with_u_max(sets, u_max))
     conv = get_convention(convention)
-    from furutagen.control.loop import make_controller
+    from furutagen.control.controllers import make_controller
     from furutagen.control.lqr import DEFAULT_DT
     from furutagen.control.swingup import pendulum_constants
 
@@ -150,7 +150,7 @@ def basin(model, preset, params_file, sets, convention, controller, grid, theta1
     sets = with_u_max(sets, u_max)
     plant = resolve_plant(model, preset, params_file, sets, quiet=quiet)
     conv = get_convention(convention)
-    from furutagen.control.loop import make_controller
+    from furutagen.control.controllers import make_controller
     from furutagen.control.lqr import DEFAULT_DT
     from furutagen.core.files import check_output_dir, write_folder
     from furutagen.scale.basin import basin as run_basin
@@ -171,7 +171,7 @@ def basin(model, preset, params_file, sets, convention, controller, grid, theta1
         if show:
             click.echo(f"\r  {100 * frac:5.1f} % of the grid", nl=frac >= 1, err=True)
 
-    from furutagen.scale.runner import parse_scheduler
+    from furutagen.core.executor import parse_scheduler
 
     parse_scheduler(scheduler)  # a malformed address fails before any work
     result = run_basin(plant, ctrl, grid, th_range, v_range, t_final, method, jobs=jobs, progress=progress,
@@ -222,12 +222,12 @@ def montecarlo(model, preset, params_file, sets, controller, varies, runs, seed,
 
     sets = with_u_max(sets, u_max)
     plant = resolve_plant(model, preset, params_file, sets, quiet=quiet)
-    from furutagen.control.loop import make_controller
+    from furutagen.control.controllers import make_controller
     from furutagen.control.lqr import DEFAULT_DT
     from furutagen.core.files import check_output_dir, write_folder
     from furutagen.scale.montecarlo import montecarlo as run_mc
     from furutagen.scale.montecarlo import parse_vary
-    from furutagen.scale.runner import Progress, parse_scheduler
+    from furutagen.core.executor import Progress, parse_scheduler
 
     vary = parse_vary(varies)
     parse_scheduler(scheduler)

@@ -193,7 +193,7 @@ def sweep(model, preset, params_file, sets, convention, grids, x0, torque, volta
     from furutagen.core.errors import InputError
     from furutagen.core.files import check_output_file
     from furutagen.model.params import PARAM_NAMES, invalid_rows
-    from furutagen.scale.runner import Progress, parse_scheduler
+    from furutagen.core.executor import Progress, parse_scheduler
     from furutagen.sim.batch import CHUNK_BYTES, kept_rows, parse_grid, simulate_batch
     from furutagen.sim.simulation import resolve_input
 

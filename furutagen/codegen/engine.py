@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from furutagen.core.errors import FurutaError, InputError, SolverError, ToolchainError
+from furutagen.sim import engines
 
 C_METHODS = {"idas": 0, "dopri": 1, "rk4": 2}
 
@@ -214,3 +215,75 @@ def _bind_control(lib):
     lib.furuta_closed_loop_samples.argtypes = [ctypes.c_double, ctypes.c_double]
     lib.furuta_closed_loop_samples.restype = ctypes.c_long
     return lib
+
+
+def run_closed_loop(plant, controller, encoders, x0, t_final, method, rtol, atol, max_steps, step):
+    """The sampled loop of `furutagen.sim.closed_loop` in the generated C (``furuta_closed_loop``):
+    the same controller and semantics (registered as the ``c`` closed-loop provider)."""
+    import ctypes
+
+    lib = _bind_control(load(plant.model, plant.actuator))
+    c = c_controller(controller, encoders)
+    opt = _Options(C_METHODS[method], rtol, atol, min(step, controller.dt), max_steps)
+    n = int(lib.furuta_closed_loop_samples(float(t_final), float(controller.dt))) + 1
+    X, U, xf = np.zeros((n, 4)), np.zeros(n), np.zeros(4)
+    modes = (ctypes.c_int * n)()
+    st, err = _Stats(), ctypes.create_string_buffer(512)
+    x0a, p = np.array(x0, dtype=float), np.array(plant.params.vector(), dtype=float)
+    rc = lib.furuta_closed_loop(_ptr(x0a), _ptr(p), ctypes.byref(c), float(t_final), ctypes.byref(opt),
+                                _ptr(X), _ptr(U), modes, _ptr(xf), ctypes.byref(st), err, len(err))
+    if rc != 0:
+        raise SolverError(f"c engine closed loop: {err.value.decode(errors='replace')}")
+    names = {0: "swing", 1: "catch"}
+    mode = [names[m] for m in modes] if controller.kind == "swingup" else ["catch"] * n
+    stats = {"steps": st.steps, "rhs_evals": st.rhs_evals, "jacobian_evals": st.jac_evals,
+             "error_test_failures": st.rejected}
+    return X, U, mode, stats
+
+
+def _integrator(plant, rtol, atol, max_steps, method, dt):
+    if plant.urdf_text is not None:
+        raise InputError("the c engine runs the generated paper/rigid models, not URDF mechanics")
+    return CEngine(plant, rtol, atol, max_steps, method or "idas", dt)
+
+
+def run_batch_chunk(task: dict) -> dict:
+    """One chunk of `furutagen.sim.batch.simulate_batch`'s open-loop runs on the generated C, computed from the task alone (plain data:
+    a thread here or a Dask worker elsewhere does the same). Returns the kept rows ``x`` (k, K, 4),
+    ``energy`` (k, K), ``stats`` (k, 4) and ``failure`` (k,) — None or the C's reason."""
+    lib = load(task["model"], task["actuator"])
+    segs = (_Segment * len(task["segments"]))(*[_Segment(*s) for s in task["segments"]])
+    c_torque = _Torque(len(task["segments"]), segs)
+    opt = _Options(C_METHODS[task["method"]], task["rtol"], task["atol"], task["dt"], task["max_steps"])
+    rows = np.ascontiguousarray(task["rows"], dtype=np.int_)
+    X0, P = np.ascontiguousarray(task["X0"], dtype=float), np.ascontiguousarray(task["P"], dtype=float)
+    k, n_rows = len(X0), len(rows)
+    x = np.full((k, n_rows, 4), np.nan)
+    energy = np.full((k, n_rows), np.nan) if task["with_energy"] else None
+    work = np.zeros((int(task["points"]), 4))
+    stats, rc = (_Stats * k)(), np.zeros(k, dtype=np.intc)
+    errlen = 256
+    err = ctypes.create_string_buffer(errlen * k)
+    dbl = ctypes.POINTER(ctypes.c_double)
+    # the whole chunk in one C call: the GIL is released for all of it, so threads scale even
+    # when each run is far shorter than a Python-side call
+    lib.furuta_simulate_many(
+        k, X0.ctypes.data_as(dbl), P.ctypes.data_as(dbl), ctypes.byref(c_torque), float(task["t_final"]),
+        int(task["points"]), ctypes.byref(opt), rows.ctypes.data_as(ctypes.POINTER(ctypes.c_long)), n_rows,
+        work.ctypes.data_as(dbl), x.ctypes.data_as(dbl),
+        None if energy is None else energy.ctypes.data_as(dbl), stats,
+        rc.ctypes.data_as(ctypes.POINTER(ctypes.c_int)), err, errlen)
+    failure: list = [None] * k
+    for i in np.flatnonzero(rc):
+        x[i] = np.nan          # C leaves a failed run's rows alone: they stay "not computed"
+        failure[i] = err.raw[i * errlen:(i + 1) * errlen].split(b"\0", 1)[0].decode(errors="replace")
+    if energy is None:
+        energy = np.full((k, n_rows), np.nan)
+    return {"x": x, "energy": energy,
+            "stats": np.frombuffer(stats, dtype=np.dtype(ctypes.c_long)).reshape(k, 4).astype(np.int64),
+            "failure": failure}
+
+
+engines.register("open_loop", "c", _integrator)
+engines.register("batch", "c", run_batch_chunk)
+engines.register("closed_loop", "c", run_closed_loop)

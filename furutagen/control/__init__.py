@@ -1,17 +1,20 @@
-"""Closing the loop: LQR balance, energy swing-up, the sampled closed loop and its basin.
+"""Controllers: LQR balance and energy swing-up, designed on the plant and run by the sampled loop.
 
-``lqr``      the gain about the upright from scipy's Riccati solvers (continuous or ZOH)
-``swingup``  Åström–Furuta energy pumping with arm centring and a hysteretic catch into the LQR
-``loop``     the controllers as sampled systems (hold, saturation, encoders) and the closed loop
-``basin``    the region of attraction on the cylinder S¹×R from batches on the generated C
+``lqr``          the gain about the upright from scipy's Riccati solvers (continuous or ZOH)
+``swingup``      Åström–Furuta energy pumping with arm centring and a hysteretic catch into the LQR
+``controllers``  the controllers as sampled systems (the protocol of `furutagen.sim.closed_loop`)
+                 and `make_controller`; importing it registers "lqr" and "swingup" with
+                 `furutagen.sim.engines`, so ``simulate(controller="lqr")`` finds them
 
 The entry points: ``design_lqr(plant, q, r, dt)`` (an `LQRDesign`), ``make_controller(plant,
-"lqr" | "swingup", dt, q=, r=, settings=)`` (what ``simulate(controller=...)`` runs),
-``SwingUpSettings`` and ``basin(plant, controller, grid=...)``.
+"lqr" | "swingup", dt, q=, r=, settings=)`` (what ``simulate(controller=...)`` runs) and
+``SwingUpSettings``. The basin of attraction and Monte Carlo runs are batch jobs:
+`furutagen.scale.basin`, `furutagen.scale.montecarlo`.
+
+May import: `furutagen.core`, `model`, `sim`, `analysis`.
 """
-from furutagen.scale.basin import basin
-from furutagen.control.loop import make_controller
+from furutagen.control.controllers import controller_spec, make_controller
 from furutagen.control.lqr import LQRDesign, design_lqr
 from furutagen.control.swingup import SwingUpSettings
 
-__all__ = ["LQRDesign", "SwingUpSettings", "basin", "design_lqr", "make_controller"]
+__all__ = ["LQRDesign", "SwingUpSettings", "controller_spec", "design_lqr", "make_controller"]

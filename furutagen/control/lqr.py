@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from furutagen.core.errors import InputError, SolverError
+from furutagen.sim.closed_loop import DEFAULT_CONTROL_DT
 
 #: Default weights per preset: Q on (theta0, theta1, dtheta0, dtheta1), R on u (the input's unit).
 #: Chosen so that the gain balances a 0.2 rad tilt within the preset's input limit.
@@ -26,7 +27,7 @@ DEFAULT_WEIGHTS = {
     "qube2": ((5.0, 20.0, 0.1, 0.1), 1.0),     # R on volts
     "paper": ((1.0, 10.0, 0.1, 0.1), 1.0),     # N m
 }
-DEFAULT_DT = 0.002   # s: 500 Hz, a rate every Furuta rig's microcontroller holds
+DEFAULT_DT = DEFAULT_CONTROL_DT   # s: the simulation layer's default sample time (500 Hz)
 
 
 @dataclass

@@ -26,7 +26,7 @@ def library(model: str, actuator: str):
     """ctypes handle of the environments' library for this plant structure (built on first use)."""
     from furutagen import codegen
     from furutagen.codegen.engine import canonical_plant
-    from furutagen.interop.cbuild import cached_shared
+    from furutagen.codegen.cbuild import cached_shared
 
     files = codegen.generate(canonical_plant(model, actuator))
     text = resources.files("furutagen.codegen").joinpath("templates", "envs", ENV_SOURCE).read_text(encoding="utf-8")

@@ -61,7 +61,7 @@ def _lfsr(order: int, seed: int) -> list[int]:
 
 def check_near_hanging(plant, t, u, max_swing: float):
     """Simulate from hanging at rest under (t, u); returns the largest swing from hanging, rad."""
-    from furutagen.control.loop import wrap
+    from furutagen.model.conventions import wrap
     from furutagen.sim.simulation import simulate
     from furutagen.sim.torque import held
 

@@ -201,7 +201,7 @@ def build_fmu(plant, x0=None, kind: str = "both", method: str = "rk4", dt: float
     method, dt, rtol, atol : the co-simulation integrator (see the module docstring)
     identifier : modelIdentifier (default ``furuta_<preset>_<model>``)
     """
-    from furutagen.interop.cbuild import compile_shared
+    from furutagen.codegen.cbuild import compile_shared
 
     files, xml, guid, identifier = fmu_sources(plant, x0, kind, method, dt, rtol, atol, identifier)
     with tempfile.TemporaryDirectory(prefix="furutagen-fmu-") as tmp:

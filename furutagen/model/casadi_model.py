@@ -145,16 +145,15 @@ class CasadiModel:
 
 
 def build(plant, prefix: str = "furuta_") -> CasadiModel:
-    """Build the graph once for ``plant`` (a `Plant`, or a `Dynamics` with a torque actuator).
+    """Build the graph once for ``plant``, a resolved `furutagen.model.plant.Plant` (for a bare
+    `Dynamics`, ``as_plant(dynamics)`` first: this module knows nothing of the plant module).
 
     ``prefix`` is prepended to every Function name. The input ``u`` is saturated inside the
     graph (``fmin(fmax(u, -u_max), u_max)``), so every engine built on it clips the same way.
     """
     from furutagen.model import symbols as S
     from furutagen.model import symbols as S_
-    from furutagen.model.plant import as_plant
 
-    plant = as_plant(plant)
     dyn = plant.dynamics
     n = dyn.n
     x = ca.SX.sym("x", 2 * n)

@@ -17,6 +17,7 @@ convention so a file always says which one it is in.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -69,3 +70,8 @@ def get_convention(name: str) -> Convention:
     if name not in CONVENTIONS:
         raise InputError(f"unknown convention {name!r}; known conventions: {', '.join(CONVENTIONS)}")
     return CONVENTIONS[name]
+
+
+def wrap(angle):
+    """Angle(s) into (-pi, pi]."""
+    return math.pi - np.mod(math.pi - np.asarray(angle, dtype=float), 2 * math.pi)

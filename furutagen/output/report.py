@@ -241,7 +241,9 @@ def _codegen(ctx: Context) -> str:
         return "\n".join(lines + [f"Skipped: {why} (install gcc, make and libsundials-dev)."])
     ctx.progress("  generating and building the C code")
     gen_dir = ctx.out / "generated"            # staged: make builds there, its products are output too
-    ctx.files.add_all(codegen.generate(ctx.plant), under="generated")
+    from furutagen.control import controller_spec
+
+    ctx.files.add_all(codegen.generate(ctx.plant, controller=controller_spec(ctx.plant)), under="generated")
     build = subprocess.run(["make", "-s", "-C", str(gen_dir)], capture_output=True, text=True)
     if build.returncode != 0:
         return "\n".join(lines + ["Building the generated code FAILED:", "", "```",
@@ -280,7 +282,7 @@ def _control(ctx: Context) -> str:
 
     from furutagen.output import sim_files
     from furutagen.scale.basin import basin
-    from furutagen.control.loop import make_controller
+    from furutagen.control.controllers import make_controller
     from furutagen.control.lqr import DEFAULT_DT
     from furutagen.output.control_plots import basin_cylinder, basin_plane
     from furutagen.output.plots import png

@@ -3,7 +3,7 @@
 Every grid point (theta1, dtheta1), with the arm at rest at theta0 = 0, is one closed-loop run of
 ``t_final`` seconds (the controller sampled every ``dt``, the input held and clipped at u_max);
 it is *captured* when at ``t_final`` the pendulum is within 2° of the upright and turns slower
-than 0.5 rad/s (`furutagen.control.loop.captured`). theta1 is periodic, so the grid covers one
+than 0.5 rad/s (`furutagen.sim.closed_loop.captured`). theta1 is periodic, so the grid covers one
 turn [-pi, pi) and the figures show the plane and the cylinder.
 
 The runs are calls of the C library's ``furuta_closed_loop`` through ctypes from a thread pool
@@ -72,13 +72,13 @@ def basin(plant, controller, grid: int | tuple = 51, theta1_range=(-math.pi, mat
           progress=None, scheduler=None, chunk: int | None = None) -> BasinResult:
     """Map where ``controller`` (a furutagen LQR or swing-up controller) catches the pendulum.
 
-    ``scheduler``/``chunk`` as in `furutagen.scale.runner` (threads by default, or Dask).
+    ``scheduler``/``chunk`` as in `furutagen.core.executor` (threads by default, or Dask).
     """
     from furutagen.codegen.engine import C_METHODS
     from furutagen.scale.closed_loop import controller_task, run_closed_loop_chunk
-    from furutagen.scale.runner import plan_chunks, run_tasks
+    from furutagen.core.executor import plan_chunks, run_tasks
     from furutagen.sim.simulation import default_tolerances
-    from furutagen.control.loop import Encoders, captured
+    from furutagen.sim.closed_loop import Encoders, captured
 
     n, m = (grid, grid) if isinstance(grid, int) else grid
     for k in (n, m):

@@ -125,10 +125,10 @@ class MonteCarloResult:
 def montecarlo(plant, controller, vary: dict, runs: int, x0, t_final: float = 8.0, seed: int = 0,
                method: str = "rk4", step: float = 1e-3, scheduler=None, jobs=None, chunk=None,
                progress=None) -> MonteCarloResult:
-    """Run the study (see the module docstring); ``scheduler`` as in `furutagen.scale.runner`."""
-    from furutagen.control.loop import Encoders, captured
+    """Run the study (see the module docstring); ``scheduler`` as in `furutagen.core.executor`."""
+    from furutagen.sim.closed_loop import Encoders, captured
     from furutagen.scale.closed_loop import controller_task, run_closed_loop_chunk
-    from furutagen.scale.runner import plan_chunks, run_tasks
+    from furutagen.core.executor import plan_chunks, run_tasks
     from furutagen.sim.simulation import default_tolerances, validate_x0
 
     if isinstance(runs, bool) or not isinstance(runs, int) or not 1 <= runs <= 10**8:

@@ -7,7 +7,6 @@ simulations in parallel on every core. Results do not depend on the number of jo
 """
 from __future__ import annotations
 
-import ctypes
 import math
 import os
 from dataclasses import dataclass
@@ -16,7 +15,8 @@ import numpy as np
 
 from furutagen.core.errors import InputError, SolverError
 from furutagen.model.params import PARAM_NAMES, Params
-from furutagen.sim.simulation import DEFAULT_MAX_STEPS, default_tolerances, output_grid, validate_x0
+from furutagen.sim import engines
+from furutagen.sim.results import C_METHODS, DEFAULT_MAX_STEPS, default_tolerances, output_grid, validate_x0
 from furutagen.sim.torque import Torque, parse_torque
 
 
@@ -117,14 +117,13 @@ def simulate_batch(x0s, params: Params | list | None = None, plant="paper", u=No
     progress : called now and then with the fraction of runs finished (about)
     keep : "full" (every output row), "final" (the state at t_final) or "every:N" (rows 0, N, 2N, ...)
     chunk_runs : runs per chunk (default from `CHUNK_BYTES`, and at least four chunks per thread)
-    scheduler : None (threads), "local[:N]" or "tcp://HOST:PORT" (Dask; see `furutagen.scale.runner`)
+    scheduler : None (threads), "local[:N]" or "tcp://HOST:PORT" (Dask; see `furutagen.core.executor`)
     on_failure : "raise" (a failed run is a SolverError) or "record" (its reason in ``failure``)
     on_chunk : called as ``on_chunk(j, start, stop, part)`` when chunk j arrives (to stream it)
     skip_chunks : chunk indices already computed (a resumed sweep): not run, left empty
     """
     import time
 
-    from furutagen.codegen.engine import C_METHODS
     from furutagen.model.plant import as_plant
     from furutagen.sim.simulation import resolve_input
 
@@ -202,11 +201,12 @@ def simulate_batch(x0s, params: Params | list | None = None, plant="paper", u=No
         if on_chunk is not None:
             on_chunk(j, a, b, part)
 
-    from furutagen.scale.runner import run_tasks
+    from furutagen.core.executor import run_tasks
 
+    run_chunk = engines.get("batch", "c")    # the generated C's many-run call (furutagen.codegen)
     start = time.perf_counter()
     report = None if progress is None else (lambda done, total: progress(done / total))
-    run_tasks(run_batch_chunk, tasks, scheduler, jobs, report, on_result=store, done=skip_chunks)
+    run_tasks(run_chunk, tasks, scheduler, jobs, report, on_result=store, done=skip_chunks)
     wall = time.perf_counter() - start
     failed = [(i, msg) for i, msg in enumerate(failure) if msg]
     if failed and on_failure == "raise":
@@ -217,45 +217,6 @@ def simulate_batch(x0s, params: Params | list | None = None, plant="paper", u=No
                          rtol, atol, wall, keep)
     result.failure = failure
     return result
-
-
-def run_batch_chunk(task: dict) -> dict:
-    """One chunk of open-loop runs on the generated C, computed from the task alone (plain data:
-    a thread here or a Dask worker elsewhere does the same). Returns the kept rows ``x`` (k, K, 4),
-    ``energy`` (k, K), ``stats`` (k, 4) and ``failure`` (k,) — None or the C's reason."""
-    from furutagen.codegen.engine import C_METHODS, _Options, _Segment, _Stats, _Torque, load
-
-    lib = load(task["model"], task["actuator"])
-    segs = (_Segment * len(task["segments"]))(*[_Segment(*s) for s in task["segments"]])
-    c_torque = _Torque(len(task["segments"]), segs)
-    opt = _Options(C_METHODS[task["method"]], task["rtol"], task["atol"], task["dt"], task["max_steps"])
-    rows = np.ascontiguousarray(task["rows"], dtype=np.int_)
-    X0, P = np.ascontiguousarray(task["X0"], dtype=float), np.ascontiguousarray(task["P"], dtype=float)
-    k, n_rows = len(X0), len(rows)
-    x = np.full((k, n_rows, 4), np.nan)
-    energy = np.full((k, n_rows), np.nan) if task["with_energy"] else None
-    work = np.zeros((int(task["points"]), 4))
-    stats, rc = (_Stats * k)(), np.zeros(k, dtype=np.intc)
-    errlen = 256
-    err = ctypes.create_string_buffer(errlen * k)
-    dbl = ctypes.POINTER(ctypes.c_double)
-    # the whole chunk in one C call: the GIL is released for all of it, so threads scale even
-    # when each run is far shorter than a Python-side call
-    lib.furuta_simulate_many(
-        k, X0.ctypes.data_as(dbl), P.ctypes.data_as(dbl), ctypes.byref(c_torque), float(task["t_final"]),
-        int(task["points"]), ctypes.byref(opt), rows.ctypes.data_as(ctypes.POINTER(ctypes.c_long)), n_rows,
-        work.ctypes.data_as(dbl), x.ctypes.data_as(dbl),
-        None if energy is None else energy.ctypes.data_as(dbl), stats,
-        rc.ctypes.data_as(ctypes.POINTER(ctypes.c_int)), err, errlen)
-    failure: list = [None] * k
-    for i in np.flatnonzero(rc):
-        x[i] = np.nan          # C leaves a failed run's rows alone: they stay "not computed"
-        failure[i] = err.raw[i * errlen:(i + 1) * errlen].split(b"\0", 1)[0].decode(errors="replace")
-    if energy is None:
-        energy = np.full((k, n_rows), np.nan)
-    return {"x": x, "energy": energy,
-            "stats": np.frombuffer(stats, dtype=np.dtype(ctypes.c_long)).reshape(k, 4).astype(np.int64),
-            "failure": failure}
 
 
 def _check_steps(method: str, t_final: float, dt, max_steps) -> None:

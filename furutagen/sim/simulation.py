@@ -40,7 +40,6 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
 from typing import Callable
 
 import numpy as np
@@ -49,379 +48,12 @@ from furutagen.core.errors import InputError, SolverError
 from furutagen.model.params import PRESET_INFO, Params
 from furutagen.sim.torque import Torque, parse_torque
 
-ENGINES = ("idas", "cvodes", "scipy", "pinocchio", "c")
-#: Engines that evaluate a Python callable input at every right-hand-side call.
-CALLBACK_ENGINES = ("scipy", "pinocchio")
-SCIPY_METHODS = ("RK45", "RK23", "DOP853", "Radau", "BDF", "LSODA")
-C_METHODS = ("idas", "dopri", "rk4")
-PAPER_X0 = (0.0, math.pi, 0.0, 0.0)
-PAPER_TORQUE = "pulse:0.5:0.2"
-STATE_NAMES = ("theta0", "theta1", "dtheta0", "dtheta1")
-
-#: (rtol, atol) per engine: each meets a final-state error <= 1e-6 on the paper's experiment.
-#: BDF methods (idas, cvodes) need tighter tolerances than Runge-Kutta for the same error.
-DEFAULT_TOLERANCES = {
-    "idas": (1e-11, 1e-11),           # error test on the states only (suppress_algebraic)
-    "cvodes": (1e-11, 1e-11),
-    "scipy": (1e-9, 1e-9),            # RK45, RK23, DOP853
-    "scipy:Radau": (1e-10, 1e-10),
-    "scipy:BDF": (1e-11, 1e-11),
-    "scipy:LSODA": (1e-10, 1e-10),
-    "pinocchio": (1e-9, 1e-9),
-    "c": (1e-11, 1e-11),              # generated IDAS (its error test excludes accelerations)
-    "c:idas": (1e-11, 1e-11),
-    "c:dopri": (1e-9, 1e-9),
-    "c:rk4": (1e-9, 1e-9),            # unused by rk4 (fixed 1 ms step)
-}
-CSV_HEADER = "t,theta0,theta1,dtheta0,dtheta1,u,tau,energy"
-#: Output times closer than this (relative) to a breakpoint take the state at the breakpoint:
-#: the state is continuous there, and no integrator can step across one ulp.
-BREAKPOINT_SNAP = 1e-12
-
-
-#: Step budget per input segment of every engine: enough for ``--t-final 5000`` of the paper
-#: experiment (about 5e6 IDAS steps), still a bound on a run that stalls.
-DEFAULT_MAX_STEPS = 10_000_000
-
-def default_tolerances(engine: str, method: str | None = None) -> tuple[float, float]:
-    """(rtol, atol) that meet a final-state error <= 1e-6 on the paper's experiment."""
-    return DEFAULT_TOLERANCES.get(f"{engine}:{method}", DEFAULT_TOLERANCES.get(engine, (1e-9, 1e-9)))
-
-
-@dataclass
-class SimulationResult:
-    """A trajectory on the output grid.
-
-    Attributes
-    ----------
-    t : (N,) array, s
-    x : (N, 4) array — (theta0, theta1, dtheta0, dtheta1), rad and rad/s, angles unwrapped
-    u : (N,) array — the applied input after saturation, in the actuator's unit (N m or V);
-        at a breakpoint, the value from that time on
-    tau : (N,) array — the actuator's torque on the arm, N m
-    energy : (N,) array — T + U with U = m1 g l1 (cos theta1 - 1), J
-    stats : dict — solver statistics summed over segments (steps, evaluations, Jacobians)
-    """
-
-    engine: str
-    plant: object
-    x0: tuple
-    input: str
-    t_final: float
-    rtol: float
-    atol: float
-    method: str | None
-    t: np.ndarray
-    x: np.ndarray
-    u: np.ndarray
-    tau: np.ndarray
-    energy: np.ndarray
-    stats: dict
-    wall_time: float
-    breakpoints: list = field(default_factory=list)
-    controller: dict | None = None
-    mode: np.ndarray | None = None     # closed loop: the controller's mode at each row
-    accuracy: dict | None = None       # with simulate(accuracy=TOL): target, rtol, estimate, runs
-
-    @property
-    def model(self) -> str:
-        return self.plant.model
-
-    @property
-    def params(self) -> Params:
-        return self.plant.params
-
-    @property
-    def final_state(self) -> np.ndarray:
-        return self.x[-1]
-
-    def to_csv(self, convention=None) -> str:
-        """``t,theta0,theta1,dtheta0,dtheta1,u,tau,energy`` rows (states in ``convention``)."""
-        x = self.x if convention is None else convention.states_out(self.x)
-        table = np.column_stack([self.t, x, self.u, self.tau, self.energy])
-        rows = [",".join(f"{v:.17g}" for v in row) for row in table]
-        return CSV_HEADER + "\n" + "\n".join(rows) + "\n"
-
-    def summary(self, convention=None) -> dict:
-        x0 = np.array(self.x0) if convention is None else convention.states_out(np.array(self.x0))
-        fs = self.final_state if convention is None else convention.states_out(self.final_state)
-        out = {
-            "engine": self.engine, "method": self.method, "model": self.model,
-            "plant": self.plant.describe(),
-            "convention": "furutagen" if convention is None else convention.name,
-            "parameters": self.params.as_json(), "x0": x0.tolist(), "input": self.input,
-            "input_unit": self.plant.input_unit,
-            "t_final": self.t_final, "points": len(self.t), "rtol": self.rtol, "atol": self.atol,
-            "breakpoints": self.breakpoints, "stats": self.stats, "wall_time_s": self.wall_time,
-            "final_state": dict(zip(STATE_NAMES, fs.tolist())),
-            "energy": {"initial": float(self.energy[0]), "final": float(self.energy[-1]),
-                       "change": float(self.energy[-1] - self.energy[0]),
-                       "max_abs_change": float(np.max(np.abs(self.energy - self.energy[0])))},
-            "input_range": {"min": float(np.min(self.u)), "max": float(np.max(self.u)),
-                            "saturated_fraction": float(np.mean(np.abs(self.u) >= self.params.u_max))},
-        }
-        if self.plant.actuator == "torque":
-            out["torque"] = self.input  # the paper-era key, kept for torque-driven plants
-        if self.controller is not None:
-            out["controller"] = dict(self.controller)
-            if convention is not None and "K" in self.controller:     # u = -K x in the file's states
-                out["controller"]["K"] = [float(k) for k in convention.gain_out(self.controller["K"])]
-        if self.accuracy is not None:
-            out["accuracy"] = self.accuracy
-        return out
-
-
-def validate_x0(x0) -> tuple:
-    try:
-        values = tuple(float(v) for v in x0)
-    except (TypeError, ValueError):
-        raise InputError(f"x0 must be four numbers th0,th1,dth0,dth1, got {x0!r}") from None
-    if len(values) != 4:
-        raise InputError(f"x0 must have 4 values (theta0, theta1, dtheta0, dtheta1), got {len(values)}")
-    if not all(math.isfinite(v) for v in values):
-        raise InputError(f"x0 values must be finite, got {list(values)}")
-    if max(abs(v) for v in values) > 1e6:
-        raise InputError(f"x0 values must be physically sensible (|value| <= 1e6 rad, rad/s), "
-                         f"got {list(values)}")
-    return values
-
-
-MAX_POINTS = 20_000_000   # 4 states x 8 bytes x 2e7 = 640 MB for the trajectory alone
-
-
-def _check_options(engine, method, t_final, points, rtol, atol):
-    if engine not in ENGINES:
-        raise InputError(f"unknown engine {engine!r}; known engines: {', '.join(ENGINES)}")
-    if engine == "c" and method is not None and method not in C_METHODS:
-        raise InputError(f"unknown method {method!r}; c engine methods: {', '.join(C_METHODS)}")
-    if engine != "c" and method is not None and method not in SCIPY_METHODS:
-        raise InputError(f"unknown method {method!r}; scipy methods: {', '.join(SCIPY_METHODS)}")
-    if method is not None and engine not in ("scipy", "c"):
-        raise InputError(f"--method applies to the scipy and c engines only, not {engine!r}")
-    if isinstance(t_final, bool) or not (isinstance(t_final, (int, float)) and math.isfinite(t_final)
-                                          and t_final > 0):
-        raise InputError(f"t-final must be a finite time > 0, got {t_final!r}")
-    if t_final > 1e6:
-        raise InputError(f"t-final = {t_final:g} s is beyond what furutagen simulates (<= 1e6 s)")
-    if isinstance(points, bool) or not isinstance(points, int) or points < 2:
-        raise InputError(f"points must be an integer >= 2, got {points!r}")
-    if points > MAX_POINTS:
-        raise InputError(f"points = {points} would need {points * 56 / 2**30:.1f} GiB of output; "
-                         f"at most {MAX_POINTS} points are written")
-    for name, tol in (("rtol", rtol), ("atol", atol)):
-        if not (math.isfinite(tol) and 1e-15 <= tol < 1):
-            raise InputError(f"{name} must lie in [1e-15, 1), got {tol!r}")
-
-
-# ----------------------------------------------------------------------------- engines
-
-class _CasadiEngine:
-    """IDAS (implicit, index-1 DAE) or CVODES (explicit ODE) through ``casadi.integrator``."""
-
-    def __init__(self, plant, plugin: str, rtol: float, atol: float, max_steps: int):
-        import casadi as ca
-
-        cm = plant.casadi
-        self.ca, self.plugin = ca, plugin
-        t, w = ca.SX.sym("t"), ca.SX.sym("w", 3)                 # w = (offset, amp, freq)
-        u = w[0] + w[1] * ca.sin(2 * math.pi * w[2] * t)
-        x, n = cm.x, cm.dynamics.n
-        p_all = ca.vertcat(cm.p, w)
-        E = cm.expressions
-        accel = ca.substitute(E["accel"], cm.u, u)
-        if plugin == "idas":
-            a = ca.SX.sym("a", n)
-            alg = ca.mtimes(E["M"], a) + ca.mtimes(E["C"], x[n:]) + E["G"] + E["friction"] - E["B"] * E["tau"]
-            self.dae = {"x": x, "z": a, "p": p_all, "t": t, "ode": ca.vertcat(x[n:], a),
-                        "alg": ca.substitute(alg, cm.u, u)}
-        else:
-            self.dae = {"x": x, "p": p_all, "t": t, "ode": ca.vertcat(x[n:], accel)}
-        self.accel = ca.Function("accel", [x, p_all, t], [accel])
-        self.p = list(plant.params.vector())
-        self.opts = {"abstol": atol, "reltol": rtol, "max_num_steps": max_steps}
-        if plugin == "idas":
-            # The accelerations follow from the state: keep them out of the error test, and
-            # give IDAS the exact consistent values instead of asking IDACalcIC to search for
-            # them (its line search fails on valid states, e.g. far from theta0 = 0).
-            self.opts.update(suppress_algebraic=True, calc_ic=False)
-
-    def integrate(self, x, a, b, seg, times):
-        ca = self.ca
-        grid = list(times) if len(times) and times[-1] == b else list(times) + [b]
-        p = self.p + [seg.offset, seg.amp, seg.freq]
-        opts = self.opts
-        args = {"x0": x, "p": p}
-        if self.plugin == "idas":
-            accel = np.array(self.accel(x, p, a)).ravel()
-            args["z0"] = accel
-            n = len(accel)
-            opts = {**opts, "init_xdot": [*x[n:], *accel]}   # consistent: xdot = (v, a)
-        F = ca.integrator("F", self.plugin, self.dae, a, grid, opts)
-        # SUNDIALS prints its own diagnostics to file descriptor 2 from C; catch them in a
-        # temporary file during the call, so that a failure is one line that carries them.
-        import os
-        import sys
-        import tempfile
-
-        failure, said = None, ""
-        with tempfile.TemporaryFile() as sink:
-            try:
-                sys.stderr.flush()
-                saved = os.dup(2)
-                os.dup2(sink.fileno(), 2)
-            except (OSError, ValueError):  # no usable fd 2: nothing to catch
-                saved = None
-            try:
-                out = F(**args)
-            except RuntimeError as exc:
-                failure = exc
-            finally:
-                if saved is not None:
-                    os.dup2(saved, 2)
-                    os.close(saved)
-            sink.seek(0)
-            said = sink.read().decode("utf-8", "replace")
-        if failure is not None:
-            raise SolverError(f"{self.plugin} failed between t = {a:g} and {b:g} s: "
-                              f"{_solver_reason(str(failure), said)}") from None
-        if said:  # a successful run's diagnostics are shown as SUNDIALS printed them
-            sys.stderr.write(said)
-        X = np.array(out["xf"]).T
-        st = F.stats()
-        stats = {"steps": st.get("nsteps", 0), "rhs_evals": st.get("nfevals", 0),
-                 "jacobian_evals": st.get("nlinsetups", 0),
-                 "error_test_failures": st.get("netfails", 0)}
-        return X[: len(times)], X[-1], stats
-
-
-def _solver_reason(text: str, said: str = "") -> str:
-    """The SUNDIALS return code out of CasADi's error text and SUNDIALS' own words, on one line.
-
-    ``said`` is what SUNDIALS printed to stderr during the call (e.g. "At t = 0 and h = 1.9e-11,
-    the error test failed repeatedly or with |h| = hmin."); its lines are joined, once each.
-    """
-    import re
-
-    found = re.search(r'\w+ returned "?[\w-]+"?', text)
-    if found:
-        reason = found.group(0)
-    else:
-        lines = [line.strip() for line in text.strip().splitlines() if line.strip()]
-        reason = lines[-1] if lines else "unknown error"
-    details = []
-    for line in said.splitlines():
-        line = re.sub(r"(,\s*)+,", ",", " ".join(line.split()))  # "At t = 1, , mxstep" -> "At t = 1, mxstep"
-        if line and line not in details:
-            details.append(line)
-    return f"{reason} (SUNDIALS: {' '.join(details)})" if details else reason
-
-
-class _ScipyEngine:
-    """``solve_ivp`` on an explicit right-hand side ``f(t, x) -> xdot``.
-
-    ``accel(q, dq, tau)`` gives the accelerations under the actuator torque; ``plant`` turns the
-    input into that torque (saturation, motor) and supplies friction via ``accel``.
-    """
-
-    def __init__(self, accel: Callable, plant, method: str, rtol: float, atol: float,
-                 max_steps: int):
-        self.accel, self.plant, self.method = accel, plant, method
-        self.rtol, self.atol, self.max_steps = rtol, atol, max_steps
-
-    def integrate(self, x, a, b, seg, times, feedback=None):
-        import warnings
-
-        from scipy.integrate import solve_ivp
-
-        plant, n = self.plant, len(x) // 2
-        calls = [0]
-        budget = 20 * self.max_steps  # right-hand-side calls; solve_ivp itself has no step limit
-
-        def rhs(t, y):
-            calls[0] += 1
-            if calls[0] > budget:
-                raise _Budget()
-            u = feedback(t, y) if feedback is not None else float(seg.value(t))
-            if not math.isfinite(u):    # a NaN input would make the step control shrink for ever
-                raise SolverError(f"the input u(t, x) is {float(u)} at t = {t:.6g} s")
-            tau = plant.torque(plant.saturate(u), y[n])
-            return np.concatenate([y[n:], self.accel(y[:n], y[n:], float(tau))])
-
-        try:
-            with warnings.catch_warnings():
-                warnings.simplefilter("error", RuntimeWarning)  # overflow -> a clean failure
-                sol = solve_ivp(rhs, (a, b), x, method=self.method, rtol=self.rtol, atol=self.atol,
-                                dense_output=True)
-        except _Budget:
-            raise SolverError(f"scipy {self.method}: more than {budget} right-hand-side evaluations "
-                              f"between t = {a:g} and {b:g} s (raise --max-steps)") from None
-        except (RuntimeWarning, FloatingPointError, np.linalg.LinAlgError, ValueError) as exc:
-            raise SolverError(f"scipy {self.method} failed between t = {a:g} and {b:g} s: "
-                              f"{str(exc).splitlines()[0] if str(exc) else type(exc).__name__}") from None
-        if not sol.success:
-            raise SolverError(f"scipy {self.method} failed between t = {a:g} and {b:g} s: {sol.message}")
-        X = sol.sol(times).T if len(times) else np.empty((0, len(x)))
-        if len(times) and times[-1] == b:
-            X[-1] = sol.y[:, -1]
-        stats = {"steps": len(sol.t) - 1, "rhs_evals": int(sol.nfev), "jacobian_evals": int(sol.njev),
-                 "lu_decompositions": int(sol.nlu)}
-        return X, sol.y[:, -1], stats
-
-
-class _Budget(Exception):
-    """Raised inside solve_ivp's right-hand side when the evaluation budget is spent."""
-
-
-def _numeric_accel(plant):
-    """``accel(q, dq, tau)`` of the hand/URDF model: ``M^-1 (B tau - C dq - G - Ff)``."""
-    num = plant.numeric
-    if hasattr(num, "accel"):   # the cached CasADi model (`furutagen.model.numeric.CasadiNumeric`)
-        return num.accel
-    B = num.B
-
-    def accel(q, dq, tau):
-        rhs = B * tau - num.Cdq(q, dq) - num.G(q) - plant.friction(dq)
-        return np.linalg.solve(num.M(q), rhs)
-
-    return accel
-
-
-def _pinocchio_accel(plant):
-    """Pinocchio's ABA on the plant's URDF; friction and the motor torque as joint torques."""
-    from furutagen.model.multibody import PinocchioModel
-
-    pin = PinocchioModel(plant.urdf, plant.params.g)
-
-    def accel(q, dq, tau):
-        return pin.aba(q, dq, np.array([tau, 0.0]) - plant.friction(dq))
-
-    return accel
-
-
-def python_engine(plant, engine: str, method, rtol: float, atol: float, max_steps: int):
-    """The runner of a Python-side engine: ``integrate(x, a, b, segment, times)``."""
-    if engine in ("idas", "cvodes"):
-        return _CasadiEngine(plant, engine, rtol, atol, max_steps)
-    if engine == "scipy":
-        return _ScipyEngine(_numeric_accel(plant), plant, method, rtol, atol, max_steps)
-    if engine == "pinocchio":
-        return _ScipyEngine(_pinocchio_accel(plant), plant, "DOP853", rtol, atol, max_steps)
-    raise InputError(f"{engine!r} is not a Python engine (idas, cvodes, scipy, pinocchio)")
-
-
-def sample_times(t_final: float, dt: float) -> np.ndarray:
-    """A controller's samples ``t_k = min(k dt, t_final)``, k = 0 .. ceil(t_final / dt) (as the C)."""
-    samples = math.ceil(t_final / dt - 1e-9)
-    t = np.minimum(np.arange(samples + 1) * dt, t_final)
-    t[-1] = t_final
-    return t
-
-
-def output_grid(t_final: float, points: int) -> np.ndarray:
-    """Uniform grid ``t_i = t_final i / (points - 1)``, computed as the generated C does."""
-    t = t_final * np.arange(points, dtype=float) / (points - 1)
-    t[-1] = t_final
-    return t
+from furutagen.sim import engines
+from furutagen.sim.integrators import python_engine
+from furutagen.sim.results import (  # noqa: F401  (the public names of a simulation, re-exported)
+    BREAKPOINT_SNAP, CALLBACK_ENGINES, C_METHODS, CSV_HEADER, DEFAULT_MAX_STEPS, DEFAULT_TOLERANCES,
+    ENGINES, MAX_POINTS, PAPER_TORQUE, PAPER_X0, SCIPY_METHODS, STATE_NAMES, SimulationResult,
+    check_options, compare, default_tolerances, output_grid, sample_times, validate_x0)
 
 
 def resolve_input(plant, u=None, torque=None, voltage=None):
@@ -472,7 +104,7 @@ def simulate(plant="paper", x0=None, u=None, t_final: float | None = None, point
     controller : "lqr", "swingup" (the default design for ``control_dt``), a furutagen controller
         (`furutagen.control.make_controller(plant, kind, dt, q=, r=, settings=)` for your own
         weights or swing-up settings) or any callable ``u(t, x)``, run sampled every
-        ``control_dt`` s with zero-order hold (see `furutagen.control.loop`); the rows are then the
+        ``control_dt`` s with zero-order hold (see `furutagen.sim.closed_loop`); the rows are then the
         sample times, ``points`` does not apply. ``x`` is what the controller measures: the true
         state (angles unwrapped), or with ``encoder_counts`` the quantised angles and their
         filtered velocity estimates; the result's ``controller`` dict is summary.json's block
@@ -516,17 +148,13 @@ def simulate(plant="paper", x0=None, u=None, t_final: float | None = None, point
     d_rtol, d_atol = default_tolerances(engine, method)
     rtol = d_rtol if rtol is None else float(rtol)
     atol = d_atol if atol is None else float(atol)
-    _check_options(engine, method, t_final, points, rtol, atol)
+    check_options(engine, method, t_final, points, rtol, atol)
     if engine == "c" and (method or "idas") == "rk4" and t_final / dt > 1e10:
         raise InputError(f"--dt {dt:g} s over {t_final:g} s is {t_final / dt:.3g} rk4 steps; "
                          "more than 1e10 is refused")
 
-    if engine == "c":
-        from furutagen.codegen.engine import CEngine
-
-        if plant.urdf_text is not None:
-            raise InputError("the c engine runs the generated paper/rigid models, not URDF mechanics")
-        runner = CEngine(plant, rtol, atol, max_steps, method or "idas", dt)
+    if engine in engines.names("open_loop"):      # provided by a higher layer (the generated C)
+        runner = engines.get("open_loop", engine)(plant, rtol, atol, max_steps, method, dt)
     else:
         runner = python_engine(plant, engine, method, rtol, atol, max_steps)
 
@@ -653,14 +281,13 @@ def _with_accuracy(target, rtol, atol, kwargs):
 def _closed_loop(plant, controller, control_dt, encoder_counts, x0, u, torque, voltage, t_final,
                  engine, rtol, atol, method, max_steps, dt, progress):
     """`simulate` with a controller: build it, then run the sampled loop on the chosen engine."""
-    from furutagen.control.loop import CallableController, Encoders, closed_loop, make_controller
-    from furutagen.control.lqr import DEFAULT_DT
+    from furutagen.sim.closed_loop import DEFAULT_CONTROL_DT, CallableController, Encoders, closed_loop
 
     if any(v is not None for v in (u, torque, voltage)):
         raise InputError("give an open-loop input or a controller, not both")
-    sample = control_dt if control_dt is not None else (getattr(controller, "dt", None) or DEFAULT_DT)
+    sample = control_dt if control_dt is not None else (getattr(controller, "dt", None) or DEFAULT_CONTROL_DT)
     if isinstance(controller, str):
-        ctrl = make_controller(plant, controller, sample)
+        ctrl = engines.get("controller", controller)(plant, sample)
     elif hasattr(controller, "reset") and hasattr(controller, "kind"):
         ctrl = controller
         if control_dt is not None and control_dt != ctrl.dt:
@@ -681,17 +308,3 @@ def _closed_loop(plant, controller, control_dt, encoder_counts, x0, u, torque, v
     encoders = Encoders(encoder_counts)
     return closed_loop(plant, ctrl, x0, t_final, engine, encoders, rtol, atol, method, max_steps,
                        progress, step=dt)
-
-
-def compare(a: SimulationResult, b: SimulationResult) -> dict:
-    """Max abs difference per state (and energy) between two runs on the same grid."""
-    if a.t.shape != b.t.shape or np.max(np.abs(a.t - b.t)) > 1e-12:
-        raise InputError("runs to compare must share the output grid")
-    err = {n: float(np.max(np.abs(a.x[:, i] - b.x[:, i]))) for i, n in enumerate(STATE_NAMES)}
-    final = {n: float(abs(a.x[-1, i] - b.x[-1, i])) for i, n in enumerate(STATE_NAMES)}
-    return {"a": _label(a), "b": _label(b), "max_abs_error": err, "final_abs_error": final,
-            "max_abs_energy_difference": float(np.max(np.abs(a.energy - b.energy)))}
-
-
-def _label(r: SimulationResult) -> str:
-    return f"{r.model} ({r.engine}{'/' + r.method if r.method else ''})"

@@ -133,6 +133,8 @@ int furuta_snap_outputs(const furuta_real x[FURUTA_NX], double a, const double *
                         furuta_real *out);
 /* 1 if b - a is too short to integrate (see FURUTA_BREAKPOINT_SNAP). */
 int furuta_segment_too_short(double a, double b);
+/* 1 if every entry of the state is finite. */
+int furuta_finite_state(const furuta_real x[FURUTA_NX]);
 
 /* One classic Runge-Kutta 4 step of length dt with constant input u: for a control loop. */
 void furuta_rk4_step(const furuta_real x[FURUTA_NX], furuta_real u, const furuta_real p[FURUTA_NP],

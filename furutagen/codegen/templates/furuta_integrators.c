@@ -1,6 +1,6 @@
 /* @@BANNER@@ */
-/* Dependency-free integrators (libm only): adaptive Dormand-Prince 5(4) and fixed-step RK4,
-   and furuta_simulate, which restarts at every torque breakpoint. */
+/* Dependency-free integrators (libm only): adaptive Dormand-Prince 5(4) and fixed-step RK4 over
+   one input segment, and the segment helpers furuta_idas.c shares (furuta_simulate.c drives both). */
 #include "furuta.h"
 
 #include <math.h>
@@ -48,7 +48,7 @@ static void rk4_step_k1(double t, furuta_real *x, const furuta_real *k1, const f
     stats->steps++;
 }
 
-static int finite_state(const furuta_real *x) {
+int furuta_finite_state(const furuta_real x[NX]) {
     int i;
     for (i = 0; i < NX; i++)
         if (!isfinite((double)x[i])) return 0;
@@ -83,7 +83,7 @@ static int check_segment(const char *who, const furuta_real *x, double a, double
         if (err && errlen) snprintf(err, errlen, "%s: max_steps must be >= 1, got %ld", who, opt->max_steps);
         return -1;
     }
-    if (!finite_state(x)) {
+    if (!furuta_finite_state(x)) {
         if (err && errlen) snprintf(err, errlen, "%s: the state is not finite at t = %.17g s", who, a);
         return -4;
     }
@@ -139,7 +139,7 @@ int furuta_rk4_segment(furuta_real x[NX], double a, double b, const furuta_segme
         int inside;
         memcpy(x0, x, sizeof x0);
         rk4_step_k1(t0, x, f0, seg, p, h, stats);
-        if (!finite_state(x)) return not_finite("rk4", t1, err, errlen);
+        if (!furuta_finite_state(x)) return not_finite("rk4", t1, err, errlen);
         inside = j < m && times[j] < t1;
         if (k + 1 < n || inside) rhs(t1, x, seg, p, f1, stats);
         for (; j < m && times[j] < t1; j++)
@@ -217,7 +217,7 @@ int furuta_dopri_segment(furuta_real x[NX], double a, double b, const furuta_seg
     j = furuta_snap_outputs(x, a, times, m, out);
     if (furuta_segment_too_short(a, b)) return 0;
     rhs(t, x, seg, p, k1, stats);
-    if (!finite_state(k1)) return not_finite("dopri", t, err, errlen);
+    if (!furuta_finite_state(k1)) return not_finite("dopri", t, err, errlen);
     /* initial step: h = 0.01 |x| / |f| in the scaled norm (Hairer's first guess), capped */
     {
         double d0 = 0, d1 = 0;
@@ -268,7 +268,7 @@ int furuta_dopri_segment(furuta_real x[NX], double a, double b, const furuta_seg
         }
         err_norm = sqrt(err_norm / NX);
         /* a non-finite trial state or derivative is a rejected step, never an accepted one */
-        blew_up = !(isfinite(err_norm) && finite_state(ynew) && finite_state(k7));
+        blew_up = !(isfinite(err_norm) && furuta_finite_state(ynew) && furuta_finite_state(k7));
         if (!blew_up && err_norm <= 1.0) {
             double fac, t_new = last ? b : t + h;
             if (j < m && times[j] < t_new) {
@@ -296,101 +296,4 @@ int furuta_dopri_segment(furuta_real x[NX], double a, double b, const furuta_seg
 void furuta_energy_rows(const furuta_real *x, long n, const furuta_real p[FURUTA_NP], furuta_real *energy) {
     long i;
     for (i = 0; i < n; i++) energy[i] = furuta_energy(x + NX * i, p);
-}
-
-int furuta_simulate(const furuta_real x0[NX], const furuta_real p[FURUTA_NP], const furuta_torque *torque,
-                    double t_final, int n, const furuta_options *opt, furuta_real *out,
-                    furuta_stats *stats, char *err, size_t errlen) {
-    furuta_real x[NX];
-    double *grid;
-    int s, i, i0 = 1, rc = 0;
-    memset(stats, 0, sizeof *stats);
-    if (n < 2 || !(t_final > 0 && isfinite(t_final))) {
-        if (err && errlen) snprintf(err, errlen, "need n >= 2 points and a finite t_final > 0");
-        return -1;
-    }
-    if (!isfinite(t_final * (double)(n - 1))) {
-        if (err && errlen) snprintf(err, errlen, "t_final = %g s on %d points overflows the time grid", t_final, n);
-        return -1;
-    }
-    grid = (double *)malloc(sizeof(double) * (size_t)n);
-    if (!grid) {
-        if (err && errlen) snprintf(err, errlen, "out of memory");
-        return -1;
-    }
-    for (i = 0; i < n; i++) grid[i] = i == n - 1 ? t_final : t_final * (double)i / (double)(n - 1);
-    memcpy(x, x0, sizeof x);
-    memcpy(out, x0, sizeof x);
-#if FURUTA_HAVE_IDAS
-    furuta_idas *idas = NULL;
-    if (opt->method == FURUTA_IDAS && !(idas = furuta_idas_new(opt, err, errlen))) {
-        free(grid);
-        return -1;
-    }
-#endif
-    for (s = 0; s < torque->n && rc == 0; s++) {
-        const furuta_segment *seg = &torque->seg[s];
-        double a = seg->start > 0 ? seg->start : 0.0, b = seg->end < t_final ? seg->end : t_final;
-        int i1 = i0, m;
-        if (!(b > a)) continue;
-        while (i1 < n && grid[i1] <= b) i1++;  /* outputs in (a, b] */
-        m = i1 - i0;
-        /* outputs on top of the breakpoint take the state there; a too short segment is skipped
-           (the segment functions do the same: this keeps IDAS from re-initializing for nothing) */
-        i0 += furuta_snap_outputs(x, a, grid + i0, m, out + NX * i0);
-        m = i1 - i0;
-        if (furuta_segment_too_short(a, b)) continue;
-        switch (opt->method) {
-        case FURUTA_DOPRI:
-            rc = furuta_dopri_segment(x, a, b, seg, p, grid + i0, m, out + NX * i0, opt, stats, err, errlen);
-            break;
-        case FURUTA_RK4:
-            rc = furuta_rk4_segment(x, a, b, seg, p, grid + i0, m, out + NX * i0, opt, stats, err, errlen);
-            break;
-#if FURUTA_HAVE_IDAS
-        case FURUTA_IDAS:
-            rc = furuta_idas_run(idas, x, a, b, seg, p, grid + i0, m, out + NX * i0, stats, err, errlen);
-            break;
-#endif
-        default:
-            if (err && errlen) snprintf(err, errlen, "this method is not available in this build");
-            rc = -1;
-        }
-        i0 = i1;
-    }
-#if FURUTA_HAVE_IDAS
-    furuta_idas_free(idas);
-#endif
-    if (rc == 0 && i0 != n) {
-        if (err && errlen) snprintf(err, errlen, "the input segments do not cover [0, %g] s", t_final);
-        rc = -1;
-    }
-    for (i = 0; rc == 0 && i < n; i++)
-        if (!finite_state(out + NX * i)) {
-            if (err && errlen) snprintf(err, errlen, "the state became non-finite at t = %.17g s", grid[i]);
-            rc = -4;
-        }
-    free(grid);
-    return rc;
-}
-
-long furuta_simulate_many(long nruns, const furuta_real *x0s, const furuta_real *ps,
-                          const furuta_torque *torque, double t_final, int n, const furuta_options *opt,
-                          const long *rows, long nrows, furuta_real *work, furuta_real *out,
-                          furuta_real *energy, furuta_stats *stats, int *rc, char *err, size_t errlen) {
-    long i, r, failed = 0;
-    for (i = 0; i < nruns; i++) {
-        const furuta_real *p = ps + (size_t)FURUTA_NP * (size_t)i;
-        furuta_real *kept = out + (size_t)NX * (size_t)nrows * (size_t)i;
-        char *why = err ? err + errlen * (size_t)i : NULL;
-        rc[i] = furuta_simulate(x0s + (size_t)NX * (size_t)i, p, torque, t_final, n, opt, work, stats + i,
-                                why, why ? errlen : 0);
-        if (rc[i] != 0) {
-            failed++;
-            continue;
-        }
-        for (r = 0; r < nrows; r++) memcpy(kept + NX * r, work + NX * rows[r], sizeof(furuta_real) * NX);
-        if (energy) furuta_energy_rows(kept, nrows, p, energy + (size_t)nrows * (size_t)i);
-    }
-    return failed;
 }

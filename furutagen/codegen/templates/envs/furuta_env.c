@@ -2,7 +2,7 @@
 /*
  * furuta_env.c - the stepping loops of furutagen's Gymnasium environments (furutagen.envs):
  * one control period = n classic RK4 steps of length h (furuta_rk4_step) with the input held,
- * for one state or for a batch of states in one call. Built by furutagen.interop.cbuild with
+ * for one state or for a batch of states in one call. Built by furutagen.codegen.cbuild with
  * hidden visibility: only these functions are exported.
  */
 #include <math.h>

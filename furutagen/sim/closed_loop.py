@@ -1,4 +1,4 @@
-"""Controllers as sampled systems, and the closed loop as the rig runs it.
+"""The sampled closed loop as the rig runs it, and the controller protocol it accepts.
 
 Sampling (python-control's ``dt``, made explicit): at ``t_k = k dt`` the controller reads the
 measurement, computes ``u_k`` and the plant holds it over ``[t_k, t_k+1)`` (zero-order hold);
@@ -11,6 +11,16 @@ estimated from the quantised angles as on the rig: a backward difference through
 low-pass filter, ``v_k = v_{k-1} + a ((q_k - q_{k-1}) / dt - v_{k-1})`` with
 ``a = dt / (dt + 1 / (2 pi f_c))`` (``f_c`` = ``velocity_cutoff_hz``, default 50 Hz); the filter
 starts at rest (``v_0 = 0``).
+
+The controller protocol (what this layer runs; `furutagen.control` implements it):
+
+- ``dt`` — the sample time, s; ``kind`` — a name; ``mode`` — a word per sample (logged);
+- ``reset()`` — called once before the first sample;
+- ``__call__(x) -> u`` — the input for the measured state ``x`` (4,), in the actuator's unit;
+- ``describe() -> dict`` — the ``controller`` block of summary.json.
+
+The whole loop can also run inside an engine that registers a ``closed_loop`` provider
+(`furutagen.sim.engines`; the generated C does).
 """
 from __future__ import annotations
 
@@ -20,99 +30,19 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from furutagen.core.errors import InputError
+from furutagen.core.errors import InputError, SolverError
+from furutagen.model.conventions import wrap
+from furutagen.sim import engines
+from furutagen.sim.integrators import python_engine
+from furutagen.sim.results import SimulationResult, check_options, default_tolerances, sample_times, validate_x0
+from furutagen.sim.torque import Segment
 
 CAPTURE_ANGLE = math.radians(2.0)   # the basin's "captured": |wrap(theta1)| < 2 deg
 CAPTURE_RATE = 0.5                  # and |dtheta1| < 0.5 rad/s
+DEFAULT_CONTROL_DT = 0.002          # s: 500 Hz, a rate every Furuta rig's microcontroller holds
 
 
-def wrap(angle):
-    """Angle(s) into (-pi, pi]."""
-    return math.pi - np.mod(math.pi - np.asarray(angle, dtype=float), 2 * math.pi)
-
-
-class LQRController:
-    """``u = -K (x - 0)`` with both angles wrapped to (-pi, pi] (the upright, any turn of the arm)."""
-
-    kind = "lqr"
-
-    def __init__(self, K, dt: float | None, design=None):
-        self.K = np.asarray(K, dtype=float).ravel()
-        self.dt = dt
-        self.design = design
-        self.mode = "catch"
-
-    def reset(self) -> None:
-        self.mode = "catch"
-
-    def __call__(self, x) -> float:
-        e = np.array([wrap(x[0]), wrap(x[1]), x[2], x[3]])
-        return float(-self.K @ e)
-
-    def describe(self) -> dict:
-        return {"kind": self.kind, "K": self.K.tolist(), "dt": self.dt}
-
-
-class SwingUpController:
-    """Energy pumping plus arm centring, then the LQR inside the catch region (with hysteresis)."""
-
-    kind = "swingup"
-
-    def __init__(self, plant, K, dt: float | None, settings=None):
-        from furutagen.control.swingup import default_settings, pendulum_constants
-
-        self.settings = (settings or default_settings(plant)).validate()
-        self.lqr = LQRController(K, dt)
-        self.dt = dt
-        self.J1, self.mgl, _ = pendulum_constants(plant.params)
-        self.plant = plant
-        self._p = plant.params.vector()
-        self.mode = "swing"
-
-    @property
-    def K(self):
-        return self.lqr.K
-
-    def reset(self) -> None:
-        self.mode = "swing"
-
-    def energy(self, theta1, dtheta1) -> float:
-        return 0.5 * self.J1 * dtheta1 ** 2 + self.mgl * (math.cos(theta1) - 1.0)
-
-    def __call__(self, x) -> float:
-        s = self.settings
-        angle = float(wrap(x[1]))
-        E = self.energy(x[1], x[3])
-        near = abs(E - s.energy_ref) < s.catch_energy
-        if self.mode == "swing" and abs(angle) < s.catch_angle and near:
-            self.mode = "catch"
-        elif self.mode == "catch" and abs(angle) > s.release_angle:
-            self.mode = "swing"
-        if self.mode == "catch":
-            return self.lqr(x)
-        pump = s.energy_gain * (s.energy_ref - E) * (-x[3] * math.cos(x[1]))
-        centre = -s.centre_gain * float(wrap(x[0])) - s.centre_damping * x[2]
-        accel = float(np.clip(pump + centre, -s.accel_limit, s.accel_limit))
-        u = self.input_for_arm_acceleration(x, accel)
-        return float(np.clip(u, -s.swing_limit, s.swing_limit))
-
-    def input_for_arm_acceleration(self, x, accel: float) -> float:
-        """The input that gives the arm the acceleration ``accel`` (collocated partial feedback
-        linearization): the pendulum row of the model gives ddtheta1 for that arm acceleration,
-        the arm row the torque, the actuator's inverse the input (motor: back-EMF added back)."""
-        cm, p = self.plant.casadi, self._p
-        M = np.array(cm.mass(x, p))
-        h = np.array(cm.coriolis(x, p)) @ np.asarray(x[2:]) + np.array(cm.gravity(x, p)).ravel() \
-            + self.plant.friction(np.asarray(x[2:]))
-        dd1 = -(M[1, 0] * accel + h[1]) / M[1, 1]
-        tau = M[0, 0] * accel + M[0, 1] * dd1 + h[0]
-        q = self.plant.params
-        if self.plant.actuator == "dcmotor":
-            return tau * q.Rm / (q.eta * q.Kg * q.km) + q.Kg * q.km * x[2]
-        return tau
-
-    def describe(self) -> dict:
-        return {"kind": self.kind, "K": self.K.tolist(), "dt": self.dt, "settings": self.settings.to_json()}
+PYTHON_ENGINES = ("idas", "cvodes", "scipy", "pinocchio")
 
 
 class CallableController:
@@ -177,18 +107,6 @@ class Encoders:
         return np.concatenate([q, self._v])
 
 
-def make_controller(plant, kind, dt, q=None, r=None, settings=None):
-    """A furutagen controller by name ("lqr", "swingup") with the default or given design."""
-    from furutagen.control.lqr import design_lqr
-
-    if kind not in ("lqr", "swingup"):
-        raise InputError(f"unknown controller {kind!r}; known controllers: lqr, swingup")
-    design = design_lqr(plant, q, r, dt, dt_option="--control-dt")
-    if kind == "lqr":
-        return LQRController(design.K, dt, design)
-    return SwingUpController(plant, design.K, dt, settings)
-
-
 def captured(x) -> bool:
     """The basin's criterion at the end of a run: near the upright and nearly at rest."""
     return bool(abs(wrap(x[1])) < CAPTURE_ANGLE and abs(x[3]) < CAPTURE_RATE)
@@ -215,20 +133,20 @@ def closed_loop(plant, controller, x0, t_final: float, engine: str = "idas",
     `furutagen.sim.simulation.SimulationResult` whose rows are the sample times, with ``controller``
     (the summary block) and ``mode`` (per row) filled in.
     """
-    from furutagen.sim.simulation import SimulationResult, _check_options, default_tolerances, sample_times, validate_x0
 
     dt = controller.dt
     if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
         raise InputError(f"--control-dt must be a sample time > 0, got {dt!r}")
-    if engine not in ("idas", "cvodes", "scipy", "pinocchio", "c"):
-        raise InputError(f"the sampled closed loop runs on the idas, cvodes, scipy, pinocchio and c "
-                         f"engines, not {engine!r}")
+    in_engine = engine not in PYTHON_ENGINES
+    if in_engine and engine not in engines.names("closed_loop"):
+        raise InputError(f"the sampled closed loop runs on the {', '.join(PYTHON_ENGINES)} and "
+                         f"{', '.join(engines.names('closed_loop'))} engines, not {engine!r}")
     if method is None:
         method = {"scipy": "RK45", "c": "dopri"}.get(engine)
     d_rtol, d_atol = default_tolerances(engine, method)
     rtol = d_rtol if rtol is None else float(rtol)
     atol = d_atol if atol is None else float(atol)
-    _check_options(engine, method if engine in ("scipy", "c") else None, t_final, 2, rtol, atol)
+    check_options(engine, method if engine in ("scipy", "c") else None, t_final, 2, rtol, atol)
     samples = math.ceil(t_final / dt - 1e-9)     # the rows: one per sample, whatever --points says
     if samples > 5_000_000:
         raise InputError(f"{samples} control samples (t-final / control-dt) are more than 5e6")
@@ -236,15 +154,15 @@ def closed_loop(plant, controller, x0, t_final: float, engine: str = "idas",
     encoders = encoders or Encoders()
     t = sample_times(t_final, dt)
     start = time.perf_counter()
-    if engine == "c":
-        X, U, modes, stats = _run_c(plant, controller, encoders, x0, t_final, method, rtol, atol, max_steps,
-                                    step)
+    if in_engine:
+        run = engines.get("closed_loop", engine)
+        X, U, modes, stats = run(plant, controller, encoders, x0, t_final, method, rtol, atol, max_steps,
+                                 step)
     else:
         X, U, modes, stats = _run_python(plant, controller, encoders, x0, t, engine, method, rtol, atol,
                                          max_steps, progress)
     wall = time.perf_counter() - start
     if not np.all(np.isfinite(X)):
-        from furutagen.core.errors import SolverError
         raise SolverError(f"{engine}: the closed loop became non-finite")
     tau = plant.torque(U, X[:, 2])
     energy = np.array(plant.casadi.energy.map(len(t))(X.T, plant.params.vector())).reshape(-1)
@@ -258,8 +176,6 @@ def closed_loop(plant, controller, x0, t_final: float, engine: str = "idas",
 
 def _run_python(plant, controller, encoders, x0, t, engine, method, rtol, atol, max_steps, progress):
     """The loop in Python: measure, control, hold, integrate one interval, for every sample."""
-    from furutagen.sim.simulation import python_engine
-    from furutagen.sim.torque import Segment
 
     runner = python_engine(plant, engine, method, rtol, atol, max_steps)
     dt, samples = controller.dt, len(t) - 1
@@ -276,7 +192,6 @@ def _run_python(plant, controller, encoders, x0, t, engine, method, rtol, atol, 
             controller.t = t[k]
         U[k] = float(plant.saturate(controller(encoders.measure(state, dt))))
         if not math.isfinite(U[k]):
-            from furutagen.core.errors import SolverError
             raise SolverError(f"the controller returned {float(U[k])} at t = {t[k]:.6g} s")
         modes.append(controller.mode)
         if k == samples:
@@ -288,32 +203,6 @@ def _run_python(plant, controller, encoders, x0, t, engine, method, rtol, atol, 
         if progress and k % 200 == 0:
             progress(b / t[-1])
     return X, U, modes, stats
-
-
-def _run_c(plant, controller, encoders, x0, t_final, method, rtol, atol, max_steps, step):
-    """The loop in the generated C (``furuta_closed_loop``): the same controller and semantics."""
-    import ctypes
-
-    from furutagen.codegen.engine import C_METHODS, _Options, _ptr, _Stats, _bind_control, c_controller, load
-    from furutagen.core.errors import SolverError
-
-    lib = _bind_control(load(plant.model, plant.actuator))
-    c = c_controller(controller, encoders)
-    opt = _Options(C_METHODS[method], rtol, atol, min(step, controller.dt), max_steps)
-    n = int(lib.furuta_closed_loop_samples(float(t_final), float(controller.dt))) + 1
-    X, U, xf = np.zeros((n, 4)), np.zeros(n), np.zeros(4)
-    modes = (ctypes.c_int * n)()
-    st, err = _Stats(), ctypes.create_string_buffer(512)
-    x0a, p = np.array(x0, dtype=float), np.array(plant.params.vector(), dtype=float)
-    rc = lib.furuta_closed_loop(_ptr(x0a), _ptr(p), ctypes.byref(c), float(t_final), ctypes.byref(opt),
-                                _ptr(X), _ptr(U), modes, _ptr(xf), ctypes.byref(st), err, len(err))
-    if rc != 0:
-        raise SolverError(f"c engine closed loop: {err.value.decode(errors='replace')}")
-    names = {0: "swing", 1: "catch"}
-    mode = [names[m] for m in modes] if controller.kind == "swingup" else ["catch"] * n
-    stats = {"steps": st.steps, "rhs_evals": st.rhs_evals, "jacobian_evals": st.jac_evals,
-             "error_test_failures": st.rejected}
-    return X, U, mode, stats
 
 
 def summarize(plant, controller, encoders, t, X, U, modes) -> dict:

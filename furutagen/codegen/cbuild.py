@@ -4,7 +4,7 @@ The FMU and the Gymnasium environments link the generated model (``furuta.c``,
 ``furuta_model.c``) and the explicit integrators (``furuta_integrators.c``,
 ``furuta_torque.c``) with a wrapper of their own. They never need SUNDIALS: the library is
 built with hidden visibility and ``--gc-sections``, so only the wrapper's exported functions
-and what they reach are kept (``furuta_simulate``, the one user of IDAS, is dropped), and
+and what they reach are kept (``furuta_simulate.c``, the one user of IDAS, is not linked), and
 ``--no-undefined`` proves that nothing outside libc and libm is left to resolve at load time.
 """
 from __future__ import annotations

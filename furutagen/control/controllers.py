@@ -1,0 +1,142 @@
+"""The furutagen controllers: LQR balance and energy swing-up, as sampled systems.
+
+They implement the controller protocol of `furutagen.sim.closed_loop` (``dt``, ``kind``,
+``mode``, ``reset()``, ``__call__(x) -> u``, ``describe()``); `make_controller` builds one by name
+with the default or given design. The loop itself (hold, saturation, encoders) is the simulation
+layer's.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from furutagen.core.errors import InputError
+from furutagen.model.conventions import wrap
+from furutagen.sim import engines
+
+
+class LQRController:
+    """``u = -K (x - 0)`` with both angles wrapped to (-pi, pi] (the upright, any turn of the arm)."""
+
+    kind = "lqr"
+
+    def __init__(self, K, dt: float | None, design=None):
+        self.K = np.asarray(K, dtype=float).ravel()
+        self.dt = dt
+        self.design = design
+        self.mode = "catch"
+
+    def reset(self) -> None:
+        self.mode = "catch"
+
+    def __call__(self, x) -> float:
+        e = np.array([wrap(x[0]), wrap(x[1]), x[2], x[3]])
+        return float(-self.K @ e)
+
+    def describe(self) -> dict:
+        return {"kind": self.kind, "K": self.K.tolist(), "dt": self.dt}
+
+
+class SwingUpController:
+    """Energy pumping plus arm centring, then the LQR inside the catch region (with hysteresis)."""
+
+    kind = "swingup"
+
+    def __init__(self, plant, K, dt: float | None, settings=None):
+        from furutagen.control.swingup import default_settings, pendulum_constants
+
+        self.settings = (settings or default_settings(plant)).validate()
+        self.lqr = LQRController(K, dt)
+        self.dt = dt
+        self.J1, self.mgl, _ = pendulum_constants(plant.params)
+        self.plant = plant
+        self._p = plant.params.vector()
+        self.mode = "swing"
+
+    @property
+    def K(self):
+        return self.lqr.K
+
+    def reset(self) -> None:
+        self.mode = "swing"
+
+    def energy(self, theta1, dtheta1) -> float:
+        return 0.5 * self.J1 * dtheta1 ** 2 + self.mgl * (math.cos(theta1) - 1.0)
+
+    def __call__(self, x) -> float:
+        s = self.settings
+        angle = float(wrap(x[1]))
+        E = self.energy(x[1], x[3])
+        near = abs(E - s.energy_ref) < s.catch_energy
+        if self.mode == "swing" and abs(angle) < s.catch_angle and near:
+            self.mode = "catch"
+        elif self.mode == "catch" and abs(angle) > s.release_angle:
+            self.mode = "swing"
+        if self.mode == "catch":
+            return self.lqr(x)
+        pump = s.energy_gain * (s.energy_ref - E) * (-x[3] * math.cos(x[1]))
+        centre = -s.centre_gain * float(wrap(x[0])) - s.centre_damping * x[2]
+        accel = float(np.clip(pump + centre, -s.accel_limit, s.accel_limit))
+        u = self.input_for_arm_acceleration(x, accel)
+        return float(np.clip(u, -s.swing_limit, s.swing_limit))
+
+    def input_for_arm_acceleration(self, x, accel: float) -> float:
+        """The input that gives the arm the acceleration ``accel`` (collocated partial feedback
+        linearization): the pendulum row of the model gives ddtheta1 for that arm acceleration,
+        the arm row the torque, the actuator's inverse the input (motor: back-EMF added back)."""
+        cm, p = self.plant.casadi, self._p
+        M = np.array(cm.mass(x, p))
+        h = np.array(cm.coriolis(x, p)) @ np.asarray(x[2:]) + np.array(cm.gravity(x, p)).ravel() \
+            + self.plant.friction(np.asarray(x[2:]))
+        dd1 = -(M[1, 0] * accel + h[1]) / M[1, 1]
+        tau = M[0, 0] * accel + M[0, 1] * dd1 + h[0]
+        q = self.plant.params
+        if self.plant.actuator == "dcmotor":
+            return tau * q.Rm / (q.eta * q.Kg * q.km) + q.Kg * q.km * x[2]
+        return tau
+
+    def describe(self) -> dict:
+        return {"kind": self.kind, "K": self.K.tolist(), "dt": self.dt, "settings": self.settings.to_json()}
+
+
+def make_controller(plant, kind, dt, q=None, r=None, settings=None):
+    """A furutagen controller by name ("lqr", "swingup") with the default or given design."""
+    from furutagen.control.lqr import design_lqr
+
+    if kind not in ("lqr", "swingup"):
+        raise InputError(f"unknown controller {kind!r}; known controllers: lqr, swingup")
+    design = design_lqr(plant, q, r, dt, dt_option="--control-dt")
+    if kind == "lqr":
+        return LQRController(design.K, dt, design)
+    return SwingUpController(plant, design.K, dt, settings)
+
+
+def controller_spec(plant, dt: float | None = None, q=None, r=None, settings=None) -> dict:
+    """The default controller that ``furutagen codegen`` bakes into the generated C: the LQR gain
+    (10 significant digits: the last digits of a Riccati solution differ between LAPACK builds,
+    and generated/ must not; 10 keep the C's closed loop within 1e-9 of Python's) and the
+    swing-up settings, as plain data for `furutagen.codegen.generate(controller=...)`.
+
+    Returns ``{"K": [4], "dt": s, "design": text, "settings": {name: value}}``.
+    """
+    from furutagen.control.lqr import DEFAULT_DT, design_lqr
+    from furutagen.control.swingup import default_settings
+
+    dt = DEFAULT_DT if dt is None else dt
+    design = design_lqr(plant, q, r, dt=dt)
+    chosen = (settings or default_settings(plant)).validate()
+    return {"K": [float(f"{k:.10g}") for k in design.K], "dt": float(dt),
+            "design": f"Q = diag({', '.join(f'{v:g}' for v in np.diag(design.Q))}), R = {design.R:g}, "
+                      f"ZOH at dt = {dt:g} s",
+            "settings": chosen.to_json()}
+
+
+def _registered(kind):
+    def make(plant, dt, **options):
+        return make_controller(plant, kind, dt, **options)
+    return make
+
+
+for _kind in ("lqr", "swingup"):
+    engines.register("controller", _kind, _registered(_kind))

@@ -1,0 +1,206 @@
+"""The simulation layer's own engines: IDAS and CVODES through CasADi, scipy's ``solve_ivp`` and
+Pinocchio's ABA, each a runner with ``integrate(x, a, b, segment, times) -> (X, x_end, stats)``."""
+from __future__ import annotations
+
+import math
+from typing import Callable
+
+import numpy as np
+
+from furutagen.core.errors import InputError, SolverError
+
+from furutagen.sim.results import DEFAULT_MAX_STEPS, SCIPY_METHODS  # noqa: F401
+
+
+class _CasadiEngine:
+    """IDAS (implicit, index-1 DAE) or CVODES (explicit ODE) through ``casadi.integrator``."""
+
+    def __init__(self, plant, plugin: str, rtol: float, atol: float, max_steps: int):
+        import casadi as ca
+
+        cm = plant.casadi
+        self.ca, self.plugin = ca, plugin
+        t, w = ca.SX.sym("t"), ca.SX.sym("w", 3)                 # w = (offset, amp, freq)
+        u = w[0] + w[1] * ca.sin(2 * math.pi * w[2] * t)
+        x, n = cm.x, cm.dynamics.n
+        p_all = ca.vertcat(cm.p, w)
+        E = cm.expressions
+        accel = ca.substitute(E["accel"], cm.u, u)
+        if plugin == "idas":
+            a = ca.SX.sym("a", n)
+            alg = ca.mtimes(E["M"], a) + ca.mtimes(E["C"], x[n:]) + E["G"] + E["friction"] - E["B"] * E["tau"]
+            self.dae = {"x": x, "z": a, "p": p_all, "t": t, "ode": ca.vertcat(x[n:], a),
+                        "alg": ca.substitute(alg, cm.u, u)}
+        else:
+            self.dae = {"x": x, "p": p_all, "t": t, "ode": ca.vertcat(x[n:], accel)}
+        self.accel = ca.Function("accel", [x, p_all, t], [accel])
+        self.p = list(plant.params.vector())
+        self.opts = {"abstol": atol, "reltol": rtol, "max_num_steps": max_steps}
+        if plugin == "idas":
+            # The accelerations follow from the state: keep them out of the error test, and
+            # give IDAS the exact consistent values instead of asking IDACalcIC to search for
+            # them (its line search fails on valid states, e.g. far from theta0 = 0).
+            self.opts.update(suppress_algebraic=True, calc_ic=False)
+
+    def integrate(self, x, a, b, seg, times):
+        ca = self.ca
+        grid = list(times) if len(times) and times[-1] == b else list(times) + [b]
+        p = self.p + [seg.offset, seg.amp, seg.freq]
+        opts = self.opts
+        args = {"x0": x, "p": p}
+        if self.plugin == "idas":
+            accel = np.array(self.accel(x, p, a)).ravel()
+            args["z0"] = accel
+            n = len(accel)
+            opts = {**opts, "init_xdot": [*x[n:], *accel]}   # consistent: xdot = (v, a)
+        F = ca.integrator("F", self.plugin, self.dae, a, grid, opts)
+        # SUNDIALS prints its own diagnostics to file descriptor 2 from C; catch them in a
+        # temporary file during the call, so that a failure is one line that carries them.
+        import os
+        import sys
+        import tempfile
+
+        failure, said = None, ""
+        with tempfile.TemporaryFile() as sink:
+            try:
+                sys.stderr.flush()
+                saved = os.dup(2)
+                os.dup2(sink.fileno(), 2)
+            except (OSError, ValueError):  # no usable fd 2: nothing to catch
+                saved = None
+            try:
+                out = F(**args)
+            except RuntimeError as exc:
+                failure = exc
+            finally:
+                if saved is not None:
+                    os.dup2(saved, 2)
+                    os.close(saved)
+            sink.seek(0)
+            said = sink.read().decode("utf-8", "replace")
+        if failure is not None:
+            raise SolverError(f"{self.plugin} failed between t = {a:g} and {b:g} s: "
+                              f"{_solver_reason(str(failure), said)}") from None
+        if said:  # a successful run's diagnostics are shown as SUNDIALS printed them
+            sys.stderr.write(said)
+        X = np.array(out["xf"]).T
+        st = F.stats()
+        stats = {"steps": st.get("nsteps", 0), "rhs_evals": st.get("nfevals", 0),
+                 "jacobian_evals": st.get("nlinsetups", 0),
+                 "error_test_failures": st.get("netfails", 0)}
+        return X[: len(times)], X[-1], stats
+
+
+def _solver_reason(text: str, said: str = "") -> str:
+    """The SUNDIALS return code out of CasADi's error text and SUNDIALS' own words, on one line.
+
+    ``said`` is what SUNDIALS printed to stderr during the call (e.g. "At t = 0 and h = 1.9e-11,
+    the error test failed repeatedly or with |h| = hmin."); its lines are joined, once each.
+    """
+    import re
+
+    found = re.search(r'\w+ returned "?[\w-]+"?', text)
+    if found:
+        reason = found.group(0)
+    else:
+        lines = [line.strip() for line in text.strip().splitlines() if line.strip()]
+        reason = lines[-1] if lines else "unknown error"
+    details = []
+    for line in said.splitlines():
+        line = re.sub(r"(,\s*)+,", ",", " ".join(line.split()))  # "At t = 1, , mxstep" -> "At t = 1, mxstep"
+        if line and line not in details:
+            details.append(line)
+    return f"{reason} (SUNDIALS: {' '.join(details)})" if details else reason
+
+
+class _ScipyEngine:
+    """``solve_ivp`` on an explicit right-hand side ``f(t, x) -> xdot``.
+
+    ``accel(q, dq, tau)`` gives the accelerations under the actuator torque; ``plant`` turns the
+    input into that torque (saturation, motor) and supplies friction via ``accel``.
+    """
+
+    def __init__(self, accel: Callable, plant, method: str, rtol: float, atol: float,
+                 max_steps: int):
+        self.accel, self.plant, self.method = accel, plant, method
+        self.rtol, self.atol, self.max_steps = rtol, atol, max_steps
+
+    def integrate(self, x, a, b, seg, times, feedback=None):
+        import warnings
+
+        from scipy.integrate import solve_ivp
+
+        plant, n = self.plant, len(x) // 2
+        calls = [0]
+        budget = 20 * self.max_steps  # right-hand-side calls; solve_ivp itself has no step limit
+
+        def rhs(t, y):
+            calls[0] += 1
+            if calls[0] > budget:
+                raise _Budget()
+            u = feedback(t, y) if feedback is not None else float(seg.value(t))
+            if not math.isfinite(u):    # a NaN input would make the step control shrink for ever
+                raise SolverError(f"the input u(t, x) is {float(u)} at t = {t:.6g} s")
+            tau = plant.torque(plant.saturate(u), y[n])
+            return np.concatenate([y[n:], self.accel(y[:n], y[n:], float(tau))])
+
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("error", RuntimeWarning)  # overflow -> a clean failure
+                sol = solve_ivp(rhs, (a, b), x, method=self.method, rtol=self.rtol, atol=self.atol,
+                                dense_output=True)
+        except _Budget:
+            raise SolverError(f"scipy {self.method}: more than {budget} right-hand-side evaluations "
+                              f"between t = {a:g} and {b:g} s (raise --max-steps)") from None
+        except (RuntimeWarning, FloatingPointError, np.linalg.LinAlgError, ValueError) as exc:
+            raise SolverError(f"scipy {self.method} failed between t = {a:g} and {b:g} s: "
+                              f"{str(exc).splitlines()[0] if str(exc) else type(exc).__name__}") from None
+        if not sol.success:
+            raise SolverError(f"scipy {self.method} failed between t = {a:g} and {b:g} s: {sol.message}")
+        X = sol.sol(times).T if len(times) else np.empty((0, len(x)))
+        if len(times) and times[-1] == b:
+            X[-1] = sol.y[:, -1]
+        stats = {"steps": len(sol.t) - 1, "rhs_evals": int(sol.nfev), "jacobian_evals": int(sol.njev),
+                 "lu_decompositions": int(sol.nlu)}
+        return X, sol.y[:, -1], stats
+
+
+class _Budget(Exception):
+    """Raised inside solve_ivp's right-hand side when the evaluation budget is spent."""
+
+
+def _numeric_accel(plant):
+    """``accel(q, dq, tau)`` of the hand/URDF model: ``M^-1 (B tau - C dq - G - Ff)``."""
+    num = plant.numeric
+    if hasattr(num, "accel"):   # the cached CasADi model (`furutagen.model.numeric.CasadiNumeric`)
+        return num.accel
+    B = num.B
+
+    def accel(q, dq, tau):
+        rhs = B * tau - num.Cdq(q, dq) - num.G(q) - plant.friction(dq)
+        return np.linalg.solve(num.M(q), rhs)
+
+    return accel
+
+
+def _pinocchio_accel(plant):
+    """Pinocchio's ABA on the plant's URDF; friction and the motor torque as joint torques."""
+    from furutagen.model.multibody import PinocchioModel
+
+    pin = PinocchioModel(plant.urdf, plant.params.g)
+
+    def accel(q, dq, tau):
+        return pin.aba(q, dq, np.array([tau, 0.0]) - plant.friction(dq))
+
+    return accel
+
+
+def python_engine(plant, engine: str, method, rtol: float, atol: float, max_steps: int):
+    """The runner of a Python-side engine: ``integrate(x, a, b, segment, times)``."""
+    if engine in ("idas", "cvodes"):
+        return _CasadiEngine(plant, engine, rtol, atol, max_steps)
+    if engine == "scipy":
+        return _ScipyEngine(_numeric_accel(plant), plant, method, rtol, atol, max_steps)
+    if engine == "pinocchio":
+        return _ScipyEngine(_pinocchio_accel(plant), plant, "DOP853", rtol, atol, max_steps)
+    raise InputError(f"{engine!r} is not a Python engine (idas, cvodes, scipy, pinocchio)")
