@@ -31,8 +31,10 @@ _JOBS = {
 _engines.declare("open_loop", "c", "furutagen.codegen.engine")
 _engines.declare("closed_loop", "c", "furutagen.codegen.engine")
 _engines.declare("batch", "c", "furutagen.codegen.engine")
-for _kind in ("lqr", "swingup"):
+for _kind in ("lqr", "swingup", "lqg"):
     _engines.declare("controller", _kind, "furutagen.control.controllers")
+for _kind in ("kalman", "ekf"):
+    _engines.declare("estimator", _kind, "furutagen.control.estimators")
 
 __all__ = ["FurutaError", "InputError", "SolverError", "VerificationError",
            "PARAM_NAMES", "PRESETS", "Params", "load_params", "__version__", *_JOBS]

@@ -45,6 +45,8 @@ void furuta_default_controller(furuta_controller *c, int kind) {
     c->catch_energy = 0.13;
     c->accel_limit = 100.0;
     c->energy_ref = 0.087;
+    c->start_rate = 0.5;
+    c->start_band = 0.02;
     c->encoder_counts = 0;
     c->cutoff_hz = 50.0;
 }
@@ -61,14 +63,46 @@ static furuta_real quantise(furuta_real q, long counts) {
     return (furuta_real)(floor((double)q / step + 0.5) * step);
 }
 
+void furuta_estimator_reset(const furuta_controller *c, furuta_controller_state *s,
+                            const furuta_real q0[FURUTA_NQ]) {
+    int i;
+    (void)c;
+    for (i = 0; i < NX; i++) s->xhat[i] = i < FURUTA_NQ ? q0[i] : 0;
+    s->started = 0;
+}
+
+void furuta_estimator_update(const furuta_controller *c, furuta_controller_state *s,
+                             const furuta_real q[FURUTA_NQ], furuta_real u_prev, furuta_real xhat[NX]) {
+    /* x- = x_eq + Ad (x_hat - x_eq) + Bd u_prev, x_eq = (0, 2 pi k, 0, 0) nearest x_hat */
+    double up = 2 * PI * floor((double)s->xhat[1] / (2 * PI) + 0.5);
+    furuta_real e[NX], prior[NX];
+    int i, j;
+    for (i = 0; i < NX; i++) e[i] = s->xhat[i];
+    e[1] = (furuta_real)((double)e[1] - up);
+    for (i = 0; i < NX; i++) {
+        furuta_real acc = c->Bd[i] * u_prev;
+        for (j = 0; j < NX; j++) acc += c->Ad[NX * i + j] * e[j];
+        prior[i] = acc;
+    }
+    prior[1] = (furuta_real)((double)prior[1] + up);
+    for (i = 0; i < NX; i++)
+        s->xhat[i] = prior[i] + c->L[FURUTA_NQ * i] * (q[0] - prior[0]) + c->L[FURUTA_NQ * i + 1] * (q[1] - prior[1]);
+    memcpy(xhat, s->xhat, sizeof(furuta_real) * NX);
+}
+
 void furuta_controller_reset(const furuta_controller *c, furuta_controller_state *s,
                              const furuta_real x0[NX]) {
     int i;
+    furuta_real q0[FURUTA_NQ];
     s->mode = c->kind == FURUTA_CTRL_LQR ? FURUTA_MODE_CATCH : FURUTA_MODE_SWING;
     for (i = 0; i < FURUTA_NQ; i++) {
         s->last_q[i] = c->encoder_counts > 0 ? quantise(x0[i], c->encoder_counts) : x0[i];
         s->v[i] = 0;
+        q0[i] = s->last_q[i];
     }
+    furuta_estimator_reset(c, s, q0);
+    s->u_prev = 0;
+    s->u_ff = 0;
 }
 
 static void measure(const furuta_controller *c, furuta_controller_state *s, const furuta_real x[NX],
@@ -76,6 +110,14 @@ static void measure(const furuta_controller *c, furuta_controller_state *s, cons
     int i;
     if (c->encoder_counts <= 0) {
         memcpy(y, x, sizeof(furuta_real) * NX);
+        return;
+    }
+    if (c->estimator == FURUTA_EST_KALMAN) {
+        furuta_real q[FURUTA_NQ];
+        for (i = 0; i < FURUTA_NQ; i++) q[i] = quantise(x[i], c->encoder_counts);
+        if (s->started) furuta_estimator_update(c, s, q, s->u_prev, y);
+        else memcpy(y, s->xhat, sizeof(furuta_real) * NX);   /* the first sample: (q0, 0, 0) */
+        s->started = 1;
         return;
     }
     {
@@ -105,14 +147,14 @@ static furuta_real input_for_arm_acceleration(const furuta_real p[FURUTA_NP], co
                                               furuta_real accel) {
     furuta_real M[4], C[4], G[2], h[2], dd1, tau;
     int i;
+    /* the design model is the smooth plant (Coulomb friction out; its feedforward is separate) */
     furuta_mass(x, p, M);      /* column-major */
     furuta_coriolis(x, p, C);
     furuta_gravity(x, p, G);
     for (i = 0; i < 2; i++) {
         furuta_real v = x[2 + i];
         furuta_real b = i == 0 ? p[FURUTA_P_b0] : p[FURUTA_P_b1];
-        furuta_real fc = i == 0 ? p[FURUTA_P_fc0] : p[FURUTA_P_fc1];
-        h[i] = C[i] * x[2] + C[i + 2] * x[3] + G[i] + b * v + fc * FURUTA_MATH(tanh)(v / p[FURUTA_P_v_eps]);
+        h[i] = C[i] * x[2] + C[i + 2] * x[3] + G[i] + b * v;   /* the smooth model: no Coulomb term */
     }
     dd1 = -(M[1] * accel + h[1]) / M[3];
     tau = M[0] * accel + M[2] * dd1 + h[0];
@@ -130,14 +172,17 @@ static furuta_real swingup(const furuta_controller *c, furuta_controller_state *
     furuta_real mgl = p[FURUTA_P_m1] * p[FURUTA_P_g] * p[FURUTA_P_l1];
     furuta_real angle = furuta_wrap(x[1]);
     furuta_real E = (furuta_real)0.5 * J1 * x[3] * x[3] + mgl * (FURUTA_MATH(cos)(x[1]) - 1);
-    furuta_real accel, u;
+    furuta_real accel, u, w;
     int near = fabs((double)(E - c->energy_ref)) < (double)c->catch_energy;
     if (s->mode == FURUTA_MODE_SWING && fabs((double)angle) < (double)c->catch_angle && near)
         s->mode = FURUTA_MODE_CATCH;
     else if (s->mode == FURUTA_MODE_CATCH && fabs((double)angle) > (double)c->release_angle)
         s->mode = FURUTA_MODE_SWING;
     if (s->mode == FURUTA_MODE_CATCH) return lqr(c, x);
-    accel = c->energy_gain * (c->energy_ref - E) * (-x[3] * FURUTA_MATH(cos)(x[1]))
+    w = -x[3] * FURUTA_MATH(cos)(x[1]);
+    if (E < -2 * mgl * (1 - c->start_band) && fabs((double)w) < (double)c->start_rate)
+        w = w < 0 ? -c->start_rate : c->start_rate;      /* the kick from the hanging rest */
+    accel = c->energy_gain * (c->energy_ref - E) * w
             - c->centre_gain * furuta_wrap(x[0]) - c->centre_damping * x[2];
     if (accel > c->accel_limit) accel = c->accel_limit;
     if (accel < -c->accel_limit) accel = -c->accel_limit;
@@ -147,9 +192,15 @@ static furuta_real swingup(const furuta_controller *c, furuta_controller_state *
 
 furuta_real furuta_controller_step(const furuta_controller *c, furuta_controller_state *s,
                                    const furuta_real p[FURUTA_NP], const furuta_real x[NX]) {
-    furuta_real y[NX];
+    furuta_real y[NX], u, lim = p[FURUTA_P_u_max];
     measure(c, s, x, y);
-    return c->kind == FURUTA_CTRL_LQR ? lqr(c, y) : swingup(c, s, p, y);
+    memcpy(s->xhat, y, sizeof y);
+    u = c->kind == FURUTA_CTRL_LQR ? lqr(c, y) : swingup(c, s, p, y);
+    s->u_ff = c->ff_amplitude != 0 ? c->ff_amplitude * FURUTA_MATH(tanh)(y[2] / c->ff_width) : 0;
+    u += s->u_ff;
+    /* what the plant will apply (its saturation), for the estimator's next prediction */
+    s->u_prev = u > lim ? lim : u < -lim ? -lim : u;
+    return u;
 }
 
 long furuta_closed_loop_samples(double t_final, double dt) {
@@ -159,6 +210,14 @@ long furuta_closed_loop_samples(double t_final, double dt) {
 int furuta_closed_loop(const furuta_real x0[NX], const furuta_real p[FURUTA_NP], const furuta_controller *c,
                        double t_final, const furuta_options *opt, furuta_real *out_x, furuta_real *out_u,
                        int *out_mode, furuta_real x_final[NX], furuta_stats *stats, char *err, size_t errlen) {
+    return furuta_closed_loop_log(x0, p, c, t_final, opt, out_x, out_u, out_mode, NULL, NULL, x_final, stats,
+                                  err, errlen);
+}
+
+int furuta_closed_loop_log(const furuta_real x0[NX], const furuta_real p[FURUTA_NP], const furuta_controller *c,
+                           double t_final, const furuta_options *opt, furuta_real *out_x, furuta_real *out_u,
+                           int *out_mode, furuta_real *out_uff, furuta_real *out_xhat, furuta_real x_final[NX],
+                           furuta_stats *stats, char *err, size_t errlen) {
     furuta_controller_state s;
     furuta_real x[NX], out[NX];
     long k, n;
@@ -187,6 +246,8 @@ int furuta_closed_loop(const furuta_real x0[NX], const furuta_real p[FURUTA_NP],
         if (out_x) memcpy(out_x + NX * k, x, sizeof x);
         if (out_u) out_u[k] = u_applied;
         if (out_mode) out_mode[k] = s.mode;
+        if (out_uff) out_uff[k] = s.u_ff;
+        if (out_xhat) memcpy(out_xhat + NX * k, s.xhat, sizeof x);
         if (k == n) break;
         seg.start = a;
         seg.end = b;

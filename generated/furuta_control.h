@@ -24,6 +24,8 @@ extern "C" {
 
 typedef enum { FURUTA_CTRL_LQR = 0, FURUTA_CTRL_SWINGUP = 1 } furuta_controller_kind;
 typedef enum { FURUTA_MODE_SWING = 0, FURUTA_MODE_CATCH = 1 } furuta_controller_mode;
+/* What the controller's state estimate comes from (with encoder_counts > 0). */
+typedef enum { FURUTA_EST_DIFF = 0, FURUTA_EST_KALMAN = 1 } furuta_estimator_kind;
 
 typedef struct {
     int kind;                 /* furuta_controller_kind */
@@ -32,13 +34,28 @@ typedef struct {
     furuta_real energy_gain, swing_limit, centre_gain, centre_damping;
     furuta_real catch_angle, release_angle, catch_energy, accel_limit, energy_ref;
     long encoder_counts;      /* 0: the controller sees the true state */
-    double cutoff_hz;         /* velocity filter cutoff (with encoders) */
+    double cutoff_hz;         /* velocity filter cutoff (with encoders, FURUTA_EST_DIFF) */
+    /* The estimator (furutagen control kalman): FURUTA_EST_KALMAN runs the steady-state filter
+       x- = x_eq + Ad (x_hat - x_eq) + Bd u_prev, x_hat = x- + L (q - x-[0..1]), x_eq the upright
+       (0, 2 pi k, 0, 0) nearest the estimate; Ad 4x4, L 4x2 row-major. */
+    int estimator;            /* furuta_estimator_kind */
+    furuta_real Ad[FURUTA_NX * FURUTA_NX], Bd[FURUTA_NX], L[FURUTA_NX * FURUTA_NQ];
+    /* Coulomb friction feedforward u_ff = ff_amplitude tanh(dtheta0_hat / ff_width) in the input's
+       unit, added to the feedback (0: off). */
+    furuta_real ff_amplitude, ff_width;
+    /* Swing-up: the pumping factor -dth1 cos th1 is raised to at least start_rate (rad/s) while the
+       energy is within start_band (a fraction of 2 m1 g l1) of the hanging rest (the kick). */
+    furuta_real start_rate, start_band;
 } furuta_controller;
 
 typedef struct {
     int mode;                     /* furuta_controller_mode */
     furuta_real last_q[FURUTA_NQ];
     furuta_real v[FURUTA_NQ];
+    furuta_real xhat[FURUTA_NX];  /* the last state estimate the controller used */
+    furuta_real u_prev;           /* the input applied over the last interval (after saturation) */
+    furuta_real u_ff;             /* the last friction feedforward */
+    int started;                  /* 0 until the first sample */
 } furuta_controller_state;
 
 /* The controller furutagen designed for the generated preset (LQR gain for dt = 0.002 s,
@@ -48,6 +65,13 @@ void furuta_default_controller(furuta_controller *c, int kind);
 furuta_real furuta_wrap(furuta_real angle);
 void furuta_controller_reset(const furuta_controller *c, furuta_controller_state *s,
                              const furuta_real x0[FURUTA_NX]);
+/* The estimator alone (the same code furuta_controller_step runs): reset from the first
+   measured angles q0 (rad), then one update per sample from the measured angles q and the input
+   applied over the last interval; xhat gets (theta0, theta1, dtheta0, dtheta1). */
+void furuta_estimator_reset(const furuta_controller *c, furuta_controller_state *s,
+                            const furuta_real q0[FURUTA_NQ]);
+void furuta_estimator_update(const furuta_controller *c, furuta_controller_state *s,
+                             const furuta_real q[FURUTA_NQ], furuta_real u_prev, furuta_real xhat[FURUTA_NX]);
 /* One sample: measure the true state x, return the controller's input (before saturation). */
 furuta_real furuta_controller_step(const furuta_controller *c, furuta_controller_state *s,
                                    const furuta_real p[FURUTA_NP], const furuta_real x[FURUTA_NX]);
@@ -57,6 +81,13 @@ furuta_real furuta_controller_step(const furuta_controller *c, furuta_controller
    saturation, held from t_k on) and out_mode (N+1) may be NULL; x_final gets the last state.
    opt->method picks the integrator of each interval. 0 on success. */
 long furuta_closed_loop_samples(double t_final, double dt);
+/* furuta_closed_loop that also logs, per sample, the friction feedforward (out_uff, N+1) and the
+   controller's state estimate (out_xhat, (N+1) x 4); either may be NULL. */
+int furuta_closed_loop_log(const furuta_real x0[FURUTA_NX], const furuta_real p[FURUTA_NP],
+                           const furuta_controller *c, double t_final, const furuta_options *opt,
+                           furuta_real *out_x, furuta_real *out_u, int *out_mode, furuta_real *out_uff,
+                           furuta_real *out_xhat, furuta_real x_final[FURUTA_NX], furuta_stats *stats,
+                           char *err, size_t errlen);
 int furuta_closed_loop(const furuta_real x0[FURUTA_NX], const furuta_real p[FURUTA_NP],
                        const furuta_controller *c, double t_final, const furuta_options *opt,
                        furuta_real *out_x, furuta_real *out_u, int *out_mode,

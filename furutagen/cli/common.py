@@ -156,3 +156,86 @@ def parse_x0(text, convention=None):
         raise InputError(f"--x0 expects four numbers th0,th1,dth0,dth1, got {text!r}")
     values = validate_x0([parse_number(p, "--x0") for p in parts])
     return tuple(convention.states_in(values).tolist()) if convention is not None else values
+
+
+def design_options(fn):
+    """The controller-design options shared by simulate, basin, montecarlo, codegen and fmu."""
+    opts = [
+        click.option("--q", "q_text", default=None, metavar="D0,D1,D2,D3",
+                     help="LQR: diagonal of Q on (theta0, theta1, dtheta0, dtheta1) (default per preset)."),
+        click.option("--r", "r_value", type=float, default=None, help="LQR: weight R on the input."),
+        click.option("--gain", "gain_text", default=None, metavar="K1,K2,K3,K4",
+                     help="Your own gain of u = -K x in the chosen --convention (instead of the LQR)."),
+        click.option("--poles", "poles_text", default=None, metavar="P1,P2,P3,P4",
+                     help="Pole placement instead of the LQR: four closed-loop poles (continuous, 1/s; "
+                          "complex as a+bj pairs)."),
+        click.option("--friction-comp", type=click.Choice(["on", "off"]), default=None,
+                     help="Coulomb friction feedforward u_ff (default: on when fc0 > 0)."),
+        click.option("--swingup", "swingup_sets", multiple=True, metavar="NAME=VALUE",
+                     help="A swing-up setting (repeatable; also a [swingup] table in --params)."),
+    ]
+    for opt in reversed(opts):
+        fn = opt(fn)
+    return fn
+
+
+def parse_numbers(text, what, n=None):
+    """Comma-separated numbers (pi expressions allowed)."""
+    from furutagen.core.errors import InputError
+    from furutagen.model.params import parse_number
+
+    parts = [p for p in text.split(",")]
+    if n is not None and len(parts) != n:
+        raise InputError(f"{what} expects {n} comma-separated numbers, got {text!r}")
+    return [parse_number(p, what) for p in parts]
+
+
+def parse_poles(text):
+    """Poles ``-3,-4,-5+2j,-5-2j`` -> complex numbers."""
+    from furutagen.core.errors import InputError
+
+    out = []
+    for part in text.split(","):
+        try:
+            out.append(complex(part.strip().replace(" ", "")))
+        except ValueError:
+            raise InputError(f"--poles: {part!r} is not a number (complex as a+bj)") from None
+    return out
+
+
+def swingup_settings(plant, params_file, sets):
+    """The swing-up settings: the preset's defaults, then the file's [swingup], then --swingup."""
+    import dataclasses
+
+    from furutagen.control.swingup import SwingUpSettings, default_settings
+    from furutagen.core.errors import InputError
+    from furutagen.model.params import parse_number, read_param_file
+
+    changes = dict(read_param_file(params_file).swingup or {}) if params_file else {}
+    for item in sets:
+        name, sep, value = item.partition("=")
+        if not sep:
+            raise InputError(f"--swingup expects NAME=VALUE, got {item!r}")
+        changes[name.strip()] = parse_number(value, f"--swingup {name.strip()}")
+    if not changes:
+        return None
+    known = [f.name for f in dataclasses.fields(SwingUpSettings)]
+    unknown = sorted(set(changes) - set(known))
+    if unknown:
+        raise InputError(f"unknown swing-up setting {unknown[0]!r}; known: {', '.join(known)}")
+    return dataclasses.replace(default_settings(plant), **changes).validate()
+
+
+def build_controller(plant, kind, dt, convention, params_file=None, q_text=None, r_value=None,
+                     gain_text=None, poles_text=None, friction_comp=None, swingup_sets=()):
+    """The controller the design options describe (designed on the smooth plant)."""
+    from furutagen.control import make_controller
+
+    gain = None
+    if gain_text is not None:
+        gain = [float(v) for v in convention.gain_in(parse_numbers(gain_text, "--gain", 4))]
+    q = parse_numbers(q_text, "--q", 4) if q_text is not None else None
+    poles = parse_poles(poles_text) if poles_text is not None else None
+    settings = swingup_settings(plant, params_file, swingup_sets)
+    return make_controller(plant, kind, dt, q=q, r=r_value, settings=settings, gain=gain,
+                           friction_comp=friction_comp, poles=poles)

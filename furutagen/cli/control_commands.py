@@ -54,9 +54,16 @@ def _floats(text, what, n=None):
 @click.option("--format", "fmt", type=click.Choice(["text", "json"]), default="text", show_default=True,
               help="text: the gain and its properties; json: the contract's object.")
 @click.option("--out", type=click.Path(dir_okay=False), help="Write here instead of stdout.")
+@click.option("--plots", "plots_dir", default=None, type=click.Path(file_okay=False),
+              help="Also write the loop's figures here: Bode at the input with the margins, the "
+                   "closed-loop response from a 0.2 rad tilt, the poles.")
 @handle_errors
-def control_lqr(model, preset, params_file, sets, urdf_file, convention, q_text, r_value, dt, u_max, fmt, out):
-    """LQR gain K of u = -K x about the upright: closed-loop eigenvalues and margins."""
+def control_lqr(model, preset, params_file, sets, urdf_file, convention, q_text, r_value, dt, u_max, fmt, out,
+                plots_dir):
+    """LQR gain K of u = -K x about the upright: closed-loop eigenvalues and margins.
+
+    Designed on the smooth plant: viscous damping and back-EMF in, Coulomb friction out.
+    """
     plant = resolve_plant(model, preset, params_file, with_u_max(sets, u_max), urdf_file)
     conv = get_convention(convention)
     from furutagen.control.lqr import design_lqr
@@ -65,6 +72,8 @@ def control_lqr(model, preset, params_file, sets, urdf_file, convention, q_text,
     design = design_lqr(plant, q, r_value, dt)
     data = {"plant": plant.describe(), "convention": conv.name, "state": list(conv.names),
             **design.to_json(conv)}
+    if plots_dir is not None:
+        _write_loop_plots(plots_dir, plant, design, conv)
     if fmt == "json":
         emit(json.dumps(data, indent=2) + "\n", out)
         return
@@ -79,7 +88,110 @@ def control_lqr(model, preset, params_file, sets, urdf_file, convention, q_text,
              f"{'inf' if m['gain_margin_high'] is None else format(m['gain_margin_high'], '.3g')}]; "
              f"phase margin {'inf' if m['phase_margin_deg'] is None else format(m['phase_margin_deg'], '.1f')} deg",
              f"input for a 0.2 rad tilt: {abs(design.K[1]) * 0.2:.3g} {plant.input_unit} "
-             f"(limit u_max = {plant.params.u_max:g})"]
+             f"(limit u_max = {plant.params.u_max:g})",
+             _design_model_line(design.design_model)]
+    emit("\n".join(lines) + "\n", out)
+
+
+def _design_model_line(dm) -> str:
+    excluded = f" (fc0 = {dm['excluded_fc0']:g}, fc1 = {dm['excluded_fc1']:g} N m left out)" \
+        if dm["excluded_fc0"] or dm["excluded_fc1"] else ""
+    return (f"design model: the smooth plant, viscous damping and back-EMF in, Coulomb friction "
+            f"excluded{excluded}; `furutagen linearize` reports the local Jacobian instead")
+
+
+def _write_loop_plots(plots_dir, plant, design, conv):
+    from furutagen.core.files import check_output_dir, write_folder
+    from furutagen.output import control_plots
+
+    check_output_dir(plots_dir)
+    write_folder(plots_dir, control_plots.loop_figures(plant, design, conv))
+    click.echo(f"wrote the loop's figures to {plots_dir}", err=True)
+
+
+@control.command("place")
+@model_options
+@convention_option
+@click.option("--poles", "poles_text", required=True, metavar="P1,P2,P3,P4",
+              help="Four closed-loop poles, 1/s (continuous; complex as a+bj with its conjugate).")
+@click.option("--dt", type=float, default=None,
+              help="Sample time, s: the poles are mapped to exp(p dt) on the ZOH model (default: continuous).")
+@u_max_option
+@click.option("--format", "fmt", type=click.Choice(["text", "json"]), default="text", show_default=True,
+              help="text or json.")
+@click.option("--out", type=click.Path(dir_okay=False), help="Write here instead of stdout.")
+@handle_errors
+def control_place(model, preset, params_file, sets, convention, poles_text, dt, u_max, fmt, out):
+    """Pole placement about the upright (scipy.signal.place_poles) on the smooth plant."""
+    plant = resolve_plant(model, preset, params_file, with_u_max(sets, u_max))
+    conv = get_convention(convention)
+    from furutagen.cli.common import parse_poles
+    from furutagen.control.place import design_place, place_json
+
+    design = design_place(plant, parse_poles(poles_text), dt)
+    data = {"plant": plant.describe(), "convention": conv.name, "state": list(conv.names),
+            **place_json(design, conv)}
+    if fmt == "json":
+        emit(json.dumps(data, indent=2) + "\n", out)
+        return
+    K = data["K"]
+    eig = ", ".join(f"{z.real:.4g}{z.imag:+.4g}j" for z in design.continuous_equivalent)
+    lines = [f"pole placement about the upright ({'discrete, ZOH, dt = %g s' % dt if dt else 'continuous'}), "
+             f"{plant.preset} / {plant.model}, input u in {plant.input_unit}, {conv.name} convention",
+             f"K = [{', '.join(f'{v:.6g}' for v in K)}]   (u = -K x, x = ({', '.join(conv.names)}))",
+             f"closed-loop eigenvalues{' (continuous equivalents)' if dt else ''}: {eig}",
+             _design_model_line(design.design_model)]
+    emit("\n".join(lines) + "\n", out)
+
+
+@control.command("kalman")
+@model_options
+@convention_option
+@click.option("--control-dt", "dt", type=float, default=None, help="Sample time, s (default 0.002).")
+@click.option("--encoder-counts", type=int, default=2048, show_default=True,
+              help="Counts per revolution of both encoders (the measurement noise (2 pi / N)^2 / 12).")
+@click.option("--process-noise", type=float, default=None,
+              help="Standard deviation of the white acceleration disturbance, rad/s^2 "
+                   "[default: furutagen.control.estimators.DEFAULT_PROCESS_NOISE].")
+@u_max_option
+@click.option("--format", "fmt", type=click.Choice(["text", "json"]), default="text", show_default=True,
+              help="text or json.")
+@click.option("--out", type=click.Path(dir_okay=False), help="Write here instead of stdout.")
+@handle_errors
+def control_kalman(model, preset, params_file, sets, convention, dt, encoder_counts, process_noise, u_max, fmt,
+                   out):
+    """Discrete steady-state Kalman filter for the sampled plant, and its LQG pair.
+
+    The gain L, the estimator's eigenvalues, the predicted RMS error of each state, and the LQG
+    closed loop with the preset's LQR (the union of both sets of eigenvalues).
+    """
+    plant = resolve_plant(model, preset, params_file, with_u_max(sets, u_max))
+    conv = get_convention(convention)
+    from furutagen.control.estimators import DEFAULT_PROCESS_NOISE, design_kalman, lqg_eigenvalues
+    from furutagen.control.lqr import DEFAULT_DT, _complex_list, design_lqr
+
+    dt = DEFAULT_DT if dt is None else dt
+    kf = design_kalman(plant, dt, encoder_counts, DEFAULT_PROCESS_NOISE if process_noise is None else process_noise)
+    lqr = design_lqr(plant, dt=dt, dt_option="--control-dt")
+    ctrl, est, union = lqg_eigenvalues(lqr, kf)
+    data = {"plant": plant.describe(), "convention": conv.name, "state": list(conv.names), **kf.to_json(conv),
+            "lqg": {"K": [float(v) for v in conv.gain_out(lqr.K)],
+                    "controller_eigenvalues": _complex_list(ctrl), "estimator_eigenvalues": _complex_list(est),
+                    "closed_loop_eigenvalues": _complex_list(union),
+                    "separation": "the LQG closed loop's eigenvalues are the controller's and the estimator's"}}
+    if fmt == "json":
+        emit(json.dumps(data, indent=2) + "\n", out)
+        return
+    pr = data["predicted_rms_error"]
+    lines = [f"Kalman filter (discrete, steady state, dt = {dt:g} s) for {plant.preset} / {plant.model}, "
+             f"{encoder_counts} counts/rev, {conv.name} convention",
+             f"measurement variance (2 pi / N)^2 / 12 = {data['measurement_variance_rad2']:.3g} rad^2; "
+             f"process noise sigma_a = {data['process_noise_rad_s2']:g} rad/s^2",
+             "L = [" + "; ".join(", ".join(f"{v:.5g}" for v in row) for row in data["L"]) + "]",
+             "estimator eigenvalues |z|: " + ", ".join(f"{abs(z):.4f}" for z in kf.eigenvalues),
+             "predicted RMS error: " + ", ".join(f"{k} {v:.3g}" for k, v in zip(conv.names, pr.values())),
+             "LQG closed loop |z|: " + ", ".join(f"{abs(z):.4f}" for z in union),
+             _design_model_line(kf.design_model)]
     emit("\n".join(lines) + "\n", out)
 
 

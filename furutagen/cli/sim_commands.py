@@ -6,6 +6,8 @@ import sys
 import click
 
 from furutagen.cli.common import (
+    build_controller,
+    design_options,
     convention_option,
     get_convention,
     handle_errors,
@@ -54,13 +56,19 @@ from furutagen.cli.group import main
                    "furutagen.sim.simulation.DEFAULT_MAX_STEPS]")
 @click.option("--dt", default=1e-3, show_default=True, type=float,
               help="Largest step of --engine c --method rk4, s (with --controller: at most --control-dt).")
-@click.option("--controller", type=click.Choice(["lqr", "swingup"]), default=None,
-              help="Close the loop: LQR balance or energy swing-up (sampled, zero-order hold; the "
-                   "CSV rows are then the sample times).")
+@click.option("--controller", type=click.Choice(["lqr", "swingup", "lqg"]), default=None,
+              help="Close the loop: LQR balance, energy swing-up, or LQG (the LQR with the Kalman filter; "
+                   "needs --encoder-counts). Sampled, zero-order hold; the CSV rows are the sample times.")
 @click.option("--control-dt", type=float, default=None,
               help="Controller sample time, s (default 0.002).")
 @click.option("--encoder-counts", type=int, default=None,
               help="Quantise the measured angles to 2 pi / N and estimate the velocities from them.")
+@click.option("--estimator", type=click.Choice(["diff", "kalman", "ekf"]), default=None,
+              help="With --encoder-counts: diff (filtered difference, default), kalman (steady-state, "
+                   "at the upright), ekf (extended, the nonlinear model; Python engines).")
+@click.option("--process-noise", type=float, default=None,
+              help="kalman/ekf: std of the white acceleration disturbance, rad/s^2 (default 5).")
+@design_options
 @u_max_option
 @click.option("--no-plots", is_flag=True, help="Only trajectory.csv and the JSON files.")
 @click.option("--animate", is_flag=True, help="Also write motion.gif.")
@@ -68,7 +76,8 @@ from furutagen.cli.group import main
 @handle_errors
 def simulate(model, preset, params_file, sets, urdf_file, convention, x0, torque, voltage, t_final,
              points, engine, method, rtol, atol, accuracy, compares, out_dir, max_steps, dt, controller,
-             control_dt, encoder_counts, u_max, no_plots, animate, quiet):
+             control_dt, encoder_counts, estimator, process_noise, q_text, r_value, gain_text, poles_text,
+             friction_comp, swingup_sets, u_max, no_plots, animate, quiet):
     """Simulate the plant and write its files.
 
     CSV, JSON and figures; default: the preset's experiment.
@@ -89,9 +98,11 @@ def simulate(model, preset, params_file, sets, urdf_file, convention, x0, torque
         raise InputError("--points does not apply with --controller: the rows are the sample times "
                          "(set --control-dt)")
     points = 1001 if points is None else points
+    designed = any(v is not None for v in (q_text, r_value, gain_text, poles_text, friction_comp)) or swingup_sets
     if controller is None:
-        if control_dt is not None or encoder_counts is not None:
-            raise InputError("--control-dt and --encoder-counts need --controller lqr|swingup")
+        if control_dt is not None or encoder_counts is not None or estimator is not None or designed:
+            raise InputError("--control-dt, --encoder-counts, --estimator and the design options need "
+                             "--controller lqr|swingup|lqg")
         profile = resolve_input(plant, None, torque, voltage)
     else:
         if torque is not None or voltage is not None:
@@ -99,6 +110,11 @@ def simulate(model, preset, params_file, sets, urdf_file, convention, x0, torque
         if compares:
             raise InputError("--compare runs open-loop inputs only, not with --controller")
         profile = None
+        from furutagen.control.lqr import DEFAULT_DT
+
+        controller = build_controller(plant, controller, DEFAULT_DT if control_dt is None else control_dt,
+                                      conv, params_file, q_text, r_value, gain_text, poles_text,
+                                      friction_comp, swingup_sets)
     if accuracy is not None and (rtol is not None or atol is not None):
         raise InputError("give --accuracy or --rtol/--atol, not both")
     check_output_dir(out_dir)  # an unwritable --out fails before any work; nothing is created
@@ -110,7 +126,8 @@ def simulate(model, preset, params_file, sets, urdf_file, convention, x0, torque
 
     result = run(plant, state, profile, t_final, points, engine, rtol, atol, method,
                  progress=progress, max_steps=max_steps, dt=dt, controller=controller,
-                 control_dt=control_dt, encoder_counts=encoder_counts, accuracy=accuracy)
+                 control_dt=control_dt, encoder_counts=encoder_counts, accuracy=accuracy,
+                 estimator=estimator, process_noise=process_noise)
     from furutagen.output import sim_files
 
     others = []
@@ -131,7 +148,7 @@ def simulate(model, preset, params_file, sets, urdf_file, convention, x0, torque
             caught = "not caught" if c["catch_time"] is None else f"caught at {c['catch_time']:.6g} s"
             held = ("not held within 2 deg" if c["settled_time"] is None
                     else f"within 2 deg from {c['settled_time']:.6g} s")
-            if c["kind"] == "lqr":      # no swing phase: nothing to catch
+            if c["kind"] in ("lqr", "lqg"):      # no swing phase: nothing to catch
                 caught = "balancing"
             click.echo(f"  {c['kind']}: {caught}, {held}, peak |u| {c['peak_u']:.3g} {plant.input_unit}, "
                        f"arm excursion {c['arm_excursion']:.3g} rad", err=True)

@@ -187,22 +187,40 @@ class _Controller(ctypes.Structure):
                 ("catch_angle", ctypes.c_double), ("release_angle", ctypes.c_double),
                 ("catch_energy", ctypes.c_double), ("accel_limit", ctypes.c_double),
                 ("energy_ref", ctypes.c_double),
-                ("encoder_counts", ctypes.c_long), ("cutoff_hz", ctypes.c_double)]
+                ("encoder_counts", ctypes.c_long), ("cutoff_hz", ctypes.c_double),
+                ("estimator", ctypes.c_int), ("Ad", ctypes.c_double * 16), ("Bd", ctypes.c_double * 4),
+                ("L", ctypes.c_double * 8), ("ff_amplitude", ctypes.c_double), ("ff_width", ctypes.c_double),
+                ("start_rate", ctypes.c_double), ("start_band", ctypes.c_double)]
 
 
-def c_controller(controller, encoders) -> _Controller:
-    """The C struct of a furutagen LQR or swing-up controller (same settings, same semantics)."""
-    kind = {"lqr": 0, "swingup": 1}.get(controller.kind)
+def c_controller(controller, encoders, estimator=None) -> _Controller:
+    """The C struct of a furutagen LQR or swing-up controller (same settings, same semantics),
+    with its friction feedforward and, for ``estimator.kind == "kalman"``, the filter's matrices."""
+    kind = {"lqr": 0, "lqg": 0, "swingup": 1}.get(controller.kind)
     if kind is None:
         raise InputError(f"the c engine runs the generated lqr and swingup controllers, not {controller.kind!r}")
     c = _Controller(kind, float(controller.dt), (ctypes.c_double * 4)(*controller.K))
     if kind == 1:
         s = controller.settings
         for name in ("energy_gain", "swing_limit", "centre_gain", "centre_damping", "catch_angle",
-                     "release_angle", "catch_energy", "accel_limit", "energy_ref"):
+                     "release_angle", "catch_energy", "accel_limit", "energy_ref", "start_rate", "start_band"):
             setattr(c, name, float(getattr(s, name)))
     c.encoder_counts = int(encoders.counts or 0)
     c.cutoff_hz = float(encoders.cutoff_hz)
+    ff = getattr(controller, "feedforward", None)
+    if ff is not None:
+        c.ff_amplitude, c.ff_width = float(ff.amplitude), float(ff.width)
+    if estimator is not None:
+        if estimator.kind != "kalman":
+            raise InputError(f"the c engine runs the diff and kalman estimators, not {estimator.kind!r} "
+                             "(use a Python engine, e.g. --engine idas)")
+        if not c.encoder_counts:
+            raise InputError("an estimator needs --encoder-counts")
+        d = estimator.design
+        c.estimator = 1
+        c.Ad[:] = [float(v) for v in d.Ad.ravel()]
+        c.Bd[:] = [float(v) for v in d.Bd.ravel()]
+        c.L[:] = [float(v) for v in d.L.ravel()]
     return c
 
 
@@ -212,33 +230,38 @@ def _bind_control(lib):
                                        ctypes.POINTER(_Options), dbl, dbl, ctypes.POINTER(ctypes.c_int),
                                        dbl, ctypes.POINTER(_Stats), ctypes.c_char_p, ctypes.c_size_t]
     lib.furuta_closed_loop.restype = ctypes.c_int
+    lib.furuta_closed_loop_log.argtypes = [dbl, dbl, ctypes.POINTER(_Controller), ctypes.c_double,
+                                           ctypes.POINTER(_Options), dbl, dbl, ctypes.POINTER(ctypes.c_int),
+                                           dbl, dbl, dbl, ctypes.POINTER(_Stats), ctypes.c_char_p, ctypes.c_size_t]
+    lib.furuta_closed_loop_log.restype = ctypes.c_int
     lib.furuta_closed_loop_samples.argtypes = [ctypes.c_double, ctypes.c_double]
     lib.furuta_closed_loop_samples.restype = ctypes.c_long
     return lib
 
 
-def run_closed_loop(plant, controller, encoders, x0, t_final, method, rtol, atol, max_steps, step):
-    """The sampled loop of `furutagen.sim.closed_loop` in the generated C (``furuta_closed_loop``):
-    the same controller and semantics (registered as the ``c`` closed-loop provider)."""
-    import ctypes
-
+def run_closed_loop(plant, controller, encoders, x0, t_final, method, rtol, atol, max_steps, step,
+                    estimator=None):
+    """The sampled loop of `furutagen.sim.closed_loop` in the generated C (``furuta_closed_loop_log``):
+    the same controller, estimator and semantics (registered as the ``c`` closed-loop provider).
+    Returns ``(X, U, modes, stats, extra)`` with ``extra`` = {"u_ff": (N,), "estimate": (N, 4)}."""
     lib = _bind_control(load(plant.model, plant.actuator))
-    c = c_controller(controller, encoders)
+    c = c_controller(controller, encoders, estimator)
     opt = _Options(C_METHODS[method], rtol, atol, min(step, controller.dt), max_steps)
     n = int(lib.furuta_closed_loop_samples(float(t_final), float(controller.dt))) + 1
-    X, U, xf = np.zeros((n, 4)), np.zeros(n), np.zeros(4)
+    X, U, xf, uff, xhat = np.zeros((n, 4)), np.zeros(n), np.zeros(4), np.zeros(n), np.zeros((n, 4))
     modes = (ctypes.c_int * n)()
     st, err = _Stats(), ctypes.create_string_buffer(512)
     x0a, p = np.array(x0, dtype=float), np.array(plant.params.vector(), dtype=float)
-    rc = lib.furuta_closed_loop(_ptr(x0a), _ptr(p), ctypes.byref(c), float(t_final), ctypes.byref(opt),
-                                _ptr(X), _ptr(U), modes, _ptr(xf), ctypes.byref(st), err, len(err))
+    rc = lib.furuta_closed_loop_log(_ptr(x0a), _ptr(p), ctypes.byref(c), float(t_final), ctypes.byref(opt),
+                                    _ptr(X), _ptr(U), modes, _ptr(uff), _ptr(xhat), _ptr(xf), ctypes.byref(st),
+                                    err, len(err))
     if rc != 0:
         raise SolverError(f"c engine closed loop: {err.value.decode(errors='replace')}")
     names = {0: "swing", 1: "catch"}
     mode = [names[m] for m in modes] if controller.kind == "swingup" else ["catch"] * n
     stats = {"steps": st.steps, "rhs_evals": st.rhs_evals, "jacobian_evals": st.jac_evals,
              "error_test_failures": st.rejected}
-    return X, U, mode, stats
+    return X, U, mode, stats, {"u_ff": uff, "estimate": xhat}
 
 
 def _integrator(plant, rtol, atol, max_steps, method, dt):

@@ -12,30 +12,46 @@ import math
 import numpy as np
 
 from furutagen.core.errors import InputError
+from furutagen.control.swingup import pumping_factor
 from furutagen.model.conventions import wrap
 from furutagen.sim import engines
 
 
 class LQRController:
-    """``u = -K (x - 0)`` with both angles wrapped to (-pi, pi] (the upright, any turn of the arm)."""
+    """``u = -K (x - 0) + u_ff`` with both angles wrapped to (-pi, pi] (the upright, any turn of
+    the arm); ``u_ff`` the friction feedforward (`furutagen.control.friction`) when given."""
 
     kind = "lqr"
 
-    def __init__(self, K, dt: float | None, design=None):
+    def __init__(self, K, dt: float | None, design=None, feedforward=None, source: str = "lqr"):
         self.K = np.asarray(K, dtype=float).ravel()
+        if self.K.shape != (4,) or not np.all(np.isfinite(self.K)):
+            raise InputError(f"a gain K needs four finite numbers, got {np.asarray(K).tolist()!r}")
         self.dt = dt
         self.design = design
+        self.feedforward = feedforward
+        self.source = source          # "lqr", "place" or "given" (--gain)
         self.mode = "catch"
+        self.u_ff = 0.0
 
     def reset(self) -> None:
         self.mode = "catch"
+        self.u_ff = 0.0
 
-    def __call__(self, x) -> float:
+    def feedback(self, x) -> float:
         e = np.array([wrap(x[0]), wrap(x[1]), x[2], x[3]])
         return float(-self.K @ e)
 
+    def __call__(self, x) -> float:
+        self.u_ff = self.feedforward(x) if self.feedforward is not None else 0.0
+        return self.feedback(x) + self.u_ff
+
     def describe(self) -> dict:
-        return {"kind": self.kind, "K": self.K.tolist(), "dt": self.dt}
+        out = {"kind": self.kind, "K": self.K.tolist(), "dt": self.dt, "gain_source": self.source,
+               "friction_compensation": None if self.feedforward is None else self.feedforward.describe()}
+        if self.design is not None and hasattr(self.design, "design_model"):
+            out["design_model"] = self.design.design_model
+        return out
 
 
 class SwingUpController:
@@ -43,16 +59,20 @@ class SwingUpController:
 
     kind = "swingup"
 
-    def __init__(self, plant, K, dt: float | None, settings=None):
+    def __init__(self, plant, K, dt: float | None, settings=None, feedforward=None, design=None,
+                 source: str = "lqr"):
+        from furutagen.control.friction import design_plant
         from furutagen.control.swingup import default_settings, pendulum_constants
 
         self.settings = (settings or default_settings(plant)).validate()
-        self.lqr = LQRController(K, dt)
+        self.lqr = LQRController(K, dt, design, feedforward, source)
         self.dt = dt
+        self.feedforward = feedforward
         self.J1, self.mgl, _ = pendulum_constants(plant.params)
-        self.plant = plant
-        self._p = plant.params.vector()
+        self.plant = design_plant(plant)     # the inverse below is the smooth model's (no Coulomb)
+        self._p = self.plant.params.vector()
         self.mode = "swing"
+        self.u_ff = 0.0
 
     @property
     def K(self):
@@ -60,6 +80,7 @@ class SwingUpController:
 
     def reset(self) -> None:
         self.mode = "swing"
+        self.u_ff = 0.0
 
     def energy(self, theta1, dtheta1) -> float:
         return 0.5 * self.J1 * dtheta1 ** 2 + self.mgl * (math.cos(theta1) - 1.0)
@@ -74,12 +95,15 @@ class SwingUpController:
         elif self.mode == "catch" and abs(angle) > s.release_angle:
             self.mode = "swing"
         if self.mode == "catch":
-            return self.lqr(x)
-        pump = s.energy_gain * (s.energy_ref - E) * (-x[3] * math.cos(x[1]))
+            u = self.lqr(x)
+            self.u_ff = self.lqr.u_ff
+            return u
+        pump = s.energy_gain * (s.energy_ref - E) * pumping_factor(s, self.mgl, E, x[1], x[3])
         centre = -s.centre_gain * float(wrap(x[0])) - s.centre_damping * x[2]
         accel = float(np.clip(pump + centre, -s.accel_limit, s.accel_limit))
-        u = self.input_for_arm_acceleration(x, accel)
-        return float(np.clip(u, -s.swing_limit, s.swing_limit))
+        u = float(np.clip(self.input_for_arm_acceleration(x, accel), -s.swing_limit, s.swing_limit))
+        self.u_ff = self.feedforward(x) if self.feedforward is not None else 0.0
+        return u + self.u_ff
 
     def input_for_arm_acceleration(self, x, accel: float) -> float:
         """The input that gives the arm the acceleration ``accel`` (collocated partial feedback
@@ -97,19 +121,45 @@ class SwingUpController:
         return tau
 
     def describe(self) -> dict:
-        return {"kind": self.kind, "K": self.K.tolist(), "dt": self.dt, "settings": self.settings.to_json()}
+        return {**self.lqr.describe(), "kind": self.kind, "settings": self.settings.to_json()}
 
 
-def make_controller(plant, kind, dt, q=None, r=None, settings=None):
-    """A furutagen controller by name ("lqr", "swingup") with the default or given design."""
+def make_controller(plant, kind, dt, q=None, r=None, settings=None, gain=None, friction_comp=None,
+                    friction_width=None, poles=None):
+    """A furutagen controller by name ("lqr", "swingup") with the default or given design.
+
+    The gain: ``gain`` (4 numbers, furutagen's states) when given, else pole placement at
+    ``poles`` (`furutagen.control.place`), else the LQR with weights ``q``, ``r``; every design is
+    on the smooth plant (`furutagen.control.friction.design_plant`). ``friction_comp``: "on",
+    "off" or None (on when fc0 > 0) adds the Coulomb feedforward of width ``friction_width``.
+    """
+    from furutagen.control.friction import DEFAULT_WIDTH, friction_feedforward
     from furutagen.control.lqr import design_lqr
 
+    if kind == "lqg":       # the LQR with the Kalman filter (the loop builds the filter)
+        ctrl = make_controller(plant, "lqr", dt, q, r, settings, gain, friction_comp, friction_width, poles)
+        ctrl.default_estimator = "kalman"
+        ctrl.kind = "lqg"
+        return ctrl
     if kind not in ("lqr", "swingup"):
-        raise InputError(f"unknown controller {kind!r}; known controllers: lqr, swingup")
-    design = design_lqr(plant, q, r, dt, dt_option="--control-dt")
+        raise InputError(f"unknown controller {kind!r}; known controllers: lqr, swingup, lqg")
+    given = [name for name, v in (("--gain", gain), ("--poles", poles)) if v is not None]
+    if len(given) > 1 or (given and (q is not None or r is not None)):
+        raise InputError("give one of --gain, --poles or --q/--r")
+    if gain is not None:
+        design, K, source = None, np.asarray(gain, dtype=float), "given"
+    elif poles is not None:
+        from furutagen.control.place import design_place
+
+        design = design_place(plant, poles, dt, dt_option="--control-dt")
+        K, source = design.K, "place"
+    else:
+        design = design_lqr(plant, q, r, dt, dt_option="--control-dt")
+        K, source = design.K, "lqr"
+    ff = friction_feedforward(plant, friction_comp, DEFAULT_WIDTH if friction_width is None else friction_width)
     if kind == "lqr":
-        return LQRController(design.K, dt, design)
-    return SwingUpController(plant, design.K, dt, settings)
+        return LQRController(K, dt, design, ff, source)
+    return SwingUpController(plant, K, dt, settings, ff, design, source)
 
 
 def controller_spec(plant, dt: float | None = None, q=None, r=None, settings=None) -> dict:
@@ -138,5 +188,5 @@ def _registered(kind):
     return make
 
 
-for _kind in ("lqr", "swingup"):
+for _kind in ("lqr", "swingup", "lqg"):
     engines.register("controller", _kind, _registered(_kind))

@@ -54,6 +54,7 @@ class LQRDesign:
     continuous_equivalent: np.ndarray
     margins: dict
     plant_input_unit: str
+    design_model: dict | None = None
 
     def to_json(self, convention=None) -> dict:
         K = self.K if convention is None else convention.gain_out(self.K)
@@ -64,6 +65,7 @@ class LQRDesign:
             "closed_loop_eigenvalues": _complex_list(self.closed_loop),
             "continuous_equivalent_eigenvalues": _complex_list(self.continuous_equivalent),
             "margins": self.margins,
+            "design_model": self.design_model,
         }
 
 
@@ -158,9 +160,10 @@ def design_lqr(plant, q=None, r=None, dt: float | None = None, dt_option: str = 
     from scipy.linalg import solve_continuous_are, solve_discrete_are
 
     from furutagen.analysis.linearization import linearize
+    from furutagen.control.friction import design_model, design_plant
 
     Q, R = _weights(plant, q, r)
-    eq = linearize(plant, None, [0])[0]
+    eq = linearize(design_plant(plant), None, [0])[0]     # the smooth plant: Coulomb excluded
     if not eq.controllable:
         raise InputError("the plant is not controllable at the upright: no LQR gain exists")
     A, B = eq.A, eq.B
@@ -200,4 +203,4 @@ def design_lqr(plant, q=None, r=None, dt: float | None = None, dt_option: str = 
                           f"{slow.real:.3g}{slow.imag:+.3g}j{hint}")
     order = np.argsort(-np.real(ceq))
     return LQRDesign(K.ravel(), Q, R, dt, A, B, cl[order], ceq[order], margins(A, B, K, dt),
-                     plant.input_unit)
+                     plant.input_unit, design_model(plant))

@@ -16,6 +16,13 @@ simply proportional to ``a``: the controller inverts the model's arm and pendulu
 torque that gives ``a`` (collocated partial feedback linearization) and the actuator for the
 input (the motor's back-EMF added back), then limits it to ``+-u_swing`` (within ``u_max``).
 
+Start: hanging at rest the pumping factor ``-dtheta1 cos theta1`` is zero, and only numerical
+noise (or, on a rig, a disturbance) would start the swing; arm Coulomb friction swallows such
+noise. So while the pendulum's energy is within ``start_band`` (a fraction of the swing range
+2 m1 g l1) of the hanging rest (``E < -2 m1 g l1 (1 - start_band)``), the factor's magnitude is
+raised to at least ``start_rate`` (rad/s; its sign kept, + at zero): a deterministic kick that
+ends once the pendulum swings (0.02 of the range: a swing of about 0.28 rad).
+
 Catch: inside |wrap(theta1)| < catch_angle with |E - E_ref| < catch_energy the LQR takes over;
 it lets go only beyond release_angle (> catch_angle), so the switch cannot chatter.
 """
@@ -40,6 +47,8 @@ class SwingUpSettings:
     catch_energy: float         # J
     accel_limit: float = 1e9    # rad/s^2: largest arm acceleration asked for
     energy_ref: float = 0.0     # J (0: the upright at rest)
+    start_rate: float = 0.5     # rad/s: the pumping factor's floor near the hanging rest (the kick)
+    start_band: float = 0.02    # the kick's energy band, a fraction of 2 m1 g l1 above the hanging rest
 
     def to_json(self) -> dict:
         return asdict(self)
@@ -49,9 +58,11 @@ class SwingUpSettings:
             if not math.isfinite(value):
                 raise InputError(f"swing-up {name} must be finite, got {value!r}")
         for name in ("energy_gain", "swing_limit", "catch_angle", "release_angle", "catch_energy",
-                     "accel_limit"):
+                     "accel_limit", "start_rate"):
             if getattr(self, name) <= 0:
                 raise InputError(f"swing-up {name} must be > 0, got {getattr(self, name)!r}")
+        if not 0 <= self.start_band < 1:
+            raise InputError(f"swing-up start_band must lie in [0, 1), got {self.start_band!r}")
         if self.centre_gain < 0 or self.centre_damping < 0:
             raise InputError("swing-up centre gains must be >= 0")
         if not self.release_angle > self.catch_angle:
@@ -85,6 +96,14 @@ def default_settings(plant) -> SwingUpSettings:
 
         s = replace(s, swing_limit=u_max)
     return s
+
+
+def pumping_factor(settings, mgl: float, E: float, theta1: float, dtheta1: float) -> float:
+    """``-dtheta1 cos theta1``, raised to at least ``start_rate`` near the hanging rest (the kick)."""
+    w = -dtheta1 * math.cos(theta1)
+    if E < -2 * mgl * (1 - settings.start_band) and abs(w) < settings.start_rate:
+        w = math.copysign(settings.start_rate, w) if w != 0 else settings.start_rate
+    return w
 
 
 def pendulum_constants(params) -> tuple[float, float, float]:

@@ -355,6 +355,7 @@ class ParamFile:
     values: dict           # from [parameters]
     derived: dict          # from [arm] / [pendulum] geometry (inertias computed)
     notes: tuple           # how each derived value was computed
+    swingup: dict = None   # from [swingup]: swing-up settings by name (checked by furutagen.control)
 
 
 def _read_toml_data(path: Path) -> dict:
@@ -436,10 +437,10 @@ def read_param_file(path: str | Path) -> ParamFile:
     path = Path(path)
     where = repr(str(path))
     data = _read_toml_data(path)
-    unknown = set(data) - {"base", "actuator", "parameters", "arm", "pendulum"}
+    unknown = set(data) - {"base", "actuator", "parameters", "arm", "pendulum", "swingup"}
     if unknown:
         raise InputError(f"{where}: unknown key or table {sorted(unknown)[0]!r}; known: base, actuator, "
-                         "[parameters], [arm], [pendulum]")
+                         "[parameters], [arm], [pendulum], [swingup]")
     base = data.get("base")
     if base is not None and (not isinstance(base, str) or base not in PRESET_INFO):
         raise InputError(f"{where}: base {base!r} is not a preset; known presets: {', '.join(PRESET_INFO)}")
@@ -460,7 +461,11 @@ def read_param_file(path: str | Path) -> ParamFile:
     if clash:
         raise InputError(f"{where}: {clash[0]} is given in [parameters] and also follows from the "
                          "geometry tables; give it once")
-    return ParamFile(str(path), base, actuator, values, derived, tuple(notes))
+    swing = data.get("swingup", {})
+    if not isinstance(swing, dict):
+        raise InputError(f"{where}: [swingup] must be a table")
+    swingup = {name: _number_in(swing, name, f"[swingup] of {where}") for name in swing}
+    return ParamFile(str(path), base, actuator, values, derived, tuple(notes), swingup)
 
 
 def read_toml(path: str | Path) -> dict[str, float]:

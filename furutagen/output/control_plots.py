@@ -110,3 +110,74 @@ def montecarlo_figure(result):
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
     return fig
+
+
+def loop_figures(plant, design, convention) -> dict:
+    """``bode.png``, ``response.png``, ``poles.png`` of a design (see `furutagen.control.loop_analysis`)."""
+    from furutagen.control.loop_analysis import analyse
+    from furutagen.output.plots import png
+
+    a = analyse(design)
+    label = f"{plant.preset} / {plant.model}"
+    files = {}
+    fig = Figure(figsize=(7, 5.4))
+    ax1, ax2 = fig.add_subplot(2, 1, 1), fig.add_subplot(2, 1, 2)
+    ax1.semilogx(a.w, 20 * np.log10(np.abs(a.L)), color="tab:blue", label="|L| = |K (sI - A)^-1 B|")
+    ax1.axhline(0, color="0.5", lw=0.8, ls="--", label="0 dB")
+    phase = np.degrees(np.unwrap(np.angle(a.L)))
+    # one branch of the phase: the one in (-360, 0] at the crossover (or at the lowest frequency)
+    ref = np.interp(a.crossover_w, a.w, phase) if a.crossover_w is not None else phase[0]
+    phase = phase - 360.0 * np.ceil(ref / 360.0)
+    ax2.semilogx(a.w, phase, color="tab:orange", label="arg L")
+    for level in (-180, 180):
+        ax2.axhline(level, color="0.5", lw=0.8, ls="--")
+    m = a.margins
+    pm = m.get("phase_margin_deg")
+    gm = f"gain k in [{m['gain_margin_low']:.3g}, {'inf' if m['gain_margin_high'] is None else format(m['gain_margin_high'], '.3g')}]"
+    if a.crossover_w is not None:
+        for ax in (ax1, ax2):
+            ax.axvline(a.crossover_w, color="tab:red", lw=1,
+                       label=f"crossover {a.crossover_w:.3g} rad/s, phase margin "
+                             f"{'inf' if pm is None else format(pm, '.1f')} deg")
+    ax1.set_ylabel("magnitude, dB")
+    ax2.set_ylabel("phase, deg")
+    ax2.set_xlabel("frequency, rad/s" + (f" (up to Nyquist, dt = {a.dt:g} s)" if a.discrete else ""))
+    ax1.set_title(f"loop at the plant input ({label}); margins: {gm}")
+    ax1.legend(fontsize=7, loc="lower left")
+    ax2.legend(fontsize=7, loc="lower left")
+    files["bode.png"] = png(fig)
+
+    fig = Figure(figsize=(7, 4.8))
+    ax1, ax2 = fig.add_subplot(2, 1, 1), fig.add_subplot(2, 1, 2, sharex=None)
+    xs = convention.states_out(a.x)
+    ax1.plot(a.t, xs[:, 0], label=f"{convention.names[0]} (arm)")
+    ax1.plot(a.t, xs[:, 1], label=f"{convention.names[1]} (pendulum)")
+    ax1.axhline(0, color="0.5", lw=0.8)
+    ax1.set_ylabel("angle, rad")
+    ax1.set_title(f"closed loop from a 0.2 rad tilt (linear model, {label})")
+    ax1.legend(fontsize=8)
+    ax2.plot(a.t, a.u, color="tab:green", label="u = -K x")
+    ax2.set_ylabel(f"input, {plant.input_unit}")
+    ax2.set_xlabel("time, s")
+    ax2.legend(fontsize=8)
+    files["response.png"] = png(fig)
+
+    fig = Figure(figsize=(5.2, 5.0))
+    ax = fig.add_subplot(1, 1, 1)
+    if a.discrete:
+        th = np.linspace(0, 2 * np.pi, 361)
+        ax.plot(np.cos(th), np.sin(th), color="0.5", lw=0.8, label="unit circle")
+        ax.set_aspect("equal")
+        ax.set_xlabel("Re z")
+        ax.set_ylabel("Im z")
+        title = f"closed-loop poles, z-plane (dt = {a.dt:g} s)"
+    else:
+        ax.axvline(0, color="0.5", lw=0.8, label="imaginary axis")
+        ax.set_xlabel("Re s, 1/s")
+        ax.set_ylabel("Im s, 1/s")
+        title = "closed-loop poles, s-plane"
+    ax.plot(a.poles.real, a.poles.imag, "x", color="tab:red", ms=9, mew=2, label="eig of the closed loop")
+    ax.set_title(f"{title}\n{label}")
+    ax.legend(fontsize=8)
+    files["poles.png"] = png(fig)
+    return files

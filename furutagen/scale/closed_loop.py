@@ -7,12 +7,13 @@ import ctypes
 import numpy as np
 
 
-def controller_task(controller, encoders) -> dict:
+def controller_task(controller, encoders, estimator=None) -> dict:
     """The controller as plain data (the fields of the C struct furuta_controller)."""
     from furutagen.codegen.engine import c_controller
 
-    c = c_controller(controller, encoders)
-    return {name: (list(getattr(c, name)) if name == "K" else getattr(c, name)) for name, _ in c._fields_}
+    c = c_controller(controller, encoders, estimator)
+    return {name: (list(v) if isinstance(v, ctypes.Array) else v)
+            for name, v in ((name, getattr(c, name)) for name, _ in c._fields_)}
 
 
 def run_closed_loop_chunk(task: dict) -> dict:
@@ -25,8 +26,8 @@ def run_closed_loop_chunk(task: dict) -> dict:
     lib = _bind_control(load(task["model"], task["actuator"]))
     c = _Controller()
     for name, value in task["controller"].items():
-        if name == "K":
-            c.K = (ctypes.c_double * 4)(*value)
+        if isinstance(value, list):
+            getattr(c, name)[:] = value
         else:
             setattr(c, name, value)
     opt = _Options(C_METHODS[task["method"]], task["rtol"], task["atol"], task["step"], task["max_steps"])

@@ -19,6 +19,14 @@ The controller protocol (what this layer runs; `furutagen.control` implements it
 - ``__call__(x) -> u`` — the input for the measured state ``x`` (4,), in the actuator's unit;
 - ``describe() -> dict`` — the ``controller`` block of summary.json.
 
+An estimator (optional; `furutagen.control.estimators` implements ``kalman`` and ``ekf``) turns
+the quantised angles into the state the controller sees, in place of the filtered difference:
+
+- ``dt``, ``kind``; ``reset(q0) -> x_hat0`` with the first measured angles (2,);
+- ``update(q, u_prev) -> x_hat`` (4,) each later sample, ``u_prev`` the input applied over the
+  interval just ended; ``describe() -> dict``.
+
+Controllers may expose ``u_ff`` (the friction feedforward in their last output): it is logged.
 The whole loop can also run inside an engine that registers a ``closed_loop`` provider
 (`furutagen.sim.engines`; the generated C does).
 """
@@ -97,6 +105,11 @@ class Encoders:
         step = 2 * math.pi / self.counts
         return np.round(q / step) * step
 
+    def angles(self, x) -> np.ndarray:
+        """The measured angles (2,): quantised with encoders, else the true ones."""
+        q = np.asarray(x[:2], dtype=float)
+        return q if self.counts is None else self._quantise(q)
+
     def measure(self, x, dt: float) -> np.ndarray:
         if self.counts is None:
             return np.asarray(x, dtype=float)
@@ -123,13 +136,14 @@ def settled_time(t, x):
 
 def closed_loop(plant, controller, x0, t_final: float, engine: str = "idas",
                 encoders: Encoders | None = None, rtol=None, atol=None, method=None,
-                max_steps: int = 500_000, progress=None, step: float = 1e-3):
+                max_steps: int = 500_000, progress=None, step: float = 1e-3, estimator=None):
     """Run ``controller`` sampled every ``controller.dt`` on ``plant`` (see the module docstring).
 
     ``engine`` is a Python engine (idas, cvodes, scipy, pinocchio: the loop runs here, one
     integration per sample interval) or ``c`` (the generated controller and loop,
     ``furuta_closed_loop``, method dopri by default; ``step`` is rk4's largest step, s, taken no
-    longer than the sample time). Returns a
+    longer than the sample time). ``estimator`` (with ``encoders``) replaces the filtered
+    difference (see the module docstring). Returns a
     `furutagen.sim.simulation.SimulationResult` whose rows are the sample times, with ``controller``
     (the summary block) and ``mode`` (per row) filled in.
     """
@@ -152,15 +166,21 @@ def closed_loop(plant, controller, x0, t_final: float, engine: str = "idas",
         raise InputError(f"{samples} control samples (t-final / control-dt) are more than 5e6")
     x0 = validate_x0(x0)
     encoders = encoders or Encoders()
+    if estimator is not None:
+        if encoders.counts is None:
+            raise InputError(f"the {estimator.kind} estimator works on quantised angles: give --encoder-counts")
+        if estimator.dt != dt:
+            raise InputError(f"the {estimator.kind} estimator was designed for dt = {estimator.dt!r} s, "
+                             f"the controller samples every {dt!r} s")
     t = sample_times(t_final, dt)
     start = time.perf_counter()
     if in_engine:
         run = engines.get("closed_loop", engine)
-        X, U, modes, stats = run(plant, controller, encoders, x0, t_final, method, rtol, atol, max_steps,
-                                 step)
+        X, U, modes, stats, extra = run(plant, controller, encoders, x0, t_final, method, rtol, atol,
+                                        max_steps, step, estimator)
     else:
-        X, U, modes, stats = _run_python(plant, controller, encoders, x0, t, engine, method, rtol, atol,
-                                         max_steps, progress)
+        X, U, modes, stats, extra = _run_python(plant, controller, encoders, estimator, x0, t, engine, method,
+                                                rtol, atol, max_steps, progress)
     wall = time.perf_counter() - start
     if not np.all(np.isfinite(X)):
         raise SolverError(f"{engine}: the closed loop became non-finite")
@@ -168,19 +188,47 @@ def closed_loop(plant, controller, x0, t_final: float, engine: str = "idas",
     energy = np.array(plant.casadi.energy.map(len(t))(X.T, plant.params.vector())).reshape(-1)
     stats["samples"] = len(t) - 1
     summary = summarize(plant, controller, encoders, t, X, U, modes)
+    summary["estimator"] = estimator_summary(encoders, estimator, X, extra["estimate"])
+    if "friction_compensation" in summary and summary["friction_compensation"] is not None:
+        summary["friction_compensation"]["peak_u_ff"] = float(np.max(np.abs(extra["u_ff"])))
     result = SimulationResult(engine, plant, tuple(x0), f"controller:{controller.kind}", float(t_final),
                               rtol, atol, method, t, X, U, tau, energy, stats, wall, [], summary)
     result.mode = np.array(modes)
+    result.u_ff = extra["u_ff"]
+    result.estimate = extra["estimate"]
     return result
 
 
-def _run_python(plant, controller, encoders, x0, t, engine, method, rtol, atol, max_steps, progress):
-    """The loop in Python: measure, control, hold, integrate one interval, for every sample."""
+def estimator_summary(encoders, estimator, X, X_hat) -> dict | None:
+    """summary.json's ``estimator`` block: kind, gain, and the RMS error of each state estimate
+    over the run, measured against the true state (and the filter's prediction for kalman)."""
+    if encoders.counts is None:
+        return None
+    names = ("theta0", "theta1", "dtheta0", "dtheta1")
+    rms = np.sqrt(np.mean((np.asarray(X_hat) - np.asarray(X)) ** 2, axis=0))
+    if estimator is None:
+        out = {"kind": "diff", "law": "filtered backward difference of the quantised angles",
+               "cutoff_hz": encoders.cutoff_hz}
+    else:
+        out = dict(estimator.describe())
+        out.pop("design_model", None)
+        if "predicted_rms_error" in out:
+            out["predicted_rms_error"] = dict(out["predicted_rms_error"])
+    out["rms_error"] = dict(zip(names, rms.tolist()))
+    out["rms_error_definition"] = "sqrt(mean((x_hat - x)^2)) over every sample of the run, per state"
+    return out
+
+
+def _run_python(plant, controller, encoders, estimator, x0, t, engine, method, rtol, atol, max_steps,
+                progress):
+    """The loop in Python: measure, estimate, control, hold, integrate one interval, per sample."""
 
     runner = python_engine(plant, engine, method, rtol, atol, max_steps)
     dt, samples = controller.dt, len(t) - 1
     X = np.empty((samples + 1, 4))
+    X_hat = np.empty((samples + 1, 4))
     U = np.empty(samples + 1)
+    U_ff = np.zeros(samples + 1)
     modes = []
     state = np.array(x0, dtype=float)
     controller.reset()
@@ -190,7 +238,15 @@ def _run_python(plant, controller, encoders, x0, t, engine, method, rtol, atol, 
         X[k] = state
         if isinstance(controller, CallableController):
             controller.t = t[k]
-        U[k] = float(plant.saturate(controller(encoders.measure(state, dt))))
+        if estimator is None:
+            y = encoders.measure(state, dt)
+        elif k == 0:
+            y = np.asarray(estimator.reset(encoders.angles(state)), dtype=float)
+        else:
+            y = estimator.update(encoders.angles(state), U[k - 1])
+        X_hat[k] = y
+        U[k] = float(plant.saturate(controller(y)))
+        U_ff[k] = float(getattr(controller, "u_ff", 0.0))
         if not math.isfinite(U[k]):
             raise SolverError(f"the controller returned {float(U[k])} at t = {t[k]:.6g} s")
         modes.append(controller.mode)
@@ -202,7 +258,7 @@ def _run_python(plant, controller, encoders, x0, t, engine, method, rtol, atol, 
             stats[key] = stats.get(key, 0) + int(v)
         if progress and k % 200 == 0:
             progress(b / t[-1])
-    return X, U, modes, stats
+    return X, U, modes, stats, {"u_ff": U_ff, "estimate": X_hat}
 
 
 def summarize(plant, controller, encoders, t, X, U, modes) -> dict:

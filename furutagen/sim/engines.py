@@ -16,7 +16,9 @@ Kinds of provider
                  step) -> (X, U, modes, stats)``: the whole sampled loop in that engine
 ``batch``        ``run(plant, x0s, params, profile, t, method, rtol, atol, ...) -> ...``
 ``controller``   ``make(plant, dt, **options) -> controller`` (the protocol of
-                 `furutagen.sim.closed_loop`)
+                 `furutagen.sim.closed_loop`); a controller may name the estimator it comes
+                 with (``default_estimator``, e.g. "lqg" -> "kalman")
+``estimator``    ``make(plant, dt, counts, process_noise) -> estimator`` (same protocol module)
 """
 from __future__ import annotations
 
@@ -24,7 +26,7 @@ from importlib import import_module
 
 from furutagen.core.errors import InputError
 
-KINDS = ("open_loop", "closed_loop", "batch", "controller")
+KINDS = ("open_loop", "closed_loop", "batch", "controller", "estimator")
 _registered: dict[tuple[str, str], object] = {}
 _declared: dict[tuple[str, str], str] = {}
 

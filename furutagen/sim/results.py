@@ -83,6 +83,8 @@ class SimulationResult:
     controller: dict | None = None
     mode: np.ndarray | None = None     # closed loop: the controller's mode at each row
     accuracy: dict | None = None       # with simulate(accuracy=TOL): target, rtol, estimate, runs
+    u_ff: np.ndarray | None = None     # closed loop: the friction feedforward inside u, per row
+    estimate: np.ndarray | None = None  # closed loop: (N, 4) the state the controller saw
 
     @property
     def model(self) -> str:
@@ -97,11 +99,16 @@ class SimulationResult:
         return self.x[-1]
 
     def to_csv(self, convention=None) -> str:
-        """``t,theta0,theta1,dtheta0,dtheta1,u,tau,energy`` rows (states in ``convention``)."""
+        """``t,theta0,theta1,dtheta0,dtheta1,u,tau,energy`` rows (states in ``convention``); a
+        closed loop adds ``u_ff``, the friction feedforward contained in ``u``."""
         x = self.x if convention is None else convention.states_out(self.x)
-        table = np.column_stack([self.t, x, self.u, self.tau, self.energy])
+        columns, header = [self.t, x, self.u, self.tau, self.energy], CSV_HEADER
+        if self.u_ff is not None:
+            columns.append(self.u_ff)
+            header += ",u_ff"
+        table = np.column_stack(columns)
         rows = [",".join(f"{v:.17g}" for v in row) for row in table]
-        return CSV_HEADER + "\n" + "\n".join(rows) + "\n"
+        return header + "\n" + "\n".join(rows) + "\n"
 
     def summary(self, convention=None) -> dict:
         x0 = np.array(self.x0) if convention is None else convention.states_out(np.array(self.x0))

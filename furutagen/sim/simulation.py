@@ -84,7 +84,8 @@ def simulate(plant="paper", x0=None, u=None, t_final: float | None = None, point
              method: str | None = None, *, params: Params | None = None, torque=None, voltage=None,
              progress: Callable[[float], None] | None = None, max_steps: int = DEFAULT_MAX_STEPS,
              dt: float = 1e-3, controller=None, control_dt: float | None = None,
-             encoder_counts: int | None = None, accuracy: float | None = None) -> SimulationResult:
+             encoder_counts: int | None = None, accuracy: float | None = None, estimator=None,
+             process_noise: float | None = None) -> SimulationResult:
     """Simulate a plant.
 
     Parameters
@@ -111,6 +112,9 @@ def simulate(plant="paper", x0=None, u=None, t_final: float | None = None, point
     control_dt : sample time, s (default the controller's, else 0.002 s); a furutagen controller
         is refused at any other sample time than the one it was designed for
     encoder_counts : quantise the measured angles to 2 pi / N and estimate the velocities
+    estimator : with ``encoder_counts``: "diff" (default: the filtered difference), "kalman", "ekf"
+        (`furutagen.control.estimators`, noise ``process_noise`` rad/s^2) or an estimator object;
+        the controller "lqg" is the LQR with the Kalman filter
     accuracy : a target final-state error (max abs over the four states, rad and rad/s) instead
         of ``rtol``/``atol``: see `ACCURACY_START`. The result's ``accuracy`` says what was done.
 
@@ -125,7 +129,8 @@ def simulate(plant="paper", x0=None, u=None, t_final: float | None = None, point
         return _with_accuracy(accuracy, rtol, atol, dict(
             plant=plant, x0=x0, u=u, t_final=t_final, points=points, engine=engine, method=method,
             torque=torque, voltage=voltage, progress=progress, max_steps=max_steps, dt=dt,
-            controller=controller, control_dt=control_dt, encoder_counts=encoder_counts))
+            controller=controller, control_dt=control_dt, encoder_counts=encoder_counts,
+            estimator=estimator, process_noise=process_noise))
     preset = PRESET_INFO[plant.preset]
     if isinstance(max_steps, bool) or not isinstance(max_steps, int) or not 1 <= max_steps <= 10**9:
         raise InputError(f"max-steps must be an integer in [1, 1e9], got {max_steps!r}")
@@ -133,7 +138,10 @@ def simulate(plant="paper", x0=None, u=None, t_final: float | None = None, point
         raise InputError(f"dt must be a finite step > 0, got {dt!r}")
     if controller is not None:
         return _closed_loop(plant, controller, control_dt, encoder_counts, x0, u, torque, voltage,
-                            t_final, engine, rtol, atol, method, max_steps, dt, progress)
+                            t_final, engine, rtol, atol, method, max_steps, dt, progress, estimator,
+                            process_noise)
+    if estimator is not None or process_noise is not None:
+        raise InputError("an estimator runs in a closed loop: give a controller")
     profile = resolve_input(plant, u, torque, voltage)
     feedback = None if isinstance(profile, Torque) else profile
     if engine is None:
@@ -279,7 +287,7 @@ def _with_accuracy(target, rtol, atol, kwargs):
 
 
 def _closed_loop(plant, controller, control_dt, encoder_counts, x0, u, torque, voltage, t_final,
-                 engine, rtol, atol, method, max_steps, dt, progress):
+                 engine, rtol, atol, method, max_steps, dt, progress, estimator=None, process_noise=None):
     """`simulate` with a controller: build it, then run the sampled loop on the chosen engine."""
     from furutagen.sim.closed_loop import DEFAULT_CONTROL_DT, CallableController, Encoders, closed_loop
 
@@ -306,5 +314,16 @@ def _closed_loop(plant, controller, control_dt, encoder_counts, x0, u, torque, v
     t_final = preset.t_final if t_final is None else t_final
     engine = engine or "idas"
     encoders = Encoders(encoder_counts)
+    if estimator is None:
+        estimator = getattr(ctrl, "default_estimator", None)
+    if isinstance(estimator, str):
+        if estimator == "diff":
+            estimator = None
+        else:
+            if encoder_counts is None:
+                raise InputError(f"the {estimator} estimator works on quantised angles: give --encoder-counts N")
+            estimator = engines.get("estimator", estimator)(plant, ctrl.dt, encoder_counts, process_noise)
+    elif process_noise is not None and estimator is None:
+        raise InputError("--process-noise sets the kalman or ekf estimator's noise: give --estimator")
     return closed_loop(plant, ctrl, x0, t_final, engine, encoders, rtol, atol, method, max_steps,
-                       progress, step=dt)
+                       progress, step=dt, estimator=estimator)
