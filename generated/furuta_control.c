@@ -30,7 +30,7 @@
 static const double PI = 3.14159265358979323846;
 
 void furuta_default_controller(furuta_controller *c, int kind) {
-    /* designed by furutagen for the "paper" preset: Q = diag(1, 10, 0.1, 0.1), R = 1, ZOH at dt = 0.002 s */
+    /* designed by furutagen: Q = diag(1, 10, 0.1, 0.1), R = 1, ZOH at dt = 0.002 s; on the smooth plant (Coulomb friction excluded); plant: preset paper, model paper */
     static const furuta_real K[NX] = {-0.9316179349, -9.027098792, -0.6325742374, -1.209008915};
     memset(c, 0, sizeof *c);
     c->kind = kind;
@@ -198,8 +198,9 @@ furuta_real furuta_controller_step(const furuta_controller *c, furuta_controller
     u = c->kind == FURUTA_CTRL_LQR ? lqr(c, y) : swingup(c, s, p, y);
     s->u_ff = c->ff_amplitude != 0 ? c->ff_amplitude * FURUTA_MATH(tanh)(y[2] / c->ff_width) : 0;
     u += s->u_ff;
-    /* what the plant will apply (its saturation), for the estimator's next prediction */
-    s->u_prev = u > lim ? lim : u < -lim ? -lim : u;
+    /* what the plant will apply (its saturation) less the feedforward, which cancels the Coulomb
+       friction the smooth design model leaves out: the estimator's next model input */
+    s->u_prev = (u > lim ? lim : u < -lim ? -lim : u) - s->u_ff;
     return u;
 }
 

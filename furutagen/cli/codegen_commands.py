@@ -3,7 +3,9 @@ from __future__ import annotations
 
 import click
 
-from furutagen.cli.common import handle_errors, model_options, parse_x0, resolve_plant
+from furutagen.cli.common import (convention_option, design_options, get_convention, handle_errors, model_options,
+                                  parse_numbers, parse_poles, parse_x0, plant_label, resolve_plant,
+                                  swingup_settings)
 from furutagen.cli.group import main
 
 
@@ -18,8 +20,11 @@ from furutagen.cli.group import main
                    "CMake target NAME), so two models link into one program.")
 @click.option("--casadi", "casadi_dir", default=None, type=click.Path(file_okay=False), metavar="DIR",
               help="Also write the CasADi functions as serialised DIR/NAME.casadi files (casadi.Function.load).")
+@convention_option
+@design_options
 @handle_errors
-def codegen(model, preset, params_file, sets, out_dir, single, check, prefix, casadi_dir):
+def codegen(model, preset, params_file, sets, out_dir, single, check, prefix, casadi_dir, convention, q_text,
+            r_value, gain_text, poles_text, friction_comp, swingup_sets):
     """Emit C code and its build files.
 
     Model functions, IDAS simulator, dependency-free integrators, build files.
@@ -33,7 +38,14 @@ def codegen(model, preset, params_file, sets, out_dir, single, check, prefix, ca
 
     cg.check_prefix(prefix)
     plant = resolve_plant(model, preset, params_file, sets)
-    spec = controller_spec(plant)     # designed here, rendered by codegen
+    conv = get_convention(convention)
+    # the default controller is designed here and rendered by codegen (which never designs)
+    spec = controller_spec(
+        plant, q=parse_numbers(q_text, "--q", 4) if q_text is not None else None, r=r_value,
+        settings=swingup_settings(plant, params_file, swingup_sets),
+        gain=[float(v) for v in conv.gain_in(parse_numbers(gain_text, "--gain", 4))] if gain_text else None,
+        poles=parse_poles(poles_text) if poles_text is not None else None, friction_comp=friction_comp,
+        plant_label=plant_label(plant, params_file, sets))
     if check:
         if casadi_dir is not None:
             raise InputError("--check compares the C folder; give --casadi without --check")

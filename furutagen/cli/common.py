@@ -239,3 +239,17 @@ def build_controller(plant, kind, dt, convention, params_file=None, q_text=None,
     settings = swingup_settings(plant, params_file, swingup_sets)
     return make_controller(plant, kind, dt, q=q, r=r_value, settings=settings, gain=gain,
                            friction_comp=friction_comp, poles=poles)
+
+
+def plant_label(plant, params_file=None, sets=()) -> str:
+    """The plant a design was made for, as generated code names it: preset, model, the parameter
+    file with its SHA-256 (first 12 hex digits) and the --set overrides."""
+    import hashlib
+    from pathlib import Path
+
+    parts = [f"preset {plant.preset}", f"model {plant.model}"]
+    if params_file:
+        digest = hashlib.sha256(Path(params_file).read_bytes()).hexdigest()[:12]
+        parts.append(f"--params {Path(params_file).name} (sha256 {digest})")
+    parts += [f"--set {s}" for s in sets]
+    return ", ".join(parts)

@@ -7,6 +7,8 @@ import sys
 import click
 
 from furutagen.cli.common import (
+    build_controller,
+    design_options,
     closed_loop_options,
     convention_option,
     emit,
@@ -252,9 +254,11 @@ def control_swingup(model, preset, params_file, sets, convention, u_max, fmt):
               help="Output folder: basin.json, basin_plane.png, basin_cylinder.png.")
 @click.option("--no-plots", is_flag=True, help="Only basin.json.")
 @click.option("--quiet", is_flag=True, help="No progress messages.")
+@design_options
 @handle_errors
 def basin(model, preset, params_file, sets, convention, controller, grid, theta1_range, dtheta1_range,
-          t_final, control_dt, u_max, method, jobs, scheduler, chunk, out_dir, no_plots, quiet):
+          t_final, control_dt, u_max, method, jobs, scheduler, chunk, out_dir, no_plots, quiet, q_text, r_value,
+          gain_text, poles_text, friction_comp, swingup_sets):
     """Map a controller's region of attraction.
 
     On the cylinder S1 x R, from closed-loop runs on the generated C.
@@ -262,7 +266,6 @@ def basin(model, preset, params_file, sets, convention, controller, grid, theta1
     sets = with_u_max(sets, u_max)
     plant = resolve_plant(model, preset, params_file, sets, quiet=quiet)
     conv = get_convention(convention)
-    from furutagen.control.controllers import make_controller
     from furutagen.control.lqr import DEFAULT_DT
     from furutagen.core.files import check_output_dir, write_folder
     from furutagen.scale.basin import basin as run_basin
@@ -276,7 +279,8 @@ def basin(model, preset, params_file, sets, convention, controller, grid, theta1
     th_range = pair(theta1_range, "--theta1")
     v_range = pair(dtheta1_range, "--dtheta1") if dtheta1_range is not None else None
     check_output_dir(out_dir)
-    ctrl = make_controller(plant, controller, DEFAULT_DT if control_dt is None else control_dt)
+    ctrl = build_controller(plant, controller, DEFAULT_DT if control_dt is None else control_dt, conv,
+                            params_file, q_text, r_value, gain_text, poles_text, friction_comp, swingup_sets)
     show = not quiet and sys.stderr.isatty()
 
     def progress(frac):
@@ -320,9 +324,12 @@ def basin(model, preset, params_file, sets, convention, controller, grid, theta1
               help="Output folder: montecarlo.json, runs.npz, montecarlo.png.")
 @click.option("--no-plots", is_flag=True, help="No figure.")
 @click.option("--quiet", is_flag=True, help="No progress messages.")
+@convention_option
+@design_options
 @handle_errors
 def montecarlo(model, preset, params_file, sets, controller, varies, runs, seed, x0, t_final, control_dt,
-               u_max, jobs, scheduler, chunk, out_dir, no_plots, quiet):
+               u_max, jobs, scheduler, chunk, out_dir, no_plots, quiet, convention, q_text, r_value, gain_text,
+               poles_text, friction_comp, swingup_sets):
     """Robustness under parameter uncertainty.
 
     Closed-loop Monte Carlo: success rate with a 95 % confidence interval, catch time and peak input, on threads or Dask.
@@ -334,7 +341,6 @@ def montecarlo(model, preset, params_file, sets, controller, varies, runs, seed,
 
     sets = with_u_max(sets, u_max)
     plant = resolve_plant(model, preset, params_file, sets, quiet=quiet)
-    from furutagen.control.controllers import make_controller
     from furutagen.control.lqr import DEFAULT_DT
     from furutagen.core.files import check_output_dir, write_folder
     from furutagen.scale.montecarlo import montecarlo as run_mc
@@ -346,7 +352,9 @@ def montecarlo(model, preset, params_file, sets, controller, varies, runs, seed,
     state = parse_x0(x0) if x0 is not None else (
         (0.0, 0.1, 0.0, 0.0) if controller == "lqr" else (0.0, math.pi - 0.05, 0.0, 0.0))
     check_output_dir(out_dir)
-    ctrl = make_controller(plant, controller, DEFAULT_DT if control_dt is None else control_dt)
+    ctrl = build_controller(plant, controller, DEFAULT_DT if control_dt is None else control_dt,
+                            get_convention(convention), params_file, q_text, r_value, gain_text, poles_text,
+                            friction_comp, swingup_sets)
     progress = Progress(runs, not quiet and sys.stderr.isatty(), lambda m, nl: click.echo(m, nl=nl, err=True))
     result = run_mc(plant, ctrl, vary, runs, state, t_final, seed, scheduler=scheduler, jobs=jobs,
                     chunk=chunk, progress=progress)

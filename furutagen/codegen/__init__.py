@@ -12,8 +12,6 @@ import hashlib
 import json
 import math
 import re
-
-import numpy as np
 import tempfile
 from importlib import resources
 from pathlib import Path

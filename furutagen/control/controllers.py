@@ -162,24 +162,38 @@ def make_controller(plant, kind, dt, q=None, r=None, settings=None, gain=None, f
     return SwingUpController(plant, K, dt, settings, ff, design, source)
 
 
-def controller_spec(plant, dt: float | None = None, q=None, r=None, settings=None) -> dict:
-    """The default controller that ``furutagen codegen`` bakes into the generated C: the LQR gain
-    (10 significant digits: the last digits of a Riccati solution differ between LAPACK builds,
-    and generated/ must not; 10 keep the C's closed loop within 1e-9 of Python's) and the
-    swing-up settings, as plain data for `furutagen.codegen.generate(controller=...)`.
+def controller_spec(plant, dt: float | None = None, q=None, r=None, settings=None, gain=None, poles=None,
+                    friction_comp=None, plant_label: str | None = None) -> dict:
+    """The default controller that ``furutagen codegen`` bakes into the generated C: the gain
+    (LQR by default; 10 significant digits: the last digits of a Riccati solution differ between
+    LAPACK builds, and generated/ must not; 10 keep the C's closed loop within 1e-9 of Python's),
+    the swing-up settings and the friction feedforward, as plain data for
+    `furutagen.codegen.generate(controller=...)`. ``plant_label`` names the plant in the C's comment
+    (default: the preset).
 
     Returns ``{"K": [4], "dt": s, "design": text, "settings": {name: value}}``.
     """
-    from furutagen.control.lqr import DEFAULT_DT, design_lqr
-    from furutagen.control.swingup import default_settings
+    from furutagen.control.lqr import DEFAULT_DT
 
     dt = DEFAULT_DT if dt is None else dt
-    design = design_lqr(plant, q, r, dt=dt)
-    chosen = (settings or default_settings(plant)).validate()
-    return {"K": [float(f"{k:.10g}") for k in design.K], "dt": float(dt),
-            "design": f"Q = diag({', '.join(f'{v:g}' for v in np.diag(design.Q))}), R = {design.R:g}, "
-                      f"ZOH at dt = {dt:g} s",
-            "settings": chosen.to_json()}
+    ctrl = make_controller(plant, "swingup", dt, q=q, r=r, settings=settings, gain=gain, poles=poles,
+                           friction_comp=friction_comp)
+    design = ctrl.lqr.design
+    if ctrl.lqr.source == "given":
+        how = "K given by the user (--gain)"
+    elif ctrl.lqr.source == "place":
+        how = "poles placed at " + ", ".join(f"{z.real:g}{z.imag:+g}j" for z in design.poles) + \
+              f" (1/s), ZOH at dt = {dt:g} s"
+    else:
+        how = (f"Q = diag({', '.join(f'{v:g}' for v in np.diag(design.Q))}), R = {design.R:g}, "
+               f"ZOH at dt = {dt:g} s")
+    label = plant_label or f"preset {plant.preset}, model {plant.model}"
+    fields = dict(ctrl.settings.to_json())
+    if ctrl.feedforward is not None:
+        fields.update(ff_amplitude=ctrl.feedforward.amplitude, ff_width=ctrl.feedforward.width)
+    return {"K": [float(f"{k:.10g}") for k in ctrl.K], "dt": float(dt),
+            "design": f"{how}; on the smooth plant (Coulomb friction excluded); plant: {label}",
+            "settings": fields}
 
 
 def _registered(kind):

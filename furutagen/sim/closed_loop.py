@@ -24,7 +24,8 @@ the quantised angles into the state the controller sees, in place of the filtere
 
 - ``dt``, ``kind``; ``reset(q0) -> x_hat0`` with the first measured angles (2,);
 - ``update(q, u_prev) -> x_hat`` (4,) each later sample, ``u_prev`` the input applied over the
-  interval just ended; ``describe() -> dict``.
+  interval just ended less the controller's friction feedforward ``u_ff`` (that part cancels
+  the Coulomb friction the smooth design model leaves out); ``describe() -> dict``.
 
 Controllers may expose ``u_ff`` (the friction feedforward in their last output): it is logged.
 The whole loop can also run inside an engine that registers a ``closed_loop`` provider
@@ -243,7 +244,9 @@ def _run_python(plant, controller, encoders, estimator, x0, t, engine, method, r
         elif k == 0:
             y = np.asarray(estimator.reset(encoders.angles(state)), dtype=float)
         else:
-            y = estimator.update(encoders.angles(state), U[k - 1])
+            # the model input: the applied input less the feedforward, which cancels the Coulomb
+            # friction the (smooth) design model leaves out
+            y = estimator.update(encoders.angles(state), U[k - 1] - U_ff[k - 1])
         X_hat[k] = y
         U[k] = float(plant.saturate(controller(y)))
         U_ff[k] = float(getattr(controller, "u_ff", 0.0))

@@ -12,7 +12,7 @@
 static const double PI = 3.14159265358979323846;
 
 void furuta_default_controller(furuta_controller *c, int kind) {
-    /* designed by furutagen for the "@@PRESET@@" preset: @@CONTROL_DESIGN@@ */
+    /* designed by furutagen: @@CONTROL_DESIGN@@ */
     static const furuta_real K[NX] = {@@LQR_K@@};
     memset(c, 0, sizeof *c);
     c->kind = kind;
@@ -170,8 +170,9 @@ furuta_real furuta_controller_step(const furuta_controller *c, furuta_controller
     u = c->kind == FURUTA_CTRL_LQR ? lqr(c, y) : swingup(c, s, p, y);
     s->u_ff = c->ff_amplitude != 0 ? c->ff_amplitude * FURUTA_MATH(tanh)(y[2] / c->ff_width) : 0;
     u += s->u_ff;
-    /* what the plant will apply (its saturation), for the estimator's next prediction */
-    s->u_prev = u > lim ? lim : u < -lim ? -lim : u;
+    /* what the plant will apply (its saturation) less the feedforward, which cancels the Coulomb
+       friction the smooth design model leaves out: the estimator's next model input */
+    s->u_prev = (u > lim ? lim : u < -lim ? -lim : u) - s->u_ff;
     return u;
 }
 
