@@ -46,6 +46,10 @@ class LQRController:
         self.u_ff = self.feedforward(x) if self.feedforward is not None else 0.0
         return self.feedback(x) + self.u_ff
 
+    def step(self, t: float, x) -> float:
+        """The protocol of `furutagen.sim.closed_loop`: time-invariant, so ``t`` is not used."""
+        return self(x)
+
     def describe(self) -> dict:
         out = {"kind": self.kind, "K": self.K.tolist(), "dt": self.dt, "gain_source": self.source,
                "friction_compensation": None if self.feedforward is None else self.feedforward.describe()}
@@ -104,6 +108,10 @@ class SwingUpController:
         u = float(np.clip(self.input_for_arm_acceleration(x, accel), -s.swing_limit, s.swing_limit))
         self.u_ff = self.feedforward(x) if self.feedforward is not None else 0.0
         return u + self.u_ff
+
+    def step(self, t: float, x) -> float:
+        """The protocol of `furutagen.sim.closed_loop` (time-invariant: ``t`` is not used)."""
+        return self(x)
 
     def input_for_arm_acceleration(self, x, accel: float) -> float:
         """The input that gives the arm the acceleration ``accel`` (collocated partial feedback

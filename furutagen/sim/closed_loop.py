@@ -16,7 +16,8 @@ The controller protocol (what this layer runs; `furutagen.control` implements it
 
 - ``dt`` — the sample time, s; ``kind`` — a name; ``mode`` — a word per sample (logged);
 - ``reset()`` — called once before the first sample;
-- ``__call__(x) -> u`` — the input for the measured state ``x`` (4,), in the actuator's unit;
+- ``step(t, x) -> u`` — the input at the sample time ``t`` for the measured (or estimated)
+  state ``x`` (4,), in the actuator's unit (the furutagen controllers also take ``__call__(x)``);
 - ``describe() -> dict`` — the ``controller`` block of summary.json.
 
 An estimator (optional; `furutagen.control.estimators` implements ``kalman`` and ``ekf``) turns
@@ -60,13 +61,13 @@ class CallableController:
     kind = "callable"
 
     def __init__(self, fn, dt):
-        self.fn, self.dt, self.t, self.mode = fn, dt, 0.0, "feedback"
+        self.fn, self.dt, self.mode = fn, dt, "feedback"
 
     def reset(self) -> None:
         pass
 
-    def __call__(self, x) -> float:
-        return float(self.fn(self.t, np.asarray(x)))
+    def step(self, t: float, x) -> float:
+        return float(self.fn(t, np.asarray(x)))
 
     def describe(self) -> dict:
         return {"kind": self.kind, "name": getattr(self.fn, "__name__", type(self.fn).__name__),
@@ -237,8 +238,6 @@ def _run_python(plant, controller, encoders, estimator, x0, t, engine, method, r
     stats: dict = {}
     for k in range(samples + 1):
         X[k] = state
-        if isinstance(controller, CallableController):
-            controller.t = t[k]
         if estimator is None:
             y = encoders.measure(state, dt)
         elif k == 0:
@@ -248,7 +247,7 @@ def _run_python(plant, controller, encoders, estimator, x0, t, engine, method, r
             # friction the (smooth) design model leaves out
             y = estimator.update(encoders.angles(state), U[k - 1] - U_ff[k - 1])
         X_hat[k] = y
-        U[k] = float(plant.saturate(controller(y)))
+        U[k] = float(plant.saturate(controller.step(t[k], y)))
         U_ff[k] = float(getattr(controller, "u_ff", 0.0))
         if not math.isfinite(U[k]):
             raise SolverError(f"the controller returned {float(U[k])} at t = {t[k]:.6g} s")
