@@ -1,45 +1,61 @@
 """Gymnasium environments of the Furuta pendulum, stepping the generated C through ctypes.
 
+Owns the environments (`furutagen.envs.furuta`, `furutagen.envs.vector`), their tasks and the
+C stepping loop's binding (`furutagen.envs.core`) and the renderer. May import the model, sim,
+codegen and interop layers (never cli or output). The user documentation is
+``docs/gymnasium-fmu.md``.
+
 ``import furutagen.envs`` registers
 
-- ``furutagen/FurutaBalance-v0`` (`FurutaBalanceEnv`, 500 steps = 5 s): start near the upright
-  (theta0, theta1 uniform in +-0.1 rad, rates in +-0.05 rad/s); reward ``1 - 0.1 (u / u_max)^2``
-  per step; terminated when ``|wrap(theta1)| > 0.35 rad`` (about 20 deg).
-- ``furutagen/FurutaSwingup-v0`` (`FurutaSwingupEnv`, 1000 steps = 10 s): start hanging
-  (theta1 = pi, every coordinate perturbed uniformly by up to 0.05); reward
-  ``(1 + cos theta1) / 2 - 0.05 (u / u_max)^2`` per step (1 upright at rest, 0 hanging); never
-  terminated, truncated by the time limit.
+- ``furutagen/QubeSwingup-v0`` and ``furutagen/QubeBalance-v0`` — gym-brt's QubeSwingupEnv and
+  QubeBalanceEnv tasks on the qube2 preset: 250 Hz control, +-3 V, the arm terminated beyond
+  +-pi/2 rad (reward -10 on that step), 2048 steps = 8.192 s, observation
+  ``(theta, alpha, theta_dot, alpha_dot)`` in Quanser's signs (alpha = -theta1, wrapped to
+  [-pi, pi)), start ``(0, pi or 0, 0, 0) + N(0, 0.01^2)`` per coordinate, reward
+  ``max(0, 1 - (0.8 |alpha| + 0.2 |theta|) / pi) - 0.05 (u / 3 V)^2``; Balance also terminates
+  when ``|alpha| > 20 deg``.
+- ``furutagen/FurutaBalance-v0`` (5 s) and ``furutagen/FurutaSwingup-v0`` (10 s), the earlier
+  tasks at 100 Hz with the plant's u_max, observation ``(cos theta0, sin theta0, cos theta1,
+  sin theta1, dtheta0, dtheta1)``: Balance starts near the upright, reward
+  ``1 - 0.1 (u / u_max)^2``, terminated when ``|wrap(theta1)| > 0.35 rad``; Swingup starts
+  hanging, reward ``(1 + cos theta1) / 2 - 0.05 (u / u_max)^2``. Both now also stop the arm at
+  +-pi/2 rad.
 
-Both: ``gymnasium.make(id, preset="qube2")`` (also ``model=``, ``plant=``, ``sets=("NAME=VALUE",)``,
-``u_max=``, ``control_dt=0.01``, ``substeps=10``, ``max_rate=100``, ``render_mode="rgb_array"``).
+Keyword arguments of ``gymnasium.make(id, ...)`` (all ids): ``preset``, ``model``, ``plant``,
+``sets``; ``control_hz`` (or ``control_dt``), ``substeps`` (default ceil(period / 1 ms)),
+``voltage_limit`` (or ``u_max``), ``arm_limit`` (None: off), ``arm_penalty``,
+``max_episode_seconds``, ``convention="furutagen"|"quanser"``, ``observation="trig"|"angles"``,
+``effort_weight``, ``max_rate``, ``render_mode="rgb_array"``.
 
-- Action: ``Box(-u_max, u_max, (1,), float32)``, the input in the actuator's unit (V for the
-  qube2 preset's motor, N m for a torque source), clipped into the box, held over ``control_dt``
-  (zero-order hold) and integrated with ``substeps`` classic RK4 steps (``furuta_rk4_step``).
-- Observation: ``(cos theta0, sin theta0, cos theta1, sin theta1, dtheta0, dtheta1)`` float32,
-  rad/s for the rates, which are clipped to ``+-max_rate`` (default 100 rad/s) in the observation
-  only (theta1 = 0 upright as everywhere in furutagen).
-- Seeding: ``reset(seed=s)`` gives the same episode for the same actions.
-- ``render_mode="rgb_array"``: the rig from above and along the arm (matplotlib, Agg).
-- Batches: ``gymnasium.make_vec(id, num_envs=N, vectorization_mode="vector_entry_point", ...)``
-  gives `furutagen.envs.vector.FurutaVectorEnv`, all copies stepped in one C call.
+``info`` (reset and every step): ``state`` (4,) in the chosen convention, ``time`` s,
+``voltage`` (the applied input after saturation, the actuator's unit), ``tau`` N m at the end of
+the step, ``energy`` J (T + U), ``mode`` ("balance" within 20 deg of the upright, else "swing");
+on the last step ``termination`` ("arm_limit", "pendulum_fell", "non_finite") or ``truncation``
+("time_limit").
+
+Batches: ``gymnasium.make_vec(id, num_envs=N, vectorization_mode="vector_entry_point", ...)``
+gives `furutagen.envs.vector.FurutaVectorEnv`, all copies stepped in one C call.
 """
 from __future__ import annotations
 
 import gymnasium
 
-from furutagen.envs.furuta import FurutaBalanceEnv, FurutaEnv, FurutaSwingupEnv  # noqa: F401
+from furutagen.envs.furuta import (FurutaBalanceEnv, FurutaEnv, FurutaSwingupEnv,  # noqa: F401
+                                   QubeBalanceEnv, QubeSwingupEnv)
 
-IDS = {"furutagen/FurutaBalance-v0": ("FurutaBalanceEnv", "FurutaBalanceVectorEnv", 500),
-       "furutagen/FurutaSwingup-v0": ("FurutaSwingupEnv", "FurutaSwingupVectorEnv", 1000)}
+IDS = {"furutagen/FurutaBalance-v0": ("FurutaBalanceEnv", "FurutaBalanceVectorEnv"),
+       "furutagen/FurutaSwingup-v0": ("FurutaSwingupEnv", "FurutaSwingupVectorEnv"),
+       "furutagen/QubeSwingup-v0": ("QubeSwingupEnv", "QubeSwingupVectorEnv"),
+       "furutagen/QubeBalance-v0": ("QubeBalanceEnv", "QubeBalanceVectorEnv")}
 
 
 def _register() -> None:
-    for env_id, (single, vector, steps) in IDS.items():
+    # no max_episode_steps: the environments truncate by time (max_episode_seconds) themselves
+    for env_id, (single, vector) in IDS.items():
         if env_id in gymnasium.registry:
             continue
         gymnasium.register(id=env_id, entry_point=f"furutagen.envs.furuta:{single}",
-                           vector_entry_point=f"furutagen.envs.vector:{vector}", max_episode_steps=steps)
+                           vector_entry_point=f"furutagen.envs.vector:{vector}")
 
 
 _register()

@@ -1,9 +1,14 @@
 """What the single and the vectorised environments share: the plant, the compiled stepping loop,
-the spaces and the task definitions (initial states, rewards, terminations).
+the spaces, the sign conventions and the task definitions (initial states, rewards, terminations).
 
 The stepping loop is ``codegen/templates/envs/furuta_env.c`` linked with the generated model
 (`furutagen.codegen.generate` of the plant's structure; parameters are a run-time vector), built
 once per content hash into ``$FURUTAGEN_CACHE`` and called through ctypes.
+
+Conventions (``convention=``): ``"furutagen"`` observes ``theta1`` (0 upright, pi hanging);
+``"quanser"`` observes Quanser's ``alpha = -theta1`` and ``dalpha = -dtheta1`` (the arm angle, its
+rate and the input are the same in both). The state the environment integrates, ``env.state``,
+is always furutagen's; ``info["state"]`` is in the chosen convention.
 """
 from __future__ import annotations
 
@@ -17,8 +22,23 @@ import numpy as np
 
 from furutagen.core.errors import InputError
 
-OBS_NAMES = ("cos_theta0", "sin_theta0", "cos_theta1", "sin_theta1", "dtheta0", "dtheta1")
+OBS_NAMES = {"trig": ("cos_theta0", "sin_theta0", "cos_theta1", "sin_theta1", "dtheta0", "dtheta1"),
+             "angles": ("theta0", "theta1", "dtheta0", "dtheta1")}
+CONVENTIONS = ("furutagen", "quanser")
+OBSERVATIONS = ("trig", "angles")
 ENV_SOURCE = "furuta_env.c"
+#: info["mode"]: "balance" while |wrap(theta1)| is within this band (gym-brt's 20 deg), else "swing".
+MODE_BAND = math.radians(20.0)
+#: Default RK4 step: the substeps per period are ceil(period / 1 ms) unless given.
+DEFAULT_RK4_STEP = 1e-3
+
+
+class EnvContext(ctypes.Structure):
+    """Mirror of ``furuta_env`` in furuta_env.c (the single environment's buffers and settings)."""
+
+    _fields_ = [("x", ctypes.c_void_p), ("p", ctypes.c_void_p), ("h", ctypes.c_double), ("n", ctypes.c_int),
+                ("quanser", ctypes.c_int), ("angles", ctypes.c_int), ("max_rate", ctypes.c_double),
+                ("obs", ctypes.c_void_p), ("aux", ctypes.c_void_p)]
 
 
 @lru_cache(maxsize=None)
@@ -37,6 +57,9 @@ def library(model: str, actuator: str):
     lib.furuta_env_step.restype = ctypes.c_int
     lib.furuta_env_step_batch.argtypes = [ctypes.c_int, vp, vp, vp, ctypes.c_int, ctypes.c_double, ctypes.c_int, vp]
     lib.furuta_env_step_batch.restype = ctypes.c_int
+    for name in ("furuta_env_run", "furuta_env_observe"):
+        getattr(lib, name).argtypes = [vp, ctypes.c_double]
+        getattr(lib, name).restype = ctypes.c_int
     return lib
 
 
@@ -51,26 +74,47 @@ def resolve_plant(preset="qube2", model="paper", plant=None, sets=()):
     return resolve(model, preset, None, (sets,) if isinstance(sets, str) else tuple(sets))
 
 
+def wrap(angle):
+    """Angle(s) into (-pi, pi] (scalar: math; arrays: numpy)."""
+    if isinstance(angle, float):
+        return math.pi - (math.pi - angle) % (2 * math.pi)
+    return math.pi - np.mod(math.pi - np.asarray(angle, dtype=float), 2 * math.pi)
+
+
 @dataclass(frozen=True)
 class Task:
-    """A task: its initial-state distribution, reward and termination (see `furutagen.envs`)."""
+    """A task: its defaults, initial-state distribution, reward and terminations (`furutagen.envs`).
 
-    name: str
-    max_episode_steps: int
+    The defaults are what ``gymnasium.make(id)`` gives without keyword arguments; every one of
+    them can be overridden there (``control_hz=``, ``voltage_limit=``, ``arm_limit=``, ...).
+    ``voltage_limit`` None means the plant's ``u_max``.
+    """
+
+    name: str = "task"
+    max_episode_seconds: float = 10.0
+    control_hz: float = 100.0
+    voltage_limit: float | None = None
+    arm_limit: float | None = math.pi / 2
+    arm_penalty: float = 10.0
+    observation: str = "trig"
+    effort_weight: float = 0.0
 
     def initial_state(self, rng: np.random.Generator) -> np.ndarray:
         raise NotImplementedError
 
-    def reward(self, th0, th1, u, u_max):   # scalar (math) version: the single env's hot path
+    def reward(self, th0: float, th1: float, u: float, u_max: float) -> float:
+        """Scalar (math) version, the single environment's hot path."""
         raise NotImplementedError
 
-    def rewards(self, X, U, u_max):         # numpy version over rows of X (the vector env)
+    def rewards(self, X: np.ndarray, U: np.ndarray, u_max: float) -> np.ndarray:
+        """Numpy version over the rows (n, 4) of X with inputs U (n,), the vector environment's."""
         raise NotImplementedError
 
-    def terminated(self, th1) -> bool:
+    def fell(self, th1: float) -> bool:
+        """The pendulum left the task's band (a termination), scalar."""
         return False
 
-    def terminations(self, X) -> np.ndarray:
+    def falls(self, X: np.ndarray) -> np.ndarray:
         return np.zeros(len(X), dtype=bool)
 
 
@@ -79,7 +123,7 @@ class Balance(Task):
     """Keep the pendulum up: start near the upright, +1 per step minus effort, end outside the band."""
 
     name: str = "balance"
-    max_episode_steps: int = 500
+    max_episode_seconds: float = 5.0
     band: float = 0.35            # rad, |wrap(theta1)| beyond this terminates (about 20 deg)
     effort_weight: float = 0.1
     init_angle: float = 0.1       # rad, theta0 and theta1 uniform in +-init_angle
@@ -95,11 +139,11 @@ class Balance(Task):
     def rewards(self, X, U, u_max):
         return 1.0 - self.effort_weight * (U / u_max) ** 2
 
-    def terminated(self, th1):
+    def fell(self, th1):
         return abs(math.pi - (math.pi - th1) % (2 * math.pi)) > self.band
 
-    def terminations(self, X):
-        return np.abs(math.pi - np.mod(math.pi - X[:, 1], 2 * math.pi)) > self.band
+    def falls(self, X):
+        return np.abs(wrap(X[:, 1])) > self.band
 
 
 @dataclass(frozen=True)
@@ -107,7 +151,7 @@ class Swingup(Task):
     """Swing up from hanging: reward upright-ness (1 + cos theta1) / 2 minus effort; time limit only."""
 
     name: str = "swingup"
-    max_episode_steps: int = 1000
+    max_episode_seconds: float = 10.0
     effort_weight: float = 0.05
     init_angle: float = 0.05
     init_rate: float = 0.05
@@ -123,51 +167,178 @@ class Swingup(Task):
         return 0.5 * (1.0 + np.cos(X[:, 1])) - self.effort_weight * (U / u_max) ** 2
 
 
-TASKS = {"balance": Balance, "swingup": Swingup}
+@dataclass(frozen=True)
+class QubeTask(Task):
+    """gym-brt's QUBE tasks: 250 Hz, 3 V, the arm within +-pi/2, 2048 steps (8.192 s), Gaussian
+    start noise of 0.01 on every coordinate, observations (theta, alpha, theta_dot, alpha_dot) in
+    Quanser's signs, reward ``max(0, 1 - (0.8 |alpha| + 0.2 |theta|) / pi) - w_u (u / V_lim)^2``
+    (gym-brt's shape; ``effort_weight=0`` is gym-brt's reward exactly)."""
+
+    max_episode_seconds: float = 2048 / 250
+    control_hz: float = 250.0
+    voltage_limit: float | None = 3.0
+    arm_limit: float | None = math.pi / 2
+    arm_penalty: float = 10.0
+    observation: str = "angles"
+    effort_weight: float = 0.05
+    start: float = 0.0            # theta1 of the start, rad
+    noise: float = 0.01           # standard deviation of the start noise, rad and rad/s
+
+    def initial_state(self, rng):
+        return np.array([0.0, self.start, 0.0, 0.0]) + self.noise * rng.standard_normal(4)
+
+    def reward(self, th0, th1, u, u_max):
+        alpha = abs(math.pi - (math.pi - th1) % (2 * math.pi))
+        return max(0.0, 1.0 - (0.8 * alpha + 0.2 * abs(th0)) / math.pi) - self.effort_weight * (u / u_max) ** 2
+
+    def rewards(self, X, U, u_max):
+        shape = 1.0 - (0.8 * np.abs(wrap(X[:, 1])) + 0.2 * np.abs(X[:, 0])) / math.pi
+        return np.maximum(0.0, shape) - self.effort_weight * (U / u_max) ** 2
+
+
+@dataclass(frozen=True)
+class QubeSwingup(QubeTask):
+    """gym-brt's QubeSwingupEnv: start hanging; terminated only by the arm limit."""
+
+    name: str = "qube-swingup"
+    start: float = math.pi
+
+
+@dataclass(frozen=True)
+class QubeBalance(QubeTask):
+    """gym-brt's QubeBalanceEnv: start upright; also terminated when |alpha| > 20 deg."""
+
+    name: str = "qube-balance"
+    start: float = 0.0
+    band: float = math.radians(20.0)
+
+    def fell(self, th1):
+        return abs(math.pi - (math.pi - th1) % (2 * math.pi)) > self.band
+
+    def falls(self, X):
+        return np.abs(wrap(X[:, 1])) > self.band
+
+
+TASKS = {"balance": Balance, "swingup": Swingup, "qube-swingup": QubeSwingup, "qube-balance": QubeBalance}
+
+
+def _positive(name, value, unit):
+    if isinstance(value, bool) or not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+        raise InputError(f"{name} must be a number > 0 {unit}, got {value!r}")
+    return float(value)
+
+
+_UNSET = object()
 
 
 class Setup:
-    """The resolved plant, limits, timing and spaces of one environment (shared by its copies)."""
+    """The resolved plant, limits, timing, conventions and spaces of one environment (shared by
+    its copies). See `furutagen.envs` for the keyword arguments."""
 
     def __init__(self, task: Task, preset="qube2", model="paper", plant=None, sets=(), u_max=None,
-                 control_dt: float = 0.01, substeps: int = 10, max_rate: float = 100.0):
+                 control_dt=None, substeps=None, max_rate: float = 100.0, *, control_hz=None,
+                 voltage_limit=_UNSET, arm_limit=_UNSET, arm_penalty=None, max_episode_seconds=None,
+                 convention: str = "furutagen", observation: str | None = None, effort_weight=None):
+        from dataclasses import replace
+
         from gymnasium import spaces
 
+        changes = {k: v for k, v in (("arm_penalty", arm_penalty), ("effort_weight", effort_weight))
+                   if v is not None}
+        if changes:
+            task = replace(task, **changes)
         self.task = task
         self.plant = resolve_plant(preset, model, plant, sets)
         if self.plant.urdf_text is not None:
             raise InputError("the environments step the generated paper/rigid models, not URDF mechanics")
-        limit = self.plant.params.u_max if u_max is None else float(u_max)
+        # the action bound: u_max (any actuator) or voltage_limit (a motor), else the task's, else the plant's
+        if voltage_limit is not _UNSET and voltage_limit is not None:
+            if u_max is not None:
+                raise InputError("give voltage_limit= or u_max=, not both")
+            if self.plant.actuator != "dcmotor":
+                raise InputError("voltage_limit= bounds a motor's voltage; this plant takes a torque: give u_max=")
+            limit = _positive("voltage_limit", voltage_limit, "V")
+        elif u_max is not None:
+            limit = _positive("u_max", u_max, self.plant.input_unit)
+        elif voltage_limit is _UNSET and task.voltage_limit is not None and self.plant.actuator == "dcmotor":
+            limit = task.voltage_limit
+        else:
+            limit = self.plant.params.u_max
         if not (math.isfinite(limit) and limit > 0):
             raise InputError(f"the environment's action is bounded: give u_max=... (the plant's u_max is "
                              f"{self.plant.params.u_max!r} {self.plant.input_unit})")
-        if not (isinstance(control_dt, (int, float)) and math.isfinite(control_dt) and control_dt > 0):
-            raise InputError(f"control_dt must be > 0 s, got {control_dt!r}")
+        limit = min(limit, self.plant.params.u_max) if voltage_limit is _UNSET and u_max is None else limit
+        # timing: control_hz or control_dt (the older name), substeps of at most 1 ms by default
+        if control_hz is not None and control_dt is not None:
+            raise InputError("give control_hz= or control_dt=, not both")
+        if control_dt is not None:
+            self.control_dt = _positive("control_dt", control_dt, "s")
+        else:
+            self.control_dt = 1.0 / _positive("control_hz", task.control_hz if control_hz is None else control_hz, "Hz")
+        if substeps is None:
+            substeps = max(1, math.ceil(self.control_dt / DEFAULT_RK4_STEP - 1e-9))
         if isinstance(substeps, bool) or not isinstance(substeps, int) or not 1 <= substeps <= 100_000:
             raise InputError(f"substeps must be an integer in [1, 100000], got {substeps!r}")
-        if not (isinstance(max_rate, (int, float)) and math.isfinite(max_rate) and max_rate > 0):
-            raise InputError(f"max_rate must be > 0 rad/s, got {max_rate!r}")
-        self.u_max = limit
-        self.max_rate = float(max_rate)
-        self.control_dt = float(control_dt)
+        self.max_rate = _positive("max_rate", max_rate, "rad/s")
         self.substeps = substeps
         self.h = self.control_dt / substeps
-        if u_max is not None:
+        seconds = task.max_episode_seconds if max_episode_seconds is None else max_episode_seconds
+        self.max_episode_seconds = _positive("max_episode_seconds", seconds, "s")
+        #: the truncation step: the first step whose end time reaches max_episode_seconds
+        self.max_steps = max(1, math.ceil(self.max_episode_seconds / self.control_dt - 1e-9))
+        arm = task.arm_limit if arm_limit is _UNSET else arm_limit
+        self.arm_limit = math.inf if arm is None else _positive("arm_limit", arm, "rad")
+        if not (isinstance(task.arm_penalty, (int, float)) and math.isfinite(task.arm_penalty)):
+            raise InputError(f"arm_penalty must be a finite number, got {task.arm_penalty!r}")
+        if convention not in CONVENTIONS:
+            raise InputError(f"convention must be one of {', '.join(CONVENTIONS)}, got {convention!r}")
+        self.convention = convention
+        self.sign = -1.0 if convention == "quanser" else 1.0
+        self.observation = task.observation if observation is None else observation
+        if self.observation not in OBSERVATIONS:
+            raise InputError(f"observation must be one of {', '.join(OBSERVATIONS)}, got {self.observation!r}")
+        self.u_max = limit
+        if limit != self.plant.params.u_max:
             self.plant = self.plant.with_params(self.plant.params.replace(u_max=limit))
         self.p = np.ascontiguousarray(self.plant.params.vector(), dtype=float)
         self.lib = library(self.plant.model, self.plant.actuator)
-        high = np.array([1, 1, 1, 1, max_rate, max_rate], dtype=np.float32)
+        r = self.max_rate
+        if self.observation == "trig":
+            high = np.array([1, 1, 1, 1, r, r], dtype=np.float32)
+        else:   # the arm angle is unwrapped (the arm limit ends the episode), alpha wrapped to [-pi, pi)
+            high = np.array([np.inf, np.pi, r, r], dtype=np.float32)
         self.observation_space = spaces.Box(-high, high, dtype=np.float32)
         self.action_space = spaces.Box(np.float32(-limit), np.float32(limit), shape=(1,), dtype=np.float32)
 
+    def describe(self) -> dict:
+        """The settings in effect (what the documentation lists per id)."""
+        return {"task": self.task.name, "control_hz": 1.0 / self.control_dt, "substeps": self.substeps,
+                "u_max": self.u_max, "input_unit": self.plant.input_unit, "arm_limit": self.arm_limit,
+                "arm_penalty": self.task.arm_penalty, "max_episode_seconds": self.max_episode_seconds,
+                "max_steps": self.max_steps, "convention": self.convention, "observation": self.observation}
 
-def observe(X: np.ndarray, max_rate: float) -> np.ndarray:
-    """Observations (n, 6) float32 of states (n, 4): cos/sin of both angles, both rates
-    (clipped to +-max_rate)."""
-    out = np.empty((len(X), 6), dtype=np.float32)
-    out[:, 0] = np.cos(X[:, 0])
-    out[:, 1] = np.sin(X[:, 0])
-    out[:, 2] = np.cos(X[:, 1])
-    out[:, 3] = np.sin(X[:, 1])
-    out[:, 4:] = np.clip(X[:, 2:], -max_rate, max_rate)
+
+def observe(X: np.ndarray, max_rate: float, sign: float = 1.0, kind: str = "trig") -> np.ndarray:
+    """Observations (n, 6) or (n, 4) float32 of furutagen states X (n, 4).
+
+    ``kind="trig"``: (cos th0, sin th0, cos a, sin a, d0, da); ``kind="angles"``: (th0, a wrapped
+    to [-pi, pi), d0, da); ``a = sign * theta1`` (sign -1: Quanser's alpha), rates clipped to
+    +-max_rate. The same values as furuta_env.c's furuta_env_observe.
+    """
+    a = sign * X[:, 1]
+    da = sign * X[:, 3]
+    if kind == "trig":
+        out = np.empty((len(X), 6), dtype=np.float32)
+        out[:, 0] = np.cos(X[:, 0])
+        out[:, 1] = np.sin(X[:, 0])
+        out[:, 2] = np.cos(a)
+        out[:, 3] = np.sin(a)
+        out[:, 4] = np.clip(X[:, 2], -max_rate, max_rate)
+        out[:, 5] = np.clip(da, -max_rate, max_rate)
+        return out
+    out = np.empty((len(X), 4), dtype=np.float32)
+    out[:, 0] = X[:, 0]
+    out[:, 1] = np.mod(a + math.pi, 2 * math.pi) - math.pi
+    out[:, 2] = np.clip(X[:, 2], -max_rate, max_rate)
+    out[:, 3] = np.clip(da, -max_rate, max_rate)
     return out

@@ -1,12 +1,15 @@
-"""The single Gymnasium environments `FurutaBalanceEnv` and `FurutaSwingupEnv` (see `furutagen.envs`)."""
+"""The single Gymnasium environments (see `furutagen.envs` for the ids, defaults and formulas)."""
 from __future__ import annotations
 
+import ctypes
 import math
 
 import gymnasium
 import numpy as np
 
-from furutagen.envs.core import Balance, Setup, Swingup, Task
+from furutagen.envs.core import (MODE_BAND, Balance, EnvContext, QubeBalance, QubeSwingup, Setup, Swingup,
+                                 Task, _UNSET)
+
 
 class FurutaEnv(gymnasium.Env):
     """The Furuta pendulum as a Gymnasium environment, stepping the generated C.
@@ -16,9 +19,17 @@ class FurutaEnv(gymnasium.Env):
     preset, model : the plant (`furutagen.model.plant.resolve`), default ``qube2`` / ``paper``
     plant : a resolved `Plant` instead (overrides ``preset``/``model``)
     sets : ``("NAME=VALUE", ...)`` parameter overrides, as ``--set``
-    u_max : the action bound in the actuator's unit (default the plant's ``u_max``)
-    control_dt : s, the period the action is held for (zero-order hold)
-    substeps : RK4 steps per period (``furuta_rk4_step``, step ``control_dt / substeps``)
+    voltage_limit : V, the action bound of a motor (default the task's: 3 V for the Qube ids)
+    u_max : the action bound in the actuator's unit (any actuator; instead of ``voltage_limit``)
+    control_hz : Hz, the control rate (the action is held for 1 / control_hz; zero-order hold)
+    control_dt : s, the same as a period (the older name; give one of the two)
+    substeps : RK4 steps per period (default ceil(period / 1 ms); ``furuta_rk4_step``)
+    arm_limit : rad, ``|theta0| > arm_limit`` terminates with reward ``-arm_penalty`` (None: no limit)
+    arm_penalty : the reward of the step that crosses the arm limit is ``-arm_penalty``
+    max_episode_seconds : s, the episode is truncated at the first step ending at or after it
+    convention : ``"furutagen"`` (theta1) or ``"quanser"`` (alpha = -theta1) for observations and info
+    observation : ``"trig"`` (cos/sin of both angles and both rates) or ``"angles"`` (gym-brt's)
+    effort_weight : the weight of ``(u / u_max)^2`` in the reward
     render_mode : None or ``"rgb_array"``
     max_rate : rad/s, the observed rates are clipped to +-max_rate (the state is not)
     task : a `furutagen.envs.core.Task` (what the subclasses fix)
@@ -26,21 +37,39 @@ class FurutaEnv(gymnasium.Env):
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 100}
 
-    def __init__(self, preset="qube2", model="paper", plant=None, sets=(), u_max=None, control_dt=0.01,
-                 substeps=10, render_mode=None, task: Task | None = None, max_rate=100.0):
+    def __init__(self, preset="qube2", model="paper", plant=None, sets=(), u_max=None, control_dt=None,
+                 substeps=None, render_mode=None, task: Task | None = None, max_rate=100.0, *, control_hz=None,
+                 voltage_limit=_UNSET, arm_limit=_UNSET, arm_penalty=None, max_episode_seconds=None,
+                 convention="furutagen", observation=None, effort_weight=None):
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
-        self.setup = Setup(task or self.default_task(), preset, model, plant, sets, u_max, control_dt,
-                           substeps, max_rate)
-        self.task = self.setup.task
-        self.observation_space = self.setup.observation_space
-        self.action_space = self.setup.action_space
+        s = self.setup = Setup(task or self.default_task(), preset, model, plant, sets, u_max, control_dt,
+                               substeps, max_rate, control_hz=control_hz, voltage_limit=voltage_limit,
+                               arm_limit=arm_limit, arm_penalty=arm_penalty,
+                               max_episode_seconds=max_episode_seconds, convention=convention,
+                               observation=observation, effort_weight=effort_weight)
+        self.task = s.task
+        self.observation_space = s.observation_space
+        self.action_space = s.action_space
         self.render_mode = render_mode
-        self.metadata = {**self.metadata, "render_fps": max(1, round(1 / self.setup.control_dt))}
+        self.metadata = {**self.metadata, "render_fps": max(1, round(1 / s.control_dt))}
         self.state = np.zeros(4)
-        self._xptr = self.state.ctypes.data
-        self._pptr = self.setup.p.ctypes.data
-        self._step_fn = self.setup.lib.furuta_env_step
+        self._obs = np.zeros(s.observation_space.shape, dtype=np.float32)
+        self._aux = np.zeros(8)
+        self._ctx = EnvContext(self.state.ctypes.data, s.p.ctypes.data, s.h, s.substeps,
+                               int(s.convention == "quanser"), int(s.observation == "angles"), s.max_rate,
+                               self._obs.ctypes.data, self._aux.ctypes.data)
+        self._ctx_ptr = ctypes.addressof(self._ctx)
+        self._run = s.lib.furuta_env_run
+        # the hot path's constants, bound once
+        self._reward = self.task.reward
+        self._fell = self.task.fell
+        self._u_max = s.u_max
+        self._arm_limit = s.arm_limit
+        self._penalty = -float(self.task.arm_penalty)
+        self._max_steps = s.max_steps
+        self._dt = s.control_dt
+        self._steps = 0
         self._renderer = None
 
     @staticmethod
@@ -51,36 +80,51 @@ class FurutaEnv(gymnasium.Env):
     def plant(self):
         return self.setup.plant
 
-    def _obs(self) -> np.ndarray:
-        th0, th1, d0, d1 = self.state.tolist()
-        r = self.setup.max_rate
-        d0 = min(max(d0, -r), r)
-        d1 = min(max(d1, -r), r)
-        return np.array([math.cos(th0), math.sin(th0), math.cos(th1), math.sin(th1), d0, d1], dtype=np.float32)
+    def _info(self, aux, u_applied):
+        return {"state": np.array(aux[:4]), "time": self._steps * self._dt, "voltage": u_applied,
+                "tau": aux[5], "energy": aux[6], "mode": "balance" if abs(aux[7]) <= MODE_BAND else "swing"}
 
     def reset(self, *, seed=None, options=None):
-        """Start from the task's initial-state distribution (``options={"state": x0}`` to choose)."""
+        """Start from the task's initial-state distribution (``options={"state": x0}`` to choose,
+        furutagen's convention)."""
         super().reset(seed=seed)
         if options and "state" in options:
             x0 = np.asarray(options["state"], dtype=float).reshape(4)
         else:
             x0 = self.task.initial_state(self.np_random)
         self.state[:] = x0
-        return self._obs(), {}
+        self._steps = 0
+        self.setup.lib.furuta_env_observe(self._ctx_ptr, 0.0)
+        aux = self._aux.tolist()
+        return self._obs.copy(), self._info(aux, 0.0)
 
     def step(self, action):
-        u = float(np.asarray(action, dtype=float).reshape(-1)[0])
+        try:
+            u = float(action[0])
+        except (TypeError, IndexError):
+            u = float(np.asarray(action, dtype=float).reshape(-1)[0])
         if u != u:
             raise ValueError("the action is NaN")
-        s = self.setup
-        u = min(max(u, -s.u_max), s.u_max)
-        ok = self._step_fn(self._xptr, u, self._pptr, s.h, s.substeps) == 0
-        if not ok:   # the state blew up: end the episode, keep the observation finite
-            self.state[:] = np.nan_to_num(self.state)
-            return self._obs(), 0.0, True, False, {}
-        th1 = self.state[1]
-        reward = self.task.reward(self.state[0], th1, u, s.u_max)
-        return self._obs(), float(reward), self.task.terminated(th1), False, {}
+        ok = self._run(self._ctx_ptr, u) == 0
+        self._steps += 1
+        aux = self._aux.tolist()
+        th0 = aux[0]
+        th1 = aux[1]   # theta1 or alpha: the rewards and the band use only cos and |wrap(.)|, even in it
+        info = self._info(aux, aux[4])
+        truncated = self._steps >= self._max_steps
+        if not ok:   # the state blew up: end the episode, the observation of the zeroed entries
+            info["termination"] = "non_finite"
+            return self._obs.copy(), 0.0, True, False, info
+        if abs(th0) > self._arm_limit:
+            info["termination"] = "arm_limit"
+            return self._obs.copy(), self._penalty, True, False, info
+        reward = self._reward(th0, th1, aux[4], self._u_max)
+        if self._fell(th1):
+            info["termination"] = "pendulum_fell"
+            return self._obs.copy(), reward, True, False, info
+        if truncated:
+            info["truncation"] = "time_limit"
+        return self._obs.copy(), reward, False, truncated, info
 
     def render(self):
         if self.render_mode != "rgb_array":
@@ -111,3 +155,25 @@ class FurutaSwingupEnv(FurutaEnv):
     @staticmethod
     def default_task():
         return Swingup()
+
+
+class QubeSwingupEnv(FurutaEnv):
+    """``furutagen/QubeSwingup-v0``: gym-brt's QubeSwingupEnv task (see `furutagen.envs`)."""
+
+    @staticmethod
+    def default_task():
+        return QubeSwingup()
+
+    def __init__(self, *args, convention="quanser", **kwargs):
+        super().__init__(*args, convention=convention, **kwargs)
+
+
+class QubeBalanceEnv(FurutaEnv):
+    """``furutagen/QubeBalance-v0``: gym-brt's QubeBalanceEnv task (see `furutagen.envs`)."""
+
+    @staticmethod
+    def default_task():
+        return QubeBalance()
+
+    def __init__(self, *args, convention="quanser", **kwargs):
+        super().__init__(*args, convention=convention, **kwargs)

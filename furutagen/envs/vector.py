@@ -1,9 +1,11 @@
 """Vectorised environments: ``num_envs`` copies stepped in one C call (``furuta_env_step_batch``).
 
-They behave as ``gymnasium.vector.SyncVectorEnv`` over the single environments with the time
-limit of the registration: copy ``i`` is seeded with ``seed + i`` on ``reset(seed=seed)`` and
-draws from its own generator afterwards; autoreset is ``NEXT_STEP`` (the step after an episode
-ends resets that copy, ignores its action and returns reward 0, not terminated, not truncated).
+They behave as ``gymnasium.vector.SyncVectorEnv`` over the single environments with the same
+keyword arguments: copy ``i`` is seeded with ``seed + i`` on ``reset(seed=seed)`` and draws from
+its own generator afterwards; autoreset is ``NEXT_STEP`` (the step after an episode ends resets
+that copy, ignores its action and returns reward 0, not terminated, not truncated). The episode
+is truncated by time (``max_episode_seconds``) or, if given, after ``max_episode_steps`` steps.
+``info`` holds ``state`` (n, 4) in the chosen convention and ``voltage`` (n,), the applied input.
 Through ``gymnasium.make_vec(id, num_envs, vectorization_mode="vector_entry_point", preset=...)``.
 """
 from __future__ import annotations
@@ -13,26 +15,33 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from furutagen.envs.core import Balance, Setup, Swingup, Task, observe
+from furutagen.envs.core import _UNSET, Balance, QubeBalance, QubeSwingup, Setup, Swingup, Task, observe
 
 
 class FurutaVectorEnv(VectorEnv):
     """``num_envs`` Furuta pendulums (the parameters of `furutagen.envs.furuta.FurutaEnv`)."""
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 100, "autoreset_mode": AutoresetMode.NEXT_STEP}
+    default_convention = "furutagen"
 
     def __init__(self, num_envs: int = 1, preset="qube2", model="paper", plant=None, sets=(), u_max=None,
-                 control_dt=0.01, substeps=10, render_mode=None, task: Task | None = None,
-                 max_episode_steps: int | None = None, max_rate=100.0):
+                 control_dt=None, substeps=None, render_mode=None, task: Task | None = None,
+                 max_episode_steps: int | None = None, max_rate=100.0, *, control_hz=None,
+                 voltage_limit=_UNSET, arm_limit=_UNSET, arm_penalty=None, max_episode_seconds=None,
+                 convention=None, observation=None, effort_weight=None):
         if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
             raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
-        self.setup = Setup(task or self.default_task(), preset, model, plant, sets, u_max, control_dt,
-                           substeps, max_rate)
-        self.task = self.setup.task
+        s = self.setup = Setup(task or self.default_task(), preset, model, plant, sets, u_max, control_dt,
+                               substeps, max_rate, control_hz=control_hz, voltage_limit=voltage_limit,
+                               arm_limit=arm_limit, arm_penalty=arm_penalty,
+                               max_episode_seconds=max_episode_seconds,
+                               convention=convention or self.default_convention, observation=observation,
+                               effort_weight=effort_weight)
+        self.task = s.task
         self.num_envs = num_envs
-        self.max_episode_steps = max_episode_steps or self.task.max_episode_steps
-        self.single_observation_space = self.setup.observation_space
-        self.single_action_space = self.setup.action_space
+        self.max_episode_steps = min(s.max_steps, max_episode_steps or s.max_steps)
+        self.single_observation_space = s.observation_space
+        self.single_action_space = s.action_space
         self.observation_space = batch_space(self.single_observation_space, num_envs)
         self.action_space = batch_space(self.single_action_space, num_envs)
         self.render_mode = render_mode
@@ -46,6 +55,15 @@ class FurutaVectorEnv(VectorEnv):
     @staticmethod
     def default_task() -> Task:
         raise NotImplementedError
+
+    def _observe(self):
+        s = self.setup
+        return observe(self.states, s.max_rate, s.sign, s.observation)
+
+    def _info(self, U):
+        X = self.states.copy()
+        X[:, 1::2] *= self.setup.sign
+        return {"state": X, "voltage": U}
 
     def reset(self, *, seed=None, options=None):
         if seed is None:
@@ -62,7 +80,7 @@ class FurutaVectorEnv(VectorEnv):
             self.states[i] = self.task.initial_state(self._rngs[i])
         self._elapsed[:] = 0
         self._autoreset[:] = False
-        return observe(self.states, self.setup.max_rate), {}
+        return self._observe(), self._info(np.zeros(self.num_envs))
 
     def step(self, actions):
         s = self.setup
@@ -74,10 +92,12 @@ class FurutaVectorEnv(VectorEnv):
                                     s.h, s.substeps, self._finite.ctypes.data)
         blew_up = self._finite == 0
         if blew_up.any():
-            self.states[blew_up] = np.nan_to_num(self.states[blew_up])
+            self.states[blew_up] = np.nan_to_num(self.states[blew_up], nan=0.0, posinf=0.0, neginf=0.0)
         self._elapsed += 1
         rewards = self.task.rewards(self.states, U, s.u_max)
-        terminated = self.task.terminations(self.states) | blew_up
+        arm = np.abs(self.states[:, 0]) > s.arm_limit
+        rewards[arm] = -float(self.task.arm_penalty)
+        terminated = self.task.falls(self.states) | arm | blew_up
         rewards[blew_up] = 0.0
         truncated = (self._elapsed >= self.max_episode_steps) & ~terminated
         restart = self._autoreset
@@ -89,7 +109,7 @@ class FurutaVectorEnv(VectorEnv):
             terminated[restart] = False
             truncated[restart] = False
         self._autoreset = terminated | truncated
-        return observe(self.states, self.setup.max_rate), rewards, terminated, truncated, {}
+        return self._observe(), rewards, terminated, truncated, self._info(U)
 
     def render(self):
         """The first copy's rig (``render_mode="rgb_array"``)."""
@@ -117,3 +137,19 @@ class FurutaSwingupVectorEnv(FurutaVectorEnv):
     @staticmethod
     def default_task():
         return Swingup()
+
+
+class QubeSwingupVectorEnv(FurutaVectorEnv):
+    default_convention = "quanser"
+
+    @staticmethod
+    def default_task():
+        return QubeSwingup()
+
+
+class QubeBalanceVectorEnv(FurutaVectorEnv):
+    default_convention = "quanser"
+
+    @staticmethod
+    def default_task():
+        return QubeBalance()
