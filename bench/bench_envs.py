@@ -1,27 +1,35 @@
-"""Benchmark of the Gymnasium environments: steps per second through ``gymnasium.make``.
+"""Benchmark of the Gymnasium environments: the single environment's step through
+``gymnasium.make`` against a plainly written scalar-Python environment of the same plant and
+integrator, and the vector environment's copies per second.
 
-    python bench/bench_envs.py [--steps N] [--json FILE]
+    python bench/bench_envs.py [--steps N] [--pairs P] [--json FILE]
 
-Measured on ``furutagen/FurutaSwingup-v0`` with the qube2 preset (no early terminations, so
-every step is a plant step; 100 Hz control, 10 RK4 substeps per step), random actions drawn
-beforehand, best of several runs of one episode:
+What is compared (``furutagen/QubeSwingup-v0``, qube2 preset: 250 Hz, 4 RK4 substeps of 1 ms
+per step, +-3 V, the arm limit on):
 
-- ``c``: the environment as registered (the generated C through ctypes), with the wrappers
-  ``gymnasium.make`` adds (time limit, order enforcing, passive checker);
-- ``numpy``: the same environment and wrappers, the RK4 substeps done in numpy on the same
-  model (`furutagen.model.numeric.NumericModel`: M, C, G from sympy ``lambdify``, friction and motor
-  from `furutagen.model.plant.Plant`) - the "obvious" Python implementation;
+- ``c``: the environment as registered (one ctypes call to the generated C per step), through
+  ``gymnasium.make`` (order enforcing and passive checker wrappers);
+- ``python``: `ScalarQubeSwingupEnv` below, written the way gym-brt writes its simulator: the
+  paper model's equations with ``math.sin``/``math.cos``, a scalar classic RK4 with the same
+  substeps, the same reward, terminations, truncation, observation and ``info`` (energy and
+  torque computed in Python), registered and made through ``gymnasium.make`` with the same
+  wrappers;
 - ``vector``: ``gymnasium.make_vec(..., vectorization_mode="vector_entry_point")`` with 1024
-  copies stepped in one C call (steps counted per copy).
+  copies stepped in one C call (copies x steps per second).
 
-Both single-environment implementations are first checked to give the same trajectory.
-The target of the issue is >= 10,000 steps/s for ``c``. Nothing here is asserted.
+Both single environments are first run on the same actions from the same seed and must give
+the same states (printed). The actions are drawn beforehand; the timed runs alternate
+(c, python, c, python, ...) in one process so that both see the same machine load (the C run
+repeats the actions ``--c-repeat`` times so that the two runs of a pair last about as long), and
+the ratio is the median of the per-pair ratios. Nothing here is asserted.
 """
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import platform
+import statistics
 import sys
 import time
 from pathlib import Path
@@ -34,93 +42,189 @@ sys.path.insert(0, str(ROOT))
 import gymnasium  # noqa: E402
 
 import furutagen.envs  # noqa: E402,F401
-from furutagen.envs.furuta import FurutaSwingupEnv  # noqa: E402
+from furutagen.envs.core import MODE_BAND, QubeSwingup  # noqa: E402
 
-ENV_ID = "furutagen/FurutaSwingup-v0"
+ENV_ID = "furutagen/QubeSwingup-v0"
+REF_ID = "bench/ScalarQubeSwingup-v0"
 
 
-class NumpySwingupEnv(FurutaSwingupEnv):
-    """The swing-up environment with its substeps in numpy (the reference implementation)."""
+class ScalarQubeSwingupEnv(gymnasium.Env):
+    """QubeSwingup-v0 in plain scalar Python (paper model, DC motor, viscous damping, RK4)."""
 
-    def __init__(self, **kwargs):
-        super().__init__(**kwargs)
-        self._model = self.plant.numeric
+    metadata = {"render_modes": []}
 
-    def _f(self, x, u):
-        q, dq = x[:2], x[2:]
-        tau = float(self.plant.torque(u, dq[0]))
-        rhs = self._model.B * tau - self._model.Cdq(q, dq) - self._model.G(q) - self.plant.friction(dq)
-        return np.concatenate([dq, np.linalg.solve(self._model.M(q), rhs)])
+    def __init__(self, preset="qube2"):
+        from furutagen.model.plant import preset_plant
+
+        self.ref = gymnasium.make(ENV_ID, preset=preset).unwrapped   # only for its spaces and settings
+        s = self.ref.setup
+        p = s.plant.params
+        if p.fc0 or p.fc1 or s.plant.model != "paper" or s.plant.actuator != "dcmotor":
+            raise SystemExit("the scalar reference is the paper model with a DC motor and no Coulomb friction")
+        self.observation_space, self.action_space = s.observation_space, s.action_space
+        self.task = QubeSwingup()
+        self.a = p.I0 + p.L0 ** 2 * p.m1     # M00 = a + b sin^2 th1
+        self.b = p.l1 ** 2 * p.m1
+        self.c = p.L0 * p.l1 * p.m1          # M01 = c cos th1
+        self.d = p.I1 + p.l1 ** 2 * p.m1     # M11
+        self.mgl = p.m1 * p.g * p.l1
+        self.b0, self.b1 = p.b0, p.b1
+        self.kt = p.eta * p.Kg * p.km / p.Rm
+        self.ke = p.Kg * p.km
+        self.u_max = s.u_max
+        self.dt, self.n = s.control_dt, s.substeps
+        self.arm_limit, self.max_steps = s.arm_limit, s.max_steps
+        self.state = [0.0, 0.0, 0.0, 0.0]
+        self.steps = 0
+        del preset_plant
+
+    def f(self, th0, th1, d0, d1, u):
+        s, co = math.sin(th1), math.cos(th1)
+        tau = self.kt * (u - self.ke * d0)
+        m00 = self.a + self.b * s * s
+        m01 = self.c * co
+        r0 = tau - self.b0 * d0 - (2 * self.b * s * co * d0 * d1 - self.c * s * d1 * d1)
+        r1 = -self.b1 * d1 + self.b * s * co * d0 * d0 + self.mgl * s
+        det = m00 * self.d - m01 * m01
+        return d0, d1, (self.d * r0 - m01 * r1) / det, (m00 * r1 - m01 * r0) / det
+
+    def energy(self, th0, th1, d0, d1):
+        s, co = math.sin(th1), math.cos(th1)
+        T = 0.5 * ((self.a + self.b * s * s) * d0 * d0 + 2 * self.c * co * d0 * d1 + self.d * d1 * d1)
+        return T + self.mgl * (co - 1.0)
+
+    def observe(self, u):
+        th0, th1, d0, d1 = self.state
+        alpha, dalpha = -th1, -d1
+        r = self.ref.setup.max_rate
+        obs = np.array([th0, (alpha + math.pi) % (2 * math.pi) - math.pi, min(max(d0, -r), r),
+                        min(max(dalpha, -r), r)], dtype=np.float32)
+        wrapped = math.pi - (math.pi - alpha) % (2 * math.pi)
+        info = {"state": np.array([th0, alpha, d0, dalpha]), "time": self.steps * self.dt, "voltage": u,
+                "tau": self.kt * (u - self.ke * d0), "energy": self.energy(th0, th1, d0, d1),
+                "mode": "balance" if abs(wrapped) <= MODE_BAND else "swing"}
+        return obs, info
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.state = [float(v) for v in self.task.initial_state(self.np_random)]
+        self.steps = 0
+        return self.observe(0.0)
 
     def step(self, action):
-        s = self.setup
-        u = min(max(float(np.asarray(action, dtype=float).reshape(-1)[0]), -s.u_max), s.u_max)
-        x, h = self.state.copy(), s.h
-        for _ in range(s.substeps):
-            k1 = self._f(x, u)
-            k2 = self._f(x + h / 2 * k1, u)
-            k3 = self._f(x + h / 2 * k2, u)
-            k4 = self._f(x + h * k3, u)
-            x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-        self.state[:] = x
-        reward = self.task.reward(x[0], x[1], u, s.u_max)
-        return self._obs(), float(reward), False, False, {}
+        u = min(max(float(action[0]), -self.u_max), self.u_max)
+        th0, th1, d0, d1 = self.state
+        h = self.dt / self.n
+        f = self.f
+        for _ in range(self.n):   # classic RK4, written out on scalars
+            a0, a1, a2, a3 = f(th0, th1, d0, d1, u)
+            b0, b1, b2, b3 = f(th0 + h / 2 * a0, th1 + h / 2 * a1, d0 + h / 2 * a2, d1 + h / 2 * a3, u)
+            c0, c1, c2, c3 = f(th0 + h / 2 * b0, th1 + h / 2 * b1, d0 + h / 2 * b2, d1 + h / 2 * b3, u)
+            e0, e1, e2, e3 = f(th0 + h * c0, th1 + h * c1, d0 + h * c2, d1 + h * c3, u)
+            th0 += h / 6 * (a0 + 2 * b0 + 2 * c0 + e0)
+            th1 += h / 6 * (a1 + 2 * b1 + 2 * c1 + e1)
+            d0 += h / 6 * (a2 + 2 * b2 + 2 * c2 + e2)
+            d1 += h / 6 * (a3 + 2 * b3 + 2 * c3 + e3)
+        x = [th0, th1, d0, d1]
+        self.state = x
+        self.steps += 1
+        obs, info = self.observe(u)
+        if abs(x[0]) > self.arm_limit:
+            info["termination"] = "arm_limit"
+            return obs, -self.task.arm_penalty, True, False, info
+        reward = self.task.reward(x[0], -x[1], u, self.u_max)
+        truncated = self.steps >= self.max_steps
+        if truncated:
+            info["truncation"] = "time_limit"
+        return obs, reward, False, truncated, info
 
 
-def _rate(env, actions, repeats=3) -> float:
-    best = 0.0
-    for _ in range(repeats):
-        env.reset(seed=0)
-        start = time.perf_counter()
-        for a in actions:
-            env.step(a)
-        best = max(best, len(actions) / (time.perf_counter() - start))
-    return best
+def _run(env, actions, seed=0):
+    env.reset(seed=seed)
+    start = time.perf_counter()
+    for a in actions:
+        _, _, term, trunc, _ = env.step(a)
+        if term or trunc:
+            env.reset()
+    return len(actions) / (time.perf_counter() - start)
+
+
+def _agreement(c_env, py_env, actions):
+    """Max |state difference| and the number of steps run on the same actions and seed."""
+    c_env.reset(seed=7)
+    py_env.reset(seed=7)
+    worst, n = 0.0, 0
+    for a in actions:
+        o1, r1, t1, u1, i1 = c_env.step(a)
+        o2, r2, t2, u2, i2 = py_env.step(a)
+        worst = max(worst, float(np.max(np.abs(i1["state"] - i2["state"]))), abs(r1 - r2))
+        n += 1
+        if (t1, u1) != (t2, u2):
+            raise SystemExit(f"the two environments disagree on the episode's end at step {n}")
+        if t1 or u1:
+            break
+    return worst, n
 
 
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--steps", type=int, default=20_000, help="steps per run of the C environment")
+    ap.add_argument("--steps", type=int, default=4096, help="steps per timed run (each env)")
+    ap.add_argument("--pairs", type=int, default=9, help="interleaved (c, python) timed pairs")
+    ap.add_argument("--c-repeat", type=int, default=10,
+                    help="the C run steps the action sequence this many times (runs of similar length)")
     ap.add_argument("--json", default=None, help="write the numbers here")
     args = ap.parse_args(argv)
-    if "furutagen/FurutaSwingupNumpy-v0" not in gymnasium.registry:
-        gymnasium.register(id="furutagen/FurutaSwingupNumpy-v0", entry_point=NumpySwingupEnv,
-                           max_episode_steps=1000)
+    if REF_ID not in gymnasium.registry:
+        gymnasium.register(id=REF_ID, entry_point=ScalarQubeSwingupEnv)
     rng = np.random.default_rng(0)
-    steps = min(args.steps, 999)   # within one episode: no reset in the timed loop
-    actions = rng.uniform(-10, 10, size=(steps, 1)).astype(np.float32)
+    actions = rng.uniform(-3, 3, size=(args.steps, 1)).astype(np.float32)
 
-    c_env = gymnasium.make(ENV_ID, preset="qube2")
-    np_env = gymnasium.make("furutagen/FurutaSwingupNumpy-v0", preset="qube2")
-    # same model, same integrator: the same trajectory (up to rounding)
-    c_env.reset(seed=1)
-    np_env.reset(seed=1)
-    for a in actions[:300]:
-        c_env.step(a)
-        np_env.step(a)
-    agreement = float(np.max(np.abs(c_env.unwrapped.state - np_env.unwrapped.state)))
+    c_env = gymnasium.make(ENV_ID)
+    py_env = gymnasium.make(REF_ID)
+    wrappers = (str(c_env).split("<")[:-2], str(py_env).split("<")[:-2])
+    agreement, agree_steps = _agreement(c_env, py_env, actions)
 
-    c_rate = _rate(c_env, actions, repeats=max(3, args.steps // steps))
-    np_rate = _rate(np_env, actions[:300], repeats=2)
+    _run(c_env, actions[:500])   # warm-up
+    _run(py_env, actions[:500])
+    c_rates, py_rates, ratios = [], [], []
+    c_actions = np.concatenate([actions] * args.c_repeat)   # both timed runs last about as long
+    for _ in range(args.pairs):
+        c = _run(c_env, c_actions)
+        py = _run(py_env, actions)
+        c_rates.append(c)
+        py_rates.append(py)
+        ratios.append(c / py)
 
     n = 1024
-    vec = gymnasium.make_vec(ENV_ID, num_envs=n, vectorization_mode="vector_entry_point", preset="qube2")
+    vec = gymnasium.make_vec(ENV_ID, num_envs=n, vectorization_mode="vector_entry_point")
     vec.reset(seed=0)
-    batch = rng.uniform(-10, 10, size=(200, n, 1)).astype(np.float32)
-    best = 0.0
-    for _ in range(3):
+    batch = rng.uniform(-3, 3, size=(100, n, 1)).astype(np.float32)
+    vec_rates = []
+    for _ in range(5):
         start = time.perf_counter()
         for a in batch:
             vec.step(a)
-        best = max(best, n * len(batch) / (time.perf_counter() - start))
-    result = {"env": ENV_ID, "preset": "qube2", "control_dt": 0.01, "substeps": 10,
-              "c_steps_per_s": round(c_rate), "numpy_steps_per_s": round(np_rate),
-              "speedup": round(c_rate / np_rate, 1), "vector_envs": n, "vector_steps_per_s": round(best),
-              "max_state_difference_c_vs_numpy_300_steps": agreement,
-              "machine": platform.processor() or platform.machine(), "python": platform.python_version()}
-    print(f"| implementation | steps/s |\n|---|---|\n| C via ctypes (gymnasium.make) | {c_rate:,.0f} |\n"
-          f"| numpy reference (gymnasium.make) | {np_rate:,.0f} |\n| vector env, {n} copies, one C call "
-          f"| {best:,.0f} |\n\nC vs numpy after 300 steps: max state difference {agreement:.2e}")
+        vec_rates.append(n * len(batch) / (time.perf_counter() - start))
+
+    s = c_env.unwrapped.setup
+    result = {"env": ENV_ID, "preset": "qube2", "control_hz": 1 / s.control_dt, "substeps": s.substeps,
+              "wrappers": wrappers[0], "reference_wrappers": wrappers[1],
+              "steps_per_run": {"c": args.steps * args.c_repeat, "python": args.steps}, "pairs": args.pairs,
+              "c_steps_per_s_median": round(statistics.median(c_rates)),
+              "python_steps_per_s_median": round(statistics.median(py_rates)),
+              "ratio_median": round(statistics.median(ratios), 2),
+              "ratio_min": round(min(ratios), 2), "ratio_max": round(max(ratios), 2),
+              "vector_envs": n, "vector_copy_steps_per_s_median": round(statistics.median(vec_rates)),
+              "agreement_max_abs_difference": agreement, "agreement_steps": agree_steps,
+              "machine": platform.processor() or platform.machine(), "python": platform.python_version(),
+              "numpy": np.__version__, "gymnasium": gymnasium.__version__}
+    print(f"| implementation (through gymnasium.make) | steps/s (median of {args.pairs}) |\n|---|---|\n"
+          f"| C via ctypes (`{ENV_ID}`) | {result['c_steps_per_s_median']:,} |\n"
+          f"| scalar Python, same plant and RK4 | {result['python_steps_per_s_median']:,} |\n"
+          f"| vector env, {n} copies, one C call (copy-steps/s) | "
+          f"{result['vector_copy_steps_per_s_median']:,} |\n\n"
+          f"ratio C / Python: median {result['ratio_median']} (pairs: {result['ratio_min']}..{result['ratio_max']}); "
+          f"the two agree to {agreement:.1e} over {agree_steps} steps")
     if args.json:
         Path(args.json).write_text(json.dumps(result, indent=2) + "\n")
     return result

@@ -13,7 +13,10 @@ import furutagen.envs  # noqa: E402,F401  (registers the ids)
 
 pytestmark = pytest.mark.needs_cc
 
-IDS = ["furutagen/FurutaBalance-v0", "furutagen/FurutaSwingup-v0"]
+IDS = ["furutagen/FurutaBalance-v0", "furutagen/FurutaSwingup-v0", "furutagen/QubeSwingup-v0",
+       "furutagen/QubeBalance-v0"]
+OLD_IDS = IDS[:2]
+QUBE_IDS = IDS[2:]
 
 
 def _actions(rng, n, u_max):
@@ -28,11 +31,13 @@ def test_env_checker(env_id):
     with warnings.catch_warnings():
         # the action is the motor voltage in V (the contract), not a normalised [-1, 1]
         warnings.filterwarnings("ignore", message=".*symmetric and normalized space.*")
+        # the Qube ids observe the unwrapped arm angle (the arm limit ends the episode): unbounded
+        warnings.filterwarnings("ignore", message=".*Box observation space m.* infinity.*")
         check_env(env.unwrapped)
     env.close()
 
 
-@pytest.mark.parametrize("env_id", IDS)
+@pytest.mark.parametrize("env_id", OLD_IDS)
 def test_spaces_and_units(env_id):
     env = gymnasium.make(env_id, preset="qube2")
     plant = env.unwrapped.plant
@@ -70,15 +75,25 @@ def test_seeding_reproduces_the_trajectory(env_id, rng):
 def test_observations_stay_in_the_space(env_id, rng):
     env = gymnasium.make(env_id, preset="qube2")
     obs, _ = env.reset(seed=0)
+    trig = env.unwrapped.setup.observation == "trig"
+    kept = []
     for a in _actions(rng, 400, 10.0):
         assert env.observation_space.contains(obs)
-        c0, s0, c1, s1 = obs[:4].astype(float)
-        assert abs(c0 * c0 + s0 * s0 - 1) < 1e-6 and abs(c1 * c1 + s1 * s1 - 1) < 1e-6
+        kept.append((obs, obs.copy()))
         th1 = env.unwrapped.state[1]
-        assert math.isclose(c1, math.cos(th1), abs_tol=1e-6)
+        if trig:
+            c0, s0, c1, s1 = obs[:4].astype(float)
+            assert abs(c0 * c0 + s0 * s0 - 1) < 1e-6 and abs(c1 * c1 + s1 * s1 - 1) < 1e-6
+            assert math.isclose(c1, math.cos(th1), abs_tol=1e-6)
+        else:   # the Qube ids: Quanser's alpha = -theta1, wrapped into [-pi, pi)
+            assert -math.pi <= obs[1] < math.pi
+            assert math.isclose(math.cos(obs[1]), math.cos(th1), abs_tol=1e-6)
+            assert math.isclose(math.sin(obs[1]), -math.sin(th1), abs_tol=1e-6)
         obs, _, term, trunc, _ = env.step(a)
         if term or trunc:
             obs, _ = env.reset()
+    # an observation handed out never changes afterwards (each step returns a fresh array)
+    assert all(np.array_equal(a, b) for a, b in kept)
 
 
 @pytest.mark.parametrize("env_id", IDS)
@@ -108,7 +123,7 @@ def test_balance_terminates_outside_the_band_and_swingup_by_time():
         _, r, term, trunc, _ = sw.step(np.zeros(1, dtype=np.float32))
         assert -0.05 <= r <= 1.0
         n += 1
-    assert trunc and not term and n == 1000
+    assert trunc and not term and n == 200   # truncated by time: 10 s at 20 Hz
 
 
 def test_one_period_equals_the_plant_simulated_with_the_held_input():
@@ -138,7 +153,8 @@ def test_vector_env_equals_single_envs(env_id, rng):
     o2, _ = sync.reset(seed=42)
     assert np.array_equal(o1, o2)
     ends = 0
-    for a in rng.uniform(-12.0, 12.0, size=(150, n, 1)).astype(np.float32):
+    high = float(vec.single_action_space.high[0])
+    for a in rng.uniform(-1.2 * high, 1.2 * high, size=(150, n, 1)).astype(np.float32):
         r1 = vec.step(a)
         r2 = sync.step(a)
         assert np.allclose(r1[0], r2[0], rtol=0, atol=1e-6)
@@ -162,3 +178,110 @@ def test_render_draws_the_rig():
     plain = gymnasium.make("furutagen/FurutaSwingup-v0", preset="qube2")
     plain.reset(seed=0)
     assert plain.render() is None
+
+
+# ---------------------------------------------------------------- issue 26: what users expect
+
+def test_qube_ids_have_gym_brts_settings():
+    for env_id, start in (("furutagen/QubeSwingup-v0", math.pi), ("furutagen/QubeBalance-v0", 0.0)):
+        env = gymnasium.make(env_id)
+        s = env.unwrapped.setup
+        assert (1 / s.control_dt, s.substeps, s.u_max, s.arm_limit, s.max_steps) == (250.0, 4, 3.0, math.pi / 2, 2048)
+        assert s.convention == "quanser" and s.observation == "angles"
+        assert float(env.action_space.high[0]) == 3.0
+        env.reset(seed=3)
+        assert abs(wrap(env.unwrapped.state[1] - start)) < 0.06   # start noise N(0, 0.01^2)
+    # every default can be overridden
+    env = gymnasium.make("furutagen/QubeSwingup-v0", control_hz=500, voltage_limit=5.0, arm_limit=None,
+                         convention="furutagen", max_episode_seconds=2.0)
+    s = env.unwrapped.setup
+    assert (1 / s.control_dt, s.substeps, s.u_max, s.arm_limit, s.max_steps) == (500.0, 2, 5.0, math.inf, 1000)
+    with pytest.raises(Exception, match="control_hz"):
+        gymnasium.make("furutagen/QubeSwingup-v0", control_hz=0)
+    with pytest.raises(Exception, match="convention"):
+        gymnasium.make("furutagen/QubeSwingup-v0", convention="matlab")
+    with pytest.raises(Exception, match="u_max"):
+        gymnasium.make("furutagen/QubeSwingup-v0", preset="paper")   # a torque source: give u_max
+    with pytest.raises(Exception, match="voltage_limit"):
+        gymnasium.make("furutagen/QubeSwingup-v0", preset="paper", voltage_limit=3.0)
+
+
+def wrap(a):
+    return math.pi - (math.pi - a) % (2 * math.pi)
+
+
+@pytest.mark.parametrize("env_id", IDS)
+def test_arm_limit_terminates_with_a_penalty_and_says_why(env_id):
+    env = gymnasium.make(env_id, arm_limit=0.5, arm_penalty=7.0)
+    env.reset(seed=0, options={"state": [0.4, 0.0, 3.0, 0.0]})   # the arm swinging out, upright
+    push = np.array([env.action_space.high[0]], dtype=np.float32)
+    for _ in range(2000):
+        obs, r, term, trunc, info = env.step(push)
+        if term or trunc:
+            break
+    assert term and not trunc
+    assert info["termination"] == "arm_limit"
+    assert r == -7.0
+    assert abs(info["state"][0]) > 0.5 and abs(env.unwrapped.state[0]) > 0.5
+
+
+def test_quanser_observation_is_furutagens_with_the_sign_flips(rng):
+    """alpha = -theta1, dalpha = -dtheta1; the arm and the input unchanged (trig and angles)."""
+    for observation in ("trig", "angles"):
+        a_env = gymnasium.make("furutagen/FurutaSwingup-v0", convention="furutagen", observation=observation)
+        b_env = gymnasium.make("furutagen/FurutaSwingup-v0", convention="quanser", observation=observation)
+        oa, ia = a_env.reset(seed=11)
+        ob, ib = b_env.reset(seed=11)
+        for act in _actions(rng, 100, 10.0):
+            x = a_env.unwrapped.state.copy()
+            assert np.array_equal(x, b_env.unwrapped.state)   # the same plant state underneath
+            if observation == "trig":
+                flip = np.array([1, 1, 1, -1, 1, -1], dtype=np.float32)
+                assert np.array_equal(ob, oa * flip)
+                assert np.allclose(oa, [math.cos(x[0]), math.sin(x[0]), math.cos(x[1]), math.sin(x[1]),
+                                        x[2], x[3]], atol=1e-6)
+            else:
+                assert ob[0] == oa[0] and ob[2] == oa[2] and ob[3] == -oa[3]
+                assert math.isclose(ob[1], (-x[1] + math.pi) % (2 * math.pi) - math.pi, abs_tol=1e-6)
+                assert math.isclose(oa[1], (x[1] + math.pi) % (2 * math.pi) - math.pi, abs_tol=1e-6)
+            assert np.array_equal(ib["state"], ia["state"] * [1, -1, 1, -1])
+            assert ib["energy"] == ia["energy"] and ib["voltage"] == ia["voltage"]
+            oa, ra, ta, _, ia = a_env.step(act)
+            ob, rb, tb, _, ib = b_env.step(act)
+            assert ra == rb and ta == tb
+
+
+@pytest.mark.parametrize("env_id", IDS)
+def test_info_holds_state_voltage_energy_and_mode(env_id, rng):
+    env = gymnasium.make(env_id)
+    u = env.unwrapped
+    plant, sign = u.plant, (-1 if u.setup.convention == "quanser" else 1)
+    energy = plant.casadi.energy
+    p = plant.params.vector()
+    env.reset(seed=2)
+    for act in _actions(rng, 50, float(env.action_space.high[0])):
+        obs, r, term, trunc, info = env.step(act)
+        x = u.state
+        assert np.array_equal(info["state"], x * [1, sign, 1, sign])
+        assert info["voltage"] == float(np.clip(act[0], -u.setup.u_max, u.setup.u_max))
+        assert math.isclose(info["energy"], float(energy(x, p)), rel_tol=1e-12, abs_tol=1e-15)
+        assert math.isclose(info["tau"], float(plant.torque(info["voltage"], x[2])), rel_tol=1e-12, abs_tol=1e-15)
+        assert info["mode"] == ("balance" if abs(wrap(x[1])) <= math.radians(20) else "swing")
+        # the reward furuta_env.c computes is the task's Python formula
+        assert math.isclose(r, u.task.reward(x[0], x[1], info["voltage"], u.setup.u_max), rel_tol=1e-12,
+                            abs_tol=1e-12)
+        if term or trunc:
+            break
+
+
+def test_truncation_is_by_time_whatever_the_rate():
+    for kwargs, steps in (({"control_hz": 50}, 50), ({"control_hz": 200}, 200), ({"control_dt": 0.004}, 250)):
+        env = gymnasium.make("furutagen/QubeBalance-v0", max_episode_seconds=1.0, arm_limit=None, **kwargs)
+        env.reset(seed=0, options={"state": [0, 0, 0, 0]})   # at rest upright: nothing else ends it
+        n, trunc, info = 0, False, {}
+        while not trunc:
+            _, _, term, trunc, info = env.step(np.zeros(1, dtype=np.float32))
+            assert not term
+            n += 1
+        assert n == steps and info["truncation"] == "time_limit"
+        assert math.isclose(info["time"], 1.0)

@@ -38,7 +38,15 @@ class EnvContext(ctypes.Structure):
 
     _fields_ = [("x", ctypes.c_void_p), ("p", ctypes.c_void_p), ("h", ctypes.c_double), ("n", ctypes.c_int),
                 ("quanser", ctypes.c_int), ("angles", ctypes.c_int), ("max_rate", ctypes.c_double),
-                ("obs", ctypes.c_void_p), ("aux", ctypes.c_void_p)]
+                ("obs", ctypes.c_void_p), ("aux", ctypes.c_void_p), ("reward_kind", ctypes.c_int),
+                ("effort_weight", ctypes.c_double), ("u_max", ctypes.c_double), ("arm_limit", ctypes.c_double),
+                ("arm_penalty", ctypes.c_double), ("band", ctypes.c_double),
+                ("states", ctypes.c_void_p), ("row", ctypes.c_int)]
+
+#: furuta_env_run's codes and the reasons info["termination"] gives for them.
+TERMINATIONS = {1: "non_finite", 2: "arm_limit", 3: "pendulum_fell"}
+#: the reward formulas furuta_env.c computes (Task.reward_kind), see the tasks below.
+REWARD_KINDS = {"constant": 0, "cosine": 1, "qube": 2}
 
 
 @lru_cache(maxsize=None)
@@ -98,6 +106,10 @@ class Task:
     arm_penalty: float = 10.0
     observation: str = "trig"
     effort_weight: float = 0.0
+    #: the formula of `reward` that furuta_env.c computes for the single environment (REWARD_KINDS);
+    #: a subclass with another reward sets it to None and the reward is computed here in Python
+    reward_kind: str | None = None
+    band: float = math.inf        # rad, |wrap(theta1)| beyond this terminates (`fell`)
 
     def initial_state(self, rng: np.random.Generator) -> np.ndarray:
         raise NotImplementedError
@@ -112,10 +124,10 @@ class Task:
 
     def fell(self, th1: float) -> bool:
         """The pendulum left the task's band (a termination), scalar."""
-        return False
+        return abs(math.pi - (math.pi - th1) % (2 * math.pi)) > self.band
 
     def falls(self, X: np.ndarray) -> np.ndarray:
-        return np.zeros(len(X), dtype=bool)
+        return np.abs(wrap(X[:, 1])) > self.band
 
 
 @dataclass(frozen=True)
@@ -124,6 +136,7 @@ class Balance(Task):
 
     name: str = "balance"
     max_episode_seconds: float = 5.0
+    reward_kind: str | None = "constant"
     band: float = 0.35            # rad, |wrap(theta1)| beyond this terminates (about 20 deg)
     effort_weight: float = 0.1
     init_angle: float = 0.1       # rad, theta0 and theta1 uniform in +-init_angle
@@ -139,12 +152,6 @@ class Balance(Task):
     def rewards(self, X, U, u_max):
         return 1.0 - self.effort_weight * (U / u_max) ** 2
 
-    def fell(self, th1):
-        return abs(math.pi - (math.pi - th1) % (2 * math.pi)) > self.band
-
-    def falls(self, X):
-        return np.abs(wrap(X[:, 1])) > self.band
-
 
 @dataclass(frozen=True)
 class Swingup(Task):
@@ -152,6 +159,7 @@ class Swingup(Task):
 
     name: str = "swingup"
     max_episode_seconds: float = 10.0
+    reward_kind: str | None = "cosine"
     effort_weight: float = 0.05
     init_angle: float = 0.05
     init_rate: float = 0.05
@@ -181,6 +189,7 @@ class QubeTask(Task):
     arm_penalty: float = 10.0
     observation: str = "angles"
     effort_weight: float = 0.05
+    reward_kind: str | None = "qube"
     start: float = 0.0            # theta1 of the start, rad
     noise: float = 0.01           # standard deviation of the start noise, rad and rad/s
 
@@ -211,12 +220,6 @@ class QubeBalance(QubeTask):
     name: str = "qube-balance"
     start: float = 0.0
     band: float = math.radians(20.0)
-
-    def fell(self, th1):
-        return abs(math.pi - (math.pi - th1) % (2 * math.pi)) > self.band
-
-    def falls(self, X):
-        return np.abs(wrap(X[:, 1])) > self.band
 
 
 TASKS = {"balance": Balance, "swingup": Swingup, "qube-swingup": QubeSwingup, "qube-balance": QubeBalance}

@@ -7,8 +7,11 @@ import math
 import gymnasium
 import numpy as np
 
-from furutagen.envs.core import (MODE_BAND, Balance, EnvContext, QubeBalance, QubeSwingup, Setup, Swingup,
-                                 Task, _UNSET)
+from furutagen.envs.core import (MODE_BAND, REWARD_KINDS, TERMINATIONS, Balance, EnvContext, QubeBalance,
+                                 QubeSwingup, Setup, Swingup, Task, _UNSET)
+
+#: Rows of observations (and info states) allocated at a time (see `FurutaEnv._new_rows`).
+ROWS = 1024
 
 
 class FurutaEnv(gymnasium.Env):
@@ -54,19 +57,17 @@ class FurutaEnv(gymnasium.Env):
         self.render_mode = render_mode
         self.metadata = {**self.metadata, "render_fps": max(1, round(1 / s.control_dt))}
         self.state = np.zeros(4)
-        self._obs = np.zeros(s.observation_space.shape, dtype=np.float32)
-        self._aux = np.zeros(8)
+        self._aux = np.zeros(9)
+        kind = self.task.reward_kind
         self._ctx = EnvContext(self.state.ctypes.data, s.p.ctypes.data, s.h, s.substeps,
                                int(s.convention == "quanser"), int(s.observation == "angles"), s.max_rate,
-                               self._obs.ctypes.data, self._aux.ctypes.data)
+                               None, self._aux.ctypes.data, REWARD_KINDS.get(kind, 0),
+                               float(self.task.effort_weight), s.u_max, s.arm_limit, float(self.task.arm_penalty),
+                               self.task.band if kind is not None else math.inf, None, 0)
         self._ctx_ptr = ctypes.addressof(self._ctx)
+        self._new_rows()
         self._run = s.lib.furuta_env_run
-        # the hot path's constants, bound once
-        self._reward = self.task.reward
-        self._fell = self.task.fell
-        self._u_max = s.u_max
-        self._arm_limit = s.arm_limit
-        self._penalty = -float(self.task.arm_penalty)
+        self._python_reward = kind is None   # a task whose reward furuta_env.c does not know
         self._max_steps = s.max_steps
         self._dt = s.control_dt
         self._steps = 0
@@ -76,13 +77,21 @@ class FurutaEnv(gymnasium.Env):
     def default_task() -> Task:
         raise NotImplementedError
 
+    def _new_rows(self) -> None:
+        """Fresh rows for the C side to write the observations and info states into.
+
+        Each step returns views of one new row (no copy); a block of ROWS rows is allocated at a
+        time and never written again once handed out, so a returned observation never changes."""
+        self._obs_rows = np.empty((ROWS,) + self.observation_space.shape, dtype=np.float32)
+        self._state_rows = np.empty((ROWS, 4))
+        self._ctx.obs = self._obs_rows.ctypes.data
+        self._ctx.states = self._state_rows.ctypes.data
+        self._ctx.row = 0
+        self._row = 0
+
     @property
     def plant(self):
         return self.setup.plant
-
-    def _info(self, aux, u_applied):
-        return {"state": np.array(aux[:4]), "time": self._steps * self._dt, "voltage": u_applied,
-                "tau": aux[5], "energy": aux[6], "mode": "balance" if abs(aux[7]) <= MODE_BAND else "swing"}
 
     def reset(self, *, seed=None, options=None):
         """Start from the task's initial-state distribution (``options={"state": x0}`` to choose,
@@ -94,37 +103,43 @@ class FurutaEnv(gymnasium.Env):
             x0 = self.task.initial_state(self.np_random)
         self.state[:] = x0
         self._steps = 0
+        if self._row == ROWS:
+            self._new_rows()
+        i = self._row
         self.setup.lib.furuta_env_observe(self._ctx_ptr, 0.0)
-        aux = self._aux.tolist()
-        return self._obs.copy(), self._info(aux, 0.0)
+        self._row = i + 1
+        _, _, _, _, _, tau, energy, alpha, _ = self._aux.tolist()
+        return self._obs_rows[i], {"state": self._state_rows[i], "time": 0.0, "voltage": 0.0, "tau": tau,
+                                   "energy": energy, "mode": "balance" if abs(alpha) <= MODE_BAND else "swing"}
 
     def step(self, action):
+        # the hot path: one foreign call, then only the info dict (see bench/bench_envs.py)
         try:
             u = float(action[0])
         except (TypeError, IndexError):
             u = float(np.asarray(action, dtype=float).reshape(-1)[0])
         if u != u:
             raise ValueError("the action is NaN")
-        ok = self._run(self._ctx_ptr, u) == 0
-        self._steps += 1
-        aux = self._aux.tolist()
-        th0 = aux[0]
-        th1 = aux[1]   # theta1 or alpha: the rewards and the band use only cos and |wrap(.)|, even in it
-        info = self._info(aux, aux[4])
-        truncated = self._steps >= self._max_steps
-        if not ok:   # the state blew up: end the episode, the observation of the zeroed entries
-            info["termination"] = "non_finite"
-            return self._obs.copy(), 0.0, True, False, info
-        if abs(th0) > self._arm_limit:
-            info["termination"] = "arm_limit"
-            return self._obs.copy(), self._penalty, True, False, info
-        reward = self._reward(th0, th1, aux[4], self._u_max)
-        if self._fell(th1):
-            info["termination"] = "pendulum_fell"
-            return self._obs.copy(), reward, True, False, info
-        if truncated:
+        if self._row == ROWS:
+            self._new_rows()
+        i = self._row
+        code = self._run(self._ctx_ptr, u)
+        self._row = i + 1
+        self._steps = k = self._steps + 1
+        th0, th1, _, _, voltage, tau, energy, alpha, reward = self._aux.tolist()
+        obs = self._obs_rows[i]
+        info = {"state": self._state_rows[i], "time": k * self._dt, "voltage": voltage, "tau": tau,
+                "energy": energy, "mode": "balance" if abs(alpha) <= MODE_BAND else "swing"}
+        if self._python_reward and code == 0:
+            reward = float(self.task.reward(th0, th1, voltage, self.setup.u_max))
+            code = 3 if self.task.fell(th1) else 0
+        if code:
+            info["termination"] = TERMINATIONS[code]
+            return obs, reward, True, False, info
+        if k >= self._max_steps:
             info["truncation"] = "time_limit"
-        return self._obs.copy(), reward, False, truncated, info
+            return obs, reward, False, True, info
+        return obs, reward, False, False, info
 
     def render(self):
         if self.render_mode != "rgb_array":
