@@ -1,6 +1,7 @@
 """The FMI 2.0 FMU (`furutagen.interop.fmu`): FMPy validates it, and its co-simulation and
 model-exchange trajectories follow `furutagen.simulate` with the same input."""
 import zipfile
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -201,3 +202,145 @@ def test_cli_fmu(tmp_path):
     bad = CliRunner().invoke(main, ["fmu", "--dt", "-1", "--out", str(tmp_path / "x.fmu")])
     assert bad.exit_code == 2 and "dt" in bad.output
     assert not (tmp_path / "x.fmu").exists()
+
+
+# ---------------------------------------------------------------- issue 26: source FMU, tau, closed loop
+
+def test_source_fmu_rebuilt_by_fmpy_follows_simulate(qube2, reference, tmp_path):
+    """The packed sources alone (binary deleted) compiled by FMPy's CMake build follow simulate."""
+    import shutil
+
+    from fmpy import extract
+    from fmpy.model_description import read_build_description
+
+    from furutagen.interop.fmu import write_fmu
+
+    if shutil.which("cmake") is None:
+        pytest.skip("FMPy's build_platform_binary needs cmake")
+    from fmpy.build import build_platform_binary
+
+    path = tmp_path / "src.fmu"
+    write_fmu(path, qube2, kind="both", sources=True)
+    assert validate_fmu(str(path)) == []
+    md = fmpy.read_model_description(str(path))
+    ident = md.coSimulation.modelIdentifier
+    with zipfile.ZipFile(path) as z:
+        names = set(z.namelist())
+    listed = {f"sources/{n}" for n in md.buildConfigurations[0].sourceFileSets[0].sourceFiles}
+    assert listed and listed <= names and not any("idas" in n for n in names)
+    folder = Path(extract(str(path), unzipdir=str(tmp_path / "unzipped")))
+    # the build description validates against FMI 3.0's schema (the format FMI 2.0.4 adopted)
+    configs = read_build_description(str(folder / "sources" / "buildDescription.xml"))
+    assert configs[0].modelIdentifier == ident
+    assert sorted(f"sources/{n}" for n in configs[0].sourceFileSets[0].sourceFiles) == \
+        sorted(n for n in listed if n.endswith(".c"))
+    shutil.rmtree(folder / "binaries")
+    (tmp_path / "build").mkdir()
+    build_platform_binary(folder, build_dir=tmp_path / "build")
+    assert (folder / "binaries" / "linux64" / f"{ident}.so").is_file()
+    res = fmpy.simulate_fmu(str(folder), fmi_type="CoSimulation", input=_step_input(), stop_time=T_FINAL,
+                            output_interval=0.01, output=STATES)
+    x = np.stack([res[n] for n in STATES], axis=1)
+    assert np.max(np.abs(x - reference.x)) < 1e-6
+
+
+def test_tau_at_an_input_jump_is_the_post_jump_value(qube_fmu, reference, tmp_path):
+    """At t = 0.5 simulate reports the torque of the new input (2 V); so does the FMU once the
+    importer has set that input (FMI: outputs are functions of the current inputs)."""
+    from fmpy import extract
+    from fmpy.fmi2 import FMU2Slave
+
+    md = fmpy.read_model_description(str(qube_fmu))
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    s = FMU2Slave(guid=md.guid, unzipDirectory=extract(str(qube_fmu), unzipdir=str(tmp_path / "u")),
+                  modelIdentifier=md.coSimulation.modelIdentifier)
+    s.instantiate()
+    s.setupExperiment(startTime=0.0)
+    s.enterInitializationMode()
+    s.exitInitializationMode()
+    t = 0.0
+    for _ in range(50):
+        s.doStep(t, 0.01)
+        t += 0.01
+    j = int(np.argmin(np.abs(reference.t - STEP_TIME)))
+    assert reference.t[j] == STEP_TIME and reference.u[j] == STEP_V       # simulate's row: post-jump
+    before = s.getReal([vr["tau"]])[0]
+    s.setReal([vr["u"]], [STEP_V])
+    after = s.getReal([vr["tau"]])[0]
+    assert abs(after - reference.tau[j]) < 1e-6
+    assert abs(before - reference.tau[j]) > 1e-3                          # the jump is visible
+    s.terminate()
+    s.freeInstance()
+    # model exchange through FMPy: the input step is an event, the row after it is post-jump
+    res = fmpy.simulate_fmu(str(qube_fmu), fmi_type="ModelExchange", input=_step_input(), stop_time=1.0,
+                            output_interval=0.01, relative_tolerance=1e-10, output=["tau", "u"])
+    rows = np.nonzero(np.isclose(res["time"], STEP_TIME))[0]
+    assert len(rows) == 2 and res["u"][rows[-1]] == STEP_V
+    assert abs(res["tau"][rows[-1]] - reference.tau[j]) < 1e-6
+
+
+@pytest.fixture(scope="module")
+def lqr_fmu(qube2, tmp_path_factory):
+    from furutagen.interop.fmu import controller_spec, write_fmu
+
+    path = tmp_path_factory.mktemp("cl") / "lqr.fmu"
+    spec = controller_spec(qube2, "lqr")
+    write_fmu(path, qube2, kind="cs", controller=spec, x0=(0.0, 0.2, 0.0, 0.0))
+    return path, spec
+
+
+def test_closed_loop_fmu_holds_the_pendulum_from_a_tilt(qube2, lqr_fmu):
+    """FMPy runs the closed-loop FMU from a 0.2 rad tilt: upright and at rest after 3 s, and the
+    same trajectory as furutagen's closed loop with the same controller (sampled, held)."""
+    from furutagen.control import make_controller
+    from furutagen.control.loop import closed_loop
+
+    path, spec = lqr_fmu
+    assert validate_fmu(str(path)) == []
+    md = fmpy.read_model_description(str(path))
+    by_name = {v.name: v for v in md.modelVariables}
+    assert md.modelExchange is None
+    assert by_name["u"].causality == "output"
+    assert by_name["theta0_ref"].causality == "input" and by_name["u_ff"].causality == "input"
+    res = fmpy.simulate_fmu(str(path), stop_time=3.0, output_interval=spec["dt"], output=STATES + ["u", "mode"])
+    x = np.stack([res[n] for n in STATES], axis=1)
+    assert abs(x[0, 1] - 0.2) < 1e-15
+    assert np.all(np.abs(x[-1]) < 1e-4) and np.all(res["mode"] == 1)
+    ref = closed_loop(qube2, make_controller(qube2, "lqr", spec["dt"]), (0.0, 0.2, 0.0, 0.0), 3.0, "idas",
+                      rtol=1e-11, atol=1e-11)
+    n = min(len(ref.t), len(res["time"]))
+    assert np.allclose(res["time"][:n], ref.t[:n])
+    assert np.max(np.abs(x[:n] - ref.x[:n])) < 1e-6
+    assert np.max(np.abs(res["u"][:n] - ref.u[:n])) < 1e-5     # the applied input, post-sample at each row
+
+
+def test_closed_loop_fmu_follows_its_reference_input(lqr_fmu):
+    """theta0_ref moves the arm: the LQR regulates theta0 to the reference, the pendulum stays up."""
+    path, _ = lqr_fmu
+    signal = np.array([(0.0, 0.0), (0.5, 0.0), (0.5, 0.3), (4.0, 0.3)], dtype=[("time", float), ("theta0_ref", float)])
+    res = fmpy.simulate_fmu(str(path), stop_time=4.0, output_interval=0.01, input=signal,
+                            output=["theta0", "theta1"])
+    assert abs(res["theta0"][-1] - 0.3) < 1e-3 and abs(res["theta1"][-1]) < 1e-3
+
+
+def test_cli_fmu_sources_and_controller(tmp_path):
+    from click.testing import CliRunner
+
+    from furutagen.cli import main
+
+    out = tmp_path / "sw.fmu"
+    res = CliRunner().invoke(main, ["fmu", "--preset", "qube2", "--controller", "swingup", "--sources",
+                                    "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    assert validate_fmu(str(out)) == []
+    with zipfile.ZipFile(out) as z:
+        names = set(z.namelist())
+    assert {"sources/buildDescription.xml", "sources/furuta_control.c", "sources/fmi2_furuta.c"} <= names
+    # swing-up from hanging inside the FMU: caught and upright within 10 s
+    r = fmpy.simulate_fmu(str(out), stop_time=10.0, output_interval=0.01, output=["theta1", "mode"])
+    assert r["mode"][-1] == 1 and abs(np.pi - (np.pi - r["theta1"][-1]) % (2 * np.pi)) < 0.05
+    bad = CliRunner().invoke(main, ["fmu", "--controller", "lqr", "--kind", "me", "--out", str(tmp_path / "x.fmu")])
+    assert bad.exit_code == 2 and "co-simulation" in bad.output
+    bad = CliRunner().invoke(main, ["fmu", "--control-dt", "0.01", "--out", str(tmp_path / "y.fmu")])
+    assert bad.exit_code == 2 and "--controller" in bad.output
+    assert not (tmp_path / "x.fmu").exists() and not (tmp_path / "y.fmu").exists()

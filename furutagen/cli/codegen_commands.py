@@ -69,8 +69,9 @@ def codegen(model, preset, params_file, sets, out_dir, single, check, prefix, ca
 @main.command()
 @model_options
 @click.option("--out", required=True, type=click.Path(dir_okay=False), help="The FMU file to write (FILE.fmu).")
-@click.option("--kind", type=click.Choice(["cs", "me", "both"]), default="both", show_default=True,
-              help="cs: co-simulation; me: model exchange; both: one FMU with both.")
+@click.option("--kind", type=click.Choice(["cs", "me", "both"]), default=None,
+              help="cs: co-simulation; me: model exchange; both: one FMU with both "
+                   "[default: both; with --controller: cs, the only choice].")
 @click.option("--x0", default=None, help="Start values of the state th0,th1,dth0,dth1 (default: the preset's).")
 @click.option("--method", type=click.Choice(["rk4", "dopri"]), default="rk4", show_default=True,
               help="Co-simulation integrator within each communication step (input held).")
@@ -78,18 +79,36 @@ def codegen(model, preset, params_file, sets, out_dir, single, check, prefix, ca
 @click.option("--rtol", default=1e-9, show_default=True, type=float, help="dopri relative tolerance.")
 @click.option("--atol", default=1e-9, show_default=True, type=float, help="dopri absolute tolerance.")
 @click.option("--identifier", default=None, help="modelIdentifier (default furuta_PRESET_MODEL).")
+@click.option("--sources", is_flag=True,
+              help="Also pack the C sources and sources/buildDescription.xml (a source FMU that FMPy, "
+                   "Simulink or any FMI tool compiles on its own platform, e.g. Windows).")
+@click.option("--controller", type=click.Choice(["lqr", "swingup"]), default=None,
+              help="Export the closed loop: furutagen's controller (default design for the plant) sampled "
+                   "inside the FMU; inputs theta0_ref and u_ff, outputs u (applied) and mode.")
+@click.option("--control-dt", default=None, type=float,
+              help="The controller's sample time, s (default 0.002, furutagen.control's).")
 @handle_errors
-def fmu(model, preset, params_file, sets, out, kind, x0, method, dt, rtol, atol, identifier):
+def fmu(model, preset, params_file, sets, out, kind, x0, method, dt, rtol, atol, identifier, sources, controller,
+        control_dt):
     """Build an FMI 2.0 FMU from the generated C.
 
-    Linux x86-64 binary; input u (V or N m), outputs theta0 theta1 dtheta0 dtheta1 tau energy,
-    every parameter tunable, the plant's values as start values. Simulink: FMU Import block;
-    OpenModelica: importFMU("FILE.fmu").
+    Linux x86-64 binary (with --sources also the C sources, for any platform); input u (V or N m),
+    outputs theta0 theta1 dtheta0 dtheta1 tau energy, every parameter tunable, the plant's values
+    as start values. With --controller, the closed loop. Simulink: FMU Import block; OpenModelica:
+    importFMU("FILE.fmu").
     """
-    plant = resolve_plant(model, preset, params_file, sets)
-    from furutagen.interop.fmu import write_fmu
+    from furutagen.core.errors import InputError
 
+    plant = resolve_plant(model, preset, params_file, sets)
+    from furutagen.interop.fmu import controller_spec, write_fmu
+
+    if controller is None and control_dt is not None:
+        raise InputError("--control-dt is the sample time of --controller: give --controller lqr|swingup")
+    spec = controller_spec(plant, controller, control_dt) if controller else None
+    kind = kind or ("cs" if controller else "both")
     state = parse_x0(x0) if x0 is not None else None
     write_fmu(out, plant, x0=state, kind=kind, method=method, dt=dt, rtol=rtol, atol=atol,
-              identifier=identifier)
-    click.echo(f"wrote {out} ({kind}, {plant.preset} {plant.model}, input in {plant.input_unit})", err=True)
+              identifier=identifier, controller=spec, sources=sources)
+    what = f"closed loop with {controller} at {spec['dt']:g} s" if spec else f"input in {plant.input_unit}"
+    click.echo(f"wrote {out} ({kind}, {plant.preset} {plant.model}, {what}"
+               f"{', with sources' if sources else ''})", err=True)

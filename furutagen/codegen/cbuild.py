@@ -33,7 +33,8 @@ def compiler() -> str:
     return cc
 
 
-def compile_shared(files: dict[str, str], wrapper: str, out: Path, include_dirs=(), defines=()) -> Path:
+def compile_shared(files: dict[str, str], wrapper: str, out: Path, include_dirs=(), defines=(),
+                   extra_sources=()) -> Path:
     """Compile ``MODEL_SOURCES`` of ``files`` and the source named ``wrapper`` into ``out``.
 
     Parameters
@@ -43,6 +44,7 @@ def compile_shared(files: dict[str, str], wrapper: str, out: Path, include_dirs=
     out : the shared library to write (its folder must exist)
     include_dirs : extra ``-I`` folders (e.g. the FMI headers)
     defines : ``-D`` arguments, e.g. ``('FURUTA_FMU_GUID="{...}"',)``
+    extra_sources : further names in ``files`` to compile and link (e.g. ``furuta_control.c``)
     """
     cc = compiler()
     with tempfile.TemporaryDirectory(prefix="furutagen-cc-") as tmp:
@@ -50,7 +52,7 @@ def compile_shared(files: dict[str, str], wrapper: str, out: Path, include_dirs=
             Path(tmp, name).write_text(text)
         flags = [*CFLAGS, *(f"-I{d}" for d in include_dirs), f"-I{tmp}", *(f"-D{d}" for d in defines)]
         objects = []
-        for name in (*MODEL_SOURCES, wrapper):
+        for name in (*MODEL_SOURCES, *extra_sources, wrapper):
             obj = str(Path(tmp, name[:-2] + ".o"))
             extra = STRICT if name == wrapper else ()
             _run([cc, *flags, *extra, "-c", str(Path(tmp, name)), "-o", obj])

@@ -2,7 +2,21 @@
 
 The FMU holds ``modelDescription.xml`` and ``binaries/linux64/<modelIdentifier>.so``, compiled
 from the generated model (`furutagen.codegen.generate`) and the hand-written FMI wrapper
-``codegen/templates/fmu/fmi2_furuta.c`` against the FMI 2.0 headers that FMPy ships.
+``codegen/templates/fmu/fmi2_furuta.c`` against the FMI 2.0 headers that FMPy ships. With
+``sources=True`` it is also a source FMU: ``sources/`` holds every C file of the binary (no
+SUNDIALS: the FMU's copy of ``furuta.h`` sets ``FURUTA_HAVE_IDAS 0``) and
+``sources/buildDescription.xml`` (the FMI 3.0 build description that FMI 2.0.4 adopted), and the
+model description lists the files under ``<SourceFiles>`` (FMI 2.0), so that FMPy
+(``fmpy.build.build_platform_binary``), Simulink or any FMI tool compiles it on its platform.
+
+With a ``controller`` (`controller_spec`: kind, sample time, gain, swing-up settings, all from
+`furutagen.control`) the FMU is the closed loop, co-simulation only: the generated controller
+(``furuta_control.c``) samples the state every ``dt`` from the start time, its input is held
+(zero-order hold) between samples, ``u`` becomes an output (the applied input after saturation),
+and the inputs ``theta0_ref`` (rad, the arm angle to regulate to) and ``u_ff`` (added to the
+controller's input) and the output ``mode`` (0 swing, 1 catch) appear. A sample is taken when
+first needed at or after its time (by ``fmi2DoStep`` or by ``fmi2GetReal``), with the inputs set
+by then: the outputs at a sample time are those after the sample, as ``simulate`` reports them.
 
 Variables (value references in brackets)::
 
@@ -37,9 +51,14 @@ from furutagen.model.params import DESCRIPTIONS, PARAM_NAMES, PRESET_INFO, UNITS
 
 KINDS = ("cs", "me", "both")
 METHODS = ("rk4", "dopri")
+CONTROLLERS = ("lqr", "swingup")
 STATE_NAMES = ("theta0", "theta1", "dtheta0", "dtheta1")
 WRAPPER = "fmi2_furuta.c"
-VR_DER, VR_U, VR_TAU, VR_ENERGY, VR_PARAM = 4, 8, 9, 10, 100
+GUID_HEADER = "furuta_fmu_guid.h"
+VR_DER, VR_U, VR_TAU, VR_ENERGY, VR_REF, VR_UFF, VR_MODE, VR_PARAM = 4, 8, 9, 10, 11, 12, 13, 100
+#: The C files of an FMU besides the wrapper (furuta_control.* only in a closed-loop FMU).
+HEADERS = ("furuta.h", "furuta_model.h")
+CONTROL_FILES = ("furuta_control.c", "furuta_control.h")
 
 #: FMI unit names and their SI base-unit exponents.
 _UNITS = {
@@ -76,7 +95,14 @@ def _identifier(plant) -> str:
     return f"furuta_{plant.preset}_{plant.model}".replace("-", "_")
 
 
-def _check(plant, x0, kind, method, dt, rtol, atol, identifier):
+def _check(plant, x0, kind, method, dt, rtol, atol, identifier, controller=None):
+    if controller is not None:
+        if controller.get("kind") not in CONTROLLERS:
+            raise InputError(f"unknown FMU controller {controller.get('kind')!r}; choose from {', '.join(CONTROLLERS)}")
+        if kind != "cs":
+            raise InputError("the closed-loop FMU (a sampled controller inside) is co-simulation only: --kind cs")
+        if method != "rk4":
+            raise InputError("the closed-loop FMU integrates with rk4 between the samples: --method rk4")
     if kind not in KINDS:
         raise InputError(f"unknown FMU kind {kind!r}; choose from {', '.join(KINDS)}")
     if method not in METHODS:
@@ -92,8 +118,10 @@ def _check(plant, x0, kind, method, dt, rtol, atol, identifier):
         raise InputError(f"x0 must be four finite numbers, got {x0!r}")
 
 
-def model_description(plant, x0, kind: str, identifier: str, guid: str, method: str, dt: float) -> str:
-    """The ``modelDescription.xml`` text (FMI 2.0) for ``plant``; see the module docstring."""
+def model_description(plant, x0, kind: str, identifier: str, guid: str, method: str, dt: float,
+                      controller: dict | None = None, source_files=()) -> str:
+    """The ``modelDescription.xml`` text (FMI 2.0) for ``plant``; see the module docstring.
+    ``source_files``: the names under ``sources/`` to list (a source FMU), else none."""
     unit_u = "V" if plant.actuator == "dcmotor" else "N.m"
     info = PRESET_INFO[plant.preset]
     rows = []   # (name, attributes, Real attributes, description)
@@ -105,20 +133,37 @@ def model_description(plant, x0, kind: str, identifier: str, guid: str, method: 
     for i, name in enumerate(STATE_NAMES):
         rows.append((f"der({name})", 'causality="local" variability="continuous"',
                      f'unit="{"rad/s" if i < 2 else "rad/s2"}" derivative="{i + 1}"', f"d{name}/dt"))
-    rows.append(("u", 'causality="input" variability="continuous"', f'unit="{unit_u}" start="0.0"',
-                 f"input ({plant.input_word}, {plant.input_unit}), saturated at u_max inside the model"))
+    if controller is None:
+        rows.append(("u", 'causality="input" variability="continuous"', f'unit="{unit_u}" start="0.0"',
+                     f"input ({plant.input_word}, {plant.input_unit}), saturated at u_max inside the model"))
+    else:
+        rows.append(("u", 'causality="output" variability="continuous" initial="calculated"', f'unit="{unit_u}"',
+                     f"the applied input ({plant.input_word}, {plant.input_unit}): the {controller['kind']} "
+                     f"controller's, sampled every {controller['dt']:g} s and held, plus u_ff, saturated at u_max"))
     rows.append(("tau", 'causality="output" variability="continuous" initial="calculated"', 'unit="N.m"',
                  "actuator torque on the arm"))
     rows.append(("energy", 'causality="output" variability="continuous" initial="calculated"', 'unit="J"',
                  "total energy T + U, U = m1 g l1 (cos theta1 - 1)"))
+    if controller is not None:
+        rows.append(("theta0_ref", 'causality="input" variability="continuous"', 'unit="rad" start="0.0"',
+                     "arm angle the controller regulates to (read at each sample)"))
+        rows.append(("u_ff", 'causality="input" variability="continuous"', f'unit="{unit_u}" start="0.0"',
+                     "added to the controller's input at each sample (feedforward or disturbance)"))
+        rows.append(("mode", 'causality="output" variability="continuous" initial="calculated"', "",
+                     "controller mode: 0 swing (energy pumping), 1 catch (LQR)"))
     values = plant.params.as_dict()
     for name in PARAM_NAMES:
         unit = unit_u if name == "u_max" else _PARAM_UNIT[UNITS[name]]
         unit_attr = f'unit="{unit}" ' if unit else ""
         rows.append((name, 'causality="parameter" variability="tunable" initial="exact"',
                      f'{unit_attr}start="{_real(values[name])}"', DESCRIPTIONS[name]))
-    vrs = [0, 1, 2, 3, 4, 5, 6, 7, VR_U, VR_TAU, VR_ENERGY] + [VR_PARAM + i for i in range(len(PARAM_NAMES))]
+    vrs = [0, 1, 2, 3, 4, 5, 6, 7, VR_U, VR_TAU, VR_ENERGY] + ([VR_REF, VR_UFF, VR_MODE] if controller else []) \
+        + [VR_PARAM + i for i in range(len(PARAM_NAMES))]
     solver = (f"RK4, substeps of at most {dt:g} s" if method == "rk4" else "adaptive Dormand-Prince 5(4)")
+    if controller is not None:
+        solver += f"; closed loop with the {controller['kind']} controller sampled every {controller['dt']:g} s"
+    files = "".join(f'<File name="{name}"/>' for name in source_files)
+    listing = f"><SourceFiles>{files}</SourceFiles></" if source_files else "/>"
     out = ['<?xml version="1.0" encoding="UTF-8"?>',
            '<fmiModelDescription fmiVersion="2.0"',
            f'  modelName="furuta_{plant.preset}_{plant.model}"',
@@ -129,10 +174,10 @@ def model_description(plant, x0, kind: str, identifier: str, guid: str, method: 
            '  numberOfEventIndicators="0">']
     if kind in ("me", "both"):
         out.append(f'  <ModelExchange modelIdentifier="{identifier}" completedIntegratorStepNotNeeded="true" '
-                   'canGetAndSetFMUstate="true"/>')
+                   f'canGetAndSetFMUstate="true"{listing}{"ModelExchange>" if source_files else ""}')
     if kind in ("cs", "both"):
         out.append(f'  <CoSimulation modelIdentifier="{identifier}" canHandleVariableCommunicationStepSize="true" '
-                   'canGetAndSetFMUstate="true"/>')
+                   f'canGetAndSetFMUstate="true"{listing}{"CoSimulation>" if source_files else ""}')
     out.append("  <UnitDefinitions>")
     for unit in sorted(_UNITS):
         exps = " ".join(f'{k}="{v}"' for k, v in _UNITS[unit].items())
@@ -145,21 +190,63 @@ def model_description(plant, x0, kind: str, identifier: str, guid: str, method: 
         out += [f'    <!-- index {index} -->',
                 f'    <ScalarVariable name={quoteattr(name)} valueReference="{vr}" {attrs} description={quoteattr(desc)}>',
                 f"      <Real {real}/>", "    </ScalarVariable>"]
+    index = {name: i for i, (name, *_rest) in enumerate(rows, start=1)}
+    outputs = [index[n] for n, attrs, *_ in rows if 'causality="output"' in attrs]
+    calculated = [index[n] for n, attrs, *_ in rows if 'initial="calculated"' in attrs]
+    derivatives = [index[f"der({n})"] for n in STATE_NAMES]
     out += ["  </ModelVariables>", "  <ModelStructure>", "    <Outputs>"]
-    out += [f'      <Unknown index="{i}"/>' for i in (1, 2, 3, 4, 10, 11)]
+    out += [f'      <Unknown index="{i}"/>' for i in outputs]
     out += ["    </Outputs>", "    <Derivatives>"]
-    out += [f'      <Unknown index="{i}"/>' for i in (5, 6, 7, 8)]
+    out += [f'      <Unknown index="{i}"/>' for i in derivatives]
     out += ["    </Derivatives>", "    <InitialUnknowns>"]
-    out += [f'      <Unknown index="{i}"/>' for i in (5, 6, 7, 8, 10, 11)]
+    out += [f'      <Unknown index="{i}"/>' for i in sorted(derivatives + calculated)]
     out += ["    </InitialUnknowns>", "  </ModelStructure>", "</fmiModelDescription>", ""]
     return "\n".join(out)
 
 
-def _wrapper_source(plant, x0, kind, method, dt, rtol, atol) -> str:
+def _controller_fields(controller) -> tuple[str, str]:
+    """The C lines that set the closed-loop FMU's controller, and their one-line description."""
+    from furutagen.codegen import _c_number
+
+    if controller is None:
+        return "", "none (u is the input)."
+    kind = controller["kind"]
+    lines = [f"    c->kind = {'FURUTA_CTRL_LQR' if kind == 'lqr' else 'FURUTA_CTRL_SWINGUP'};",
+             f"    c->dt = {_c_number(controller['dt'], False)};"]
+    lines += [f"    c->K[{i}] = {_c_number(k, False)};" for i, k in enumerate(controller["K"])]
+    for name, value in sorted(controller.get("settings", {}).items()):
+        lines.append(f"    c->{name} = {_c_number(value, False)};")
+    doc = (f"the {kind} controller of furutagen.control sampled every {controller['dt']!r} s, "
+           f"K = ({', '.join(f'{k:.6g}' for k in controller['K'])}).")
+    return "\n".join(lines), doc
+
+
+def controller_spec(plant, kind: str, dt: float | None = None) -> dict:
+    """What a closed-loop FMU needs of a controller, from `furutagen.control.make_controller`:
+    ``{"kind", "dt" (s), "K" (4,), "settings" (swing-up only)}`` (the default design of the plant;
+    ``dt`` default `furutagen.control.lqr.DEFAULT_DT`)."""
+    from furutagen.control import make_controller
+    from furutagen.control.lqr import DEFAULT_DT
+
+    if kind not in CONTROLLERS:
+        raise InputError(f"unknown FMU controller {kind!r}; choose from {', '.join(CONTROLLERS)}")
+    dt = DEFAULT_DT if dt is None else dt
+    if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
+        raise InputError(f"--control-dt must be a sample time > 0 s, got {dt!r}")
+    described = make_controller(plant, kind, float(dt)).describe()
+    spec = {"kind": kind, "dt": float(dt), "K": [float(k) for k in described["K"]]}
+    if "settings" in described:
+        spec["settings"] = {k: float(v) for k, v in described["settings"].items()}
+    return spec
+
+
+def _wrapper_source(plant, x0, kind, method, dt, rtol, atol, controller=None) -> str:
     from furutagen.codegen import BANNER, _c_number, _render
 
     text = resources.files("furutagen.codegen").joinpath("templates", "fmu", WRAPPER).read_text(encoding="utf-8")
+    fields, doc = _controller_fields(controller)
     return _render(text, {
+        "CONTROLLER": int(controller is not None), "CONTROLLER_FIELDS": fields, "CONTROLLER_DOC": doc,
         "BANNER": BANNER, "INPUT_UNIT": plant.input_unit,
         "CAN_ME": int(kind in ("me", "both")), "CAN_CS": int(kind in ("cs", "both")),
         "METHOD": 2 if method == "rk4" else 1,
@@ -170,46 +257,91 @@ def _wrapper_source(plant, x0, kind, method, dt, rtol, atol) -> str:
     })
 
 
+def _without_idas(header: str) -> str:
+    """The FMU's copy of furuta.h: no IDAS (an FMU needs only libm; see furuta.h's FURUTA_HAVE_IDAS)."""
+    marker = "#ifndef FURUTA_HAVE_IDAS\n"
+    if marker not in header:
+        raise RuntimeError("furuta.h no longer has its FURUTA_HAVE_IDAS switch")
+    return header.replace(marker, "/* FMU build: no SUNDIALS */\n#define FURUTA_HAVE_IDAS 0\n" + marker, 1)
+
+
 def fmu_sources(plant, x0=None, kind: str = "both", method: str = "rk4", dt: float = 1e-3,
-                rtol: float = 1e-9, atol: float = 1e-9, identifier: str | None = None):
+                rtol: float = 1e-9, atol: float = 1e-9, identifier: str | None = None,
+                controller: dict | None = None, sources: bool = False):
     """What `build_fmu` compiles and zips, without compiling: (C files, modelDescription.xml,
-    GUID, modelIdentifier). The GUID hashes the description (before the GUID goes in) and every
-    C source, so it changes with any parameter's start value, option or generated line."""
+    GUID, modelIdentifier). The C files are exactly the FMU's (``sources/`` of a source FMU):
+    the generated model without IDAS, the integrators, the wrapper, the GUID header and, with a
+    controller, ``furuta_control.c/.h``. The GUID hashes the description (before the GUID goes
+    in) and every C source, so it changes with any parameter's start value, option or generated line."""
     from furutagen import codegen
+    from furutagen.interop.cbuild import MODEL_SOURCES
 
     x0 = tuple(float(v) for v in (PRESET_INFO[plant.preset].x0 if x0 is None else x0))
     identifier = identifier or _identifier(plant)
-    _check(plant, x0, kind, method, dt, rtol, atol, identifier)
-    files = codegen.generate(plant)
-    files[WRAPPER] = _wrapper_source(plant, x0, kind, method, dt, rtol, atol)
-    placeholder = model_description(plant, x0, kind, identifier, "@GUID@", method, dt)
+    _check(plant, x0, kind, method, dt, rtol, atol, identifier, controller)
+    generated = codegen.generate(plant)
+    names = list(MODEL_SOURCES) + list(HEADERS) + (list(CONTROL_FILES) if controller else [])
+    files = {name: generated[name] for name in names}
+    files["furuta.h"] = _without_idas(files["furuta.h"])
+    files[WRAPPER] = _wrapper_source(plant, x0, kind, method, dt, rtol, atol, controller)
+    listed = sorted([*files, GUID_HEADER]) if sources else []
+    placeholder = model_description(plant, x0, kind, identifier, "@GUID@", method, dt, controller, listed)
     digest = hashlib.sha256("".join(f"{k}\0{v}\0" for k, v in sorted({**files, "md": placeholder}.items()))
                             .encode()).digest()
     guid = "{" + str(uuid.UUID(bytes=digest[:16], version=5)) + "}"
-    return files, placeholder.replace("@GUID@", guid), guid, identifier
+    from furutagen.codegen import BANNER
+
+    files[GUID_HEADER] = (f"/* {BANNER} */\n/* The GUID of the FMU these sources belong to (a hash of its model "
+                          f"description and sources). */\n#define FURUTA_FMU_GUID \"{guid}\"\n")
+    return dict(sorted(files.items())), placeholder.replace("@GUID@", guid), guid, identifier
+
+
+def build_description(identifier: str, files) -> str:
+    """``sources/buildDescription.xml``: every ``.c`` file of ``files`` in one C99 source file set."""
+    out = ['<?xml version="1.0" encoding="UTF-8"?>', '<fmiBuildDescription fmiVersion="3.0">',
+           f'  <BuildConfiguration modelIdentifier="{identifier}" description="furutagen: the generated model, '
+           'its integrators and the FMI 2.0 wrapper; needs only the C standard library and libm">',
+           '    <SourceFileSet language="C99">']
+    out += [f'      <SourceFile name="{name}"/>' for name in sorted(files) if name.endswith(".c")]
+    out += ["    </SourceFileSet>", "  </BuildConfiguration>", "</fmiBuildDescription>", ""]
+    return "\n".join(out)
 
 
 def build_fmu(plant, x0=None, kind: str = "both", method: str = "rk4", dt: float = 1e-3,
-              rtol: float = 1e-9, atol: float = 1e-9, identifier: str | None = None) -> bytes:
+              rtol: float = 1e-9, atol: float = 1e-9, identifier: str | None = None,
+              controller: dict | None = None, sources: bool = False) -> bytes:
     """The FMU (zip bytes) of ``plant``; see the module docstring.
 
     Parameters
     ----------
     plant : Plant (its parameters are the parameters' start values; actuator and model fixed)
     x0 : (4,) start state (theta0, theta1, dtheta0, dtheta1), rad, rad/s; default the preset's
-    kind : "cs", "me" or "both"
+    kind : "cs", "me" or "both" (a closed loop: "cs")
     method, dt, rtol, atol : the co-simulation integrator (see the module docstring)
     identifier : modelIdentifier (default ``furuta_<preset>_<model>``)
+    controller : None (the open plant, input ``u``) or a `controller_spec` (the closed loop)
+    sources : also pack ``sources/`` and ``sources/buildDescription.xml`` (a source FMU)
     """
     from furutagen.codegen.cbuild import compile_shared
 
-    files, xml, guid, identifier = fmu_sources(plant, x0, kind, method, dt, rtol, atol, identifier)
+    files, xml, guid, identifier = fmu_sources(plant, x0, kind, method, dt, rtol, atol, identifier,
+                                               controller, sources)
+    extra = [n for n in files if n.endswith(".c") and n not in (WRAPPER, *_model_sources())]
     with tempfile.TemporaryDirectory(prefix="furutagen-fmu-") as tmp:
         so = compile_shared(files, WRAPPER, Path(tmp) / f"{identifier}.so", include_dirs=[fmi_headers()],
-                            defines=[f'FURUTA_FMU_GUID="{guid}"'])
+                            extra_sources=extra)
         binary = so.read_bytes()
     entries = {"modelDescription.xml": xml.encode(), f"binaries/linux64/{identifier}.so": binary}
+    if sources:
+        entries.update({f"sources/{name}": text.encode() for name, text in files.items()})
+        entries["sources/buildDescription.xml"] = build_description(identifier, files).encode()
     return _zip(entries)
+
+
+def _model_sources():
+    from furutagen.interop.cbuild import MODEL_SOURCES
+
+    return MODEL_SOURCES
 
 
 def _zip(entries: dict[str, bytes]) -> bytes:

@@ -12,8 +12,14 @@
  *   9     tau                            actuator torque on the arm, N m (furuta_actuator)
  *   10    energy                         T + U, J (furuta_energy)
  *   100+i parameter i of furuta_param_names (tunable)
+ * With the controller inside (FMU_CONTROLLER 1, co-simulation only), u is an output (the applied
+ * input) and
+ *   11    theta0_ref                     input, rad: the arm angle the controller regulates to
+ *   12    u_ff                           input, @@INPUT_UNIT@@: added to the controller's input
+ *   13    mode                           output: 0 swing, 1 catch (the LQR is 1 throughout)
  * Co-simulation: the input is held over each communication step; the step is integrated with
  * @@METHOD_DOC@@.
+ * Closed loop: @@CONTROLLER_DOC@@
  */
 #include <math.h>
 #include <stdio.h>
@@ -23,8 +29,13 @@
 #include "fmi2Functions.h"
 #include "furuta.h"
 
+#define FMU_CONTROLLER @@CONTROLLER@@
+#if FMU_CONTROLLER
+#include "furuta_control.h"
+#endif
+
 #ifndef FURUTA_FMU_GUID
-#error "build with -DFURUTA_FMU_GUID=\"{...}\" (furutagen.interop.fmu does)"
+#include "furuta_fmu_guid.h" /* FURUTA_FMU_GUID, the hash of the model description and the sources */
 #endif
 
 #define NX FURUTA_NX
@@ -33,6 +44,9 @@
 #define VR_U 8u
 #define VR_TAU 9u
 #define VR_ENERGY 10u
+#define VR_REF 11u
+#define VR_UFF 12u
+#define VR_MODE 13u
 #define VR_P 100u
 
 #define FMU_CAN_ME @@CAN_ME@@
@@ -54,7 +68,38 @@ typedef struct {
     double p[FURUTA_NP];
     double rtol;
     int state;
+#if FMU_CONTROLLER
+    furuta_controller ctrl;        /* the sampled controller (its gain from furutagen.control) */
+    furuta_controller_state cs;
+    double t0, ref, uff;           /* start time, theta0_ref, u_ff */
+    long k;                        /* the next sample is at t0 + k dt */
+    int sampled;                   /* the sample at t0 + (k - 1) dt has been taken */
+#endif
 } fmu_data;
+
+#if FMU_CONTROLLER
+/* The controller of this FMU: kind, sample time, gain and swing-up settings given by furutagen. */
+static void controller_settings(furuta_controller *c) {
+    memset(c, 0, sizeof *c);
+@@CONTROLLER_FIELDS@@
+    c->encoder_counts = 0;
+    c->cutoff_hz = 50.0;
+}
+
+/* Time of the next sample. */
+static double next_sample(const fmu_data *d) { return d->t0 + (double)d->k * d->ctrl.dt; }
+
+/* Take the sample due at the current time, if any: the controller sees the state with the arm
+   angle shifted by theta0_ref; its input plus u_ff is held until the next sample. */
+static void sample_if_due(fmu_data *d) {
+    double y[NX];
+    if (d->time < next_sample(d) - 1e-9 * (fabs(d->time) > 1 ? fabs(d->time) : 1)) return;
+    memcpy(y, d->x, sizeof y);
+    y[0] -= d->ref;
+    d->u = (double)furuta_controller_step(&d->ctrl, &d->cs, d->p, y) + d->uff;
+    d->k++;
+}
+#endif
 
 typedef struct {
     fmi2CallbackFunctions cb;
@@ -94,6 +139,13 @@ static void set_start(fmu_data *d) {
     for (i = 0; i < FURUTA_NP; i++) d->p[i] = furuta_default_params[i];
     d->rtol = FMU_RTOL;
     d->state = ST_INSTANTIATED;
+#if FMU_CONTROLLER
+    controller_settings(&d->ctrl);
+    d->t0 = 0;
+    d->ref = 0;
+    d->uff = 0;
+    d->k = 0;
+#endif
 }
 
 static int finite_state(const double *x) {
@@ -168,6 +220,9 @@ fmi2Status fmi2SetupExperiment(fmi2Component comp, fmi2Boolean toleranceDefined,
     if (c->d.state != ST_INSTANTIATED) return fail(c, "fmi2SetupExperiment: only after fmi2Instantiate");
     if (toleranceDefined && tolerance > 0 && isfinite(tolerance)) c->d.rtol = tolerance;
     c->d.time = startTime;
+#if FMU_CONTROLLER
+    c->d.t0 = startTime;
+#endif
     return fmi2OK;
 }
 
@@ -193,6 +248,11 @@ fmi2Status fmi2ExitInitializationMode(fmi2Component comp) {
         return fail(c, "the start state must be finite");
     }
     c->d.state = ST_RUNNING;
+#if FMU_CONTROLLER
+    furuta_controller_reset(&c->d.ctrl, &c->d.cs, c->d.x);
+    c->d.k = 0;
+    sample_if_due(&c->d);   /* the first sample, at the start time */
+#endif
     return fmi2OK;
 }
 
@@ -218,6 +278,9 @@ fmi2Status fmi2GetReal(fmi2Component comp, const fmi2ValueReference vr[], size_t
     size_t i;
     if (!c) return fmi2Error;
     if (nvr > 0 && (!vr || !value)) return fail(c, "fmi2GetReal: NULL array");
+#if FMU_CONTROLLER
+    if (c->d.state == ST_RUNNING) sample_if_due(&c->d);   /* outputs at a sample time are post-sample */
+#endif
     for (i = 0; i < nvr; i++) {
         fmi2ValueReference r = vr[i];
         if (r < VR_X + NX) {
@@ -226,7 +289,20 @@ fmi2Status fmi2GetReal(fmi2Component comp, const fmi2ValueReference vr[], size_t
             if (!have_dx) { furuta_fd(c->d.x, c->d.u, c->d.p, dx); have_dx = 1; }
             value[i] = dx[r - VR_DX];
         } else if (r == VR_U) {
+#if FMU_CONTROLLER
+            if (!have_tau) { furuta_actuator(c->d.x, c->d.u, c->d.p, &ua, &tau); have_tau = 1; }
+            value[i] = ua;   /* the applied input, after saturation */
+#else
             value[i] = c->d.u;
+#endif
+#if FMU_CONTROLLER
+        } else if (r == VR_REF) {
+            value[i] = c->d.ref;
+        } else if (r == VR_UFF) {
+            value[i] = c->d.uff;
+        } else if (r == VR_MODE) {
+            value[i] = (double)c->d.cs.mode;
+#endif
         } else if (r == VR_TAU) {
             if (!have_tau) { furuta_actuator(c->d.x, c->d.u, c->d.p, &ua, &tau); have_tau = 1; }
             value[i] = tau;
@@ -257,8 +333,13 @@ fmi2Status fmi2SetReal(fmi2Component comp, const fmi2ValueReference vr[], size_t
         if (r < VR_X + NX) {
             if (!initial) return fail(c, "fmi2SetReal: the state's start values are set before initialization ends");
             if (!isfinite(value[i])) return fail(c, "fmi2SetReal: a state must be finite");
+#if FMU_CONTROLLER
+        } else if (r == VR_REF || r == VR_UFF) {
+            if (!isfinite(value[i])) return fail(c, "fmi2SetReal: theta0_ref and u_ff must be finite");
+#else
         } else if (r == VR_U) {
             if (isnan(value[i])) return fail(c, "fmi2SetReal: the input u is NaN");
+#endif
         } else if (r >= VR_P && r < VR_P + FURUTA_NP) {
             p[r - VR_P] = value[i];
             params_changed = 1;
@@ -270,7 +351,12 @@ fmi2Status fmi2SetReal(fmi2Component comp, const fmi2ValueReference vr[], size_t
     for (i = 0; i < nvr; i++) {
         fmi2ValueReference r = vr[i];
         if (r < VR_X + NX) c->d.x[r - VR_X] = value[i];
+#if FMU_CONTROLLER
+        else if (r == VR_REF) c->d.ref = value[i];
+        else if (r == VR_UFF) c->d.uff = value[i];
+#else
         else if (r == VR_U) c->d.u = value[i];
+#endif
     }
     memcpy(c->d.p, p, sizeof p);
     return fmi2OK;
@@ -443,7 +529,28 @@ fmi2Status fmi2DoStep(fmi2Component comp, fmi2Real t, fmi2Real h, fmi2Boolean no
     if (!(h >= 0) || !isfinite(h) || !isfinite(t)) return fail(c, "fmi2DoStep: the step size must be >= 0 and finite");
     c->d.time = t;
     if (h == 0) return fmi2OK;
-#if FMU_METHOD == 2
+#if FMU_CONTROLLER
+    {   /* sample, hold, integrate up to the next sample or the step's end, repeat */
+        double end = t + h, y[NX];
+        while (c->d.time < end) {
+            double a = c->d.time, b, ns;
+            long j, n;
+            sample_if_due(&c->d);
+            ns = next_sample(&c->d);
+            b = ns < end ? ns : end;
+            if (end - b < 1e-9 * (fabs(end) > 1 ? fabs(end) : 1)) b = end;   /* no sliver interval */
+            n = (long)ceil((b - a) / FMU_DT - 1e-9);
+            if (n < 1) n = 1;
+            if (n > FMU_MAX_STEPS) return fail(c, "fmi2DoStep: the step needs more than 1e6 RK4 substeps");
+            for (j = 0; j < n; j++) {
+                furuta_rk4_step(c->d.x, c->d.u, c->d.p, (b - a) / (double)n, y);
+                memcpy(c->d.x, y, sizeof y);
+            }
+            c->d.time = b;
+            if (!finite_state(c->d.x)) break;
+        }
+    }
+#elif FMU_METHOD == 2
     {
         double y[NX];
         long k, n = (long)ceil(h / FMU_DT - 1e-9);
