@@ -7,8 +7,11 @@ integrator, and the vector environment's copies per second.
 What is compared (``furutagen/QubeSwingup-v0``, qube2 preset: 250 Hz, 4 RK4 substeps of 1 ms
 per step, +-3 V, the arm limit on):
 
-- ``c``: the environment as registered (one ctypes call to the generated C per step), through
-  ``gymnasium.make`` (order enforcing and passive checker wrappers);
+- ``c``: the environment as registered, through ``gymnasium.make`` (order enforcing and
+  passive checker wrappers): its step is one call into C (the CPython stepper
+  ``furuta_env_py.c``: the RK4 loop, the observation, reward, terminations and the info dict);
+- ``c (ctypes)``: the same with ``stepper="ctypes"`` (one ctypes call, the info dict built in
+  Python), what runs where Python's headers are missing;
 - ``python``: `ScalarQubeSwingupEnv` below, written the way gym-brt writes its simulator: the
   paper model's equations with ``math.sin``/``math.cos``, a scalar classic RK4 with the same
   substeps, the same reward, terminations, truncation, observation and ``info`` (energy and
@@ -28,6 +31,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import platform
 import statistics
 import sys
@@ -180,20 +184,27 @@ def main(argv=None) -> dict:
     actions = rng.uniform(-3, 3, size=(args.steps, 1)).astype(np.float32)
 
     c_env = gymnasium.make(ENV_ID)
+    ct_env = gymnasium.make(ENV_ID, stepper="ctypes")
     py_env = gymnasium.make(REF_ID)
+    if c_env.unwrapped.stepper != "cpython":
+        print("note: the CPython stepper did not build here; 'c' is the ctypes path", file=sys.stderr)
     wrappers = (str(c_env).split("<")[:-2], str(py_env).split("<")[:-2])
     agreement, agree_steps = _agreement(c_env, py_env, actions)
+    agreement_ct, _ = _agreement(ct_env, py_env, actions)
 
-    _run(c_env, actions[:500])   # warm-up
-    _run(py_env, actions[:500])
-    c_rates, py_rates, ratios = [], [], []
-    c_actions = np.concatenate([actions] * args.c_repeat)   # both timed runs last about as long
+    for env in (c_env, ct_env, py_env):   # warm-up
+        _run(env, actions[:500])
+    c_rates, ct_rates, py_rates, ratios, ct_ratios = [], [], [], [], []
+    c_actions = np.concatenate([actions] * args.c_repeat)   # the timed runs last about as long
     for _ in range(args.pairs):
         c = _run(c_env, c_actions)
         py = _run(py_env, actions)
+        ct = _run(ct_env, c_actions)
         c_rates.append(c)
+        ct_rates.append(ct)
         py_rates.append(py)
         ratios.append(c / py)
+        ct_ratios.append(ct / py)
 
     n = 1024
     vec = gymnasium.make_vec(ENV_ID, num_envs=n, vectorization_mode="vector_entry_point")
@@ -210,20 +221,29 @@ def main(argv=None) -> dict:
     result = {"env": ENV_ID, "preset": "qube2", "control_hz": 1 / s.control_dt, "substeps": s.substeps,
               "wrappers": wrappers[0], "reference_wrappers": wrappers[1],
               "steps_per_run": {"c": args.steps * args.c_repeat, "python": args.steps}, "pairs": args.pairs,
+              "stepper": c_env.unwrapped.stepper,
               "c_steps_per_s_median": round(statistics.median(c_rates)),
+              "c_ctypes_steps_per_s_median": round(statistics.median(ct_rates)),
               "python_steps_per_s_median": round(statistics.median(py_rates)),
               "ratio_median": round(statistics.median(ratios), 2),
               "ratio_min": round(min(ratios), 2), "ratio_max": round(max(ratios), 2),
+              "ratio_ctypes_median": round(statistics.median(ct_ratios), 2),
+              "ratio_ctypes_min": round(min(ct_ratios), 2), "ratio_ctypes_max": round(max(ct_ratios), 2),
               "vector_envs": n, "vector_copy_steps_per_s_median": round(statistics.median(vec_rates)),
-              "agreement_max_abs_difference": agreement, "agreement_steps": agree_steps,
+              "agreement_max_abs_difference": agreement, "agreement_ctypes_max_abs_difference": agreement_ct,
+              "agreement_steps": agree_steps, "load_average_1min": round(os.getloadavg()[0], 2),
+              "cpus": os.cpu_count(),
               "machine": platform.processor() or platform.machine(), "python": platform.python_version(),
               "numpy": np.__version__, "gymnasium": gymnasium.__version__}
     print(f"| implementation (through gymnasium.make) | steps/s (median of {args.pairs}) |\n|---|---|\n"
-          f"| C via ctypes (`{ENV_ID}`) | {result['c_steps_per_s_median']:,} |\n"
+          f"| C, one call per step (`{ENV_ID}`, stepper {result['stepper']}) | {result['c_steps_per_s_median']:,} |\n"
+          f"| C through ctypes (`stepper=\"ctypes\"`) | {result['c_ctypes_steps_per_s_median']:,} |\n"
           f"| scalar Python, same plant and RK4 | {result['python_steps_per_s_median']:,} |\n"
           f"| vector env, {n} copies, one C call (copy-steps/s) | "
           f"{result['vector_copy_steps_per_s_median']:,} |\n\n"
           f"ratio C / Python: median {result['ratio_median']} (pairs: {result['ratio_min']}..{result['ratio_max']}); "
+          f"ctypes / Python: median {result['ratio_ctypes_median']} "
+          f"({result['ratio_ctypes_min']}..{result['ratio_ctypes_max']}); load average {result['load_average_1min']}; "
           f"the two agree to {agreement:.1e} over {agree_steps} steps")
     if args.json:
         Path(args.json).write_text(json.dumps(result, indent=2) + "\n")

@@ -31,8 +31,6 @@ def test_env_checker(env_id):
     with warnings.catch_warnings():
         # the action is the motor voltage in V (the contract), not a normalised [-1, 1]
         warnings.filterwarnings("ignore", message=".*symmetric and normalized space.*")
-        # the Qube ids observe the unwrapped arm angle (the arm limit ends the episode): unbounded
-        warnings.filterwarnings("ignore", message=".*Box observation space m.* infinity.*")
         check_env(env.unwrapped)
     env.close()
 
@@ -285,3 +283,36 @@ def test_truncation_is_by_time_whatever_the_rate():
             n += 1
         assert n == steps and info["truncation"] == "time_limit"
         assert math.isclose(info["time"], 1.0)
+
+
+@pytest.mark.parametrize("env_id", IDS)
+def test_cpython_and_ctypes_steppers_agree(env_id, rng):
+    """The CPython stepper (furuta_env_py.c) and the ctypes path return the same things, bit for bit."""
+    a = gymnasium.make(env_id)
+    b = gymnasium.make(env_id, stepper="ctypes")
+    if a.unwrapped.stepper != "cpython":
+        pytest.skip("the CPython stepper does not build here (no Python headers)")
+    assert b.unwrapped.stepper == "ctypes"
+    high = float(a.action_space.high[0])
+    for seed in (0, 1):
+        oa, ia = a.reset(seed=seed)
+        ob, ib = b.reset(seed=seed)
+        assert np.array_equal(oa, ob) and ia.keys() == ib.keys()
+        ends = 0
+        for act in rng.uniform(-1.5 * high, 1.5 * high, size=(300, 1)).astype(np.float32):
+            ra, rb = a.step(act), b.step(act)
+            assert ra[0].dtype == rb[0].dtype == np.float32 and np.array_equal(ra[0], rb[0])
+            assert ra[1:4] == rb[1:4] and type(ra[1]) is float and type(ra[2]) is bool
+            assert ra[4].keys() == rb[4].keys()
+            assert all(np.array_equal(ra[4][k], rb[4][k]) for k in ra[4])
+            if ra[2] or ra[3]:
+                ends += 1
+                a.reset()
+                b.reset()
+    # actions as a list, a float64 array and a 0-d array are read alike; NaN is refused
+    for env in (a, b):
+        env.reset(seed=0)
+        for act in ([1.0], np.array([1.0]), np.array(1.0)):
+            assert env.step(act)[4]["voltage"] == 1.0
+        with pytest.raises(ValueError, match="NaN"):
+            env.step(np.array([np.nan], dtype=np.float32))

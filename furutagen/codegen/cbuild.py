@@ -73,3 +73,54 @@ def cached_shared(files: dict[str, str], wrapper: str, target: str) -> Path:
 
     key = "".join(f"{k}\0{v}\0" for k, v in sorted(files.items())) + " ".join(CFLAGS + LDFLAGS)
     return cached_build(f"{target}\0{key}", target, lambda folder: compile_shared(files, wrapper, folder / target))
+
+
+def python_includes() -> list[str] | None:
+    """The include folders of Python.h and numpy's C API, or None if Python.h is not installed."""
+    import sysconfig
+
+    import numpy as np
+
+    folder = sysconfig.get_paths().get("include")
+    if not folder or not Path(folder, "Python.h").is_file():
+        return None
+    return [folder, np.get_include()]
+
+
+def cached_extension(files: dict[str, str], sources, module: str):
+    """A CPython extension module ``module`` compiled from the ``sources`` of ``files`` (with
+    `MODEL_SOURCES`), built once per content into the build cache and imported from there; None
+    when Python's headers are missing (the caller falls back to ctypes)."""
+    import importlib.machinery
+    import importlib.util
+    import sysconfig
+
+    import numpy as np
+
+    from furutagen.codegen.engine import cached_build
+
+    includes = python_includes()
+    if includes is None:
+        return None
+    target = module + (sysconfig.get_config_var("EXT_SUFFIX") or ".so")
+    cc = compiler()
+
+    def build(folder: Path) -> None:
+        with tempfile.TemporaryDirectory(prefix="furutagen-cc-") as tmp:
+            for name, text in files.items():
+                Path(tmp, name).write_text(text)
+            flags = [*CFLAGS, f"-I{tmp}", *(f"-I{d}" for d in includes)]
+            objects = []
+            for name in (*MODEL_SOURCES, *sources):
+                obj = str(Path(tmp, name[:-2] + ".o"))
+                _run([cc, *flags, "-c", str(Path(tmp, name)), "-o", obj])
+                objects.append(obj)
+            _run([cc, "-shared", "-Wl,--gc-sections", "-o", str(folder / target), *objects, "-lm"])
+
+    key = "".join(f"{k}\0{v}\0" for k, v in sorted(files.items())) + " ".join(CFLAGS) + np.__version__ \
+        + str(includes)
+    path = cached_build(f"{target}\0{key}", target, build)
+    spec = importlib.util.spec_from_loader(module, importlib.machinery.ExtensionFileLoader(module, str(path)))
+    ext = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(ext)
+    return ext

@@ -27,8 +27,13 @@ OBS_NAMES = {"trig": ("cos_theta0", "sin_theta0", "cos_theta1", "sin_theta1", "d
 CONVENTIONS = ("furutagen", "quanser")
 OBSERVATIONS = ("trig", "angles")
 ENV_SOURCE = "furuta_env.c"
+PY_SOURCE = "furuta_env_py.c"
+ENV_FILES = ("furuta_env.h", ENV_SOURCE, PY_SOURCE)
 #: info["mode"]: "balance" while |wrap(theta1)| is within this band (gym-brt's 20 deg), else "swing".
 MODE_BAND = math.radians(20.0)
+#: The "angles" observation clips the unwrapped arm angle to +-ARM_OBS_LIMIT rad (two turns; the
+#: arm limit ends an episode long before), so that its box is finite (furuta_env.h's FURUTA_ENV_ARM_OBS).
+ARM_OBS_LIMIT = 4 * math.pi
 #: Default RK4 step: the substeps per period are ceil(period / 1 ms) unless given.
 DEFAULT_RK4_STEP = 1e-3
 
@@ -41,7 +46,8 @@ class EnvContext(ctypes.Structure):
                 ("obs", ctypes.c_void_p), ("aux", ctypes.c_void_p), ("reward_kind", ctypes.c_int),
                 ("effort_weight", ctypes.c_double), ("u_max", ctypes.c_double), ("arm_limit", ctypes.c_double),
                 ("arm_penalty", ctypes.c_double), ("band", ctypes.c_double),
-                ("states", ctypes.c_void_p), ("row", ctypes.c_int)]
+                ("states", ctypes.c_void_p), ("row", ctypes.c_int), ("steps", ctypes.c_int),
+                ("max_steps", ctypes.c_int), ("dt", ctypes.c_double), ("mode_band", ctypes.c_double)]
 
 #: furuta_env_run's codes and the reasons info["termination"] gives for them.
 TERMINATIONS = {1: "non_finite", 2: "arm_limit", 3: "pendulum_fell"}
@@ -49,17 +55,23 @@ TERMINATIONS = {1: "non_finite", 2: "arm_limit", 3: "pendulum_fell"}
 REWARD_KINDS = {"constant": 0, "cosine": 1, "qube": 2}
 
 
+def _sources(model: str, actuator: str) -> dict[str, str]:
+    from furutagen import codegen
+    from furutagen.codegen.engine import canonical_plant
+
+    files = codegen.generate(canonical_plant(model, actuator))
+    for name in ENV_FILES:
+        text = resources.files("furutagen.codegen").joinpath("templates", "envs", name).read_text(encoding="utf-8")
+        files[name] = codegen._render(text, {"BANNER": codegen.BANNER})
+    return files
+
+
 @lru_cache(maxsize=None)
 def library(model: str, actuator: str):
     """ctypes handle of the environments' library for this plant structure (built on first use)."""
-    from furutagen import codegen
-    from furutagen.codegen.engine import canonical_plant
     from furutagen.codegen.cbuild import cached_shared
 
-    files = codegen.generate(canonical_plant(model, actuator))
-    text = resources.files("furutagen.codegen").joinpath("templates", "envs", ENV_SOURCE).read_text(encoding="utf-8")
-    files[ENV_SOURCE] = codegen._render(text, {"BANNER": codegen.BANNER})
-    lib = ctypes.CDLL(str(cached_shared(files, ENV_SOURCE, "libfuruta_env.so")))
+    lib = ctypes.CDLL(str(cached_shared(_sources(model, actuator), ENV_SOURCE, "libfuruta_env.so")))
     vp = ctypes.c_void_p
     lib.furuta_env_step.argtypes = [vp, ctypes.c_double, vp, ctypes.c_double, ctypes.c_int]
     lib.furuta_env_step.restype = ctypes.c_int
@@ -69,6 +81,20 @@ def library(model: str, actuator: str):
         getattr(lib, name).argtypes = [vp, ctypes.c_double]
         getattr(lib, name).restype = ctypes.c_int
     return lib
+
+
+@lru_cache(maxsize=None)
+def stepper(model: str, actuator: str):
+    """The CPython extension whose ``step(context_address, action)`` is the single environment's
+    step (``furuta_env_py.c``), or None if it cannot be built here (no Python headers): the
+    environment then steps through ctypes (`library`), the same C and the same results."""
+    from furutagen.core.errors import ToolchainError
+    from furutagen.codegen.cbuild import cached_extension
+
+    try:
+        return cached_extension(_sources(model, actuator), (ENV_SOURCE, PY_SOURCE), "furuta_envstep")
+    except (ToolchainError, ImportError, OSError):
+        return None
 
 
 def resolve_plant(preset="qube2", model="paper", plant=None, sets=()):
@@ -308,8 +334,8 @@ class Setup:
         r = self.max_rate
         if self.observation == "trig":
             high = np.array([1, 1, 1, 1, r, r], dtype=np.float32)
-        else:   # the arm angle is unwrapped (the arm limit ends the episode), alpha wrapped to [-pi, pi)
-            high = np.array([np.inf, np.pi, r, r], dtype=np.float32)
+        else:   # the arm angle unwrapped (clipped to two turns), alpha wrapped to [-pi, pi)
+            high = np.array([ARM_OBS_LIMIT, np.pi, r, r], dtype=np.float32)
         self.observation_space = spaces.Box(-high, high, dtype=np.float32)
         self.action_space = spaces.Box(np.float32(-limit), np.float32(limit), shape=(1,), dtype=np.float32)
 
@@ -324,8 +350,8 @@ class Setup:
 def observe(X: np.ndarray, max_rate: float, sign: float = 1.0, kind: str = "trig") -> np.ndarray:
     """Observations (n, 6) or (n, 4) float32 of furutagen states X (n, 4).
 
-    ``kind="trig"``: (cos th0, sin th0, cos a, sin a, d0, da); ``kind="angles"``: (th0, a wrapped
-    to [-pi, pi), d0, da); ``a = sign * theta1`` (sign -1: Quanser's alpha), rates clipped to
+    ``kind="trig"``: (cos th0, sin th0, cos a, sin a, d0, da); ``kind="angles"``: (th0 clipped to
+    +-ARM_OBS_LIMIT, a wrapped to [-pi, pi), d0, da); ``a = sign * theta1`` (sign -1: Quanser's alpha), rates clipped to
     +-max_rate. The same values as furuta_env.c's furuta_env_observe.
     """
     a = sign * X[:, 1]
@@ -340,7 +366,7 @@ def observe(X: np.ndarray, max_rate: float, sign: float = 1.0, kind: str = "trig
         out[:, 5] = np.clip(da, -max_rate, max_rate)
         return out
     out = np.empty((len(X), 4), dtype=np.float32)
-    out[:, 0] = X[:, 0]
+    out[:, 0] = np.clip(X[:, 0], -ARM_OBS_LIMIT, ARM_OBS_LIMIT)
     out[:, 1] = np.mod(a + math.pi, 2 * math.pi) - math.pi
     out[:, 2] = np.clip(X[:, 2], -max_rate, max_rate)
     out[:, 3] = np.clip(da, -max_rate, max_rate)

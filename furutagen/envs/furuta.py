@@ -2,13 +2,16 @@
 from __future__ import annotations
 
 import ctypes
+import functools
 import math
 
 import gymnasium
 import numpy as np
 
 from furutagen.envs.core import (MODE_BAND, REWARD_KINDS, TERMINATIONS, Balance, EnvContext, QubeBalance,
-                                 QubeSwingup, Setup, Swingup, Task, _UNSET)
+                                 QubeSwingup, Setup, Swingup, Task, _UNSET, stepper)
+
+_stepper = stepper
 
 #: Rows of observations (and info states) allocated at a time (see `FurutaEnv._new_rows`).
 ROWS = 1024
@@ -36,6 +39,9 @@ class FurutaEnv(gymnasium.Env):
     render_mode : None or ``"rgb_array"``
     max_rate : rad/s, the observed rates are clipped to +-max_rate (the state is not)
     task : a `furutagen.envs.core.Task` (what the subclasses fix)
+    stepper : ``"auto"`` (the CPython extension ``furuta_env_py.c`` if it builds here, else
+        ctypes), ``"cpython"`` (that extension or an error) or ``"ctypes"``; the same C, the same
+        results (tested), different Python overhead per step (``bench/bench_envs.py``)
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 100}
@@ -43,7 +49,7 @@ class FurutaEnv(gymnasium.Env):
     def __init__(self, preset="qube2", model="paper", plant=None, sets=(), u_max=None, control_dt=None,
                  substeps=None, render_mode=None, task: Task | None = None, max_rate=100.0, *, control_hz=None,
                  voltage_limit=_UNSET, arm_limit=_UNSET, arm_penalty=None, max_episode_seconds=None,
-                 convention="furutagen", observation=None, effort_weight=None):
+                 convention="furutagen", observation=None, effort_weight=None, stepper="auto"):
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         s = self.setup = Setup(task or self.default_task(), preset, model, plant, sets, u_max, control_dt,
@@ -63,9 +69,22 @@ class FurutaEnv(gymnasium.Env):
                                int(s.convention == "quanser"), int(s.observation == "angles"), s.max_rate,
                                None, self._aux.ctypes.data, REWARD_KINDS.get(kind, 0),
                                float(self.task.effort_weight), s.u_max, s.arm_limit, float(self.task.arm_penalty),
-                               self.task.band if kind is not None else math.inf, None, 0)
+                               self.task.band if kind is not None else math.inf, None, 0, 0, s.max_steps,
+                               s.control_dt, MODE_BAND)
         self._ctx_ptr = ctypes.addressof(self._ctx)
         self._new_rows()
+        if stepper not in ("auto", "cpython", "ctypes"):
+            raise ValueError(f"stepper must be 'auto', 'cpython' or 'ctypes', got {stepper!r}")
+        ext = None
+        if stepper != "ctypes" and kind is not None:   # a Python-side reward needs the ctypes path
+            ext = _stepper(s.plant.model, s.plant.actuator)
+            if ext is None and stepper == "cpython":
+                raise RuntimeError("the CPython stepper cannot be built here (no Python.h?): use stepper='ctypes'")
+        self.stepper = "cpython" if ext is not None else "ctypes"
+        if ext is not None:
+            # the step is the C function bound to this environment's context (furuta_env_py.c does
+            # what FurutaEnv.step below does): one call from the wrappers into C per step
+            self.step = functools.partial(ext.step, self._ctx_ptr)
         self._run = s.lib.furuta_env_run
         self._python_reward = kind is None   # a task whose reward furuta_env.c does not know
         self._max_steps = s.max_steps
@@ -103,24 +122,33 @@ class FurutaEnv(gymnasium.Env):
             x0 = self.task.initial_state(self.np_random)
         self.state[:] = x0
         self._steps = 0
-        if self._row == ROWS:
-            self._new_rows()
-        i = self._row
-        self.setup.lib.furuta_env_observe(self._ctx_ptr, 0.0)
-        self._row = i + 1
+        self._ctx.steps = 0
+        if self.stepper == "cpython":   # it leaves no row pointers behind: hand over two new arrays
+            obs, state = np.empty(self.observation_space.shape, dtype=np.float32), np.empty(4)
+            self._ctx.obs, self._ctx.states, self._ctx.row = obs.ctypes.data, state.ctypes.data, 0
+            self.setup.lib.furuta_env_observe(self._ctx_ptr, 0.0)
+            self._ctx.obs = self._ctx.states = None   # no pointer into arrays the user now owns
+        else:
+            if self._row == ROWS:
+                self._new_rows()
+            i = self._row
+            self.setup.lib.furuta_env_observe(self._ctx_ptr, 0.0)
+            self._row = i + 1
+            obs, state = self._obs_rows[i], self._state_rows[i]
         _, _, _, _, _, tau, energy, alpha, _ = self._aux.tolist()
-        return self._obs_rows[i], {"state": self._state_rows[i], "time": 0.0, "voltage": 0.0, "tau": tau,
-                                   "energy": energy, "mode": "balance" if abs(alpha) <= MODE_BAND else "swing"}
+        return obs, {"state": state, "time": 0.0, "voltage": 0.0, "tau": tau, "energy": energy,
+                     "mode": "balance" if abs(alpha) <= MODE_BAND else "swing"}
 
     def step(self, action):
-        # the hot path: one foreign call, then only the info dict (see bench/bench_envs.py)
+        # the ctypes path (the CPython stepper replaces this method per instance when it builds):
+        # one foreign call, then only the info dict (see bench/bench_envs.py)
         try:
             u = float(action[0])
         except (TypeError, IndexError):
             u = float(np.asarray(action, dtype=float).reshape(-1)[0])
         if u != u:
             raise ValueError("the action is NaN")
-        if self._row == ROWS:
+        if self._row == ROWS or not self._ctx.obs:   # (no rows: the CPython stepper ran before)
             self._new_rows()
         i = self._row
         code = self._run(self._ctx_ptr, u)

@@ -13,43 +13,7 @@
 #include <math.h>
 #include <string.h>
 
-#include "furuta.h"
-
-#define ENV_EXPORT __attribute__((visibility("default")))
-
-/* One single environment's buffers and settings (furutagen.envs.core.EnvContext mirrors it). */
-typedef struct {
-    furuta_real *x;           /* state (theta0, theta1, dtheta0, dtheta1), in/out, furutagen's signs */
-    const furuta_real *p;     /* parameters (FURUTA_NP) */
-    furuta_real h;            /* RK4 step, s */
-    int n;                    /* RK4 steps per control period */
-    int quanser;              /* 1: alpha = -theta1, dalpha = -dtheta1 in obs and aux */
-    int angles;               /* 0: obs (cos th0, sin th0, cos a, sin a, d0, da); 1: (th0, wrap(a), d0, da) */
-    furuta_real max_rate;     /* the observed rates are clipped to +-max_rate */
-    float *obs;               /* out: rows of 6 (angles 0) or 4 (angles 1) values, row `row` written */
-    furuta_real *aux;         /* out: th0, a, d0, da (convention), u applied, tau, energy, wrap(a), reward */
-    int reward_kind;          /* FURUTA_ENV_REWARD_* */
-    furuta_real effort_weight, u_max;   /* reward term -effort_weight (u / u_max)^2 */
-    furuta_real arm_limit, arm_penalty; /* |theta0| > arm_limit: reward -arm_penalty, FURUTA_ENV_ARM */
-    furuta_real band;         /* |wrap(theta1)| > band: FURUTA_ENV_FELL (HUGE_VAL: never) */
-    furuta_real *states;      /* out: rows of 4, th0, a, d0, da (convention), row `row` written */
-    int row;                  /* the row of obs and states written next; every observe advances it, and
-                                 the caller hands over fresh rows before they run out (no row is reused,
-                                 so the arrays returned to the user never change afterwards) */
-} furuta_env;
-
-/* Rewards: 1 - w e; (1 + cos theta1) / 2 - w e; max(0, 1 - (0.8 |wrap theta1| + 0.2 |theta0|) / pi) - w e
-   (gym-brt's shape), e = (u / u_max)^2. */
-enum { FURUTA_ENV_REWARD_CONSTANT = 0, FURUTA_ENV_REWARD_COSINE = 1, FURUTA_ENV_REWARD_QUBE = 2 };
-/* What furuta_env_run returns (the first that applies, in this order). */
-enum { FURUTA_ENV_RUNNING = 0, FURUTA_ENV_NONFINITE = 1, FURUTA_ENV_ARM = 2, FURUTA_ENV_FELL = 3 };
-
-ENV_EXPORT int furuta_env_step(furuta_real x[FURUTA_NX], furuta_real u, const furuta_real p[FURUTA_NP],
-                               furuta_real h, int n);
-ENV_EXPORT int furuta_env_step_batch(int count, furuta_real *X, const furuta_real *U, const furuta_real *P,
-                                     int p_stride, furuta_real h, int n, int *finite);
-ENV_EXPORT int furuta_env_observe(furuta_env *e, furuta_real u);
-ENV_EXPORT int furuta_env_run(furuta_env *e, furuta_real u);
+#include "furuta_env.h"
 
 /* x (in/out) after n RK4 steps of h under the input u; 0, or -1 if the state is not finite. */
 int furuta_env_step(furuta_real x[FURUTA_NX], furuta_real u, const furuta_real p[FURUTA_NP], furuta_real h, int n) {
@@ -94,12 +58,13 @@ static furuta_real wrap_pi(furuta_real a) {
 }
 
 /* Observation and aux of the current state with the input u held (u as given: it is saturated
-   here as in the model). 0, or -1 if the state is not finite (obs then of the state with its
-   non-finite entries replaced by 0). */
+   here as in the model), written into row `row` of obs and states (each skipped if NULL), and
+   row advanced. 0, or -1 if the state is not finite (obs then of the state with its non-finite
+   entries replaced by 0). */
 int furuta_env_observe(furuta_env *e, furuta_real u) {
     furuta_real s = e->quanser ? -1 : 1, xs[FURUTA_NX], ua = 0, tau = 0;
-    float *obs = e->obs + (size_t)e->row * (e->angles ? 4 : 6);
-    int i, ok = 1;
+    float obs[6];
+    int i, ok = 1, nobs = e->angles ? 4 : 6;
     for (i = 0; i < FURUTA_NX; i++) {
         if (!isfinite(e->x[i])) {
             e->x[i] = 0;
@@ -111,14 +76,14 @@ int furuta_env_observe(furuta_env *e, furuta_real u) {
     xs[2] = e->x[2];
     xs[3] = s * e->x[3];
     furuta_actuator(e->x, u, e->p, &ua, &tau);
-    for (i = 0; i < FURUTA_NX; i++) e->aux[i] = e->states[(size_t)e->row * FURUTA_NX + i] = xs[i];
-    e->row++;
+    for (i = 0; i < FURUTA_NX; i++) e->aux[i] = xs[i];
+    if (e->states) memcpy(e->states + (size_t)e->row * FURUTA_NX, xs, sizeof xs);
     e->aux[4] = ua;
     e->aux[5] = tau;
     e->aux[6] = furuta_energy(e->x, e->p);
     e->aux[7] = wrap_pi(xs[1]);
     if (e->angles) {
-        obs[0] = (float)xs[0];
+        obs[0] = (float)clip(xs[0], FURUTA_ENV_ARM_OBS);
         obs[1] = (float)e->aux[7];
         obs[2] = (float)clip(xs[2], e->max_rate);
         obs[3] = (float)clip(xs[3], e->max_rate);
@@ -130,6 +95,8 @@ int furuta_env_observe(furuta_env *e, furuta_real u) {
         obs[4] = (float)clip(xs[2], e->max_rate);
         obs[5] = (float)clip(xs[3], e->max_rate);
     }
+    if (e->obs) memcpy(e->obs + (size_t)e->row * (size_t)nobs, obs, sizeof(float) * (size_t)nobs);
+    e->row++;
     return ok ? 0 : -1;
 }
 
