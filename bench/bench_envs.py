@@ -170,6 +170,47 @@ def _agreement(c_env, py_env, actions):
     return worst, n
 
 
+def _breakdown(c_env, ct_env, py_env, number=20000) -> dict:
+    """Where a step's time goes: microseconds per call (best of 5 timeit runs, arm limit off so
+    that no episode ends), from the wrappers down to the C loop alone."""
+    import timeit
+
+    from furutagen.envs.core import library
+
+    def per_call(fn, n=number):
+        return round(min(timeit.repeat(fn, number=n, repeat=5)) / n * 1e6, 3)
+
+    a = np.array([1.0], dtype=np.float32)
+    out = {}
+    for name, env in (("c", c_env), ("c_ctypes", ct_env), ("python", py_env)):
+        u = env.unwrapped
+        saved = getattr(u, "_ctx", None) and u._ctx.arm_limit
+        if saved is not None:
+            u._ctx.arm_limit = math.inf
+        else:
+            u.arm_limit = math.inf
+        env.reset(seed=0)
+        out[f"{name}_through_make"] = per_call(lambda: env.step(a), number // (10 if name == "python" else 1))
+        env.reset(seed=0)
+        out[f"{name}_unwrapped"] = per_call(lambda: u.step(a), number // (10 if name == "python" else 1))
+        if saved is not None:
+            u._ctx.arm_limit = saved
+        else:
+            u.arm_limit = u.ref.setup.arm_limit
+    u = ct_env.unwrapped
+    u._ctx.obs = u._ctx.states = None   # the bare call writes no rows (FurutaEnv.step hands out fresh ones)
+    out["furuta_env_run_via_ctypes"] = per_call(lambda: u.setup.lib.furuta_env_run(u._ctx_ptr, 1.0))
+    u._new_rows()
+    s = u.setup
+    n = 2000
+    X = np.tile([0.1, 3.0, 0.2, 0.1], (n, 1))
+    U, fin = np.full(n, 1.0), np.ones(n, dtype=np.intc)
+    lib = library(s.plant.model, s.plant.actuator)
+    args = (n, X.ctypes.data, U.ctypes.data, s.p.ctypes.data, 0, s.h, s.substeps, fin.ctypes.data)
+    out["c_rk4_period_alone"] = round(per_call(lambda: lib.furuta_env_step_batch(*args), 50) / n, 3)
+    return out
+
+
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=4096, help="steps per timed run (each env)")
@@ -188,7 +229,7 @@ def main(argv=None) -> dict:
     py_env = gymnasium.make(REF_ID)
     if c_env.unwrapped.stepper != "cpython":
         print("note: the CPython stepper did not build here; 'c' is the ctypes path", file=sys.stderr)
-    wrappers = (str(c_env).split("<")[:-2], str(py_env).split("<")[:-2])
+    wrappers = tuple([w for w in str(env).split("<")[:-2] if w] for env in (c_env, py_env))
     agreement, agree_steps = _agreement(c_env, py_env, actions)
     agreement_ct, _ = _agreement(ct_env, py_env, actions)
 
@@ -217,6 +258,7 @@ def main(argv=None) -> dict:
             vec.step(a)
         vec_rates.append(n * len(batch) / (time.perf_counter() - start))
 
+    breakdown = _breakdown(c_env, ct_env, py_env)
     s = c_env.unwrapped.setup
     result = {"env": ENV_ID, "preset": "qube2", "control_hz": 1 / s.control_dt, "substeps": s.substeps,
               "wrappers": wrappers[0], "reference_wrappers": wrappers[1],
@@ -230,6 +272,7 @@ def main(argv=None) -> dict:
               "ratio_ctypes_median": round(statistics.median(ct_ratios), 2),
               "ratio_ctypes_min": round(min(ct_ratios), 2), "ratio_ctypes_max": round(max(ct_ratios), 2),
               "vector_envs": n, "vector_copy_steps_per_s_median": round(statistics.median(vec_rates)),
+              "microseconds_per_step": breakdown,
               "agreement_max_abs_difference": agreement, "agreement_ctypes_max_abs_difference": agreement_ct,
               "agreement_steps": agree_steps, "load_average_1min": round(os.getloadavg()[0], 2),
               "cpus": os.cpu_count(),
@@ -244,6 +287,7 @@ def main(argv=None) -> dict:
           f"ratio C / Python: median {result['ratio_median']} (pairs: {result['ratio_min']}..{result['ratio_max']}); "
           f"ctypes / Python: median {result['ratio_ctypes_median']} "
           f"({result['ratio_ctypes_min']}..{result['ratio_ctypes_max']}); load average {result['load_average_1min']}; "
+          f"microseconds per step: {breakdown}; "
           f"the two agree to {agreement:.1e} over {agree_steps} steps")
     if args.json:
         Path(args.json).write_text(json.dumps(result, indent=2) + "\n")
