@@ -159,8 +159,8 @@ def _agreement(c_env, py_env, actions):
     py_env.reset(seed=7)
     worst, n = 0.0, 0
     for a in actions:
-        o1, r1, t1, u1, i1 = c_env.step(a)
-        o2, r2, t2, u2, i2 = py_env.step(a)
+        _, r1, t1, u1, i1 = c_env.step(a)
+        _, r2, t2, u2, i2 = py_env.step(a)
         worst = max(worst, float(np.max(np.abs(i1["state"] - i2["state"]))), abs(r1 - r2))
         n += 1
         if (t1, u1) != (t2, u2):
@@ -190,9 +190,9 @@ def _breakdown(c_env, ct_env, py_env, number=20000) -> dict:
         else:
             u.arm_limit = math.inf
         env.reset(seed=0)
-        out[f"{name}_through_make"] = per_call(lambda: env.step(a), number // (10 if name == "python" else 1))
+        out[f"{name}_through_make"] = per_call(lambda env=env: env.step(a), number // (10 if name == "python" else 1))
         env.reset(seed=0)
-        out[f"{name}_unwrapped"] = per_call(lambda: u.step(a), number // (10 if name == "python" else 1))
+        out[f"{name}_unwrapped"] = per_call(lambda u=u: u.step(a), number // (10 if name == "python" else 1))
         if saved is not None:
             u._ctx.arm_limit = saved
         else:

@@ -40,8 +40,13 @@ from __future__ import annotations
 
 import gymnasium
 
-from furutagen.envs.furuta import (FurutaBalanceEnv, FurutaEnv, FurutaSwingupEnv,  # noqa: F401
-                                   QubeBalanceEnv, QubeSwingupEnv)
+from furutagen.envs.furuta import (  # noqa: F401
+    FurutaBalanceEnv,
+    FurutaEnv,
+    FurutaSwingupEnv,
+    QubeBalanceEnv,
+    QubeSwingupEnv,
+)
 
 IDS = {"furutagen/FurutaBalance-v0": ("FurutaBalanceEnv", "FurutaBalanceVectorEnv"),
        "furutagen/FurutaSwingup-v0": ("FurutaSwingupEnv", "FurutaSwingupVectorEnv"),

@@ -8,8 +8,20 @@ import math
 import gymnasium
 import numpy as np
 
-from furutagen.envs.core import (MODE_BAND, REWARD_KINDS, TERMINATIONS, Balance, EnvContext, QubeBalance,
-                                 QubeSwingup, Setup, Swingup, Task, _UNSET, stepper)
+from furutagen.envs.core import (
+    _UNSET,
+    MODE_BAND,
+    REWARD_KINDS,
+    TERMINATIONS,
+    Balance,
+    EnvContext,
+    QubeBalance,
+    QubeSwingup,
+    Setup,
+    Swingup,
+    Task,
+    stepper,
+)
 
 _stepper = stepper
 

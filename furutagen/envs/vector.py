@@ -15,7 +15,16 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from furutagen.envs.core import _UNSET, Balance, QubeBalance, QubeSwingup, Setup, Swingup, Task, observe
+from furutagen.envs.core import (
+    _UNSET,
+    Balance,
+    QubeBalance,
+    QubeSwingup,
+    Setup,
+    Swingup,
+    Task,
+    observe,
+)
 
 
 class FurutaVectorEnv(VectorEnv):
