@@ -293,7 +293,7 @@ def test_closed_loop_fmu_holds_the_pendulum_from_a_tilt(qube2, lqr_fmu):
     """FMPy runs the closed-loop FMU from a 0.2 rad tilt: upright and at rest after 3 s, and the
     same trajectory as furutagen's closed loop with the same controller (sampled, held)."""
     from furutagen.control import make_controller
-    from furutagen.control.loop import closed_loop
+    from furutagen.sim.closed_loop import closed_loop
 
     path, spec = lqr_fmu
     assert validate_fmu(str(path)) == []

@@ -214,30 +214,24 @@ def _controller_fields(controller) -> tuple[str, str]:
     lines = [f"    c->kind = {'FURUTA_CTRL_LQR' if kind == 'lqr' else 'FURUTA_CTRL_SWINGUP'};",
              f"    c->dt = {_c_number(controller['dt'], False)};"]
     lines += [f"    c->K[{i}] = {_c_number(k, False)};" for i, k in enumerate(controller["K"])]
-    for name, value in sorted(controller.get("settings", {}).items()):
-        lines.append(f"    c->{name} = {_c_number(value, False)};")
+    for name, value in sorted(controller.get("settings", {}).items()):   # (read only by the swing-up)
+        lines.append(f"    c->{name} = {_c_number(float(value), False)};")
     doc = (f"the {kind} controller of furutagen.control sampled every {controller['dt']!r} s, "
            f"K = ({', '.join(f'{k:.6g}' for k in controller['K'])}).")
     return "\n".join(lines), doc
 
 
 def controller_spec(plant, kind: str, dt: float | None = None) -> dict:
-    """What a closed-loop FMU needs of a controller, from `furutagen.control.make_controller`:
-    ``{"kind", "dt" (s), "K" (4,), "settings" (swing-up only)}`` (the default design of the plant;
-    ``dt`` default `furutagen.control.lqr.DEFAULT_DT`)."""
-    from furutagen.control import make_controller
-    from furutagen.control.lqr import DEFAULT_DT
+    """What a closed-loop FMU needs of a controller: `furutagen.control.controller_spec` (the
+    plant's default LQR gain for the sample time ``dt``, default 0.002 s, and its swing-up
+    settings: ``{"K", "dt", "design", "settings"}``) with ``"kind"``: "lqr" or "swingup"."""
+    from furutagen.control import controller_spec as design
 
     if kind not in CONTROLLERS:
         raise InputError(f"unknown FMU controller {kind!r}; choose from {', '.join(CONTROLLERS)}")
-    dt = DEFAULT_DT if dt is None else dt
-    if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
+    if dt is not None and not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
         raise InputError(f"--control-dt must be a sample time > 0 s, got {dt!r}")
-    described = make_controller(plant, kind, float(dt)).describe()
-    spec = {"kind": kind, "dt": float(dt), "K": [float(k) for k in described["K"]]}
-    if "settings" in described:
-        spec["settings"] = {k: float(v) for k, v in described["settings"].items()}
-    return spec
+    return {**design(plant, dt), "kind": kind}
 
 
 def _wrapper_source(plant, x0, kind, method, dt, rtol, atol, controller=None) -> str:
@@ -274,12 +268,12 @@ def fmu_sources(plant, x0=None, kind: str = "both", method: str = "rk4", dt: flo
     controller, ``furuta_control.c/.h``. The GUID hashes the description (before the GUID goes
     in) and every C source, so it changes with any parameter's start value, option or generated line."""
     from furutagen import codegen
-    from furutagen.interop.cbuild import MODEL_SOURCES
+    from furutagen.codegen.cbuild import MODEL_SOURCES
 
     x0 = tuple(float(v) for v in (PRESET_INFO[plant.preset].x0 if x0 is None else x0))
     identifier = identifier or _identifier(plant)
     _check(plant, x0, kind, method, dt, rtol, atol, identifier, controller)
-    generated = codegen.generate(plant)
+    generated = codegen.generate(plant, controller=controller)
     names = list(MODEL_SOURCES) + list(HEADERS) + (list(CONTROL_FILES) if controller else [])
     files = {name: generated[name] for name in names}
     files["furuta.h"] = _without_idas(files["furuta.h"])
@@ -339,7 +333,7 @@ def build_fmu(plant, x0=None, kind: str = "both", method: str = "rk4", dt: float
 
 
 def _model_sources():
-    from furutagen.interop.cbuild import MODEL_SOURCES
+    from furutagen.codegen.cbuild import MODEL_SOURCES
 
     return MODEL_SOURCES
 
