@@ -20,10 +20,8 @@ from furutagen.envs.core import (
     Setup,
     Swingup,
     Task,
-    stepper,
 )
-
-_stepper = stepper
+from furutagen.envs.core import stepper as cpython_stepper
 
 #: Rows of observations (and info states) allocated at a time (see `FurutaEnv._new_rows`).
 ROWS = 1024
@@ -89,7 +87,7 @@ class FurutaEnv(gymnasium.Env):
             raise ValueError(f"stepper must be 'auto', 'cpython' or 'ctypes', got {stepper!r}")
         ext = None
         if stepper != "ctypes" and kind is not None:   # a Python-side reward needs the ctypes path
-            ext = _stepper(s.plant.model, s.plant.actuator)
+            ext = cpython_stepper(s.plant.model, s.plant.actuator)
             if ext is None and stepper == "cpython":
                 raise RuntimeError("the CPython stepper cannot be built here (no Python.h?): use stepper='ctypes'")
         self.stepper = "cpython" if ext is not None else "ctypes"

@@ -316,11 +316,11 @@ def build_fmu(plant, x0=None, kind: str = "both", method: str = "rk4", dt: float
     controller : None (the open plant, input ``u``) or a `controller_spec` (the closed loop)
     sources : also pack ``sources/`` and ``sources/buildDescription.xml`` (a source FMU)
     """
-    from furutagen.codegen.cbuild import compile_shared
+    from furutagen.codegen.cbuild import MODEL_SOURCES, compile_shared
 
-    files, xml, guid, identifier = fmu_sources(plant, x0, kind, method, dt, rtol, atol, identifier,
-                                               controller, sources)
-    extra = [n for n in files if n.endswith(".c") and n not in (WRAPPER, *_model_sources())]
+    files, xml, _, identifier = fmu_sources(plant, x0, kind, method, dt, rtol, atol, identifier,
+                                            controller, sources)
+    extra = [n for n in files if n.endswith(".c") and n not in (WRAPPER, *MODEL_SOURCES)]
     with tempfile.TemporaryDirectory(prefix="furutagen-fmu-") as tmp:
         so = compile_shared(files, WRAPPER, Path(tmp) / f"{identifier}.so", include_dirs=[fmi_headers()],
                             extra_sources=extra)
@@ -330,12 +330,6 @@ def build_fmu(plant, x0=None, kind: str = "both", method: str = "rk4", dt: float
         entries.update({f"sources/{name}": text.encode() for name, text in files.items()})
         entries["sources/buildDescription.xml"] = build_description(identifier, files).encode()
     return _zip(entries)
-
-
-def _model_sources():
-    from furutagen.codegen.cbuild import MODEL_SOURCES
-
-    return MODEL_SOURCES
 
 
 def _zip(entries: dict[str, bytes]) -> bytes:
