@@ -204,21 +204,12 @@ def model_description(plant, x0, kind: str, identifier: str, guid: str, method: 
     return "\n".join(out)
 
 
-def _controller_fields(controller) -> tuple[str, str]:
-    """The C lines that set the closed-loop FMU's controller, and their one-line description."""
-    from furutagen.codegen import _c_number
-
+def _controller_doc(controller) -> str:
+    """The closed loop's one-line description in the wrapper's header comment."""
     if controller is None:
-        return "", "none (u is the input)."
-    kind = controller["kind"]
-    lines = [f"    c->kind = {'FURUTA_CTRL_LQR' if kind == 'lqr' else 'FURUTA_CTRL_SWINGUP'};",
-             f"    c->dt = {_c_number(controller['dt'], False)};"]
-    lines += [f"    c->K[{i}] = {_c_number(k, False)};" for i, k in enumerate(controller["K"])]
-    for name, value in sorted(controller.get("settings", {}).items()):   # (read only by the swing-up)
-        lines.append(f"    c->{name} = {_c_number(float(value), False)};")
-    doc = (f"the {kind} controller of furutagen.control sampled every {controller['dt']!r} s, "
-           f"K = ({', '.join(f'{k:.6g}' for k in controller['K'])}).")
-    return "\n".join(lines), doc
+        return "none (u is the input)."
+    return (f"the {controller['kind']} controller of furutagen.control sampled every {controller['dt']!r} s, "
+            f"K = ({', '.join(f'{k:.6g}' for k in controller['K'])}) (furuta_default_controller).")
 
 
 def controller_spec(plant, kind: str, dt: float | None = None) -> dict:
@@ -238,9 +229,10 @@ def _wrapper_source(plant, x0, kind, method, dt, rtol, atol, controller=None) ->
     from furutagen.codegen import BANNER, _c_number, _render
 
     text = resources.files("furutagen.codegen").joinpath("templates", "fmu", WRAPPER).read_text(encoding="utf-8")
-    fields, doc = _controller_fields(controller)
+    ctrl_kind = {"lqr": "FURUTA_CTRL_LQR", "swingup": "FURUTA_CTRL_SWINGUP"}.get((controller or {}).get("kind"), "0")
     return _render(text, {
-        "CONTROLLER": int(controller is not None), "CONTROLLER_FIELDS": fields, "CONTROLLER_DOC": doc,
+        "CONTROLLER": int(controller is not None), "CONTROLLER_KIND": ctrl_kind,
+        "CONTROLLER_DOC": _controller_doc(controller),
         "BANNER": BANNER, "INPUT_UNIT": plant.input_unit,
         "CAN_ME": int(kind in ("me", "both")), "CAN_CS": int(kind in ("cs", "both")),
         "METHOD": 2 if method == "rk4" else 1,

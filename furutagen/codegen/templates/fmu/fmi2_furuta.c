@@ -78,13 +78,9 @@ typedef struct {
 } fmu_data;
 
 #if FMU_CONTROLLER
-/* The controller of this FMU: kind, sample time, gain and swing-up settings given by furutagen. */
-static void controller_settings(furuta_controller *c) {
-    memset(c, 0, sizeof *c);
-@@CONTROLLER_FIELDS@@
-    c->encoder_counts = 0;
-    c->cutoff_hz = 50.0;
-}
+/* The controller of this FMU: furuta_control.c's default controller, which furutagen rendered from
+   the design furutagen.control gave (gain, sample time, swing-up settings, feedforward). */
+#define FMU_CTRL_KIND @@CONTROLLER_KIND@@
 
 /* Time of the next sample. */
 static double next_sample(const fmu_data *d) { return d->t0 + (double)d->k * d->ctrl.dt; }
@@ -140,7 +136,7 @@ static void set_start(fmu_data *d) {
     d->rtol = FMU_RTOL;
     d->state = ST_INSTANTIATED;
 #if FMU_CONTROLLER
-    controller_settings(&d->ctrl);
+    furuta_default_controller(&d->ctrl, FMU_CTRL_KIND);
     d->t0 = 0;
     d->ref = 0;
     d->uff = 0;
