@@ -87,9 +87,11 @@ def codegen(model, preset, params_file, sets, out_dir, single, check, prefix, ca
                    "inside the FMU; inputs theta0_ref and u_ff, outputs u (applied) and mode.")
 @click.option("--control-dt", default=None, type=float,
               help="The controller's sample time, s (default 0.002, furutagen.control's).")
+@convention_option
+@design_options
 @handle_errors
 def fmu(model, preset, params_file, sets, out, kind, x0, method, dt, rtol, atol, identifier, sources, controller,
-        control_dt):
+        control_dt, convention, q_text, r_value, gain_text, poles_text, friction_comp, swingup_sets):
     """Build an FMI 2.0 FMU from the generated C.
 
     Linux x86-64 binary (with --sources also the C sources, for any platform); input u (V or N m),
@@ -104,7 +106,16 @@ def fmu(model, preset, params_file, sets, out, kind, x0, method, dt, rtol, atol,
 
     if controller is None and control_dt is not None:
         raise InputError("--control-dt is the sample time of --controller: give --controller lqr|swingup")
-    spec = controller_spec(plant, controller, control_dt) if controller else None
+    designed = any(v is not None for v in (q_text, r_value, gain_text, poles_text, friction_comp)) or swingup_sets
+    if controller is None and designed:
+        raise InputError("the design options shape the closed loop: give --controller lqr|swingup")
+    conv = get_convention(convention)
+    spec = controller_spec(
+        plant, controller, control_dt, q=parse_numbers(q_text, "--q", 4) if q_text is not None else None,
+        r=r_value, settings=swingup_settings(plant, params_file, swingup_sets),
+        gain=[float(v) for v in conv.gain_in(parse_numbers(gain_text, "--gain", 4))] if gain_text else None,
+        poles=parse_poles(poles_text) if poles_text is not None else None, friction_comp=friction_comp,
+        plant_label=plant_label(plant, params_file, sets)) if controller else None
     kind = kind or ("cs" if controller else "both")
     state = parse_x0(x0) if x0 is not None else None
     write_fmu(out, plant, x0=state, kind=kind, method=method, dt=dt, rtol=rtol, atol=atol,

@@ -212,17 +212,19 @@ def _controller_doc(controller) -> str:
             f"K = ({', '.join(f'{k:.6g}' for k in controller['K'])}) (furuta_default_controller).")
 
 
-def controller_spec(plant, kind: str, dt: float | None = None) -> dict:
+def controller_spec(plant, kind: str, dt: float | None = None, **design_options) -> dict:
     """What a closed-loop FMU needs of a controller: `furutagen.control.controller_spec` (the
-    plant's default LQR gain for the sample time ``dt``, default 0.002 s, and its swing-up
-    settings: ``{"K", "dt", "design", "settings"}``) with ``"kind"``: "lqr" or "swingup"."""
+    plant's default LQR gain for the sample time ``dt``, default 0.002 s, or the gain the
+    ``design_options`` give — ``q``, ``r``, ``gain``, ``poles``, ``settings``, ``friction_comp``,
+    ``plant_label`` — and its swing-up settings: ``{"K", "dt", "design", "settings"}``) with
+    ``"kind"``: "lqr" or "swingup"."""
     from furutagen.control import controller_spec as design
 
     if kind not in CONTROLLERS:
         raise InputError(f"unknown FMU controller {kind!r}; choose from {', '.join(CONTROLLERS)}")
     if dt is not None and not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
         raise InputError(f"--control-dt must be a sample time > 0 s, got {dt!r}")
-    return {**design(plant, dt), "kind": kind}
+    return {**design(plant, dt, **design_options), "kind": kind}
 
 
 def _wrapper_source(plant, x0, kind, method, dt, rtol, atol, controller=None) -> str:
