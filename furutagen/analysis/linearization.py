@@ -29,7 +29,7 @@ def symbolic_AB(plant, k: int):
     """Exact (A, B) at theta1 = k pi, u = 0, in the parameter symbols: (4, 4) and (4, 1).
 
     The input is the actuator's (N m or V); friction enters through its slope at v = 0
-    (``b + fc / v_eps``); the saturation does not (it is the identity for |u| < u_max).
+    (``b + fc / v_eps``); the saturation does not (it is the identity for ``|u| < u_max``).
     """
     return _symbolic_AB(plant.dynamics, plant.actuator, int(k))
 
@@ -135,11 +135,17 @@ RANK_TOL = 1e-10
 class RankTest:
     """Controllability of (A, B) (or observability, by duality).
 
-    full_rank : the controllable (observable) subspace is the whole state space
-    rank : its dimension, from the orthogonal staircase form
-    sigma_min : smallest singular value of the PBH matrices [A - lambda I, B] over the
+    Attributes
+    ----------
+    full_rank : bool
+        the controllable (observable) subspace is the whole state space
+    rank : int
+        its dimension, from the orthogonal staircase form
+    sigma_min : float
+        smallest singular value of the PBH matrices [A - lambda I, B] over the
         eigenvalues lambda, in the balanced coordinates (same units as A)
-    margin : ``sigma_min`` relative to the largest singular value of the same PBH matrix,
+    margin : float
+        ``sigma_min`` relative to the largest singular value of the same PBH matrix,
         minimized over the eigenvalues: the distance to an uncontrollable mode, dimensionless
     """
 
@@ -227,7 +233,7 @@ def linearize(plant="paper", params: Params | None = None, ks=range(-2, 3)) -> l
     Parameters
     ----------
     plant : Plant, or a model name used with ``params`` (default the paper preset)
-    ks : integers k, |k| <= 1000
+    ks : integers k, ``|k| <= 1000``
 
     Returns
     -------

@@ -137,7 +137,7 @@ class _OnArrays:
 
 
 def p0_limit(plant) -> float:
-    """Largest |p0| for which theta1 = 0 stays a maximum and theta1 = pi a minimum of U_amended.
+    """Largest ``|p0|`` for which theta1 = 0 stays a maximum and theta1 = pi a minimum of U_amended.
 
     U_amended'' = U'' + p0^2 h'' at theta1 = k pi (exact, CasADi's AD). For the paper model
     h'' < 0 at pi: the arm's rotation flattens the well until, at this p0, the hanging

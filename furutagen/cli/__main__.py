@@ -1,4 +1,5 @@
 """``python -m furutagen.cli``."""
 from furutagen.cli import main
 
-main()
+if __name__ == "__main__":   # importing the module (the API reference does) must not run the CLI
+    main()

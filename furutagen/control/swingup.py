@@ -10,7 +10,7 @@ changes through the arm's acceleration: dE/dt ~ -c dtheta1 cos(theta1) ddtheta0 
     a = k_E (E_ref - E) (-dtheta1 cos theta1) - k_theta theta0 - k_omega dtheta0
 
 is the arm acceleration asked for: the first term makes dE/dt ~ k_E c (E_ref - E)
-(dtheta1 cos theta1)^2, so |E - E_ref| never grows (a Lyapunov function), the rest keeps the arm
+(dtheta1 cos theta1)^2, so ``|E - E_ref|`` never grows (a Lyapunov function), the rest keeps the arm
 near its start. A light arm (the QUBE's) is pushed around by the pendulum, so the input is not
 simply proportional to ``a``: the controller inverts the model's arm and pendulum rows for the
 torque that gives ``a`` (collocated partial feedback linearization) and the actuator for the
@@ -23,7 +23,7 @@ noise. So while the pendulum's energy is within ``start_band`` (a fraction of th
 raised to at least ``start_rate`` (rad/s; its sign kept, + at zero): a deterministic kick that
 ends once the pendulum swings (0.02 of the range: a swing of about 0.28 rad).
 
-Catch: inside |wrap(theta1)| < catch_angle with |E - E_ref| < catch_energy the LQR takes over;
+Catch: inside ``|wrap(theta1)| < catch_angle`` with ``|E - E_ref| < catch_energy`` the LQR takes over;
 it lets go only beyond release_angle (> catch_angle), so the switch cannot chatter.
 """
 from __future__ import annotations

@@ -1,9 +1,12 @@
 """Experiments to log: input signals within the plant's limits that keep the pendulum near hanging.
 
-``chirp``      ``A sin(2 pi (f0 t + (f1 - f0) t^2 / (2 T)))``, f0 = 0.2 Hz to f1 = 8 Hz
-``multisine``  equal-amplitude sines at 0.2 ... 8 Hz with Schroeder phases (low crest factor),
-               scaled to peak A
-``prbs``       a maximum-length pseudo-random binary sequence +-A (a 10-bit LFSR), bit time 0.05 s
+``chirp``
+    ``A sin(2 pi (f0 t + (f1 - f0) t^2 / (2 T)))``, f0 = 0.2 Hz to f1 = 8 Hz
+``multisine``
+    equal-amplitude sines at 0.2 ... 8 Hz with Schroeder phases (low crest factor),
+    scaled to peak A
+``prbs``
+    a maximum-length pseudo-random binary sequence +-A (a 10-bit LFSR), bit time 0.05 s
 
 Each is sampled at ``rate`` Hz (held between samples) and checked by simulating the plant from
 hanging at rest: the pendulum must stay within ``max_swing`` of hanging, else the signal is too

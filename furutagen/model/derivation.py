@@ -3,9 +3,11 @@
 Each step is kept as an inspectable expression tagged with the paper's equation number,
 so that `furutagen.model.errata` can compare it with the equation as printed. Two models:
 
-``paper``  the pendulum's rotational energy is ``1/2 I1 dtheta1^2`` only (eqs. 6, 32-35);
-``rigid``  the pendulum's full principal inertia ``diag(I1, I1n, I1r)`` about
-           (joint axis, normal, rod) at its centre of mass.
+``paper``
+    the pendulum's rotational energy is ``1/2 I1 dtheta1^2`` only (eqs. 6, 32-35);
+``rigid``
+    the pendulum's full principal inertia ``diag(I1, I1n, I1r)`` about
+    (joint axis, normal, rod) at its centre of mass.
 
 The kinematics come from rotations, not from typing eqs. (11)-(13) in: the arm turns by
 ``Rz(theta0)``; the pendulum by ``Rz(theta0) Rx(-theta1)`` about the arm's axis, so its rod

@@ -14,16 +14,21 @@ either a SPEC (``zero``, ``pulse:AMP:WIDTH``, ``step:AMP:T0``, ``sine:AMP:FREQ_H
 
 Every engine saturates the input at ``u_max`` and restarts at the SPEC's breakpoints.
 
-``idas``       SUNDIALS IDAS through CasADi, on the implicit model: states (q, v), algebraic
-               accelerations a with ``M(q) a + C v + G + Ff - B tau = 0`` (index 1), exact
-               Jacobians by CasADi's AD; the consistent initial accelerations ``M^-1 (B tau - h)``
-               are computed exactly and given to IDAS (no IDACalcIC); error test on the states only.
-``cvodes``     SUNDIALS CVODES (BDF, Newton) through CasADi on the explicit ODE.
-``scipy``      ``scipy.integrate.solve_ivp`` (``method``: RK45, DOP853, Radau, LSODA, ...) on a
-               numpy right-hand side: the baseline most users know.
-``pinocchio``  Pinocchio's ABA on the plant's URDF, integrated by DOP853: the multibody reference
-               (the role SimMechanics plays in the paper). Friction and motor as joint torques.
-``c``          the generated C code (see `furutagen.codegen`).
+``idas``
+    SUNDIALS IDAS through CasADi, on the implicit model: states (q, v), algebraic
+    accelerations a with ``M(q) a + C v + G + Ff - B tau = 0`` (index 1), exact
+    Jacobians by CasADi's AD; the consistent initial accelerations ``M^-1 (B tau - h)``
+    are computed exactly and given to IDAS (no IDACalcIC); error test on the states only.
+``cvodes``
+    SUNDIALS CVODES (BDF, Newton) through CasADi on the explicit ODE.
+``scipy``
+    ``scipy.integrate.solve_ivp`` (``method``: RK45, DOP853, Radau, LSODA, ...) on a
+    numpy right-hand side: the baseline most users know.
+``pinocchio``
+    Pinocchio's ABA on the plant's URDF, integrated by DOP853: the multibody reference
+    (the role SimMechanics plays in the paper). Friction and motor as joint torques.
+``c``
+    the generated C code (see `furutagen.codegen`).
 
 A callable input needs an engine that calls Python at every step (``scipy``, ``pinocchio``); it
 is the default for callables.
