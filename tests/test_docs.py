@@ -1,0 +1,167 @@
+"""The documentation site (docs/): built warning-free with -W, its figure and command outputs made
+by the build, and the getting-started page checked in Debian's headless Chromium.
+
+The build takes about a minute (it imports every module for the API reference and runs the cheap
+commands on the pages), so it runs once per module and every test here reads its output.
+"""
+from __future__ import annotations
+
+import html
+import os
+import re
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+DOCS = ROOT / "docs"
+
+pytestmark = pytest.mark.slow
+
+# furutagen.output.drawings colours the arm and the pendulum with these (tab:blue, tab:red); the
+# page's theme uses neither, so on a screenshot they are the drawing
+ARM_RGB = (0x1F, 0x77, 0xB4)
+PENDULUM_RGB = (0xD6, 0x27, 0x28)
+
+CHROMIUM_FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+                  "--disable-background-networking", "--disable-component-update", "--disable-sync"]
+
+
+@pytest.fixture(scope="module")
+def site(tmp_path_factory):
+    """Build the site with ``sphinx-build -W -b html docs OUT``; a warning fails the build."""
+    pytest.importorskip("sphinx", reason="the docs need the test extra (sphinx, numpydoc, myst-parser)")
+    pytest.importorskip("numpydoc", reason="the docs need the test extra (numpydoc)")
+    pytest.importorskip("myst_parser", reason="the docs need the test extra (myst-parser)")
+    out = tmp_path_factory.mktemp("html")
+    env = dict(os.environ, MPLBACKEND="Agg",
+               PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]))
+    proc = subprocess.run([sys.executable, "-m", "sphinx", "-W", "--keep-going", "-q", "-b", "html",
+                           "-d", str(out / ".doctrees"), str(DOCS), str(out)],
+                          cwd=ROOT, env=env, capture_output=True, text=True, timeout=1200)
+    assert proc.returncode == 0, f"sphinx-build -W failed:\n{proc.stderr[-6000:]}"
+    return out
+
+
+def _text(page: Path) -> str:
+    """The visible text of an HTML page (tags dropped, entities decoded)."""
+    return html.unescape(re.sub(r"<[^>]+>", "", page.read_text(encoding="utf-8")))
+
+
+def _image(path):
+    """An image file as an (h, w, 3) float array in 0..255."""
+    from matplotlib.image import imread
+
+    img = imread(str(path))
+    if img.dtype != np.uint8:
+        img = img * 255.0
+    return np.asarray(img[..., :3], dtype=float)
+
+
+def _colour_mask(img, rgb, tol=40.0):
+    return np.all(np.abs(img - np.array(rgb, dtype=float)) <= tol, axis=-1)
+
+
+def _drawing_region(img):
+    """The bounding box (r0, r1, c0, c1) of the drawing's arm and pendulum pixels, or None.
+
+    Both colours must be there in a few hundred pixels each (the arm and the pendulum are thick
+    lines), so neither a link nor a stray pixel counts as the drawing.
+    """
+    arm, pendulum = _colour_mask(img, ARM_RGB), _colour_mask(img, PENDULUM_RGB)
+    if arm.sum() < 150 or pendulum.sum() < 150:
+        return None
+    rows, cols = np.nonzero(arm | pendulum)
+    return rows.min(), rows.max() + 1, cols.min(), cols.max() + 1
+
+
+def test_pages_are_built(site):
+    for page in ["index", "getting-started", "conventions", "plants", "python", "design",
+                 "performance", "api", "commands/index", "commands/model", "commands/simulation",
+                 "commands/analysis", "commands/control", "commands/identify", "commands/codegen",
+                 "commands/report"]:
+        assert (site / f"{page}.html").is_file(), page
+    # the API reference: a page per subpackage (autosummary, recursive)
+    for package in ["core", "model", "sim", "analysis", "control", "identify", "codegen", "interop",
+                    "envs", "scale", "output", "cli"]:
+        assert (site / "api" / f"furutagen.{package}.html").is_file(), package
+    # numpydoc rendered a Parameters section of a docstring
+    page = _text(site / "api" / "furutagen.output.drawings.html")
+    assert "Parameters" in page and "theta0, theta1" in page
+
+
+def test_command_outputs_on_the_pages_are_the_commands_outputs(site):
+    """A `furutagen-run` block is what the command prints: compare with a run now."""
+    from click.testing import CliRunner
+
+    from furutagen.cli import main
+
+    result = CliRunner().invoke(main, ["presets"])
+    assert result.exit_code == 0
+    page = _text(site / "plants.html")
+    assert "$ furutagen presets" in page
+    for line in result.stdout.splitlines():
+        assert line.strip() in page, line
+    # the --help reference of a command group lists its commands' options
+    control = _text(site / "commands" / "control.html")
+    assert "furutagen control lqr --help" in control and "--dt" in control
+    # every command of the group is in the table of commands
+    table = _text(site / "commands" / "index.html")
+    for name in main.commands:
+        assert f"furutagen {name}" in table, name
+
+
+def test_pages_load_nothing_from_outside(site):
+    """No script, style sheet or image from another address (MathJax's CDN, web fonts ...)."""
+    for page in site.rglob("*.html"):
+        text = page.read_text(encoding="utf-8")
+        remote = re.findall(r"<(?:script|img|link)\b[^>]*(?:src|href)=\"(?:https?:)?//[^\"]*\"", text)
+        assert not remote, (page.relative_to(site), remote)
+
+
+def test_getting_started_has_the_conventions_drawing(site):
+    page = (site / "getting-started.html").read_text(encoding="utf-8")
+    sources = re.findall(r"<img[^>]*src=\"([^\"]+)\"", page)
+    drawings = [s for s in sources if "getting-started" in s and s.endswith(".png")]
+    assert drawings, sources
+    img = _image(site / drawings[0])
+    assert img.shape[0] > 300 and img.shape[1] > 600
+    assert img.std() > 20.0                   # not a blank (one-colour) image
+    assert _drawing_region(img) is not None   # the arm and the pendulum are drawn
+
+
+def _screenshot(chromium, url, png, profile):
+    proc = subprocess.run([chromium, *CHROMIUM_FLAGS, f"--user-data-dir={profile}",
+                           f"--screenshot={png}", "--window-size=1280,1400", url],
+                          capture_output=True, text=True, timeout=180)
+    assert proc.returncode == 0 and png.is_file(), proc.stderr[-3000:]
+    return _image(png)
+
+
+def test_getting_started_screenshot_in_headless_chromium(site, tmp_path):
+    """The page renders in Debian's Chromium and the drawing on it is not blank."""
+    chromium = shutil.which("chromium") or shutil.which("chromium-browser")
+    if chromium is None:
+        pytest.skip("chromium is not installed (Debian: apt-get install chromium; "
+                    "scripts/install-system-deps.sh installs it as root)")
+    shot = _screenshot(chromium, (site / "getting-started.html").as_uri(), tmp_path / "page.png",
+                       tmp_path / "profile")
+    assert shot.shape[:2] == (1400, 1280)
+    # the page rendered: text on a light background, not an empty or an error page
+    assert shot.mean() > 180 and shot.std() > 20
+    region = _drawing_region(shot)
+    assert region is not None, "the conventions drawing is not on the screenshot"
+    r0, r1, c0, c1 = region
+    assert r1 - r0 > 150 and c1 - c0 > 300, region
+    assert shot[r0:r1, c0:c1].std() > 20.0, "the drawing's region of the screenshot is blank"
+
+    # the check can fail: the same page with its image's file missing shows no drawing
+    broken = tmp_path / "broken"
+    shutil.copytree(site, broken, ignore=shutil.ignore_patterns("_images"))
+    empty = _screenshot(chromium, (broken / "getting-started.html").as_uri(), tmp_path / "broken.png",
+                        tmp_path / "profile2")
+    assert _drawing_region(empty) is None
