@@ -1,6 +1,7 @@
 """The output layer: figures and the files of the jobs, and the paper's report.
 
 ``plots``           matplotlib primitives and the simulation/phase figures (no physics)
+``drawings``        the drawing of the pendulum and its angles (the documentation's and README's)
 ``control_plots``   figures of the closed loop, the basin, Monte Carlo
 ``identify_plots``  the log against the fitted model
 ``sim_files``       the files of ``furutagen simulate`` (CSV, summary.json, comparison, figures)
