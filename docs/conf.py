@@ -36,7 +36,8 @@ root_doc = "index"
 exclude_patterns = ["_build", "Thumbs.db", ".DS_Store"]
 html_static_path = ["_static"]
 html_theme = "alabaster"
-html_theme_options = {"page_width": "1100px", "sidebar_width": "230px"}
+highlight_language = "none"          # a block without a language is shown as it is, not as Python
+html_theme_options = {"page_width": "1240px", "sidebar_width": "230px"}
 
 # MyST: ::: fences, definition lists, heading anchors for cross-page links (page.md#section).
 # No maths markup: Sphinx would load MathJax from a CDN, and the pages must not contact any

@@ -176,6 +176,11 @@ def _table(header, rows, widths):
     return table
 
 
+def _plain(text):
+    """Docstring text without its inline markup (``code``, `refs`, *emphasis*)."""
+    return text.replace("`", "").replace("*", "")
+
+
 def _code_paragraph(text):
     para = nodes.paragraph()
     para += nodes.literal(text=text)
@@ -201,8 +206,7 @@ class FurutagenLayers(Directive):
                 raise self.error(f"{name} has no docstring saying what it owns")
             owns = doc.split(". ")[0].rstrip(".") + "."
             may = doc.split("May import:", 1)[1].strip() if "May import:" in doc else "(not stated)"
-            rows.append([str(i), _code_paragraph(name), owns.replace("``", ""),
-                         may.replace("`", "")])
+            rows.append([str(i), _code_paragraph(name), _plain(owns), _plain(may)])
         return [_table(["layer", "subpackage", "owns", "may import"], rows, (6, 20, 50, 24))]
 
 
