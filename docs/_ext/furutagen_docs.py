@@ -19,8 +19,9 @@
     line offers is left off the documentation.
 
 ``furutagen-layers``
-    The layer table: one subpackage per content line, bottom layer first, each with the first
-    line of its docstring (what it owns) and its docstring's ``May import:`` sentence.
+    The layer table of `furutagen.core.layers` (the one the import test enforces), bottom layer
+    first, each subpackage with the first sentence of its docstring (what it owns) and its
+    docstring's ``May import:`` sentence.
 
 Only cheap commands belong in ``furutagen-run`` (derive, linearize, presets, control lqr ...):
 the pages are built by the test command.
@@ -188,25 +189,31 @@ def _code_paragraph(text):
 
 
 class FurutagenLayers(Directive):
-    """``furutagen-layers``: subpackages bottom first, what each owns and may import."""
+    """``furutagen-layers``: the layer table of `furutagen.core.layers`, bottom first.
 
-    has_content = True
+    For each subpackage of each layer (those present in this checkout): what it owns, the first
+    sentence of its docstring, and its docstring's ``May import:`` sentence.
+    """
 
     def run(self):
         import importlib
+        import importlib.util
+
+        from furutagen.core.layers import LAYERS
 
         rows = []
-        for i, name in enumerate(line.strip() for line in self.content if line.strip()):
-            try:
+        for i, names in enumerate(LAYERS):
+            for short in names:
+                name = f"furutagen.{short}"
+                if importlib.util.find_spec(name) is None:
+                    continue            # a layer's slot for a subpackage this checkout lacks
                 module = importlib.import_module(name)
-            except ImportError as exc:
-                raise self.error(f"cannot import layer {name}: {exc}")
-            doc = " ".join((module.__doc__ or "").split())
-            if not doc:
-                raise self.error(f"{name} has no docstring saying what it owns")
-            owns = doc.split(". ")[0].rstrip(".") + "."
-            may = doc.split("May import:", 1)[1].strip() if "May import:" in doc else "(not stated)"
-            rows.append([str(i), _code_paragraph(name), _plain(owns), _plain(may)])
+                doc = " ".join((module.__doc__ or "").split())
+                if not doc:
+                    raise self.error(f"{name} has no docstring saying what it owns")
+                owns = doc.split(". ")[0].rstrip(".") + "."
+                may = doc.split("May import:", 1)[1].strip() if "May import:" in doc else "(not stated)"
+                rows.append([str(i), _code_paragraph(name), _plain(owns), _plain(may)])
         return [_table(["layer", "subpackage", "owns", "may import"], rows, (6, 20, 50, 24))]
 
 

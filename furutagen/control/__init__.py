@@ -1,10 +1,13 @@
 """Controllers: LQR balance and energy swing-up, designed on the plant and run by the sampled loop.
 
-``lqr``          the gain about the upright from scipy's Riccati solvers (continuous or ZOH)
-``swingup``      Åström–Furuta energy pumping with arm centring and a hysteretic catch into the LQR
-``controllers``  the controllers as sampled systems (the protocol of `furutagen.sim.closed_loop`)
-                 and `make_controller`; importing it registers "lqr" and "swingup" with
-                 `furutagen.sim.engines`, so ``simulate(controller="lqr")`` finds them
+``lqr``
+    the gain about the upright from scipy's Riccati solvers (continuous or ZOH)
+``swingup``
+    Åström–Furuta energy pumping with arm centring and a hysteretic catch into the LQR
+``controllers``
+    the controllers as sampled systems (the protocol of `furutagen.sim.closed_loop`)
+    and `make_controller`; importing it registers "lqr" and "swingup" with
+    `furutagen.sim.engines`, so ``simulate(controller="lqr")`` finds them
 
 The entry points: ``design_lqr(plant, q, r, dt)`` (an `LQRDesign`), ``make_controller(plant,
 "lqr" | "swingup", dt, q=, r=, settings=)`` (what ``simulate(controller=...)`` runs) and

@@ -10,15 +10,20 @@ import the provider on first use. Nothing here imports a higher layer by name.
 
 Kinds of provider
 -----------------
-``open_loop``    ``factory(plant, rtol, atol, max_steps, method, dt) -> runner`` with
-                 ``runner.integrate(x, a, b, segment, times) -> (X, x_end, stats)``
-``closed_loop``  ``run(plant, controller, encoders, x0, t_final, method, rtol, atol, max_steps,
-                 step) -> (X, U, modes, stats)``: the whole sampled loop in that engine
-``batch``        ``run(plant, x0s, params, profile, t, method, rtol, atol, ...) -> ...``
-``controller``   ``make(plant, dt, **options) -> controller`` (the protocol of
-                 `furutagen.sim.closed_loop`); a controller may name the estimator it comes
-                 with (``default_estimator``, e.g. "lqg" -> "kalman")
-``estimator``    ``make(plant, dt, counts, process_noise) -> estimator`` (same protocol module)
+``open_loop``
+    ``factory(plant, rtol, atol, max_steps, method, dt) -> runner`` with
+    ``runner.integrate(x, a, b, segment, times) -> (X, x_end, stats)``
+``closed_loop``
+    ``run(plant, controller, encoders, x0, t_final, method, rtol, atol, max_steps, step)
+    -> (X, U, modes, stats)``: the whole sampled loop in that engine
+``batch``
+    ``run(plant, x0s, params, profile, t, method, rtol, atol, ...) -> ...``
+``controller``
+    ``make(plant, dt, **options) -> controller`` (the protocol of
+    `furutagen.sim.closed_loop`); a controller may name the estimator it comes
+    with (``default_estimator``, e.g. "lqg" -> "kalman")
+``estimator``
+    ``make(plant, dt, counts, process_noise) -> estimator`` (same protocol module)
 """
 from __future__ import annotations
 
