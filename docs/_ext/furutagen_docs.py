@@ -79,6 +79,13 @@ def _run(args):
     return result.exit_code, result.stdout, result.stderr, seconds
 
 
+def _depends_on_the_package(directive):
+    """Re-read the page when any module of the package changes (incremental builds)."""
+    env = directive.state.document.settings.env
+    for path in sorted((REPO / "furutagen").rglob("*.py")):
+        env.note_dependency(str(path))
+
+
 def _console(text):
     block = nodes.literal_block(text, text)
     block["language"] = "console"
@@ -94,6 +101,7 @@ class FurutagenRun(Directive):
                    "head": directives.positive_int, "grep": directives.unchanged_required}
 
     def run(self):
+        _depends_on_the_package(self)
         line = " ".join(self.arguments[0].split())
         args = shlex.split(line)
         code, out, err, seconds = _run(args)
@@ -125,6 +133,7 @@ class FurutagenCommands(Directive):
         import furutagen.cli as cli
         from furutagen.cli import main
 
+        _depends_on_the_package(self)
         module = f"{cli.__name__}.{self.arguments[0]}"
         found = [(path, cmd) for path, cmd in _walk(main)
                  if getattr(cmd.callback, "__module__", None) == module
@@ -148,6 +157,7 @@ class FurutagenCommandTable(Directive):
     def run(self):
         from furutagen.cli import main
 
+        _depends_on_the_package(self)
         rows = []
         for path, cmd in _walk(main):
             fn = getattr(cmd.callback, "__wrapped__", cmd.callback)
@@ -201,6 +211,7 @@ class FurutagenLayers(Directive):
 
         from furutagen.core.layers import LAYERS
 
+        _depends_on_the_package(self)
         rows = []
         for i, names in enumerate(LAYERS):
             for short in names:
