@@ -86,10 +86,20 @@ def _depends_on_the_package(directive):
         env.note_dependency(str(path))
 
 
-def _console(text):
+def _console(text, caption=None):
+    """A console literal block, optionally in Sphinx's captioned code-block wrapper."""
     block = nodes.literal_block(text, text)
     block["language"] = "console"
-    return block
+    if caption is None:
+        return block
+    wrapper = nodes.container("", literal_block=True, classes=["literal-block-wrapper"])
+    wrapper += nodes.caption(caption, caption)
+    wrapper += block
+    return wrapper
+
+
+#: The caption of every block whose output the build printed.
+BUILT = "printed by the command when these pages were built"
 
 
 class FurutagenRun(Directive):
@@ -121,7 +131,7 @@ class FurutagenRun(Directive):
         text = f"$ furutagen {line}\n" + "\n".join(lines)
         if code:
             text += f"\n$ echo $?\n{code}"
-        return [_console(text)]
+        return [_console(text, BUILT)]
 
 
 class FurutagenCommands(Directive):
@@ -147,7 +157,7 @@ class FurutagenCommands(Directive):
             if code != 0:
                 raise self.error(f"`furutagen {name} --help` exited {code}: {err.strip()}")
             out.append(nodes.rubric(f"furutagen {name}", f"furutagen {name}"))
-            out.append(_console(f"$ furutagen {name} --help\n{text.rstrip()}"))
+            out.append(_console(f"$ furutagen {name} --help\n{text.rstrip()}", BUILT))
         return out
 
 
