@@ -9,6 +9,8 @@ from __future__ import annotations
 import numpy as np
 from matplotlib.figure import Figure
 
+from furutagen.output.plots import pendulum_points
+
 #: Colours of the drawing's bodies (the documentation's screenshot test looks for them).
 ARM_COLOUR = "tab:blue"
 PENDULUM_COLOUR = "tab:red"
@@ -55,9 +57,11 @@ def conventions_figure(axes=None, theta0=0.7, theta1=0.6, L0=0.201, L1=0.30997):
         fig = Figure(figsize=(10.0, 5.0), layout="constrained")
         axes = fig.subplots(1, 2, gridspec_kw={"width_ratios": [1.0, 1.0]})
     top, side = axes
-    tip = np.array([L0 * np.cos(theta0), L0 * np.sin(theta0)])
-    tangent = np.array([-np.sin(theta0), np.cos(theta0)])   # where a positive theta0 moves the tip
-    lean = L1 * np.sin(theta1)                                 # the pendulum's reach off the vertical
+    _, tip3, end3 = pendulum_points((theta0, theta1), L0, L1)      # eqs. (11)-(13), (3,) each
+    travel = np.array([-np.sin(theta0), np.cos(theta0), 0.0])      # where a positive theta0 moves the tip
+    rod = end3 - tip3
+    tip, over = tip3[:2], end3[:2]                                 # seen from above
+    lean, height = float(rod @ travel), float(rod[2])              # seen along the arm
 
     # --- from above -------------------------------------------------------------------------
     ring = np.linspace(0, 2 * np.pi, 181)
@@ -67,7 +71,6 @@ def conventions_figure(axes=None, theta0=0.7, theta1=0.6, L0=0.201, L1=0.30997):
              label=r"$\theta_0 = 0$ (arm along x)")
     top.plot([0, tip[0]], [0, tip[1]], color=ARM_COLOUR, lw=5, solid_capstyle="round",
              label=f"arm, L0 = {L0:g} m")
-    over = tip + lean * tangent
     top.plot([tip[0], over[0]], [tip[1], over[1]], color=PENDULUM_COLOUR, lw=4, alpha=0.55,
              solid_capstyle="round", label=r"pendulum (seen from above, $\theta_1 > 0$)")
     top.plot(0, 0, "o", color="0.25", ms=9, label="motor axis z (up, out of the page)")
@@ -83,7 +86,7 @@ def conventions_figure(axes=None, theta0=0.7, theta1=0.6, L0=0.201, L1=0.30997):
               label=r"$\theta_1 = 0$: upright")
     side.plot([0, 0], [0, -L1], color="0.5", lw=3, alpha=0.45, solid_capstyle="round",
               label=r"$\theta_1 = \pi$: hanging (rest)")
-    side.plot([0, lean], [0, L1 * np.cos(theta1)], color=PENDULUM_COLOUR, lw=5,
+    side.plot([0, lean], [0, height], color=PENDULUM_COLOUR, lw=5,
               solid_capstyle="round", label=f"pendulum, L1 = {L1:g} m")
     side.plot(0, 0, "o", color=ARM_COLOUR, ms=11, label="arm's tip, end-on (the joint)")
     _arc(side, (0.0, 0.0), np.pi / 2, -theta1, 0.42 * L1, PENDULUM_COLOUR, r"$\theta_1$", 0.56 * L1)
