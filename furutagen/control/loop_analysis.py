@@ -15,7 +15,7 @@ import numpy as np
 
 @dataclass
 class LoopAnalysis:
-    """w : (F,) rad/s; L : (F,) complex loop gain; crossover_w : rad/s or None (|L| = 1);
+    """w : (F,) rad/s; L : (F,) complex loop gain; crossover_w : rad/s or None (``|L| = 1``);
     t : (N,) s; x : (N, 4) closed-loop states; u : (N,) input; poles : (4,) complex (z or s);
     discrete : bool; dt : s or None; margins : the design's margins dict."""
 
