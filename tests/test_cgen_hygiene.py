@@ -245,7 +245,9 @@ def test_codegen_casadi_files_load_and_agree(paper, tmp_path, rng):
 
 
 def test_readme_documents_the_exports():
-    readme = (Path(__file__).resolve().parent.parent / "README.md").read_text()
+    # the README's details moved into the documentation pages (issue 22): README + docs/
+    root = Path(__file__).resolve().parent.parent
+    readme = "\n".join(p.read_text() for p in [root / "README.md", *sorted((root / "docs").rglob("*.md"))])
     for word in ("to_statespace", "nonlinear_iosystem", "--casadi", "--prefix", "find_package",
                  "FURUTA_WITH_IDAS", "-Wdouble-promotion"):
         assert word in readme, word

@@ -91,7 +91,8 @@ def test_license_is_bsd3_and_declared_as_spdx():
 
 def test_no_citation_of_files_outside_the_repository():
     """DESIGN.md and the seed paper live in a shared folder, not in the repository."""
-    files = [ROOT / "README.md", *sorted((ROOT / "furutagen").rglob("*.py"))]
+    files = [ROOT / "README.md", *sorted((ROOT / "docs").rglob("*.md")),
+             *sorted((ROOT / "furutagen").rglob("*.py"))]
     hits = [f"{p.relative_to(ROOT)}:{i}" for p in files
             for i, line in enumerate(p.read_text().splitlines(), 1)
             if "DESIGN.md" in line or "seed/" in line]
