@@ -93,6 +93,19 @@ def _always_reread_index(app, env, added, changed, removed):
     return [root_doc]
 
 
+def _bars_as_text(app, what, name, obj, options, lines):
+    """Docstrings write absolute values and norms as plain text, ``|u| <= u_max``: show the bars.
+
+    reStructuredText would read ``|x|`` as a substitution (none is ever meant here) and fail the
+    -W build; outside ``literals`` the bars are escaped. Runs before numpydoc reads the sections.
+    """
+    for i, line in enumerate(lines):
+        parts = line.split("``")
+        parts[::2] = [part.replace("|", "\\|") for part in parts[::2]]
+        lines[i] = "``".join(parts)
+
+
 def setup(app):
+    app.connect("autodoc-process-docstring", _bars_as_text, priority=100)
     app.connect("source-read", _list_other_pages)
     app.connect("env-get-outdated", _always_reread_index)
