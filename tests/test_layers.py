@@ -8,7 +8,7 @@ from __future__ import annotations
 import ast
 from pathlib import Path
 
-from furutagen.core.layers import LAYERS, layer_of
+from furutagen.core.layers import FORBIDDEN, LAYERS, layer_of
 
 PACKAGE = Path(__file__).resolve().parents[1] / "furutagen"
 
@@ -82,6 +82,9 @@ def cycles(g: dict[str, set[str]]) -> list[list[str]]:
     return out
 
 
+FORBIDDEN_PAIRS = {(a, b) for a, b, _ in FORBIDDEN}
+
+
 def _sub(module: str) -> str | None:
     parts = module.split(".")
     return parts[1] if len(parts) > 1 else None      # None: the package root (composition root)
@@ -98,7 +101,7 @@ def upward(g: dict[str, set[str]]) -> list[tuple[str, str]]:
             sb = _sub(b)
             if sb is None:
                 bad.append((a, b))                     # nothing below imports the root
-            elif sb != sa and layer_of(sb) >= layer_of(sa):
+            elif sb != sa and (layer_of(sb) >= layer_of(sa) or (sa, sb) in FORBIDDEN_PAIRS):
                 bad.append((a, b))
     return sorted(bad)
 
@@ -132,3 +135,9 @@ def test_the_checker_catches_planted_violations(tmp_path):
     assert ["furutagen.cli.group", "furutagen.model.a"] in cycles(g)
     assert ["furutagen.sim.a", "furutagen.sim.b"] in cycles(g)
     assert ("furutagen.cli.a", "furutagen.model.a") not in upward(g)   # downward is fine
+    (root / "codegen").mkdir()
+    (root / "codegen" / "__init__.py").write_text("from furutagen.control import x\n")
+    (root / "control").mkdir()
+    (root / "control" / "__init__.py").write_text("")
+    (root / "control" / "x.py").write_text("")
+    assert ("furutagen.codegen", "furutagen.control.x") in upward(graph(root))   # forbidden though downward

@@ -24,3 +24,8 @@ def layer_of(subpackage: str) -> int:
         if subpackage in names:
             return i
     raise KeyError(subpackage)
+
+#: Imports the layer order would allow but the design forbids: (importer, imported, why).
+FORBIDDEN = (
+    ("codegen", "control", "codegen renders the controller spec it is given and never designs one"),
+)

@@ -35,6 +35,8 @@ on the last step ``termination`` ("arm_limit", "pendulum_fell", "non_finite") or
 
 Batches: ``gymnasium.make_vec(id, num_envs=N, vectorization_mode="vector_entry_point", ...)``
 gives `furutagen.envs.vector.FurutaVectorEnv`, all copies stepped in one C call.
+
+May import: every layer up to `codegen`.
 """
 from __future__ import annotations
 

@@ -2,11 +2,11 @@
 
 ``log``
     reading and checking a log (``t,theta0,theta1,u``)
-``estimator``
+``fit``
     multiple shooting in CasADi solved by IPOPT; Gauss–Newton covariance; the
     combinations that can be seen when a free set cannot
 ``excite``
     chirp, multisine and PRBS inputs that keep the pendulum near hanging
-``plots``
-    the log against the fitted model, and the residuals
+
+May import: `furutagen.core`, `model`, `sim`, `analysis`.
 """
