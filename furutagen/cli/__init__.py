@@ -18,6 +18,7 @@ from furutagen.cli import (  # noqa: F401
                            identify_commands,
                            model_commands,
                            report_commands,
+                           rig_commands,
                            sim_commands,
 )
 from furutagen.cli.common import handle_errors  # noqa: F401

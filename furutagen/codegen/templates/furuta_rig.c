@@ -109,7 +109,7 @@ int furuta_rig_parser_next(furuta_rig_parser *p, furuta_rig_frame *out) {
         }
         total = len + FURUTA_RIG_OVERHEAD;
         if (p->n < total) return 0;
-        if (furuta_rig_crc16(p->buf + 1, len + 3u) != furuta_rig_get_u16(p->buf + 3 + len)) {
+        if (furuta_rig_crc16(p->buf + 1, len + 3u) != furuta_rig_get_u16(p->buf + 4 + len)) {
             parser_drop(p, 1);
             p->rejected++;
             continue;
@@ -234,6 +234,10 @@ size_t furuta_rig_device_tick(furuta_rig_device *d, uint32_t now_us, uint8_t *ou
     while (furuta_rig_parser_expire(&d->parser, now_us))
         used += drain(d, out + used, cap - used);
     return used;
+}
+
+size_t furuta_rig_device_size(void) {
+    return sizeof(furuta_rig_device);
 }
 
 int32_t furuta_rig_counts(furuta_real angle, furuta_real zero, int sign, uint32_t counts_per_rev) {

@@ -130,6 +130,9 @@ size_t furuta_rig_device_receive(furuta_rig_device *d, const uint8_t *in, size_t
    complete frames behind them: their replies go to out). Returns the number of reply bytes. */
 size_t furuta_rig_device_tick(furuta_rig_device *d, uint32_t now_us, uint8_t *out, size_t cap);
 
+/* sizeof(furuta_rig_device): lets a binding (furutagen's ctypes) check its mirror of the struct. */
+size_t furuta_rig_device_size(void);
+
 /* Encoder emulation: the counts of a quadrature encoder with counts_per_rev counts per turn whose
    count is 0 at the angle zero and grows with sign * (angle - zero):
    round(sign * (angle - zero) * counts_per_rev / (2 pi)), saturated to the int32 range. */

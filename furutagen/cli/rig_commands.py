@@ -1,0 +1,387 @@
+"""The commands run and rig: the designed controller on a device, and a virtual rig to test it on."""
+from __future__ import annotations
+
+import math
+import sys
+
+import click
+
+from furutagen.cli.common import (
+    convention_option,
+    get_convention,
+    handle_errors,
+    model_options,
+    parse_x0,
+    resolve_plant,
+    with_u_max,
+)
+from furutagen.cli.group import main
+
+#: Exit code of a run ended by SIGINT or SIGTERM (output zeroed, log complete).
+EXIT_INTERRUPTED = 130
+
+
+def encoder_options(fn):
+    """--counts-per-rev, --encoder-sign, --zero: the encoder map (shared by run and rig)."""
+    fn = click.option("--zero", type=click.Choice(["hanging", "upright"]), default="hanging", show_default=True,
+                      help="Where the pendulum was when its encoder read 0 counts (a QUBE: hanging).")(fn)
+    fn = click.option("--encoder-sign", default=None, metavar="S0,S1",
+                      help="+1 or -1 per encoder: +1 when its counts grow with the angle of --convention. "
+                           "Default: a QUBE's (counter-clockwise positive: quanser 1,1 = furutagen 1,-1).")(fn)
+    return click.option("--counts-per-rev", default=None, metavar="N|N0,N1",
+                        help="Encoder counts per revolution (default 2048: a QUBE's 512 lines in quadrature; "
+                             "serial devices report theirs).")(fn)
+
+
+def sim_options(prefix: str):
+    """The simulated plant's options (``--sim-*`` on run, plain on rig)."""
+    def deco(fn):
+        fn = click.option(f"--{prefix}seed", "sim_seed", type=click.IntRange(0, 2**31 - 1), default=1,
+                          show_default=True, help="Seed of the count noise.")(fn)
+        fn = click.option(f"--{prefix}noise", "sim_noise", type=float, default=0.0, show_default=True,
+                          help="Std of Gaussian noise added to the counts, counts.")(fn)
+        fn = click.option(f"--{prefix}latency", "sim_latency", type=float, default=0.0, show_default=True,
+                          help="Input latency: a written output acts this much later, s.")(fn)
+        fn = click.option(f"--{prefix}delay", "sim_delay", type=float, default=0.0, show_default=True,
+                          help="Measurement delay: a reading shows the plant this long ago, s.")(fn)
+        fn = click.option(f"--{prefix}x0", "sim_x0", default=None,
+                          help="The simulated plant's initial state th0,th1,dth0,dth1 in --convention "
+                               "(default hanging at rest).")(fn)
+        return fn
+    return deco
+
+
+def _sim_options(plant, conv, mapping, x0_text, delay, latency, noise, seed, speed):
+    from furutagen.rig.devices import SimOptions
+
+    x0 = parse_x0(x0_text, conv) if x0_text is not None else (0.0, math.pi, 0.0, 0.0)
+    return SimOptions(x0=tuple(x0), counts_per_rev=tuple(mapping.counts_per_rev), signs=tuple(mapping.signs),
+                      zeros=tuple(mapping.zeros), delay=delay, latency=latency, noise=noise, seed=seed,
+                      speed=speed)
+
+
+def _speed(text, device_kind):
+    from furutagen.core.errors import InputError
+
+    if text is None:
+        return None if device_kind == "sim" else 1.0
+    if text == "max":
+        if device_kind not in ("sim", "serial"):
+            raise InputError("--speed max (as fast as possible) is for --device sim and a lockstep virtual rig "
+                             "(serial); a real device runs in real time")
+        return None
+    try:
+        value = float(text)
+    except ValueError:
+        raise InputError(f"--speed must be a number in (0, 1000] or max, got {text!r}") from None
+    if not (math.isfinite(value) and 0 < value <= 1000):
+        raise InputError(f"--speed must be a number in (0, 1000] or max, got {text!r}")
+    return value
+
+
+def _mapping(conv, counts_text, sign_text, zero):
+    from furutagen.rig.mapping import EncoderMap, parse_counts, signs_from_convention
+
+    return EncoderMap(parse_counts(counts_text), signs_from_convention(sign_text, conv), zero)
+
+
+def _read_input(path):
+    import csv
+    import io
+    from pathlib import Path
+
+    from furutagen.core.errors import InputError
+    from furutagen.rig.loop import HeldInput
+
+    try:
+        text = Path(path).read_text(encoding="utf-8-sig")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise InputError(f"--input {path!r}: cannot read it: {exc}") from None
+    rows = [r for r in csv.reader(io.StringIO(text)) if r and any(c.strip() for c in r)]
+    if not rows or [c.strip() for c in rows[0]][:2] != ["t", "u"]:
+        raise InputError(f"--input {path!r}: expected a t,u CSV (what furutagen excite writes)")
+    try:
+        data = [(float(r[0]), float(r[1])) for r in rows[1:]]
+    except (ValueError, IndexError):
+        raise InputError(f"--input {path!r}: every row must hold two numbers t,u") from None
+    if len(data) < 2:
+        raise InputError(f"--input {path!r} holds fewer than two samples")
+    t = [a for a, _ in data]
+    u = [b for _, b in data]
+    if not all(math.isfinite(v) for v in t + u) or any(b <= a for a, b in zip(t, t[1:])) or t[0] < 0:
+        raise InputError(f"--input {path!r}: times must be finite, >= 0 and strictly increasing, inputs finite")
+    return HeldInput(t, u, str(path))
+
+
+def _parse_kick(text, controller, u_max):
+    from furutagen.core.errors import InputError
+    from furutagen.rig.loop import Kick
+
+    if text == "none" or (text == "auto" and controller != "swingup"):
+        return None
+    if text == "auto":
+        # the energy swing-up has nothing to pump from hanging at rest: a short pulse starts it
+        return Kick(min(1.0, u_max), 0.05)
+    try:
+        a, b = (float(v) for v in text.split(":"))
+    except ValueError:
+        raise InputError(f"--kick expects U:SECONDS, auto or none, got {text!r}") from None
+    if not (math.isfinite(a) and abs(a) <= u_max and math.isfinite(b) and 0 < b <= 10):
+        raise InputError(f"--kick U:SECONDS needs |U| <= u_max ({u_max:g}) and 0 < SECONDS <= 10, got {text!r}")
+    return Kick(a, b)
+
+
+def _gain(text):
+    from furutagen.core.errors import InputError
+
+    try:
+        K = [float(v) for v in text.split(",")]
+    except ValueError:
+        K = []
+    if len(K) != 4 or not all(math.isfinite(k) for k in K):
+        raise InputError(f"--gain expects four numbers K0,K1,K2,K3 (u = -K x), got {text!r}")
+    return K
+
+
+@main.command()
+@model_options
+@convention_option
+@click.option("--device", "device_spec", default="sim", show_default=True,
+              metavar="sim|serial:PATH[:BAUD]|quanser[:BOARD]",
+              help="sim: the generated C plant; serial: a board (or furutagen rig --pty) speaking the "
+                   "protocol of docs/rig.md; quanser: a QUBE through Quanser's HIL API.")
+@click.option("--controller", type=click.Choice(["lqr", "swingup"]), default=None,
+              help="The controller (designed on the model options' plant); or --input.")
+@click.option("--gain", default=None, metavar="K0,K1,K2,K3",
+              help="With --controller lqr: this gain instead of the designed one (in --convention).")
+@click.option("--input", "input_file", default=None, type=click.Path(dir_okay=False),
+              help="Play this t,u CSV open loop (furutagen excite's output) instead of a controller.")
+@click.option("--estimator", type=click.Choice(["diff"]), default="diff", show_default=True,
+              help="diff: filtered backward difference of the measured angles (50 Hz).")
+@click.option("--control-dt", type=float, default=0.002, show_default=True, help="Sample time, s.")
+@click.option("--duration", type=float, default=None,
+              help="Length, s (default 8; with --input the signal's length).")
+@click.option("--u-max", type=float, default=None,
+              help="Output limit in the input's unit (default the plant's u_max); also the sim's.")
+@click.option("--arm-limit", type=float, default=2 * math.pi, show_default=True,
+              help="Trip when |theta0| exceeds this, rad.")
+@click.option("--rate-limit", type=float, default=100.0, show_default=True,
+              help="Trip when an estimated rate exceeds this, rad/s.")
+@click.option("--kick", default="auto", show_default=True, metavar="U:SECONDS|auto|none",
+              help="Open-loop pulse before the controller; auto: 1 (V or N m, within u_max) for 0.05 s "
+                   "with swingup, none otherwise.")
+@click.option("--home", is_flag=True, help="Home first: pendulum hanging at rest, arm at zero (docs/rig.md).")
+@encoder_options
+@sim_options("sim-")
+@click.option("--sim-set", "sim_sets", multiple=True, metavar="NAME=VALUE",
+              help="--device sim: a parameter of the simulated plant that differs from the design's.")
+@click.option("--speed", default=None, metavar="S|max",
+              help="Clock: max = as fast as possible (sim, the default there; serial: a furutagen rig "
+                   "--lockstep); S = real time x S (serial: the virtual rig's --speed). Default 1 for devices.")
+@click.option("--reply-timeout", type=float, default=0.05, show_default=True,
+              help="serial: link watchdog on the host, s of device time without a reply.")
+@click.option("--out", "out_dir", default="run", show_default=True, type=click.Path(file_okay=False),
+              help="Output folder: log.csv, summary.json, figures.")
+@click.option("--no-plots", is_flag=True, help="Only log.csv and summary.json.")
+@click.option("--quiet", is_flag=True, help="No progress messages.")
+@handle_errors
+def run(model, preset, params_file, sets, convention, device_spec, controller, gain, input_file, estimator,
+        control_dt, duration, u_max, arm_limit, rate_limit, kick, home, counts_per_rev, encoder_sign, zero,
+        sim_x0, sim_delay, sim_latency, sim_noise, sim_seed, sim_sets, speed, reply_timeout, out_dir,
+        no_plots, quiet):
+    """Run a controller (or an input) on a device and log it.
+
+    Deadline-driven loop: counts -> angles (--convention, --zero, --encoder-sign) -> estimator ->
+    controller -> saturation -> output. Any breach of --arm-limit, --rate-limit or the link zeroes
+    the output and exits 1; SIGINT/SIGTERM zero it and exit 130; the log is kept either way.
+    log.csv is what identify reads (t,theta0,theta1,u and more columns).
+    """
+    from furutagen.core.errors import InputError
+    from furutagen.core.files import check_output_dir
+    from furutagen.rig.devices import parse_device
+
+    conv = get_convention(convention)
+    plant = resolve_plant(model, preset, params_file, with_u_max(sets, u_max), quiet=quiet)
+    kind, dev_args = parse_device(device_spec)
+    if (controller is None) == (input_file is None):
+        raise InputError("give --controller lqr|swingup or --input FILE (one of them)")
+    if gain is not None and controller != "lqr":
+        raise InputError("--gain applies to --controller lqr")
+    if not (math.isfinite(control_dt) and 1e-5 <= control_dt <= 1.0):
+        raise InputError(f"--control-dt must lie in [1e-5, 1] s, got {control_dt!r}")
+    if kind != "sim" and (sim_sets or sim_x0 or sim_delay or sim_latency or sim_noise):
+        raise InputError("the --sim-* options apply to --device sim")
+    signal = _read_input(input_file) if input_file is not None else None
+    if duration is None:
+        duration = signal.duration if signal is not None else 8.0
+    if not (math.isfinite(duration) and control_dt <= duration <= 86400):
+        raise InputError(f"--duration must lie in [--control-dt, 86400] s, got {duration!r}")
+    clock_speed = _speed(speed, kind)
+    mapping = _mapping(conv, counts_per_rev, encoder_sign, zero)
+    u_limit = plant.params.u_max
+    if signal is not None and float(max(abs(signal.u))) > u_limit:
+        raise InputError(f"--input peaks at {float(max(abs(signal.u))):g} {plant.input_unit}, beyond u_max "
+                         f"{u_limit:g}: it would be clipped")
+    from furutagen.rig.loop import Envelope
+
+    envelope = Envelope(arm_limit, rate_limit, u_limit)
+    kick_obj = _parse_kick(kick, controller, u_limit) if controller is not None else None
+    if kick not in ("auto", "none") and controller is None:
+        raise InputError("--kick applies with --controller")
+    check_output_dir(out_dir)
+
+    ctrl = None
+    if controller is not None:
+        from furutagen.control.controllers import LQRController, make_controller
+
+        ctrl = make_controller(plant, controller, control_dt)
+        if gain is not None:
+            ctrl = LQRController(conv.gain_in(_gain(gain)), control_dt)
+    from furutagen.rig.estimators import make_estimator
+
+    est = make_estimator(estimator, plant, control_dt)
+
+    if kind == "sim":
+        from furutagen.rig.devices import SimDevice
+
+        true_plant = plant
+        if sim_sets:
+            true_plant = resolve_plant(model, preset, params_file, (*with_u_max(sets, u_max), *sim_sets), quiet=True)
+        device = SimDevice(true_plant, _sim_options(true_plant, conv, mapping, sim_x0, sim_delay, sim_latency,
+                                                    sim_noise, sim_seed, clock_speed))
+    elif kind == "serial":
+        from furutagen.rig.devices import SerialDevice
+
+        device = SerialDevice(dev_args["path"], dev_args["baud"], clock_speed, reply_timeout)
+    else:
+        from furutagen.rig.devices import QuanserDevice
+
+        device = QuanserDevice(dev_args["board"])
+
+    from furutagen.rig.devices import SafetyTrip
+    from furutagen.rig.loop import run_loop
+
+    show = not quiet and sys.stderr.isatty()
+
+    def progress(frac):
+        if show:
+            click.echo(f"\r  {100 * frac:5.1f} %", nl=False, err=True)
+
+    homing = None
+    with device:
+        if kind == "serial" and counts_per_rev is None and device.counts_per_rev:
+            from dataclasses import replace
+
+            mapping = replace(mapping, counts_per_rev=tuple(int(c) for c in device.counts_per_rev))
+        if not quiet:
+            what = controller or f"input {input_file}"
+            click.echo(f"running {what} on {device_spec} for {duration:g} s at {1 / control_dt:g} Hz ...", err=True)
+        result = None
+        if home:
+            from furutagen.rig.homing import home as do_home
+
+            try:
+                mapping, homing = do_home(device, mapping, control_dt)
+            except SafetyTrip as exc:
+                device.safe()
+                raise SafetyTrip(str(exc)) from None
+        result = run_loop(device, mapping, est, control_dt, duration, envelope, controller=ctrl, signal=signal,
+                          kick=kick_obj, progress=progress)
+    if show:
+        click.echo("", err=True)
+    code = {"done": 0, "tripped": 1, "interrupted": EXIT_INTERRUPTED}[result.status]
+    _write_run(out_dir, result, plant, device, mapping, est, ctrl, envelope, kick_obj, conv,
+               input_file, homing, code, no_plots)
+    if not quiet:
+        _report(result, out_dir, plant)
+    if code == 1:
+        raise SafetyTrip(f"safety trip at t = {result.record.t[-1] if len(result.record) else 0:.4g} s: "
+                         f"{result.reason} (output zeroed; log kept in {out_dir})")
+    if code == EXIT_INTERRUPTED:
+        click.echo(f"Error: {result.reason}: output zeroed, log kept in {out_dir}", err=True)
+        sys.exit(EXIT_INTERRUPTED)
+
+
+def _write_run(out_dir, result, plant, device, mapping, est, ctrl, envelope, kick, conv, input_file, homing,
+               code, no_plots):
+    import json
+
+    from furutagen.core.files import write_folder
+    from furutagen.rig import logs
+
+    files = {"log.csv": logs.log_csv(result, conv).encode(),
+             "summary.json": (json.dumps(logs.summary(
+                 result, plant=plant, device=device, mapping=mapping, estimator=est, controller=ctrl,
+                 envelope=envelope, kick=kick, convention=conv, input_source=input_file, homing=homing,
+                 exit_code=code), indent=2) + "\n").encode()}
+    if not no_plots and len(result.record) >= 2:
+        from furutagen.output import sim_files
+
+        figures = sim_files.render(logs.as_result(plant, result, ctrl, input_file), [], plots_on=True)
+        files.update({k: v for k, v in figures.items() if k.endswith(".png")})
+    write_folder(out_dir, files)
+
+
+def _report(result, out_dir, plant):
+    from furutagen.rig.loop import timing_summary
+    from furutagen.rig.logs import hold_summary
+
+    t = timing_summary(result)
+    h = hold_summary(result)
+    jit = t["period_jitter"]
+    held = "not held within 2 deg" if h["held_from"] is None else f"within 2 deg from {h['held_from']:.4g} s"
+    click.echo(f"{result.status}: {len(result.record)} samples ({t['clock']}), pendulum {held}; period jitter "
+               f"p50 {_ms(jit['p50'])}, p99 {_ms(jit['p99'])}, max {_ms(jit['max'])}; "
+               f"{t['missed_deadlines']} missed deadlines; wrote {out_dir}", err=True)
+
+
+def _ms(v):
+    return "n/a" if v is None else f"{v * 1e3:.3g} ms"
+
+
+@main.command()
+@model_options
+@convention_option
+@click.option("--pty", is_flag=True, required=True,
+              help="Serve on a pseudo-terminal (prints its path); the only transport.")
+@sim_options("")
+@encoder_options
+@click.option("--speed", type=float, default=1.0, show_default=True,
+              help="Device clock = wall clock x SPEED (give run the same --speed).")
+@click.option("--lockstep", is_flag=True,
+              help="Device clock = the host time in each READ (for run --speed max: as fast as possible, "
+                   "the same trajectory under any load; the watchdog cannot trip then).")
+@click.option("--watchdog-ms", type=float, default=20.0, show_default=True,
+              help="Zero the output when no host frame arrived for this long while armed, ms.")
+@click.option("--u-max", type=float, default=None, help="The device's output limit (default the plant's).")
+@handle_errors
+def rig(model, preset, params_file, sets, convention, pty, sim_x0, sim_delay, sim_latency, sim_noise, sim_seed,
+        counts_per_rev, encoder_sign, zero, speed, lockstep, watchdog_ms, u_max):
+    """A virtual rig: the serial protocol's device side on the generated plant.
+
+    Opens a pseudo-terminal, prints its path on stdout, and answers furutagen's serial protocol
+    with the generated C a board runs (furuta_rig.c) on the generated plant, until SIGTERM or
+    SIGINT. Connect with: furutagen run --device serial:PATH --speed SPEED ...
+    """
+    from furutagen.core.errors import InputError
+    from furutagen.rig.virtual import serve
+
+    if not pty:
+        raise InputError("furutagen rig serves on a pseudo-terminal only: give --pty")
+    if not (math.isfinite(watchdog_ms) and 0.1 <= watchdog_ms <= 60000):
+        raise InputError(f"--watchdog-ms must lie in [0.1, 60000], got {watchdog_ms!r}")
+    plant = resolve_plant(model, preset, params_file, with_u_max(sets, u_max), quiet=True)
+    conv = get_convention(convention)
+    mapping = _mapping(conv, counts_per_rev, encoder_sign, zero)
+    options = _sim_options(plant, conv, mapping, sim_x0, sim_delay, sim_latency, sim_noise, sim_seed,
+                           _speed(str(speed), "rig"))
+    options.check()
+
+    def announce(path):
+        click.echo(path)
+        sys.stdout.flush()
+        clock = "lockstep with the host's READ times" if lockstep else f"speed {speed:g}"
+        click.echo(f"rig: serving {plant.preset} ({plant.model}, {plant.actuator}) on {path}; watchdog "
+                   f"{watchdog_ms:g} ms, {clock}", err=True)
+
+    serve(plant, options, watchdog_ms * 1e-3, announce, lockstep=lockstep)

@@ -1,0 +1,127 @@
+"""A run's files: ``log.csv`` (what `furutagen identify` reads) and ``summary.json``.
+
+log.csv columns, one row per sample (angles in the run's ``--convention``, column names
+furutagen's as everywhere):
+
+``t``             s, the reading's time from the first reading (the device's clock)
+``theta0,theta1`` rad, the measured angles (the counts through the encoder map)
+``u``             the applied input from this sample on (zero-order hold), after saturation
+``counts0,counts1``  raw encoder counts
+``mode``          kick | swing | catch | input | tripped
+``est_theta0 .. est_dtheta1``  the estimator's state (4)
+``u_cmd``         what the controller (or the input) asked for, before saturation
+``t_host,period,late,compute,compute_wall,missed``  timing (s; missed = slots skipped after it)
+``true_theta0 .. true_dtheta1``  the simulated plant's state at the reading (``--device sim`` only)
+
+``identify`` needs ``t,theta0,theta1,u`` and ignores the rest.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from furutagen.rig.loop import RunResult, timing_summary
+
+BASE_COLUMNS = ("t", "theta0", "theta1", "u", "counts0", "counts1", "mode", "est_theta0", "est_theta1",
+                "est_dtheta0", "est_dtheta1", "u_cmd", "t_host", "period", "late", "compute", "compute_wall",
+                "missed")
+TRUTH_COLUMNS = ("true_theta0", "true_theta1", "true_dtheta0", "true_dtheta1")
+
+
+def _g(v: float) -> str:
+    return "nan" if not math.isfinite(v) else f"{v:.17g}"
+
+
+def states(result: RunResult, convention):
+    """(q (N, 2), x_hat (N, 4), truth (N, 4) or None) in ``convention``."""
+    r = result.record
+    n = len(r)
+    q = np.asarray(r.q, dtype=float).reshape(n, 2)
+    x_hat = np.asarray(r.x_hat, dtype=float).reshape(n, 4)
+    truth = np.asarray(r.truth, dtype=float).reshape(n, 4) if r.truth else None
+    out = convention.states_out
+    q_c = out(np.column_stack([q, np.zeros_like(q)]))[:, :2]
+    return q_c, out(x_hat), None if truth is None else out(truth)
+
+
+def log_csv(result: RunResult, convention) -> str:
+    """The text of log.csv (see the module docstring)."""
+    r = result.record
+    q, x_hat, truth = states(result, convention)
+    header = BASE_COLUMNS + (TRUTH_COLUMNS if truth is not None else ())
+    lines = [",".join(header)]
+    for i in range(len(r)):
+        row = [_g(r.t[i]), _g(q[i, 0]), _g(q[i, 1]), _g(r.u[i]), str(int(r.counts[i][0])), str(int(r.counts[i][1])),
+               r.mode[i], *(_g(v) for v in x_hat[i]), _g(r.u_cmd[i]), _g(r.t_host[i]), _g(r.period[i]),
+               _g(r.late[i]), _g(r.compute[i]), _g(r.compute_wall[i]), str(int(r.missed[i]))]
+        if truth is not None:
+            row += [_g(v) for v in truth[i]]
+        lines.append(",".join(row))
+    return "\n".join(lines) + "\n"
+
+
+def hold_summary(result: RunResult, angle: float = math.radians(2.0)) -> dict:
+    """When the measured pendulum came within ``angle`` of upright and stayed there to the end."""
+    from furutagen.model.conventions import wrap
+
+    r = result.record
+    if not len(r):
+        return {"held_from": None, "final_error_deg": None}
+    q = np.asarray(r.q, dtype=float)
+    err = np.abs(wrap(q[:, 1]))
+    ok = err < angle
+    held_from = None
+    if ok[-1]:
+        bad = np.nonzero(~ok)[0]
+        held_from = float(r.t[bad[-1] + 1]) if len(bad) else float(r.t[0])
+    return {"held_within_deg": math.degrees(angle), "held_from": held_from,
+            "final_error_deg": float(math.degrees(err[-1])), "max_error_last_second_deg":
+            float(math.degrees(np.max(err[np.asarray(r.t) >= r.t[-1] - 1.0])))}
+
+
+def summary(result: RunResult, *, plant, device, mapping, estimator, controller, envelope, kick, convention,
+            input_source=None, homing=None, exit_code: int) -> dict:
+    """summary.json's content."""
+    r = result.record
+    u = np.asarray(r.u, dtype=float)
+    link = getattr(device, "stats", None)
+    out = {
+        "status": result.status, "reason": result.reason, "exit_code": exit_code,
+        "output_zeroed": True,           # every end of the loop and the device's exit write zero
+        "device": device.describe(), "convention": convention.name, "plant": plant.describe(),
+        "parameters": plant.params.as_json(), "input_unit": plant.input_unit,
+        "duration": result.duration, "samples": len(r), "t_final": float(r.t[-1]) if len(r) else None,
+        "encoders": mapping.describe(), "estimator": estimator.describe(),
+        "controller": None if controller is None else controller.describe(),
+        "input": input_source, "kick": None if kick is None else kick.to_json(),
+        "safety": {**envelope.to_json(), "tripped": result.status == "tripped", "reason": result.reason},
+        "homing": homing,
+        "peak_u": float(np.max(np.abs(u))) if len(u) else None,
+        "saturated_fraction": float(np.mean(np.abs(u) >= envelope.u_max)) if len(u) else None,
+        "arm_excursion": float(np.max(np.abs(np.asarray(r.q)[:, 0]))) if len(r) else None,
+        "hold": hold_summary(result),
+        "timing": timing_summary(result),
+        "link": None if link is None else link.to_json(),
+    }
+    return out
+
+
+def as_result(plant, result: RunResult, controller, input_source):
+    """The run as a `furutagen.sim.results.SimulationResult` (the estimator's states, furutagen's
+    convention), so the command line draws the figures of ``simulate --controller`` from it."""
+    from furutagen.sim.results import SimulationResult
+
+    r = result.record
+    t = np.asarray(r.t, dtype=float)
+    x = np.asarray(r.x_hat, dtype=float).reshape(len(r), 4)
+    u = np.asarray(r.u, dtype=float)
+    tau = plant.torque(u, x[:, 2])
+    energy = np.array(plant.casadi.energy.map(len(t))(x.T, plant.params.vector())).reshape(-1)
+    ctrl = None
+    if controller is not None:
+        ctrl = {**controller.describe(), "dt": result.dt}
+    out = SimulationResult(f"rig ({result.clock})", plant, tuple(x[0]), input_source or f"controller:{ctrl['kind']}",
+                           float(t[-1]), None, None, None, t, x, u, tau, energy, {}, result.wall_time_s, [], ctrl)
+    out.mode = np.array(r.mode)
+    return out

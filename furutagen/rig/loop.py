@@ -1,0 +1,242 @@
+"""The rig's periodic loop: read counts, map, estimate, control (or play an input), saturate, write.
+
+Timing is deadline-driven: sample k is due at the absolute time ``t_start + k dt`` of the device's
+clock (`furutagen.rig.devices`), never ``sleep(dt)`` after the previous sample, so compute time
+and sleep overshoot do not accumulate. A sample that starts after the *next* deadline skips the
+slots it missed (they are counted: ``missed``) and the loop resumes on the grid. Per sample the
+log keeps the wake time, the period since the previous sample, the lateness against its
+deadline and the compute time (read to write, on the loop's clock and on the wall clock);
+`timing_summary` condenses them (p50 / p99 / max of the period jitter ``|period - dt|``).
+
+Safety (`Envelope`): every sample checks the measured arm angle against ``arm_limit``, the
+estimated rates against ``rate_limit`` and the controller's output for a finite value; the output
+is always clipped to ``u_max``. A breach, a link failure (`SafetyTrip` from the device) or an
+interrupt (`Interrupted`) zeroes the output at once; the record keeps every completed sample
+and says why it ended.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from furutagen.core.errors import InputError, SolverError
+from furutagen.rig.devices import SafetyTrip
+
+
+@dataclass(frozen=True)
+class Envelope:
+    """The safety envelope (rad, rad/s, the input's unit)."""
+
+    arm_limit: float = 2 * math.pi
+    rate_limit: float = 100.0
+    u_max: float = math.inf
+
+    def __post_init__(self):
+        for name in ("arm_limit", "rate_limit", "u_max"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and v > 0 and not math.isnan(v)):
+                raise InputError(f"--{name.replace('_', '-')} must be > 0, got {v!r}")
+
+    def breach(self, q, x_hat) -> str | None:
+        """The reason the state ``q`` (2,) / ``x_hat`` (4,) leaves the envelope, or None."""
+        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(x_hat))):
+            return "the measured state is not finite"
+        if abs(q[0]) > self.arm_limit:
+            return f"arm angle {q[0]:.4g} rad beyond --arm-limit {self.arm_limit:g} rad"
+        for name, v in (("arm", x_hat[2]), ("pendulum", x_hat[3])):
+            if abs(v) > self.rate_limit:
+                return f"{name} rate {v:.4g} rad/s beyond --rate-limit {self.rate_limit:g} rad/s"
+        return None
+
+    def to_json(self) -> dict:
+        return {k: (None if math.isinf(v) else v) for k, v in
+                (("arm_limit", self.arm_limit), ("rate_limit", self.rate_limit), ("u_max", self.u_max))}
+
+
+@dataclass(frozen=True)
+class Kick:
+    """An open-loop pulse ``u`` for ``seconds`` before the controller takes over (a pendulum at rest
+    hanging gives the energy swing-up nothing to pump)."""
+
+    u: float
+    seconds: float
+
+    def to_json(self) -> dict:
+        return {"u": self.u, "seconds": self.seconds}
+
+
+class HeldInput:
+    """An open-loop input ``u(t)`` held from each sample of a ``t,u`` table to the next (what
+    ``excite`` writes); 0 before the first sample and after the last."""
+
+    kind = "input"
+
+    def __init__(self, t, u, source: str):
+        self.t, self.u, self.source = np.asarray(t, float), np.asarray(u, float), source
+
+    def __call__(self, t: float) -> float:
+        if t < self.t[0] - 1e-12 or t > self.t[-1] + 1e-12:
+            return 0.0
+        i = int(np.searchsorted(self.t, t + 1e-12, side="right")) - 1
+        return float(self.u[max(i, 0)])
+
+    @property
+    def duration(self) -> float:
+        return float(self.t[-1])
+
+
+@dataclass
+class Record:
+    """Per-sample columns of a run (lists while it runs); see `furutagen.rig.logs` for the CSV."""
+
+    t: list = field(default_factory=list)           # s, the reading's time, from the first reading
+    t_host: list = field(default_factory=list)      # s, the loop clock at the wake, from the start
+    counts: list = field(default_factory=list)      # (2,) raw counts
+    q: list = field(default_factory=list)           # (2,) measured angles, furutagen's convention
+    x_hat: list = field(default_factory=list)       # (4,) the estimator's state
+    u: list = field(default_factory=list)           # the applied input (after saturation)
+    u_cmd: list = field(default_factory=list)       # what the controller asked for
+    mode: list = field(default_factory=list)
+    period: list = field(default_factory=list)      # s since the previous sample (nan first)
+    late: list = field(default_factory=list)        # s the wake came after its deadline
+    compute: list = field(default_factory=list)     # s read -> write, loop clock
+    compute_wall: list = field(default_factory=list)  # s read -> write, wall clock
+    missed: list = field(default_factory=list)      # slots skipped before this sample
+    truth: list = field(default_factory=list)       # (4,) the simulated plant's state (sim only)
+
+    def __len__(self) -> int:
+        return len(self.t)
+
+
+@dataclass
+class RunResult:
+    record: Record
+    status: str                     # done | tripped | interrupted
+    reason: str | None
+    dt: float
+    duration: float
+    clock: str
+    wall_time_s: float
+
+
+def run_loop(device, mapping, estimator, dt: float, duration: float, envelope: Envelope,
+             controller=None, signal=None, kick: Kick | None = None, progress=None) -> RunResult:
+    """Run the loop on an opened ``device`` (see the module docstring).
+
+    Exactly one of ``controller`` (the protocol of `furutagen.sim.closed_loop`) and ``signal``
+    (a `HeldInput`) drives the output. ``mapping`` is an `furutagen.rig.mapping.EncoderMap`,
+    ``estimator`` follows `furutagen.rig.estimators`. Returns a `RunResult`; never raises for a
+    trip or an interrupt (the output is zeroed first and the record kept).
+    """
+    if (controller is None) == (signal is None):
+        raise InputError("give a controller or an --input signal, not both and not neither")
+    clock = device.clock
+    rec = Record()
+    status, reason = "done", None
+    samples = math.ceil(duration / dt - 1e-9)
+    wall0 = time.perf_counter()
+    t_start = clock.now()
+    k, t_prev_wake, t0_dev, u_prev = 0, None, None, 0.0
+    has_truth = hasattr(device, "truth")
+    try:
+        while True:
+            deadline = t_start + k * dt
+            clock.sleep_until(deadline)
+            t_wake = clock.now()
+            w0 = time.perf_counter()
+            t_dev, c0, c1 = device.read()
+            q = mapping.angles((c0, c1))
+            if t0_dev is None:
+                t0_dev = t_dev
+                estimator.reset(q)
+                if controller is not None:
+                    controller.reset()
+            x_hat = np.asarray(estimator.update(q, u_prev), dtype=float)
+            t_rel = k * dt
+            why = envelope.breach(q, x_hat)
+            if why is not None:
+                device.safe()
+                u_cmd, u, mode = 0.0, 0.0, "tripped"
+            elif kick is not None and t_rel < kick.seconds - 1e-12:
+                u_cmd, mode = kick.u, "kick"
+            elif controller is not None:
+                u_cmd, mode = float(controller(x_hat)), controller.mode
+            else:
+                u_cmd, mode = signal(t_rel), "input"
+            if why is None:
+                if not math.isfinite(u_cmd):
+                    device.safe()
+                    why, u, mode = f"the controller returned {u_cmd} at t = {t_rel:.6g} s", 0.0, "tripped"
+                else:
+                    u = float(np.clip(u_cmd, -envelope.u_max, envelope.u_max))
+                    device.write(u)
+            t_done = clock.now()
+            rec.t.append(t_dev - t0_dev)
+            rec.t_host.append(t_wake - t_start)
+            rec.counts.append((c0, c1))
+            rec.q.append(q)
+            rec.x_hat.append(x_hat)
+            rec.u.append(u)
+            rec.u_cmd.append(float(u_cmd))
+            rec.mode.append(mode)
+            rec.period.append(math.nan if t_prev_wake is None else t_wake - t_prev_wake)
+            rec.late.append(t_wake - deadline)
+            rec.compute.append(t_done - t_wake)
+            rec.compute_wall.append(time.perf_counter() - w0)
+            rec.missed.append(0)
+            if has_truth:
+                rec.truth.append(np.array(device.truth))
+            if why is not None:
+                status, reason = "tripped", why
+                break
+            u_prev, t_prev_wake = u, t_wake
+            if k >= samples:
+                break
+            if progress is not None and k % 250 == 0:
+                progress(k / samples)
+            k += 1
+            behind = clock.now() - (t_start + k * dt)
+            if behind > dt:            # overran past the next deadline: skip to the grid
+                skip = min(int(behind // dt), samples - k)
+                if skip > 0:
+                    k += skip
+                    rec.missed[-1] += skip
+    except SafetyTrip as exc:
+        device.safe()
+        status, reason = "tripped", str(exc)
+    except KeyboardInterrupt as exc:   # Interrupted (SIGINT, SIGTERM) or a plain Ctrl-C
+        device.safe()
+        status, reason = "interrupted", f"interrupted by {exc or 'SIGINT'}"
+    except SolverError as exc:
+        device.safe()
+        status, reason = "tripped", f"the simulated plant failed: {exc}"
+    clock_name = "virtual (as fast as possible)" if getattr(clock, "virtual", False) else \
+        f"real time x {clock.speed:g}"
+    return RunResult(rec, status, reason, dt, duration, clock_name, time.perf_counter() - wall0)
+
+
+def _stats(values) -> dict:
+    v = np.asarray([x for x in values if math.isfinite(x)], dtype=float)
+    if len(v) == 0:
+        return {"p50": None, "p99": None, "max": None}
+    return {"p50": float(np.percentile(v, 50)), "p99": float(np.percentile(v, 99)), "max": float(np.max(v))}
+
+
+def timing_summary(result: RunResult) -> dict:
+    """The ``timing`` block of summary.json (seconds; the loop's clock unless said otherwise)."""
+    r = result.record
+    period = np.asarray(r.period, dtype=float)
+    missed_slots = int(np.sum(r.missed))
+    overran = int(np.sum(np.asarray(r.compute, dtype=float) > result.dt))
+    return {"clock": result.clock, "dt": result.dt, "samples": len(r),
+            "period": _stats(period), "period_jitter": _stats(np.abs(period - result.dt)),
+            "lateness": _stats(r.late), "compute": _stats(r.compute), "compute_wall": _stats(r.compute_wall),
+            "missed_deadlines": missed_slots + overran, "skipped_slots": missed_slots,
+            "overran_samples": overran, "wall_time_s": result.wall_time_s,
+            "note": ("virtual clock: periods are exactly dt; compute_wall is the real cost per sample"
+                     if result.clock.startswith("virtual") else
+                     "measured: a missed deadline is a skipped slot or a sample whose read-to-write "
+                     "took longer than dt")}

@@ -1,0 +1,135 @@
+"""``furutagen rig --pty``: a virtual rig on a pseudo-terminal, for the serial backend to talk to.
+
+The process opens a pseudo-terminal (nothing listens on a network address), prints the path of
+its terminal end on stdout and plays the device side of the protocol with the generated C a
+board would run (``furuta_rig.c``: framing, CRC, watchdog) on the generated plant (the same
+options as ``--device sim``: encoders, measurement delay, input latency, count noise, speed).
+
+Each wake (at least every ``tick`` of the device clock, and whenever bytes arrive): the plant is
+advanced to now (minus the measurement delay) under the output the device applied (after the
+input latency), the emulated encoder counts are handed to the device, the received bytes go
+through ``furuta_rig_device_receive`` and the periodic duties through ``furuta_rig_device_tick``;
+the replies are written back. Watchdog trips are reported on stderr, one line each; on SIGTERM
+or SIGINT the output goes to 0 and the link statistics are printed.
+"""
+from __future__ import annotations
+
+import math
+import os
+import select
+import signal
+import sys
+import tty
+from collections import deque
+
+import numpy as np
+
+from furutagen.rig.devices import RealClock, SimOptions
+
+
+class _Stop(Exception):
+    pass
+
+
+def serve(plant, options: SimOptions, watchdog: float = 0.02, announce=None, err=None,
+          lockstep: bool = False) -> dict:
+    """Run the virtual rig until SIGTERM or SIGINT; returns the link statistics.
+
+    ``announce(path)`` is called once the terminal exists (the command prints it); ``err(line)``
+    gets the event lines (default stderr). ``lockstep``: the device clock is the host time carried
+    by each READ (a host on a virtual clock, ``run --speed max``: as fast as the two processes
+    run, the same plant trajectory whatever the machine's load); the watchdog then cannot trip
+    (every frame is also the clock) and is not tested that way.
+    """
+    from furutagen.rig import protocol
+    from furutagen.rig.clib import DeviceSide, EncoderEmulation, PlantStepper, library
+
+    err = err or (lambda line: print(line, file=sys.stderr, flush=True))
+    lib = library(plant.model, plant.actuator)
+    speed = 1.0 if options.speed is None else options.speed
+    clock = RealClock(speed)
+    u_max = plant.params.u_max
+    device = DeviceSide(lib, watchdog, u_max if math.isfinite(u_max) else float("inf"), options.counts_per_rev)
+    encoders = EncoderEmulation(lib, options.counts_per_rev, options.signs, options.zeros)
+    stepper = PlantStepper(plant, options.x0)
+    rng = np.random.default_rng(options.seed)
+    tick = min(1e-3, watchdog / 4)               # device seconds between periodic duties
+    pending, u_now, u_dev = deque(), 0.0, 0.0
+    trips_seen = 0
+    shadow = protocol.Parser()                   # lockstep: finds each READ's host time first
+    now = base = 0.0
+
+    master, slave = os.openpty()
+    tty.setraw(slave)                            # bytes pass unchanged (no echo, no line discipline)
+    path = os.ttyname(slave)
+
+    def stop(signum, frame):
+        raise _Stop(signal.Signals(signum).name)
+
+    old = {s: signal.signal(s, stop) for s in (signal.SIGTERM, signal.SIGINT)}
+    how = "stopped"
+    try:
+        if announce:
+            announce(path)
+        def measure(now):
+            nonlocal u_now
+            t_meas = max(0.0, now - options.delay)
+            while pending and pending[0][0] <= t_meas:
+                ta, u = pending.popleft()
+                stepper.advance(ta, u_now)
+                u_now = u
+            stepper.advance(t_meas, u_now)
+            c = np.array(encoders.counts(stepper.x[:2]), dtype=np.int64)
+            if options.noise > 0:
+                c = c + np.round(rng.normal(0.0, options.noise, 2)).astype(np.int64)
+            device.set_counts(int(c[0]), int(c[1]))
+
+        while True:
+            ready, _, _ = select.select([master], [], [], tick / speed if not lockstep else 0.05)
+            data = os.read(master, 4096) if ready else b""
+            out = b""
+            if not lockstep:
+                now = clock.now()
+                if data:
+                    measure(now)
+                    out += device.receive(data, int(now * 1e6) & 0xFFFFFFFF)
+            else:
+                # split the bytes just before each READ completes: the plant goes to its time first
+                start = 0
+                for i in range(len(data)):
+                    for f in shadow.feed(data[i:i + 1]):
+                        if f.kind == protocol.HELLO:     # a new host session: its clock starts at 0
+                            base = now
+                        if f.kind == protocol.READ and len(f.body) >= 4:
+                            out += device.receive(data[start:i], int(now * 1e6) & 0xFFFFFFFF)
+                            now = max(now, base + int.from_bytes(f.body[:4], "little") * 1e-6)
+                            measure(now)
+                            start = i
+                out += device.receive(data[start:], int(now * 1e6) & 0xFFFFFFFF)
+            now_us = int(now * 1e6) & 0xFFFFFFFF
+            out += device.tick(now_us)
+            if device.u != u_dev:                # the device changed its output: it acts after the latency
+                u_dev = device.u
+                pending.append((now + options.latency, u_dev))
+            d = device.dev
+            if d.trips != trips_seen:
+                trips_seen = d.trips
+                gap = ((d.trip_us - d.last_rx_us) & 0xFFFFFFFF) * 1e-3
+                err(f"rig: watchdog: output zeroed at t = {d.trip_us * 1e-6:.6f} s, {gap:.3f} ms after the last "
+                    f"host frame at t = {d.last_rx_us * 1e-6:.6f} s (window {watchdog * 1e3:g} ms)")
+            if out:
+                os.write(master, out)
+    except _Stop as exc:
+        how = f"stopped by {exc}"
+    finally:
+        device.dev.u = 0.0
+        for s, h in old.items():
+            signal.signal(s, h)
+        os.close(master)
+        os.close(slave)
+    d = device.dev
+    stats = {"how": how, "frames_received": d.rx_frames, "rejected": d.parser.rejected,
+             "dropped_bytes": d.parser.dropped, "seq_gaps": d.rx_gaps, "frames_sent": d.tx_seq,
+             "watchdog_trips": d.trips}
+    err("rig: " + how + "; " + ", ".join(f"{k} {v}" for k, v in stats.items() if k != "how"))
+    return stats
