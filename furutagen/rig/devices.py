@@ -273,6 +273,8 @@ class SerialDevice(Device):
         self._t_wrap = 0
         self._last_t_us = None
         self._rx_offset = None
+        self.last_seqs = None
+        self._last_read_seq = None
 
     def _wall(self, device_seconds: float) -> float:
         if self.clock.virtual:       # lockstep: the reply comes when the rig process gets the CPU
@@ -315,6 +317,7 @@ class SerialDevice(Device):
 
     def _request(self, kind, body, want, timeout=None):
         seq = self._send(kind, body)
+        self._last_read_seq = seq
         deadline = time.perf_counter() + self._wall(self.reply_timeout if timeout is None else timeout)
         while True:
             for f in self.parser.feed(self._read_some(deadline)):
@@ -369,6 +372,7 @@ class SerialDevice(Device):
             self._t_wrap += 1 << 32                       # the device's u32 microseconds wrapped
         self._last_t_us = s.time_us
         self.last_state = s
+        self.last_seqs = (self._last_read_seq, f.seq)     # (the READ's SEQ, the STATE's SEQ)
         return (self._t_wrap + s.time_us) * 1e-6, s.counts[0], s.counts[1]
 
     def write(self, u: float) -> None:

@@ -12,6 +12,7 @@ furutagen's as everywhere):
 ``u_cmd``         what the controller (or the input) asked for, before saturation
 ``t_host,period,late,compute,compute_wall,missed``  timing (s; missed = slots skipped after it)
 ``true_theta0 .. true_dtheta1``  the simulated plant's state at the reading (``--device sim`` only)
+``host_seq,device_seq``  the SEQ of the READ and of the STATE answering it (``--device serial`` only)
 
 ``identify`` needs ``t,theta0,theta1,u`` and ignores the rest.
 """
@@ -27,6 +28,7 @@ BASE_COLUMNS = ("t", "theta0", "theta1", "u", "counts0", "counts1", "mode", "est
                 "est_dtheta0", "est_dtheta1", "u_cmd", "t_host", "period", "late", "compute", "compute_wall",
                 "missed")
 TRUTH_COLUMNS = ("true_theta0", "true_theta1", "true_dtheta0", "true_dtheta1")
+SEQ_COLUMNS = ("host_seq", "device_seq")
 
 
 def _g(v: float) -> str:
@@ -49,7 +51,8 @@ def log_csv(result: RunResult, convention) -> str:
     """The text of log.csv (see the module docstring)."""
     r = result.record
     q, x_hat, truth = states(result, convention)
-    header = BASE_COLUMNS + (TRUTH_COLUMNS if truth is not None else ())
+    seqs = len(r.seqs) == len(r) and len(r) > 0
+    header = BASE_COLUMNS + (TRUTH_COLUMNS if truth is not None else ()) + (SEQ_COLUMNS if seqs else ())
     lines = [",".join(header)]
     for i in range(len(r)):
         row = [_g(r.t[i]), _g(q[i, 0]), _g(q[i, 1]), _g(r.u[i]), str(int(r.counts[i][0])), str(int(r.counts[i][1])),
@@ -57,6 +60,8 @@ def log_csv(result: RunResult, convention) -> str:
                _g(r.late[i]), _g(r.compute[i]), _g(r.compute_wall[i]), str(int(r.missed[i]))]
         if truth is not None:
             row += [_g(v) for v in truth[i]]
+        if seqs:
+            row += [str(int(v)) for v in r.seqs[i]]
         lines.append(",".join(row))
     return "\n".join(lines) + "\n"
 

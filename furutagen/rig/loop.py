@@ -106,6 +106,7 @@ class Record:
     compute_wall: list = field(default_factory=list)  # s read -> write, wall clock
     missed: list = field(default_factory=list)      # slots skipped before this sample
     truth: list = field(default_factory=list)       # (4,) the simulated plant's state (sim only)
+    seqs: list = field(default_factory=list)        # (READ SEQ, STATE SEQ) per sample (serial only)
 
     def __len__(self) -> int:
         return len(self.t)
@@ -189,6 +190,8 @@ def run_loop(device, mapping, estimator, dt: float, duration: float, envelope: E
             rec.missed.append(0)
             if has_truth:
                 rec.truth.append(np.array(device.truth))
+            if getattr(device, "last_seqs", None) is not None:
+                rec.seqs.append(device.last_seqs)
             if why is not None:
                 status, reason = "tripped", why
                 break

@@ -1,0 +1,216 @@
+"""furutagen run on the simulated device: the encoder map, the loop, safety, homing, logs that
+identify reads, the device's zero on every exit path, and the command line's bad input."""
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from furutagen.cli import main
+from furutagen.identify.log import read_log
+from furutagen.model.conventions import get_convention, wrap
+from furutagen.rig.devices import Device, Interrupted
+from furutagen.rig.mapping import EncoderMap, signs_from_convention
+
+QUBE = ["--preset", "qube2"]
+
+
+def invoke(*args):
+    return CliRunner().invoke(main, [str(a) for a in args])
+
+
+def summary(folder):
+    return json.loads((folder / "summary.json").read_text())
+
+
+# ----------------------------------------------------------------------------- encoder map
+
+def test_qube_map_reads_hanging_at_zero_counts_counter_clockwise_positive():
+    m = EncoderMap()                                   # the defaults are a QUBE's
+    assert np.allclose(m.angles((0, 0)), (0.0, math.pi))
+    quanser = get_convention("quanser")
+    # counter-clockwise (Quanser's positive alpha) pendulum counts: alpha grows, theta1 falls
+    q = m.angles((512, 256))
+    x = quanser.states_out(np.array([q[0], q[1], 0, 0]))
+    assert np.isclose(q[0], math.pi / 2)                           # a quarter turn of the arm
+    assert np.isclose(wrap(x[1] - (-math.pi)), 2 * math.pi * 256 / 2048)   # alpha = -pi + 256 counts
+    assert signs_from_convention("1,1", quanser) == (1, -1) == signs_from_convention(None, quanser)
+    assert signs_from_convention("1,-1", get_convention("furutagen")) == (1, -1)
+    up = EncoderMap(zero="upright")
+    assert np.allclose(up.angles((0, 0)), (0.0, 0.0))
+
+
+def test_homed_map_reads_the_homing_counts_as_arm_zero_pendulum_hanging():
+    for zero in ("hanging", "upright"):
+        m = EncoderMap(zero=zero)
+        target = EncoderMap(zero=zero).counts((0.0, math.pi))
+        h = m.homed(tuple(np.array([37, -12]) - target))
+        assert np.allclose(h.angles((37, -12)), (0.0, math.pi))
+
+
+# ------------------------------------------------------------------------------ the device
+
+class Recorder(Device):
+    kind = "recorder"
+
+    def __init__(self):
+        self.calls = []
+
+    def open(self):
+        self.calls.append("open")
+
+    def safe(self):
+        self.calls.append("safe")
+
+    def close(self):
+        self.calls.append("close")
+
+
+def test_every_exit_path_writes_zero_before_closing():
+    d = Recorder()
+    with pytest.raises(RuntimeError):
+        with d:
+            raise RuntimeError("boom")
+    assert d.calls == ["open", "safe", "close"]
+    d = Recorder()
+    old = signal.getsignal(signal.SIGTERM)
+    with pytest.raises(Interrupted) as info:
+        with d:
+            os.kill(os.getpid(), signal.SIGTERM)
+            for _ in range(1000):          # the handler runs between bytecodes
+                pass
+    assert info.value.signum == signal.SIGTERM
+    assert d.calls[:2] == ["open", "safe"] and d.calls[-2:] == ["safe", "close"]
+    assert signal.getsignal(signal.SIGTERM) is old            # handlers restored
+
+
+# ------------------------------------------------------------------------------- the runs
+
+@pytest.mark.slow
+def test_swingup_catches_and_holds_and_identify_recovers_the_sims_parameters(tmp_path):
+    """The acceptance run (qube2, --u-max 5, 8 s) on a simulated rig whose damping differs from
+    the design's: caught and held within 2 deg by 8 s; identify recovers the sim's values from log.csv."""
+    out = tmp_path / "run"
+    true = {"b0": 4e-4, "b1": 8e-5}
+    r = invoke("run", *QUBE, "--device", "sim", "--controller", "swingup", "--u-max", 5, "--duration", 8,
+               "--sim-set", f"b0={true['b0']}", "--sim-set", f"b1={true['b1']}", "--out", out, "--quiet")
+    assert r.exit_code == 0, r.output
+    s = summary(out)
+    assert s["status"] == "done" and s["samples"] == 4001
+    assert s["hold"]["held_from"] is not None and s["hold"]["held_from"] < 8.0
+    assert s["hold"]["max_error_last_second_deg"] < 2.0
+    assert s["peak_u"] <= 5.0 and s["timing"]["missed_deadlines"] == 0
+    log = read_log(out / "log.csv")
+    assert log.n == 4001 and np.all(np.abs(log.u) <= 5.0)
+    for f in ("control.png", "theta1.png", "input.png", "poses.png"):
+        assert (out / f).stat().st_size > 5000
+    fit = invoke("identify", *QUBE, "--data", out / "log.csv", "--free", "b0,b1,I1", "--encoder-counts", 2048,
+                 "--format", "json", "--quiet")
+    assert fit.exit_code == 0, fit.output
+    est = json.loads(fit.output)
+    assert est["converged"]
+    from furutagen.model.plant import preset_plant
+
+    true["I1"] = preset_plant("qube2").params.I1
+    # measured: within 0.03 % of the sim's values, at 4.4 (b0), 2.2 (b1) and 1.4 (I1) standard errors;
+    # the Gauss-Newton errors assume independent quantisation noise, which a closed-loop log at rest
+    # (the same count for many samples) does not have, so the bound here is 6 of them
+    for name, value in true.items():
+        err = est["estimates"][name] - value
+        assert abs(err) < 0.005 * value, (name, est["estimates"][name], value)
+        assert abs(err) < 6 * est["std_errors"][name], (name, est["estimates"][name], value, est["std_errors"][name])
+
+
+def test_bad_gain_trips_the_arm_limit_zeroes_and_keeps_the_log(tmp_path):
+    out = tmp_path / "bad"
+    r = invoke("run", *QUBE, "--device", "sim", "--controller", "lqr", "--gain", "-20,0,0,0", "--arm-limit", 1.0,
+               "--sim-x0", "0.1,pi,0,0", "--duration", 5, "--out", out, "--no-plots", "--quiet")
+    assert r.exit_code == 1, r.output
+    assert "arm angle" in r.output and "--arm-limit 1" in r.output and len(r.output.strip().splitlines()) == 1
+    s = summary(out)
+    assert s["status"] == "tripped" and s["safety"]["tripped"] and "arm angle" in s["reason"]
+    log = read_log(out / "log.csv")
+    rows = (out / "log.csv").read_text().strip().splitlines()
+    assert rows[-1].split(",")[6] == "tripped" and log.u[-1] == 0.0
+    assert abs(log.theta[-1, 0]) > 1.0 and np.all(np.abs(log.theta[:-1, 0]) <= 1.0)
+    assert 20 <= log.n < 2501                                  # kept up to the breach, no further
+
+
+def test_input_playback_is_held_and_logged(tmp_path):
+    sig = tmp_path / "sig.csv"
+    assert invoke("excite", *QUBE, "--kind", "prbs", "--amplitude", 1.0, "--duration", 1.0, "--rate", 100,
+                  "--out", sig, "--quiet").exit_code == 0
+    out = tmp_path / "play"
+    r = invoke("run", *QUBE, "--device", "sim", "--input", sig, "--out", out, "--no-plots", "--quiet")
+    assert r.exit_code == 0, r.output
+    log = read_log(out / "log.csv")
+    table = np.loadtxt(sig, delimiter=",", skiprows=1)
+    k = np.searchsorted(table[:, 0], log.t + 1e-12, side="right") - 1
+    assert np.array_equal(log.u, table[k, 1])
+    assert log.t[-1] == pytest.approx(1.0)
+    assert summary(out)["input"] == str(sig)
+
+
+def test_home_on_a_pendulum_at_rest_and_refuses_a_swinging_one(tmp_path):
+    out = tmp_path / "home"
+    r = invoke("run", *QUBE, "--device", "sim", "--controller", "lqr", "--home", "--duration", 0.1,
+               "--kick", "none", "--sim-x0", "0.05,pi,0,0", "--out", out, "--no-plots", "--quiet")
+    assert r.exit_code == 0, r.output
+    s = summary(out)
+    assert s["homing"]["spread_counts"] == [0, 0] and s["encoders"]["offsets"][0] == round(0.05 * 2048 / (2 * math.pi))
+    assert read_log(out / "log.csv").theta[0, 0] == 0.0          # the arm's position became its zero
+    r = invoke("run", *QUBE, "--device", "sim", "--controller", "lqr", "--home", "--duration", 0.1,
+               "--sim-x0", "0,2.8,0,0", "--out", tmp_path / "no", "--no-plots", "--quiet")
+    assert r.exit_code == 1 and "homing refused" in r.output and "not at rest" in r.output
+    assert not (tmp_path / "no").exists()
+
+
+def test_a_non_qube_encoder_layout_reads_the_same_state(tmp_path):
+    """A rig whose counts run the other way, 4096 per turn, zero upright: with the matching flags the
+    logged angles are the simulated plant's within one count."""
+    out = tmp_path / "layout"
+    r = invoke("run", *QUBE, "--convention", "quanser", "--device", "sim", "--input", _zero_input(tmp_path),
+               "--counts-per-rev", 4096, "--encoder-sign", "-1,-1", "--zero", "upright", "--sim-x0", "0.3,-2.5,0,0",
+               "--out", out, "--no-plots", "--quiet")
+    assert r.exit_code == 0, r.output
+    import csv
+
+    rows = list(csv.DictReader((out / "log.csv").open()))
+    for row in rows[:: max(1, len(rows) // 20)]:
+        for j in (0, 1):
+            assert abs(float(row[f"theta{j}"]) - float(row[f"true_theta{j}"])) <= math.pi / 4096 + 1e-12
+    assert float(rows[0]["theta1"]) == pytest.approx(-2.5, abs=2 * math.pi / 4096)   # quanser's alpha
+
+
+def _zero_input(tmp_path):
+    path = tmp_path / "zero.csv"
+    path.write_text("t,u\n" + "".join(f"{k * 0.01:.2f},0\n" for k in range(51)))
+    return path
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--device", "bogus", "--controller", "lqr"], "unknown --device"),
+    (["--device", "sim"], "give --controller"),
+    (["--device", "sim", "--controller", "swingup", "--gain", "1,2,3,4"], "--gain applies"),
+    (["--device", "sim", "--controller", "lqr", "--gain", "1,2"], "four numbers"),
+    (["--device", "sim", "--controller", "lqr", "--control-dt", "0"], "--control-dt"),
+    (["--device", "sim", "--controller", "lqr", "--speed", "fast"], "--speed"),
+    (["--device", "quanser", "--controller", "lqr", "--speed", "max"], "--speed max"),
+    (["--device", "quanser", "--controller", "lqr"], "quanser.hardware"),
+    (["--device", "serial:/nonexistent/tty", "--controller", "lqr"], "cannot open serial device"),
+    (["--device", "sim", "--controller", "lqr", "--counts-per-rev", "3"], "--counts-per-rev"),
+    (["--device", "sim", "--controller", "lqr", "--encoder-sign", "1,2"], "--encoder-sign"),
+    (["--device", "sim", "--controller", "lqr", "--arm-limit", "-1"], "--arm-limit"),
+    (["--device", "sim", "--controller", "lqr", "--kick", "99:0.1"], "--kick"),
+    (["--device", "serial:/dev/null", "--controller", "lqr", "--sim-noise", "1"], "--sim-"),
+])
+def test_bad_input_exits_2_with_one_line(tmp_path, args, message):
+    r = invoke("run", *QUBE, *args, "--out", tmp_path / "o", "--quiet")
+    assert r.exit_code == 2, r.output
+    assert message in r.output and len(r.output.strip().splitlines()) == 1 and "Traceback" not in r.output
+    assert not (tmp_path / "o").exists()
