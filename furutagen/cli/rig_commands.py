@@ -19,6 +19,8 @@ from furutagen.cli.group import main
 
 #: Exit code of a run ended by SIGINT or SIGTERM (output zeroed, log complete).
 EXIT_INTERRUPTED = 130
+#: --kick auto: this fraction of the swing-up's input limit for 0.05 s (qube2: 1 V)
+AUTO_KICK = 0.2
 
 
 def encoder_options(fn):
@@ -113,15 +115,15 @@ def _read_input(path):
     return HeldInput(t, u, str(path))
 
 
-def _parse_kick(text, controller, u_max):
+def _parse_kick(text, ctrl, u_max):
     from furutagen.core.errors import InputError
     from furutagen.rig.loop import Kick
 
-    if text == "none" or (text == "auto" and controller != "swingup"):
+    if text == "none" or (text == "auto" and getattr(ctrl, "kind", None) != "swingup"):
         return None
     if text == "auto":
         # the energy swing-up has nothing to pump from hanging at rest: a short pulse starts it
-        return Kick(min(1.0, u_max), 0.05)
+        return Kick(min(AUTO_KICK * ctrl.settings.swing_limit, u_max), 0.05)
     try:
         a, b = (float(v) for v in text.split(":"))
     except ValueError:
@@ -168,8 +170,8 @@ def _gain(text):
 @click.option("--rate-limit", type=float, default=100.0, show_default=True,
               help="Trip when an estimated rate exceeds this, rad/s.")
 @click.option("--kick", default="auto", show_default=True, metavar="U:SECONDS|auto|none",
-              help="Open-loop pulse before the controller; auto: 1 (V or N m, within u_max) for 0.05 s "
-                   "with swingup, none otherwise.")
+              help="Open-loop pulse before the controller; auto: a fifth of the swing-up's input limit "
+                   "(qube2: 1 V) for 0.05 s with swingup, none otherwise.")
 @click.option("--home", is_flag=True, help="Home first: pendulum hanging at rest, arm at zero (docs/rig.md).")
 @encoder_options
 @sim_options("sim-")
@@ -189,8 +191,9 @@ def run(model, preset, params_file, sets, convention, device_spec, controller, g
         control_dt, duration, u_max, arm_limit, rate_limit, kick, home, counts_per_rev, encoder_sign, zero,
         sim_x0, sim_delay, sim_latency, sim_noise, sim_seed, sim_sets, speed, reply_timeout, out_dir,
         no_plots, quiet):
-    """Run a controller (or an input) on a device and log it.
+    """Run a controller on a device and log it.
 
+    Or play an --input signal open loop.
     Deadline-driven loop: counts -> angles (--convention, --zero, --encoder-sign) -> estimator ->
     controller -> saturation -> output. Any breach of --arm-limit, --rate-limit or the link zeroes
     the output and exits 1; SIGINT/SIGTERM zero it and exit 130; the log is kept either way.
@@ -225,7 +228,6 @@ def run(model, preset, params_file, sets, convention, device_spec, controller, g
     from furutagen.rig.loop import Envelope
 
     envelope = Envelope(arm_limit, rate_limit, u_limit)
-    kick_obj = _parse_kick(kick, controller, u_limit) if controller is not None else None
     if kick not in ("auto", "none") and controller is None:
         raise InputError("--kick applies with --controller")
     check_output_dir(out_dir)
@@ -237,6 +239,7 @@ def run(model, preset, params_file, sets, convention, device_spec, controller, g
         ctrl = make_controller(plant, controller, control_dt)
         if gain is not None:
             ctrl = LQRController(conv.gain_in(_gain(gain)), control_dt)
+    kick_obj = _parse_kick(kick, ctrl, u_limit) if ctrl is not None else None
     from furutagen.rig.estimators import make_estimator
 
     est = make_estimator(estimator, plant, control_dt)
@@ -357,9 +360,9 @@ def _ms(v):
 @handle_errors
 def rig(model, preset, params_file, sets, convention, pty, sim_x0, sim_delay, sim_latency, sim_noise, sim_seed,
         counts_per_rev, encoder_sign, zero, speed, lockstep, watchdog_ms, u_max):
-    """A virtual rig: the serial protocol's device side on the generated plant.
+    """Serve a virtual rig on a pseudo-terminal.
 
-    Opens a pseudo-terminal, prints its path on stdout, and answers furutagen's serial protocol
+    The serial protocol's device side on the generated plant: opens a pseudo-terminal, prints its path on stdout, and answers furutagen's serial protocol
     with the generated C a board runs (furuta_rig.c) on the generated plant, until SIGTERM or
     SIGINT. Connect with: furutagen run --device serial:PATH --speed SPEED ...
     """
