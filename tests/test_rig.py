@@ -214,3 +214,67 @@ def test_bad_input_exits_2_with_one_line(tmp_path, args, message):
     assert r.exit_code == 2, r.output
     assert message in r.output and len(r.output.strip().splitlines()) == 1 and "Traceback" not in r.output
     assert not (tmp_path / "o").exists()
+
+
+class SlowDevice(Device):
+    """A device on a virtual clock whose reads cost time: ``cost[k]`` seconds at sample k."""
+
+    kind = "slow"
+
+    def __init__(self, cost):
+        from furutagen.rig.devices import VirtualClock
+
+        self.clock, self.cost, self.k = VirtualClock(), cost, 0
+
+    def open(self):
+        pass
+
+    def read(self):
+        t = self.clock.now()
+        self.clock.t += self.cost.get(self.k, 0.0)
+        self.k += 1
+        return t, 0, 0
+
+    def write(self, u):
+        pass
+
+    def safe(self):
+        pass
+
+    def close(self):
+        pass
+
+
+def test_deadlines_are_absolute_and_an_overrun_skips_to_the_grid():
+    from furutagen.rig.estimators import DiffEstimator
+    from furutagen.rig.loop import Envelope, HeldInput, run_loop, timing_summary
+
+    dt = 0.01
+    dev = SlowDevice({10: 2.5 * dt, 20: 0.4 * dt})
+    with dev:
+        res = run_loop(dev, EncoderMap(), DiffEstimator(dt), dt, 0.3, Envelope(), signal=HeldInput([0, 1], [0, 0], "z"))
+    r = res.record
+    wake = np.round(np.array(r.t_host) / dt, 9)
+    # on the grid except the sample after the overrun, which starts late (its slot 11 was skipped)
+    assert list(wake[:11]) == list(range(11)) and wake[11] == 12.5 and list(wake[12:]) == list(range(13, 31))
+    assert r.missed[10] == 1 and sum(r.missed) == 1
+    assert r.late[11] == pytest.approx(0.5 * dt) and r.late[21] == 0.0     # 0.4 dt of compute: on time
+    t = timing_summary(res)
+    assert t["skipped_slots"] == 1 and t["overran_samples"] == 1 and t["missed_deadlines"] == 2
+    assert t["period"]["max"] == pytest.approx(2.5 * dt)
+
+
+def test_sim_device_delays_the_measurement_and_the_input():
+    from furutagen.model.plant import preset_plant
+    from furutagen.rig.devices import SimDevice, SimOptions
+
+    dev = SimDevice(preset_plant("qube2"), SimOptions(delay=0.004, latency=0.01))
+    with dev:
+        dev.read()
+        dev.write(3.0)                                    # acts at t = 0.01
+        dev.clock.sleep_until(0.012)
+        dev.read()                                        # shows the plant at 0.008: still at rest
+        assert dev.stepper.t == pytest.approx(0.008) and abs(dev.truth[2]) < 1e-12   # sin(pi) != 0: 1e-16
+        dev.clock.sleep_until(0.03)
+        dev.read()                                        # at 0.026: 16 ms of input
+        assert dev.stepper.t == pytest.approx(0.026) and dev.truth[2] > 0.1

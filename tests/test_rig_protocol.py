@@ -169,3 +169,27 @@ def test_state_body_layout():
         (5, (-1, 2), 0.5, True, True, 7, 8, 9)
     assert len(protocol.encode(0, protocol.STATE, body)) == len(body) + 1 + protocol.OVERHEAD
     assert math.isclose(protocol.parse_info(struct.pack("<BIIIf", 1, 2, 3, 4000, 1.0)).watchdog_s, 0.004)
+
+
+def test_device_side_c_is_firmware_clean(tmp_path):
+    """furuta_rig.c in single precision: strict flags, -Wdouble-promotion, no heap, no stdio, no
+    globals; the only symbols it needs are the C library's memory functions and floorf."""
+    import re
+    import subprocess
+
+    from furutagen import codegen
+    from furutagen.model.plant import preset_plant
+
+    files = codegen.generate(preset_plant("qube2"), single=True)
+    codegen.write(tmp_path, files)
+    text = files["furuta_rig.c"]
+    assert not re.search(r"\b(malloc|calloc|free|printf|fprintf|snprintf|double)\b", text)
+    assert "#include <stdio.h>" not in text and "#include <stdlib.h>" not in text
+    obj = tmp_path / "rig.o"
+    subprocess.run(["gcc", "-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", "-pedantic", "-Wdouble-promotion",
+                    "-Wfloat-conversion", "-c", str(tmp_path / "furuta_rig.c"), "-o", str(obj)], check=True)
+    nm = subprocess.run(["nm", str(obj)], capture_output=True, text=True, check=True).stdout.splitlines()
+    undefined = {line.split()[-1] for line in nm if line.split()[0] == "U"}
+    assert undefined <= {"memcpy", "memmove", "memset", "floorf"}, undefined
+    data = [line for line in nm if len(line.split()) == 3 and line.split()[1] in "BbDdCc"]
+    assert not data, data                                              # no globals, no statics
