@@ -134,6 +134,7 @@ def test_bad_gain_trips_the_arm_limit_zeroes_and_keeps_the_log(tmp_path):
     assert "arm angle" in r.output and "--arm-limit 1" in r.output and len(r.output.strip().splitlines()) == 1
     s = summary(out)
     assert s["status"] == "tripped" and s["safety"]["tripped"] and "arm angle" in s["reason"]
+    assert s["output_zeroed"] is True
     log = read_log(out / "log.csv")
     rows = (out / "log.csv").read_text().strip().splitlines()
     assert rows[-1].split(",")[6] == "tripped" and log.u[-1] == 0.0

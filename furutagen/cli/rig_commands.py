@@ -272,10 +272,12 @@ def run(model, preset, params_file, sets, convention, device_spec, controller, g
 
     homing = None
     with device:
-        if kind == "serial" and counts_per_rev is None and device.counts_per_rev:
-            from dataclasses import replace
+        from dataclasses import replace
 
+        if kind == "serial" and counts_per_rev is None and device.counts_per_rev:
             mapping = replace(mapping, counts_per_rev=tuple(int(c) for c in device.counts_per_rev))
+        if device.u_max < envelope.u_max:     # the device clamps there: log what it applies
+            envelope = replace(envelope, u_max=float(device.u_max))
         if not quiet:
             what = controller or f"input {input_file}"
             click.echo(f"running {what} on {device_spec} for {duration:g} s at {1 / control_dt:g} Hz ...", err=True)

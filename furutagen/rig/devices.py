@@ -2,11 +2,12 @@
 
 ``read() -> (t, counts0, counts1)``: the time of the reading (s, the device's clock) and the raw
 encoder counts of the arm and the pendulum; ``write(u)``: the output in the actuator's unit;
-``safe()``: zero output (idempotent, never raises). A device is a context manager: leaving the
-``with`` block by any path — the end, an exception, SIGINT or SIGTERM — writes zero first; the
-two signals raise `Interrupted` after the zero is written.
+``safe() -> bool``: zero output (idempotent; True when the zero was delivered). A device is a
+context manager: leaving the ``with`` block by any path — the end, an exception, SIGINT or
+SIGTERM — writes zero first (``zeroed`` records whether it was delivered); the two signals
+raise `Interrupted` after the zero is written.
 
-Backends (`open_device` parses ``--device``):
+Backends (`parse_device` reads ``--device``):
 
 ``sim``            the generated C plant (``furuta_dopri_segment``), encoder counts from
                    ``furuta_rig_counts``; a measurement delay, an input latency and seeded count
@@ -122,11 +123,13 @@ class Device:
         self._quiet_safe()
         raise Interrupted(signum)
 
+    zeroed = None              # after the context exits: whether its last zero was delivered
+
     def _quiet_safe(self):
         try:
-            self.safe()
+            self.zeroed = bool(self.safe())
         except Exception:  # noqa: BLE001 - zeroing must never raise on an exit path
-            pass
+            self.zeroed = False
 
     def _restore(self):
         for sig, old in self._old.items():
@@ -213,9 +216,10 @@ class SimDevice(Device):
         u = float(np.clip(u, -self.u_max, self.u_max))
         self.pending.append((self.clock.now() + self.opt.latency, u))
 
-    def safe(self) -> None:
+    def safe(self) -> bool:
         if self.stepper is not None:
             self.pending.append((self.clock.now() + self.opt.latency, 0.0))
+        return True
 
     def close(self) -> None:
         pass
@@ -378,18 +382,20 @@ class SerialDevice(Device):
     def write(self, u: float) -> None:
         self._send(protocol.SET, protocol.set_body(float(u)))
 
-    def safe(self) -> None:
+    def safe(self) -> bool:
         if self.port is None:
-            return
+            return False
+        ok = True
         for kind, body in ((protocol.SET, protocol.set_body(0.0)), (protocol.SAFE, b"")):
             try:
                 self._send(kind, body)
             except Exception:  # noqa: BLE001 - a broken link: the device's watchdog zeroes it
-                pass
+                ok = False
         try:
             self.port.flush()
         except Exception:  # noqa: BLE001
-            pass
+            ok = False
+        return ok
 
     def close(self) -> None:
         if self.port is not None:
@@ -448,9 +454,11 @@ class QuanserDevice(Device):
     def write(self, u: float) -> None:
         self.card.write_analog(self._ao, 1, np.array([float(u)], dtype=np.float64))
 
-    def safe(self) -> None:
-        if self.card is not None:
-            self.card.write_analog(self._ao, 1, np.array([0.0], dtype=np.float64))
+    def safe(self) -> bool:
+        if self.card is None:
+            return False
+        self.card.write_analog(self._ao, 1, np.array([0.0], dtype=np.float64))
+        return True
 
     def close(self) -> None:
         if self.card is not None:

@@ -93,7 +93,8 @@ def summary(result: RunResult, *, plant, device, mapping, estimator, controller,
     link = getattr(device, "stats", None)
     out = {
         "status": result.status, "reason": result.reason, "exit_code": exit_code,
-        "output_zeroed": True,           # every end of the loop and the device's exit write zero
+        # the device's exit wrote zero (sim: queued; serial: SET 0 and SAFE sent; quanser: written)
+        "output_zeroed": device.zeroed,
         "device": device.describe(), "convention": convention.name, "plant": plant.describe(),
         "parameters": plant.params.as_json(), "input_unit": plant.input_unit,
         "duration": result.duration, "samples": len(r), "t_final": float(r.t[-1]) if len(r) else None,
