@@ -186,6 +186,9 @@ def test_a_non_qube_encoder_layout_reads_the_same_state(tmp_path):
         for j in (0, 1):
             assert abs(float(row[f"theta{j}"]) - float(row[f"true_theta{j}"])) <= math.pi / 4096 + 1e-12
     assert float(rows[0]["theta1"]) == pytest.approx(-2.5, abs=2 * math.pi / 4096)   # quanser's alpha
+    rms = summary(out)["estimator"]["measured_rms_error"]       # the diff estimator against the truth
+    assert rms["theta0"] <= math.pi / 4096 and rms["theta1"] <= math.pi / 4096
+    assert 0 < rms["dtheta1"] < 1.0
 
 
 def _zero_input(tmp_path):

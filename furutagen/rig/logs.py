@@ -85,6 +85,18 @@ def hold_summary(result: RunResult, angle: float = math.radians(2.0)) -> dict:
             float(math.degrees(np.max(err[np.asarray(r.t) >= r.t[-1] - 1.0])))}
 
 
+def _estimator_error(r) -> dict:
+    """With a simulated plant's truth: the estimator's RMS error per state (furutagen's convention)."""
+    if not r.truth or len(r.truth) != len(r):
+        return {}
+    from furutagen.model.conventions import wrap
+
+    e = np.asarray(r.x_hat, dtype=float) - np.asarray(r.truth, dtype=float)
+    e[:, :2] = wrap(e[:, :2])
+    rms = np.sqrt(np.mean(e ** 2, axis=0))
+    return {"measured_rms_error": dict(zip(("theta0", "theta1", "dtheta0", "dtheta1"), rms.tolist()))}
+
+
 def summary(result: RunResult, *, plant, device, mapping, estimator, controller, envelope, kick, convention,
             input_source=None, homing=None, exit_code: int) -> dict:
     """summary.json's content."""
@@ -98,7 +110,7 @@ def summary(result: RunResult, *, plant, device, mapping, estimator, controller,
         "device": device.describe(), "convention": convention.name, "plant": plant.describe(),
         "parameters": plant.params.as_json(), "input_unit": plant.input_unit,
         "duration": result.duration, "samples": len(r), "t_final": float(r.t[-1]) if len(r) else None,
-        "encoders": mapping.describe(), "estimator": estimator.describe(),
+        "encoders": mapping.describe(), "estimator": {**estimator.describe(), **_estimator_error(r)},
         "controller": None if controller is None else controller.describe(),
         "input": input_source, "kick": None if kick is None else kick.to_json(),
         "safety": {**envelope.to_json(), "tripped": result.status == "tripped", "reason": result.reason},
