@@ -193,7 +193,8 @@ def run(model, preset, params_file, sets, convention, device_spec, controller, g
         no_plots, quiet):
     """Run a controller on a device and log it.
 
-    Or play an --input signal open loop.
+    Or play an --input signal (furutagen excite's) open loop.
+
     Deadline-driven loop: counts -> angles (--convention, --zero, --encoder-sign) -> estimator ->
     controller -> saturation -> output. Any breach of --arm-limit, --rate-limit or the link zeroes
     the output and exits 1; SIGINT/SIGTERM zero it and exit 130; the log is kept either way.
