@@ -291,6 +291,11 @@ def run(model, preset, params_file, sets, convention, device_spec, controller, g
             except SafetyTrip as exc:
                 device.safe()
                 raise SafetyTrip(str(exc)) from None
+            except KeyboardInterrupt as exc:          # zeroed by the device's handler; nothing ran
+                device.safe()
+                click.echo(f"Error: interrupted by {exc or 'SIGINT'} while homing: output zeroed, no log",
+                           err=True)
+                sys.exit(EXIT_INTERRUPTED)
         result = run_loop(device, mapping, est, control_dt, duration, envelope, controller=ctrl, signal=signal,
                           kick=kick_obj, progress=progress)
     if show:

@@ -226,7 +226,8 @@ class SimDevice(Device):
 
     def describe(self) -> dict:
         o = self.opt
-        return {"kind": self.kind, "plant": self.plant.describe(), "x0": list(o.x0),
+        return {"kind": self.kind, "plant": self.plant.describe(), "parameters": self.plant.params.as_json(),
+                "x0": list(o.x0),
                 "counts_per_rev": list(o.counts_per_rev), "signs_furutagen": list(o.signs),
                 "zero_angles_rad": list(o.zeros), "measurement_delay_s": o.delay, "input_latency_s": o.latency,
                 "count_noise_std": o.noise, "seed": o.seed,
