@@ -158,8 +158,11 @@ def _gain(text):
               help="With --controller lqr: this gain instead of the designed one (in --convention).")
 @click.option("--input", "input_file", default=None, type=click.Path(dir_okay=False),
               help="Play this t,u CSV open loop (furutagen excite's output) instead of a controller.")
-@click.option("--estimator", type=click.Choice(["diff"]), default="diff", show_default=True,
-              help="diff: filtered backward difference of the measured angles (50 Hz).")
+@click.option("--process-noise", type=float, default=None,
+              help="kalman/ekf: std of the white acceleration disturbance, rad/s^2 (default 5).")
+@click.option("--estimator", type=click.Choice(["diff", "kalman", "ekf"]), default="diff", show_default=True,
+              help="diff: filtered backward difference of the measured angles (50 Hz); kalman: the "
+                   "steady-state filter at the upright; ekf: the extended filter (swing-up range).")
 @click.option("--control-dt", type=float, default=0.002, show_default=True, help="Sample time, s.")
 @click.option("--duration", type=float, default=None,
               help="Length, s (default 8; with --input the signal's length).")
@@ -187,7 +190,8 @@ def _gain(text):
 @click.option("--no-plots", is_flag=True, help="Only log.csv and summary.json.")
 @click.option("--quiet", is_flag=True, help="No progress messages.")
 @handle_errors
-def run(model, preset, params_file, sets, convention, device_spec, controller, gain, input_file, estimator,
+def run(model, preset, params_file, sets, convention, device_spec, controller, gain, input_file, process_noise,
+        estimator,
         control_dt, duration, u_max, arm_limit, rate_limit, kick, home, counts_per_rev, encoder_sign, zero,
         sim_x0, sim_delay, sim_latency, sim_noise, sim_seed, sim_sets, speed, reply_timeout, out_dir,
         no_plots, quiet):
@@ -243,7 +247,8 @@ def run(model, preset, params_file, sets, convention, device_spec, controller, g
     kick_obj = _parse_kick(kick, ctrl, u_limit) if ctrl is not None else None
     from furutagen.rig.estimators import make_estimator
 
-    est = make_estimator(estimator, plant, control_dt)
+    est = make_estimator(estimator, plant, control_dt, counts=tuple(mapping.counts_per_rev),
+                         process_noise=process_noise)
 
     if kind == "sim":
         from furutagen.rig.devices import SimDevice

@@ -45,6 +45,12 @@ def measurement_variance(counts: int) -> float:
     return (2 * math.pi / counts) ** 2 / 12
 
 
+def measurement_covariance(counts) -> np.ndarray:
+    """(2, 2) covariance of the two quantised angles: ``counts`` one N for both or (N0, N1)."""
+    n0, n1 = counts if isinstance(counts, (tuple, list)) else (counts, counts)
+    return np.diag([measurement_variance(int(n0)), measurement_variance(int(n1))])
+
+
 def process_covariance(dt: float, sigma_a: float) -> np.ndarray:
     """``Qd = G sigma_a^2 G^T`` (4, 4) of the held white acceleration disturbance."""
     G = np.array([[dt * dt / 2, 0], [0, dt * dt / 2], [dt, 0], [0, dt]])
@@ -54,8 +60,9 @@ def process_covariance(dt: float, sigma_a: float) -> np.ndarray:
 def _check(dt, counts, sigma_a):
     if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
         raise InputError(f"--control-dt must be a sample time > 0, got {dt!r}")
-    if isinstance(counts, bool) or not isinstance(counts, int) or not 4 <= counts <= 10**9:
-        raise InputError(f"a Kalman filter needs --encoder-counts (an integer in [4, 1e9]), got {counts!r}")
+    for n in (counts if isinstance(counts, (tuple, list)) else (counts,)):
+        if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or not 4 <= n <= 10**9:
+            raise InputError(f"a Kalman filter needs --encoder-counts (an integer in [4, 1e9]), got {counts!r}")
     if not (isinstance(sigma_a, (int, float)) and math.isfinite(sigma_a) and sigma_a > 0):
         raise InputError(f"--process-noise must be a standard deviation > 0 rad/s^2, got {sigma_a!r}")
 
@@ -123,7 +130,7 @@ def design_kalman(plant, dt: float, counts: int, process_noise: float = DEFAULT_
     eq = linearize(design_plant(plant), None, [0])[0]
     Ad, Bd = zoh(eq.A, eq.B, dt)
     Qd = process_covariance(dt, process_noise)
-    R = measurement_variance(counts) * np.eye(2)
+    R = measurement_covariance(counts)
     try:
         P = solve_discrete_are(Ad.T, C_MEAS.T, Qd, R)     # the filter's Riccati equation is the dual
     except (np.linalg.LinAlgError, ValueError) as exc:
@@ -136,7 +143,8 @@ def design_kalman(plant, dt: float, counts: int, process_noise: float = DEFAULT_
         raise SolverError("the Kalman filter's error dynamics are not stable")
     order = np.argsort(-np.abs(eig))
     return KalmanDesign(Ad, Bd.ravel(), C_MEAS.copy(), L, Qd, R, P, 0.5 * (P_post + P_post.T), eig[order],
-                        float(dt), int(counts), float(process_noise), design_model(plant))
+                        float(dt), counts if isinstance(counts, int) else tuple(int(n) for n in counts),
+                        float(process_noise), design_model(plant))
 
 
 def lqg_eigenvalues(lqr, kalman: KalmanDesign):
@@ -194,9 +202,9 @@ class EKFEstimator:
 
         _check(dt, counts, process_noise)
         smooth = design_plant(plant)
-        self.dt, self.counts, self.process_noise = float(dt), int(counts), float(process_noise)
+        self.dt, self.counts, self.process_noise = float(dt), counts, float(process_noise)
         self.Qd = process_covariance(dt, process_noise)
-        self.R = measurement_variance(counts) * np.eye(2)
+        self.R = measurement_covariance(counts)
         self._design_model = design_model(plant)
         fd = smooth.casadi.fd
         x, u = ca.SX.sym("x", 4), ca.SX.sym("u")
@@ -214,8 +222,9 @@ class EKFEstimator:
 
     def reset(self, q0) -> np.ndarray:
         self.x = np.array([q0[0], q0[1], 0.0, 0.0], dtype=float)
-        r = self.R[0, 0]
-        self.P = np.diag([r, r, (2 * math.pi / self.counts / self.dt) ** 2, (2 * math.pi / self.counts / self.dt) ** 2])
+        r0, r1 = np.diag(self.R)
+        # the rates start unknown to within one count per sample
+        self.P = np.diag([r0, r1, 12 * r0 / self.dt ** 2, 12 * r1 / self.dt ** 2])
         return self.x.copy()
 
     def update(self, q, u_prev: float) -> np.ndarray:

@@ -1,4 +1,5 @@
-"""Estimators the loop runs — a LOCAL STAND-IN until `furutagen.control.estimators` (issue 20) lands.
+"""Estimators the loop runs: the filtered difference here, the Kalman filter and the EKF of
+`furutagen.control.estimators`.
 
 The loop (`furutagen.rig.loop`) is written against the estimator protocol of issue 20:
 
@@ -8,10 +9,11 @@ The loop (`furutagen.rig.loop`) is written against the estimator protocol of iss
   the last interval; returns ``x_hat`` (4,) = (theta0, theta1, dtheta0, dtheta1);
 - ``describe() -> dict`` — the ``estimator`` block of summary.json.
 
-Only ``diff`` is here: the filtered backward difference of `furutagen.sim.closed_loop.Encoders`
-(same formula, same start at rest), so a rig run and ``simulate --encoder-counts`` estimate the
-same way. At the merge `make_estimator` hands over to ``furutagen.control.estimators``
-(``kalman``, ``ekf`` and its own ``diff``); nothing else in the rig needs to change.
+``diff`` is the filtered backward difference of `furutagen.sim.closed_loop.Encoders` (same
+formula, same start at rest), so a rig run and ``simulate --encoder-counts`` estimate the same
+way; ``kalman`` and ``ekf`` come from `furutagen.control.estimators` (their noise model needs the
+encoders' counts per revolution). The loop hands them the applied input less the controller's
+friction feedforward, as the simulation's loop does.
 """
 from __future__ import annotations
 
@@ -53,12 +55,16 @@ class DiffEstimator:
                 "source": "furutagen.rig.estimators (local stand-in for furutagen.control.estimators)"}
 
 
-ESTIMATORS = ("diff",)
+ESTIMATORS = ("diff", "kalman", "ekf")
 
 
-def make_estimator(kind: str, plant, dt: float, **options):
-    """The estimator ``kind`` at sample time ``dt``. MERGE POINT (issue 20): return
-    ``furutagen.control.estimators``' estimator here; until then only ``diff`` exists."""
+def make_estimator(kind: str, plant, dt: float, counts: int | None = None, process_noise: float | None = None,
+                   **options):
+    """The estimator ``kind`` at sample time ``dt`` (``counts`` per revolution for kalman/ekf)."""
     if kind not in ESTIMATORS:
-        raise InputError(f"unknown --estimator {kind!r}; this build has: {', '.join(ESTIMATORS)}")
-    return DiffEstimator(dt, **options)
+        raise InputError(f"unknown --estimator {kind!r}; known: {', '.join(ESTIMATORS)}")
+    if kind == "diff":
+        return DiffEstimator(dt, **options)
+    from furutagen.control.estimators import make_estimator as control_estimator
+
+    return control_estimator(plant, kind, dt, counts, process_noise)

@@ -195,7 +195,9 @@ def run_loop(device, mapping, estimator, dt: float, duration: float, envelope: E
             if why is not None:
                 status, reason = "tripped", why
                 break
-            u_prev, t_prev_wake = u, t_wake
+            # the estimator's model input: the applied input less the friction feedforward
+            u_prev = u - (float(getattr(controller, "u_ff", 0.0)) if mode not in ("kick", "input") else 0.0)
+            t_prev_wake = t_wake
             if k >= samples:
                 break
             if progress is not None and k % 250 == 0:
