@@ -8,6 +8,7 @@ import sys
 import click
 
 from furutagen.core.errors import FurutaError
+from furutagen.core.signals import EXIT_CODES, Terminated, sigterm_raises
 
 MODEL_CHOICES = ("paper", "rigid")
 CONVENTION_CHOICES = ("furutagen", "quanser")
@@ -15,6 +16,22 @@ CONVENTION_CHOICES = ("furutagen", "quanser")
 def _fail(exc: FurutaError):
     click.echo(f"Error: {exc}", err=True)
     sys.exit(exc.exit_code)
+
+
+def interrupted(signum) -> None:
+    """The interrupt contract: one line, exit 128 + the signal (SIGINT 130, SIGTERM 143).
+
+    Called once the interrupt has unwound the command: every output transaction is undone and
+    every temporary file removed by then (`furutagen.core.files`).
+    """
+    import signal
+
+    name = signal.Signals(signum).name
+    try:
+        click.echo(f"Error: interrupted by {name}", err=True)
+    except Exception:   # stderr gone (a closed terminal): the exit code still says it
+        pass
+    sys.exit(EXIT_CODES[signum])
 
 
 def _first_line(exc: BaseException, limit: int = 300) -> str:
@@ -28,12 +45,22 @@ def handle_errors(fn):
     furutagen's own errors carry their exit code (2 bad input, 1 a failure); running out of
     memory is a failure of the run (1); anything else is a bug in furutagen, reported as one
     "internal error" line with exit 1 (``FURUTAGEN_DEBUG=1`` re-raises it for the traceback).
-    click's own exceptions (usage errors, ``--help``, Ctrl-C) pass through to click.
+    An interrupt is one line and exit 130 (SIGINT, Ctrl-C) or 143 (SIGTERM): within the
+    command SIGTERM raises `Terminated` like SIGINT's KeyboardInterrupt, so both unwind through
+    the output layer's cleanup first. click's own exceptions (usage errors, ``--help``) pass
+    through to click.
     """
+    import signal
+
     @functools.wraps(fn)
     def wrapper(*args, **kwargs):
         try:
-            return fn(*args, **kwargs)
+            with sigterm_raises():
+                return fn(*args, **kwargs)
+        except KeyboardInterrupt:
+            interrupted(signal.SIGINT)
+        except Terminated:
+            interrupted(signal.SIGTERM)
         except FurutaError as exc:
             _fail(exc)
         except (click.ClickException, click.Abort, click.exceptions.Exit):
@@ -121,7 +148,10 @@ def resolve_plant(model, preset, params_file, sets, urdf_file=None, quiet=False)
     from furutagen.model import modelcache
     from furutagen.model.plant import resolve
 
+    from furutagen.sim import budget
+
     modelcache.announce = None if quiet else (lambda message: click.echo(message, err=True))
+    budget.announce = modelcache.announce      # a long run's estimated work, said before it runs
     plant = resolve(model, preset, params_file, sets, urdf_file)
     if not quiet:
         for w in plant.warnings:

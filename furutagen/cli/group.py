@@ -1,12 +1,49 @@
 """The click group every command registers on."""
 from __future__ import annotations
 
+import signal
+
 import click
 
 from furutagen.core import __version__
+from furutagen.core.signals import Terminated, sigterm_raises
 
 
-@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+class Group(click.Group):
+    """click's group with the interrupt contract around everything, parsing included.
+
+    Inside a command `furutagen.cli.common.handle_errors` keeps the contract; an interrupt
+    outside it (while click parses, or a command's imports) would otherwise be click's
+    "Aborted!" with exit 1, or Python's death by SIGTERM.
+    """
+
+    def main(self, *args, **kwargs):
+        from furutagen.cli.common import interrupted
+
+        try:
+            with sigterm_raises():
+                return super().main(*args, **kwargs)
+        except Terminated:
+            interrupted(signal.SIGTERM)
+        except click.Abort as exc:      # click's wrapping of KeyboardInterrupt (non-standalone)
+            if isinstance(exc.__context__, KeyboardInterrupt):
+                interrupted(signal.SIGINT)
+            raise
+        except KeyboardInterrupt:
+            interrupted(signal.SIGINT)
+
+    def invoke(self, ctx):
+        # standalone click turns a KeyboardInterrupt into "Aborted!" inside main(): answer it
+        # here first, the same way as handle_errors does
+        from furutagen.cli.common import interrupted
+
+        try:
+            return super().invoke(ctx)
+        except KeyboardInterrupt:
+            interrupted(signal.SIGINT)
+
+
+@click.group(cls=Group, context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(__version__, prog_name="furutagen")
 def main():
     """furutagen: the rotary inverted (Furuta) pendulum, from Euler-Lagrange to generated C.

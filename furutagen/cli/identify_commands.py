@@ -45,12 +45,13 @@ def identify(model, preset, params_file, sets, convention, data_file, free_text,
     plant = resolve_plant(model, preset, params_file, sets, quiet=quiet)
     conv = get_convention(convention)
     from furutagen.core.files import check_output_file
+    from furutagen.identify.fit import check_time_step, parse_free
     from furutagen.identify.fit import identify as fit_log
-    from furutagen.identify.fit import parse_free
     from furutagen.identify.log import read_log
 
     log = read_log(data_file, conv)
     free = parse_free(free_text, plant)
+    check_time_step(plant, log)   # before the progress line: a refused log prints one line
     for path in (out, figure):
         if path is not None:
             check_output_file(path)

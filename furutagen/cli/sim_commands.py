@@ -50,8 +50,9 @@ from furutagen.cli.group import main
 @click.option("--out", "out_dir", default="simulation", show_default=True,
               type=click.Path(file_okay=False), help="Output folder.")
 @click.option("--max-steps", default=None, type=int,
-              help="Step budget per input segment (every engine).  [default: 10^7, "
-                   "furutagen.sim.simulation.DEFAULT_MAX_STEPS]")
+              help="Step budget: of the whole run as estimated before it starts (a run over 10 s is "
+                   "probed over its first second; docs/robustness.md), and the solver's limit per "
+                   "input segment (every engine).  [default: 10^7, furutagen.sim.simulation.DEFAULT_MAX_STEPS]")
 @click.option("--dt", default=1e-3, show_default=True, type=float,
               help="Largest step of --engine c --method rk4, s (with --controller: at most --control-dt).")
 @click.option("--controller", type=click.Choice(["lqr", "swingup"]), default=None,
@@ -191,7 +192,7 @@ def sweep(model, preset, params_file, sets, convention, grids, x0, torque, volta
     plant = resolve_plant(model, preset, params_file, sets, quiet=quiet)
     conv = get_convention(convention)
     from furutagen.core.errors import InputError
-    from furutagen.core.files import check_output_file
+    from furutagen.core.files import check_output_dir, check_output_file
     from furutagen.model.params import PARAM_NAMES, invalid_rows
     from furutagen.scale.runner import Progress, parse_scheduler
     from furutagen.sim.batch import CHUNK_BYTES, kept_rows, parse_grid, simulate_batch
@@ -201,7 +202,9 @@ def sweep(model, preset, params_file, sets, convention, grids, x0, torque, volta
     zarr_out = str(out).endswith(".zarr")
     if resume and not zarr_out:
         raise InputError("--resume continues a .zarr store; give --out NAME.zarr")
-    if not zarr_out:
+    if zarr_out:
+        check_output_dir(out)   # a store is a folder: not under a file, not a FIFO, not too long
+    else:
         check_output_file(out)  # an impossible --out fails before the runs
     parse_scheduler(scheduler)
     axes = parse_grid(grids)

@@ -1,9 +1,10 @@
-"""The one output layer: every file and folder a command writes goes through here.
+"""The one file layer: every file and folder a command writes, and every input file it reads.
 
 Single files (``derive --out``, ``sweep --out x.npz``, ...) use `write_file`: the content
 goes to a temporary file next to the target, which is then renamed over it, so a failure
 never leaves a half-written file (the design contract). ``-`` and ``/dev/stdout`` mean standard
-output; an existing FIFO or character device is opened and written, never renamed over.
+output; an existing character device (/dev/null) is opened without blocking and written,
+never renamed over. A FIFO is refused: opening one waits for a reader, for ever if none comes.
 
 Folders (``simulate --out``, ``phase``, ``codegen``, ``reproduce``) use an `OutputFolder`
 transaction: files are staged in a hidden folder on the same file system and swapped in
@@ -14,7 +15,13 @@ a rerun removes those it does not write again (a stale ``comparison.json``) and 
 touches a file the tool did not write.
 
 Paths are validated before anything is created (`check_output_file`, `check_output_dir`),
-so a command can refuse an impossible ``--out`` before its long work.
+so a command can refuse an impossible ``--out`` before its long work: a FIFO, a device other
+than a character device, a path under a regular file, a name over NAME_MAX or a path over
+PATH_MAX bytes.
+
+Input files (``--params``, ``--urdf``, ``--torque csv:``, ``--data``) are read by `read_input`:
+only a regular file (a symbolic link is followed to its target), never a FIFO or device (a link
+to /dev/zero never ends), and at most `READ_LIMITS` bytes per kind.
 """
 from __future__ import annotations
 
@@ -22,14 +29,13 @@ import errno
 import functools
 import os
 import shutil
-import signal
 import stat
 import sys
 import tempfile
-import threading
 from pathlib import Path
 
 from furutagen.core.errors import FurutaError, InputError
+from furutagen.core.signals import sigterm_raises
 
 #: The manifest of a folder output: the names the last run wrote, one per line.
 MANIFEST = ".furutagen-files"
@@ -52,10 +58,6 @@ class OutputError(FurutaError):
     exit_code = 1
 
 
-class _Terminated(BaseException):
-    """SIGTERM arrived while output was being written; raised so that cleanup runs."""
-
-
 # --- validation (creates nothing) --------------------------------------------------------
 
 def _show(path) -> str:
@@ -69,6 +71,46 @@ def _as_path(path) -> Path:
     if path is None or str(path) == "":
         raise InputError("the output path is empty")
     return Path(path)
+
+
+def _limit(path: Path, name: str, default: int) -> int:
+    try:
+        return os.pathconf(path, name)
+    except (OSError, ValueError):
+        return default
+
+
+def _mode(path) -> int | None:
+    """The file type bits of ``path`` (None if it does not exist, or cannot: a name too long)."""
+    try:
+        return os.stat(path).st_mode
+    except FileNotFoundError:
+        return None
+    except OSError as exc:
+        if exc.errno in (errno.ENAMETOOLONG, errno.ENOTDIR):
+            return None                        # cannot exist: the caller says why
+        raise InputError(f"cannot use {_show(path)}: {exc.strerror}") from None
+
+
+def _kind(mode: int) -> str:
+    """What a non-regular file is, in words."""
+    for test, word in ((stat.S_ISDIR, "a folder"), (stat.S_ISFIFO, "a FIFO (named pipe)"),
+                       (stat.S_ISCHR, "a character device"), (stat.S_ISBLK, "a block device"),
+                       (stat.S_ISSOCK, "a socket")):
+        if test(mode):
+            return word
+    return "not a regular file"
+
+
+def _check_length(path: Path, what: str, room: int) -> None:
+    """Refuse a path the kernel cannot take (ENAMETOOLONG): a name over NAME_MAX bytes, or the
+    whole path (plus ``room`` bytes for the names written inside it) over PATH_MAX."""
+    absolute = os.fsencode(os.path.abspath(path))
+    path_max = _limit("/", "PC_PATH_MAX", 4096)
+    if len(absolute) + room >= path_max:
+        raise InputError(f"cannot create {what} {_show(path)}: the path is {len(absolute)} bytes, "
+                         f"longer than the file system allows ({path_max} bytes, with {room} bytes "
+                         "kept for the names written inside)")
 
 
 def _nearest_existing(path: Path) -> tuple[Path, list[str]]:
@@ -86,21 +128,24 @@ def _nearest_existing(path: Path) -> tuple[Path, list[str]]:
 def _check_creatable(path: Path, what: str) -> None:
     """Raise `InputError` unless the missing components of ``path`` can be created."""
     ancestor, missing = _nearest_existing(path.absolute())
-    if not ancestor.is_dir():
+    if not stat.S_ISDIR(_mode(ancestor) or 0):
         raise InputError(f"cannot create {what} {_show(path)}: {_show(ancestor)} is not a folder")
     real = os.path.realpath(ancestor)
     if any(real == p or real.startswith(p + "/") for p in PSEUDO_FS):
         raise InputError(f"cannot create {what} {_show(path)}: {real} is a kernel pseudo file system")
     if not os.access(ancestor, os.W_OK | os.X_OK):
         raise InputError(f"cannot create {what} {_show(path)}: {_show(ancestor)} is not writable")
-    try:
-        name_max = os.pathconf(ancestor, "PC_NAME_MAX")
-    except (OSError, ValueError):
-        name_max = 255
+    name_max = _limit(ancestor, "PC_NAME_MAX", 255)
     for name in missing:
         if len(os.fsencode(name)) > name_max:
             raise InputError(f"cannot create {what} {_show(path)}: a name is longer than the "
                              f"file system allows ({name_max} bytes)")
+
+
+#: Bytes kept free in a folder output's path for the names written inside (``figures/x.png``).
+FOLDER_ROOM = 256
+#: Bytes kept free in a file output's path for its temporary sibling (``.furutagen-XXXX.tmp``).
+FILE_ROOM = 64
 
 
 def check_output_dir(path) -> Path:
@@ -117,12 +162,17 @@ def check_output_dir(path) -> Path:
 
     Raises
     ------
-    InputError — empty path, not a folder, not writable, under /proc or /sys, name too long.
+    InputError — empty path, not a folder, not writable, under /proc or /sys, a name or the
+    path too long, under a regular file.
     """
     path = _as_path(path)
-    if os.path.lexists(path):
-        if not path.is_dir():
-            raise InputError(f"cannot create output folder {_show(path)}: it exists and is not a folder")
+    _check_length(path, "output folder", FOLDER_ROOM)
+    mode = _mode(path)
+    if mode is not None or os.path.islink(path):
+        if not stat.S_ISDIR(mode or 0):
+            kind = "a dangling symbolic link" if mode is None else _kind(mode)
+            raise InputError(f"cannot create output folder {_show(path)}: it exists and is not a "
+                             f"folder ({kind})")
         real = os.path.realpath(path)
         if any(real == p or real.startswith(p + "/") for p in PSEUDO_FS):
             raise InputError(f"output folder {_show(path)} is on a kernel pseudo file system")
@@ -138,37 +188,117 @@ def check_output_file(path) -> str:
 
     Returns
     -------
-    str — ``"stdout"`` (``-``, ``/dev/stdout``), ``"through"`` (an existing FIFO or character
-    device: opened and written) or ``"replace"`` (a regular file, new or existing: atomic rename).
+    str — ``"stdout"`` (``-``, ``/dev/stdout``), ``"through"`` (an existing character device
+    such as /dev/null: opened without blocking and written) or ``"replace"`` (a regular file,
+    new or existing: atomic rename).
 
     Raises
     ------
-    InputError — empty path, a folder, a block device or socket, an impossible location.
+    InputError — empty path, a folder, a FIFO (opening one blocks until a reader comes: for
+    ever, unattended), a block device or socket, an impossible location.
     """
     path = _as_path(path)
     if str(path) in STDOUT_NAMES:
         return "stdout"
-    try:
-        mode = os.stat(path).st_mode          # follows a symlink to its target
-    except FileNotFoundError:
-        mode = None                           # new file (or a dangling link, replaced)
-    except OSError as exc:
-        if exc.errno != errno.ENAMETOOLONG:
-            raise InputError(f"cannot write {_show(path)}: {exc.strerror}") from None
-        mode = None                           # cannot exist: _check_creatable says why
+    _check_length(path, "output file", FILE_ROOM)
+    mode = _mode(path)                         # follows a symlink to its target
     if mode is None:
-        _check_creatable(path, "output file")
+        _check_creatable(path, "output file")  # new file (or a dangling link, replaced)
         return "replace"
-    if stat.S_ISDIR(mode):
-        raise InputError(f"cannot write {_show(path)}: it is a folder")
-    if stat.S_ISFIFO(mode) or stat.S_ISCHR(mode):
+    if stat.S_ISCHR(mode):
         return "through"
     if not stat.S_ISREG(mode):
-        raise InputError(f"cannot write {_show(path)}: it is neither a regular file, a FIFO nor a "
-                         "character device")
+        hint = " (to pipe the output, give --out - and use the shell's pipe)" if stat.S_ISFIFO(mode) else ""
+        raise InputError(f"cannot write {_show(path)}: it is {_kind(mode)}, not a regular file{hint}")
     if not os.access(path, os.W_OK) or not os.access(Path(os.path.realpath(path)).parent, os.W_OK):
         raise InputError(f"cannot write {_show(path)}: not writable")
     return "replace"
+
+
+# --- input files ---------------------------------------------------------------------------
+
+#: The most bytes read from one input file, by kind (docs/robustness.md). Real files are far
+#: smaller; the cap keeps a wrong path (a huge file, a link to a device) from filling memory.
+READ_LIMITS = {
+    "parameter file": 1 << 20,                 # 1 MiB: a parameter TOML is a few hundred bytes
+    "URDF file": 16 << 20,                     # 16 MiB
+    "torque file": 64 << 20,                   # 64 MiB: about 2e6 rows t,u
+    "voltage file": 64 << 20,
+    "log": 64 << 20,                           # 64 MiB: more than identify's row limit
+}
+
+
+def _size(n: int) -> str:
+    return f"{n / 2**20:g} MiB" if n >= 2**20 else f"{n} bytes"
+
+
+def check_input_file(path, what: str) -> Path:
+    """Validate an input file without opening it: it must exist and be a regular file.
+
+    Parameters
+    ----------
+    path : str or Path — the file (a symbolic link is followed: it must end at a regular file)
+    what : str — its kind in the messages ("parameter file", "URDF file", "torque file", "log")
+
+    Raises
+    ------
+    InputError — empty path, missing, a folder, a FIFO, a device or socket (reading a FIFO
+    blocks until a writer comes; reading /dev/zero never ends), a name too long.
+    """
+    if path is None or str(path) == "":
+        raise InputError(f"the {what} path is empty")
+    path = Path(path)
+    try:
+        mode = os.stat(path).st_mode
+    except FileNotFoundError:
+        raise InputError(f"{what} {_show(path)} does not exist") from None
+    except OSError as exc:
+        raise InputError(f"cannot read {what} {_show(path)}: {exc.strerror or exc}") from None
+    if not stat.S_ISREG(mode):
+        link = f" (a symbolic link to {os.path.realpath(path)})" if os.path.islink(path) else ""
+        raise InputError(f"{what} {_show(path)} is {_kind(mode)}{link}, not a regular file: "
+                         "only regular files are read")
+    return path
+
+
+def read_input(path, what: str, limit: int | None = None) -> bytes:
+    """The bytes of one input file, after `check_input_file`, at most ``limit`` of them.
+
+    Parameters
+    ----------
+    path : str or Path
+    what : str — the kind (a key of `READ_LIMITS`, which gives the default ``limit``)
+    limit : int, optional — the most bytes read; a larger file is refused
+
+    Raises
+    ------
+    InputError — see `check_input_file`; a file larger than ``limit``; a read error.
+    """
+    path = check_input_file(path, what)
+    limit = READ_LIMITS.get(what, 64 << 20) if limit is None else limit
+    try:
+        # O_NONBLOCK: should the file have become a FIFO since the check, opening it must not wait
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_NOCTTY", 0))
+    except OSError as exc:
+        raise InputError(f"cannot read {what} {_show(path)}: {exc.strerror or exc}") from None
+    try:
+        if not stat.S_ISREG(os.fstat(fd).st_mode):
+            raise InputError(f"{what} {_show(path)} is not a regular file: only regular files are read")
+        chunks, total = [], 0
+        while total <= limit:
+            chunk = os.read(fd, min(1 << 20, limit + 1 - total))
+            if not chunk:
+                break
+            chunks.append(chunk)
+            total += len(chunk)
+    except OSError as exc:
+        raise InputError(f"cannot read {what} {_show(path)}: {exc.strerror or exc}") from None
+    finally:
+        os.close(fd)
+    if total > limit:
+        raise InputError(f"{what} {_show(path)} is larger than {_size(limit)}, the most furutagen "
+                         f"reads from a {what}")
+    return b"".join(chunks)
 
 
 # --- low-level writing -------------------------------------------------------------------
@@ -199,34 +329,6 @@ def _os_error(exc: OSError, path) -> FurutaError:
     """One clear message for a failed write: exit 2 for an impossible path, 1 otherwise."""
     cls = InputError if exc.errno in _PATH_ERRNOS else OutputError
     return cls(f"cannot write {_show(path)}: {exc.strerror or exc}")
-
-
-class _SigtermRaises:
-    """Within the block, SIGTERM raises `_Terminated` instead of killing at once.
-
-    Python's default for SIGTERM is to die on the spot, leaving temporary files behind; as an
-    exception it unwinds through the cleanup code like Ctrl-C's KeyboardInterrupt. Once the
-    cleanup has run, the previous handler is restored and the signal sent again, so the
-    process still ends as terminated. Only the main thread can set handlers; elsewhere this
-    does nothing.
-    """
-
-    def __enter__(self):
-        self.active = threading.current_thread() is threading.main_thread()
-        if self.active:
-            self.previous = signal.signal(signal.SIGTERM, self._raise)
-        return self
-
-    @staticmethod
-    def _raise(signum, frame):
-        raise _Terminated
-
-    def __exit__(self, exc_type, exc, tb):
-        if self.active:
-            signal.signal(signal.SIGTERM, self.previous)
-            if exc_type is _Terminated:
-                os.kill(os.getpid(), signal.SIGTERM)
-        return False
 
 
 def _stage(folder: Path, data: bytes, mode: int) -> str:
@@ -274,15 +376,18 @@ def write_file(path, data) -> Path | None:
     path = Path(path)
     try:
         if kind == "through":
-            fd = os.open(path, os.O_WRONLY)   # no O_CREAT: never make a regular file by accident
+            # no O_CREAT: never make a regular file by accident; O_NONBLOCK: never wait in open()
+            # (a serial line waiting for its carrier), then blocking writes as usual
+            fd = os.open(path, os.O_WRONLY | os.O_NONBLOCK | getattr(os, "O_NOCTTY", 0))
             try:
+                os.set_blocking(fd, True)
                 _write_all(fd, data)
             finally:
                 os.close(fd)
             return path
         # Replace the file a symlink points to, not the link.
         target = Path(os.path.realpath(path)) if path.is_symlink() and path.exists() else path
-        with _SigtermRaises():
+        with sigterm_raises(resend=True):
             created = _make_dirs(target.parent)
             try:
                 mode = stat.S_IMODE(target.stat().st_mode) if target.exists() else _default_mode()
@@ -349,8 +454,8 @@ class OutputFolder:
     # The staging folder lives in the output folder if it exists, else in its nearest existing
     # ancestor: the same file system, so the final moves are renames.
     def __enter__(self) -> "OutputFolder":
-        self._signals = _SigtermRaises().__enter__()
-        host = self.path if self.path.is_dir() else _nearest_existing(self.path.absolute())[0]
+        self._signals = sigterm_raises(resend=True).__enter__()
+        host = self.path if os.path.isdir(self.path) else _nearest_existing(self.path.absolute())[0]
         try:
             self.staging = Path(tempfile.mkdtemp(dir=host, prefix=_TMP_PREFIX, suffix=".tmp"))
         except OSError as exc:

@@ -90,6 +90,37 @@ def _rk4_step(plant):
     return ca.Function("rk4", [x, u, p, h], [x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)])
 
 
+#: Largest h |lambda| accepted between two samples: RK4 is stable up to about 2.8, and at 0.5
+#: its error per step is about (h |lambda|)^5 / 120 = 3e-4 of the motion.
+MAX_STEP_RATE = 0.5
+
+
+def fastest_rate(plant) -> float:
+    """The largest |eigenvalue| of the plant linearized at hanging and upright at rest, 1/s.
+
+    Coulomb friction is left out: its smoothing (``tanh(dq / v_eps)``) is steep at rest only.
+    """
+    import casadi as ca
+
+    p = plant.params.replace(fc0=0.0, fc1=0.0).vector()
+    x = ca.SX.sym("x", 4)
+    jac = ca.Function("linearized", [x], [ca.jacobian(plant.casadi.fd(x, 0, p), x)])
+    rates = [np.abs(np.linalg.eigvals(np.array(jac([0.0, th, 0.0, 0.0])))).max() for th in (0.0, math.pi)]
+    return float(max(rates))
+
+
+def check_time_step(plant, log) -> None:
+    """Refuse a log sampled too coarsely for RK4 between its samples (the fit would diverge)."""
+    h = float(np.max(np.diff(log.t)))
+    rate = fastest_rate(plant)
+    if h * rate > MAX_STEP_RATE:
+        at = int(np.argmax(np.diff(log.t)))
+        raise InputError(f"log {log.path!r}: a time step of {h:.3g} s (after t = {log.t[at]:.6g} s) is too "
+                         f"coarse for the model, whose fastest rate is {rate:.3g} 1/s: the fit integrates "
+                         f"RK4 between samples and needs steps <= {MAX_STEP_RATE / rate:.3g} s "
+                         f"(h |lambda| <= {MAX_STEP_RATE}); log faster or resample")
+
+
 def _velocity_guess(t, theta):
     """Velocities at the samples from central differences of the logged angles."""
     return np.gradient(theta, t, axis=0)
@@ -102,8 +133,11 @@ def identify(plant, log, free: list[str], encoder_counts: int | None = None, nod
 
     if encoder_counts is not None and not (isinstance(encoder_counts, int) and 4 <= encoder_counts <= 10**9):
         raise InputError(f"--encoder-counts must be an integer in [4, 1e9], got {encoder_counts!r}")
-    if len(log.t) > 200_000:
-        raise InputError(f"the log has {len(log.t)} samples; at most 200000 are fitted (decimate it)")
+    from furutagen.identify.log import MAX_SAMPLES, _decimation_hint
+
+    if len(log.t) > MAX_SAMPLES:
+        raise InputError(f"the log has {len(log.t)} samples; {_decimation_hint(log.path, len(log.t))}")
+    check_time_step(plant, log)
     start = time.perf_counter()
     base = plant.params
     idx = [PARAM_NAMES.index(n) for n in free]
@@ -168,6 +202,10 @@ def identify(plant, log, free: list[str], encoder_counts: int | None = None, nod
     J = ca.Function("J", [w], [Jr])(ws).sparse()          # scipy CSC: (residuals, unknowns)
     A = np.array(ca.Function("A", [w], [ca.jacobian(g, w)])(ws))
     rv = np.array(ca.Function("r", [w], [r])(ws)).ravel()
+    if not (np.all(np.isfinite(ws)) and np.all(np.isfinite(J.data)) and np.all(np.isfinite(A))
+            and np.all(np.isfinite(rv))):
+        raise SolverError(f"the fit diverged: IPOPT {status} ended at non-finite residuals or derivatives "
+                          f"(the model integrated over the log {log.path!r} blew up)")
     JtJ = (J.T @ J).toarray()
     m, nw = J.shape
     dof = max(1, m - len(free) - 4)

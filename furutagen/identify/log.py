@@ -10,9 +10,23 @@ from pathlib import Path
 import numpy as np
 
 from furutagen.core.errors import InputError
+from furutagen.core.files import read_input
 
 REQUIRED = ("t", "theta0", "theta1", "u")
 MIN_SAMPLES = 20
+#: The most samples `identify` fits: its work and memory grow with them (a 2e4-sample fit takes
+#: about 40 s on a loaded 2-core machine); a longer log is refused with a decimation hint.
+MAX_SAMPLES = 50_000
+
+
+def _decimation_hint(path, samples: int | None = None) -> str:
+    """How to cut a log down to `MAX_SAMPLES` (an awk line keeping the header and every k-th row)."""
+    import shlex
+
+    k = "K" if samples is None else str(-(-samples // MAX_SAMPLES))
+    return (f"identify fits at most {MAX_SAMPLES} samples: decimate the log, e.g. keep every "
+            f"{k}{'' if k == 'K' else 'th'} sample with: awk 'NR == 1 || (NR - 2) % {k} == 0' "
+            f"{shlex.quote(str(path))} > decimated.csv")
 
 
 @dataclass(frozen=True)
@@ -39,13 +53,14 @@ def read_log(path: str | Path, convention=None) -> Log:
     """Read ``path``; every problem is an `InputError` naming the file and the line."""
     where = repr(str(path))
     try:
-        raw = Path(path).read_bytes()
-    except FileNotFoundError:
-        raise InputError(f"log {where} does not exist") from None
-    except IsADirectoryError:
-        raise InputError(f"log {where} is a folder") from None
-    except OSError as exc:
-        raise InputError(f"cannot read log {where}: {exc.strerror or exc}") from None
+        raw = read_input(path, "log")          # regular files only, at most 64 MiB
+    except InputError as exc:
+        if "larger than" in str(exc):
+            raise InputError(f"{exc}; {_decimation_hint(path)}") from None
+        raise
+    samples = sum(1 for line in raw.splitlines() if line.strip()) - 1   # before parsing them
+    if samples > MAX_SAMPLES:
+        raise InputError(f"log {where} has {samples} samples; {_decimation_hint(path, samples)}")
     if b"\0" in raw:
         raise InputError(f"log {where} is not a text file (it holds NUL bytes)")
     try:

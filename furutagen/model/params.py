@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Iterable, Mapping
 
 from furutagen.core.errors import InputError
+from furutagen.core.files import read_input
 
 #: Parameter names in their fixed order (the order of the runtime vector ``p``).
 PARAM_NAMES = ("g", "L0", "l1", "L1", "m1", "I0", "I1", "I1n", "I1r", "b0", "b1",
@@ -358,16 +359,16 @@ class ParamFile:
 
 
 def _read_toml_data(path: Path) -> dict:
+    raw = read_input(path, "parameter file")   # regular files only, at most 1 MiB
     try:
-        return tomllib.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise InputError(f"parameter file {str(path)!r} does not exist") from None
-    except IsADirectoryError:
-        raise InputError(f"parameter file {str(path)!r} is a folder") from None
-    except (OSError, UnicodeDecodeError) as exc:
+        return tomllib.loads(raw.decode("utf-8"))
+    except UnicodeDecodeError as exc:
         raise InputError(f"cannot read parameter file {str(path)!r}: {exc}") from None
     except tomllib.TOMLDecodeError as exc:
         raise InputError(f"malformed TOML in {str(path)!r}: {exc}") from None
+    except RecursionError:   # tomllib recurses once per nesting level of an array or table
+        raise InputError(f"malformed TOML in {str(path)!r}: arrays or tables nested too deeply "
+                         "for a parameter file") from None
 
 
 def _number_in(table: dict, key: str, where: str) -> float:

@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from furutagen.core.errors import InputError
+from furutagen.core.files import read_input
 from furutagen.model.params import PRESETS, Params
 
 MOVABLE = ("revolute", "continuous")
@@ -340,17 +341,12 @@ def parse_urdf(text: str, source: str = "URDF") -> Robot:
 def read_urdf(path: str | Path) -> tuple[str, Robot]:
     """(text, Robot) of a URDF file; a missing, unreadable or non-UTF-8 file is an `InputError`."""
     path = Path(path)
+    raw = read_input(path, "URDF file")        # regular files only, at most 16 MiB
     try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise InputError(f"URDF file {str(path)!r} does not exist") from None
-    except IsADirectoryError:
-        raise InputError(f"URDF file {str(path)!r} is a directory") from None
+        text = raw.decode("utf-8")
     except UnicodeDecodeError as exc:
         raise InputError(f"URDF file {str(path)!r} is not UTF-8 text (byte "
                          f"0x{exc.object[exc.start]:02x} at offset {exc.start})") from None
-    except OSError as exc:
-        raise InputError(f"cannot read URDF file {str(path)!r}: {exc.strerror or exc}") from None
     return text, parse_urdf(text, str(path))
 
 

@@ -282,6 +282,13 @@ class _CasadiEngine:
             sink.seek(0)
             said = sink.read().decode("utf-8", "replace")
         if failure is not None:
+            from furutagen.core.signals import interrupt_from
+
+            # CasADi polls for signals and reports Ctrl-C or SIGTERM as a failed residual:
+            # it is an interrupt, not a solver failure
+            interrupt = interrupt_from(str(failure) + said)
+            if interrupt is not None:
+                raise interrupt from None
             raise SolverError(f"{self.plugin} failed between t = {a:g} and {b:g} s: "
                               f"{_solver_reason(str(failure), said)}") from None
         if said:  # a successful run's diagnostics are shown as SUNDIALS printed them
@@ -529,6 +536,13 @@ def simulate(plant="paper", x0=None, u=None, t_final: float | None = None, point
         runner = CEngine(plant, rtol, atol, max_steps, method or "idas", dt)
     else:
         runner = python_engine(plant, engine, method, rtol, atol, max_steps)
+    from furutagen.sim import budget   # the run's work, estimated and checked before it starts
+
+    fixed = dt if engine == "c" and method == "rk4" else None
+    budget.check_steps(f"{engine} {method or ''}".strip(), float(t_final), max_steps, fixed,
+                       lambda span: budget.probe_steps(
+                           runner, [(0.0, span, None)] if feedback is not None else profile.pieces(span),
+                           x0, feedback))
 
     t = output_grid(float(t_final), points)
     X = np.empty((points, 4))

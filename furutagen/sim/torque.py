@@ -11,11 +11,11 @@ import csv
 import io
 import math
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
 from furutagen.core.errors import InputError
+from furutagen.core.files import read_input
 
 
 @dataclass(frozen=True)
@@ -116,10 +116,7 @@ def _read_csv_rows(path: str) -> list[tuple[int, list[str]]]:
     over the csv module's size limit) becomes an `InputError` naming the file and, where one
     applies, the line.
     """
-    try:
-        data = Path(path).read_bytes()
-    except OSError as exc:
-        raise InputError(f"torque file {path!r}: {exc.strerror or exc}") from None
+    data = read_input(path, "torque file")     # regular files only, at most 64 MiB
     if not data.strip():
         raise InputError(f"torque file {path!r} line 1: the file is empty; expected the header 't,tau'")
     # Decode ourselves rather than through open(): the error then says where the bad byte is.

@@ -1,0 +1,87 @@
+"""Interrupts as exceptions: SIGINT is `KeyboardInterrupt`, SIGTERM is `Terminated`.
+
+Python turns SIGINT into `KeyboardInterrupt` but dies on the spot at SIGTERM, skipping every
+``finally`` (temporary files stay behind). Within `sigterm_raises`, SIGTERM raises `Terminated`
+instead, so both unwind through the same cleanup code. The command line maps them onto the
+shell's codes, 128 + the signal number: SIGINT exit 130, SIGTERM exit 143 (`EXIT_CODES`).
+
+Native code (CasADi, SUNDIALS) that polls for signals reports any interrupt as
+"KeyboardInterrupt" inside its own error; `interrupt_from` tells which signal it was, from
+the record the handlers keep.
+
+May import: nothing of furutagen (the bottom layer).
+"""
+from __future__ import annotations
+
+import signal
+import threading
+
+#: exit code per signal: 128 + the signal number, as a shell reports a process it signalled
+EXIT_CODES = {signal.SIGINT: 128 + signal.SIGINT, signal.SIGTERM: 128 + signal.SIGTERM}
+
+_last: list[int] = []          # the signals that arrived, in order (the handlers append)
+
+
+class Terminated(BaseException):
+    """SIGTERM arrived; raised (like `KeyboardInterrupt` for SIGINT) so that cleanup runs.
+
+    A `BaseException`, not an `Exception`: no ``except Exception`` swallows it.
+    """
+
+
+def _raise_terminated(signum, frame):
+    _last.append(signal.SIGTERM)
+    raise Terminated
+
+
+def _raise_interrupt(signum, frame):
+    _last.append(signal.SIGINT)
+    raise KeyboardInterrupt
+
+
+class sigterm_raises:
+    """Within the block, SIGTERM raises `Terminated` (and SIGINT records itself); nestable.
+
+    Only the main thread can set handlers; elsewhere, and when an outer block already holds
+    the handlers, this does nothing. ``resend`` (for library use, outside the command line):
+    when the block ends by `Terminated`, restore the previous handler and send SIGTERM again,
+    so that the process still ends as terminated once the cleanup has run.
+    """
+
+    def __init__(self, resend: bool = False):
+        self.resend = resend
+        self.active = False
+
+    def __enter__(self):
+        if threading.current_thread() is not threading.main_thread():
+            return self
+        if signal.getsignal(signal.SIGTERM) is _raise_terminated:
+            return self                        # an outer block holds the handlers
+        self.active = True
+        self.previous = signal.signal(signal.SIGTERM, _raise_terminated)
+        self.previous_int = signal.getsignal(signal.SIGINT)
+        if self.previous_int is signal.default_int_handler:   # not when SIGINT is ignored
+            signal.signal(signal.SIGINT, _raise_interrupt)
+        return self
+
+    def __exit__(self, exc_type, exc, tb):
+        if self.active:
+            signal.signal(signal.SIGTERM, self.previous)
+            if self.previous_int is signal.default_int_handler:
+                signal.signal(signal.SIGINT, self.previous_int)
+            if self.resend and exc_type is Terminated:
+                import os
+
+                os.kill(os.getpid(), signal.SIGTERM)
+        return False
+
+
+def interrupt_from(message: str) -> BaseException | None:
+    """The interrupt a native library reported in ``message``, or None if it reported none.
+
+    CasADi (and SUNDIALS through it) says "KeyboardInterrupt" for any signal its poll saw;
+    the last signal recorded tells SIGTERM (`Terminated`) from SIGINT (`KeyboardInterrupt`).
+    """
+    if "KeyboardInterrupt" not in message and "Terminated" not in message:
+        return None
+    return Terminated() if _last and _last[-1] == signal.SIGTERM else KeyboardInterrupt()

@@ -1,0 +1,75 @@
+"""Work budgets: what a simulation request implies, said and checked before the work starts.
+
+A long run is not started blind. A run longer than `PROBE_ABOVE` seconds of simulated time is
+first integrated over its first `PROBE_SPAN` second(s) with the same engine, tolerances and
+input; the steps that took, scaled to the whole ``t_final``, are the run's estimated work. A
+fixed-step method's work is exact (``t_final / dt``). A run whose estimate exceeds the step
+budget (``--max-steps``, default `furutagen.sim.simulation.DEFAULT_MAX_STEPS`) is refused with
+exit 2 before it starts, saying the estimate and how to raise the budget; the solver's own
+limit per segment stays the backstop for a run whose later motion is busier than its start.
+
+May import: core, model (nothing above ``sim``).
+"""
+from __future__ import annotations
+
+import math
+from typing import Callable
+
+import numpy as np
+
+from furutagen.core.errors import InputError
+
+#: Runs longer than this (s of simulated time) are probed before they start.
+PROBE_ABOVE = 10.0
+#: The probe integrates this much of the run's start (s).
+PROBE_SPAN = 1.0
+
+#: Called with one line saying the estimated work of a probed run (the CLI points it at
+#: stderr); None says nothing.
+announce: Callable[[str], None] | None = None
+
+
+def probe_steps(runner, pieces, x0, feedback=None) -> int:
+    """Solver steps ``runner`` takes over ``pieces`` [(a, b, segment)] from ``x0``, no output."""
+    state = np.array(x0, float)
+    steps = 0
+    for a, b, seg in pieces:
+        if b - a <= 1e-12 * max(1.0, abs(a)):
+            continue
+        kwargs = {"feedback": feedback} if feedback is not None else {}
+        _, state, stats = runner.integrate(state, a, b, seg, np.empty(0), **kwargs)
+        steps += int(stats.get("steps", 0))
+    return steps
+
+
+def check_steps(what: str, t_final: float, max_steps: int, fixed_step: float | None = None,
+                probe: Callable[[float], int] | None = None) -> int | None:
+    """Estimate a run's solver steps; refuse it (`InputError`) when that exceeds ``max_steps``.
+
+    Parameters
+    ----------
+    what : the engine and method, for the messages ("idas", "scipy RK45", "c rk4")
+    t_final : s;  max_steps : the step budget of the run
+    fixed_step : s, the step of a fixed-step method (the work is then exact)
+    probe : ``probe(span) -> steps`` over ``[0, span]`` (adaptive methods)
+
+    Returns
+    -------
+    int or None — the estimated steps, or None when the run is short enough not to be probed.
+    """
+    if fixed_step is not None:
+        estimate, how = math.ceil(t_final / fixed_step), f"t-final / dt = {t_final:g} / {fixed_step:g}"
+    elif t_final <= PROBE_ABOVE or probe is None:
+        return None
+    else:
+        steps = probe(PROBE_SPAN)
+        estimate = math.ceil(max(steps, 1) * t_final / PROBE_SPAN)
+        how = f"{what} took {steps} steps over the first {PROBE_SPAN:g} s"
+    if estimate > max_steps:
+        raise InputError(f"t-final {t_final:g} s implies about {estimate:.3g} solver steps ({how}), "
+                         f"more than the step budget of {max_steps:.3g} (--max-steps): raise --max-steps "
+                         f"(at most 1e9) to run it, or shorten --t-final")
+    if announce is not None and (fixed_step is None or estimate > 10**6):
+        announce(f"{what}: t-final {t_final:g} s, about {estimate:.3g} solver steps ({how}); "
+                 f"budget {max_steps:.3g} (--max-steps)")
+    return estimate
