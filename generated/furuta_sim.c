@@ -29,6 +29,7 @@
 static const char *USAGE =
     "usage: furuta_sim [--x0 th0,th1,dth0,dth1] [--torque SPEC] [--t-final S] [--points N]\n"
     "                  [--method " METHODS "] [--rtol R] [--atol A] [--dt S] [--max-steps N]\n"
+    "                  [--max-points N]\n"
     "                  [--set NAME=VALUE]... [--repeat N]\n"
     "                  [--controller lqr|swingup [--control-dt S] [--u-max U] [--encoder-counts N]\n"
     "                   [--gain K0,K1,K2,K3]]\n"
@@ -39,19 +40,27 @@ static const char *USAGE =
     "  defaults: --x0 0,3.141592653589793,0,0 --torque pulse:0.5:0.2 --t-final 5.0\n"
     "            --points 1001 --method " DEFAULT_METHOD "\n"
     "            " TOL_HELP "; rk4 --dt 0.001\n"
-    "            --max-steps 10000000 (integration steps per input segment, never outputs)\n"
+    "            --max-steps 10000000 (integration steps per input segment, never outputs; a run\n"
+    "            over 10 s is first probed over its first second, rk4 counted exactly, and refused\n"
+    "            when its estimated steps exceed it)\n"
+    "            --max-points 1000000 (rows of output: about 120 bytes of CSV each)\n"
     "  --controller closes the loop (furuta_control.h): sampled every --control-dt (default 0.002 s)\n"
     "            with zero-order hold, the input clipped at u_max; the rows are the sample times.\n"
     "            The LQR gain is furutagen's design for the paper preset at dt = 0.002 s\n"
     "            (--gain overrides it); --encoder-counts quantises the measured angles.\n";
 
-/* Bounds of the flags, those of `furutagen simulate` (furutagen/simulation.py). */
+/* Bounds of the flags, those of `furutagen simulate` (furutagen/sim/simulation.py). */
 #define MAX_T_FINAL 1e6
 #define MAX_POINTS 20000000L
 #define MAX_STEPS 1000000000L
 #define MAX_REPEAT 1000000L
 #define MAX_X0 1e6
 #define MAX_RK4_STEPS 1e10
+/* Work budgets (docs/robustness.md; furutagen/sim/budget.py does the same for simulate) */
+#define DEFAULT_MAX_POINTS 1000000L /* rows written unless --max-points raises it */
+#define CSV_ROW_BYTES 120           /* about: eight %.17g numbers and commas (118 measured) */
+#define PROBE_ABOVE 10.0            /* s: longer runs are probed before they start */
+#define PROBE_SPAN 1.0              /* s: the probe integrates the run's first second */
 
 /* text on stderr, control characters (a newline in a value or a file name) shown as '?' */
 static void put_clean(const char *text) {
@@ -92,7 +101,7 @@ static int close_output(void) {
 static int known_flag(const char *flag) {
     static const char *const flags[] = {"--x0", "--torque", "--voltage", "--t-final", "--points", "--method", "--rtol",
                                         "--atol", "--dt", "--max-steps", "--repeat", "--set", "--controller",
-                                        "--control-dt", "--u-max", "--encoder-counts", "--gain"};
+                                        "--control-dt", "--u-max", "--encoder-counts", "--gain", "--max-points"};
     size_t i;
     for (i = 0; i < sizeof flags / sizeof flags[0]; i++)
         if (!strcmp(flag, flags[i])) return 1;
@@ -192,7 +201,7 @@ int main(int argc, char **argv) {
     furuta_real x0[FURUTA_NX] = {0, (furuta_real)3.14159265358979323846, 0, 0}, p[FURUTA_NP];
     const char *spec = "pulse:0.5:0.2";
     double t_final = 5.0, rtol = -1, atol = -1;
-    long points = 1001, repeat = 1, r;
+    long points = 1001, repeat = 1, r, max_points = DEFAULT_MAX_POINTS;
     int controller = -1, input_given = 0, points_given = 0;
     double control_dt = -1, u_max = -1;
     long encoder_counts = 0;
@@ -268,6 +277,9 @@ int main(int argc, char **argv) {
         } else if (!strcmp(flag, "--max-steps")) {
             if (parse_long(value, 1, MAX_STEPS, &opt.max_steps))
                 return bad("--max-steps must be an integer in [1, 1e9]", value);
+        } else if (!strcmp(flag, "--max-points")) {
+            if (parse_long(value, 2, MAX_POINTS, &max_points))
+                return bad("--max-points must be an integer in [2, 2e7]", value);
         } else if (!strcmp(flag, "--repeat")) {
             if (parse_long(value, 1, MAX_REPEAT, &repeat)) return bad("--repeat must be an integer in [1, 1e6]", value);
         } else if (!strcmp(flag, "--set")) {
@@ -307,7 +319,38 @@ int main(int argc, char **argv) {
         fprintf(stderr, "furuta_sim: CasADi work arrays larger than compiled in\n");
         return 1;
     }
+    if (points > max_points) {
+        char why[200];
+        snprintf(why, sizeof why, "--points %ld is about %.3g bytes of CSV (%d a row), more than the budget of "
+                 "--max-points %ld rows: raise --max-points (at most 2e7) to write them", points,
+                 (double)points * CSV_ROW_BYTES, CSV_ROW_BYTES, max_points);
+        return bad(why, NULL);
+    }
     if (furuta_torque_parse(spec, &torque, err, sizeof err)) return bad(err, NULL);
+    if (t_final > PROBE_ABOVE) {   /* state the work of a long run before it starts */
+        double estimate;
+        char how[120];
+        if (opt.method == FURUTA_RK4) {
+            estimate = ceil(t_final / opt.dt);
+            snprintf(how, sizeof how, "t-final / dt = %g / %g", t_final, opt.dt);
+        } else {
+            furuta_real probe[2 * FURUTA_NX];
+            if (furuta_simulate(x0, p, &torque, PROBE_SPAN, 2, &opt, probe, &stats, err, sizeof err))
+                stats.steps = 0; /* the run itself reports the failure */
+            estimate = ceil((double)(stats.steps > 0 ? stats.steps : 1) * t_final / PROBE_SPAN);
+            snprintf(how, sizeof how, "%ld steps over the first %g s", stats.steps, PROBE_SPAN);
+        }
+        if (estimate > (double)opt.max_steps) {
+            char why[300];
+            snprintf(why, sizeof why, "--t-final %g s implies about %.3g integration steps (%s), more than the "
+                     "budget of --max-steps %ld: raise --max-steps (at most 1e9) to run it, or shorten --t-final",
+                     t_final, estimate, how, opt.max_steps);
+            furuta_torque_free(&torque);
+            return bad(why, NULL);
+        }
+        fprintf(stderr, "furuta_sim: about %.3g integration steps (%s); budget --max-steps %ld\n", estimate, how,
+                opt.max_steps);
+    }
     out = (furuta_real *)malloc(sizeof(furuta_real) * FURUTA_NX * (size_t)points);
     if (!out) {
         furuta_torque_free(&torque);

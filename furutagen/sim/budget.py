@@ -2,8 +2,9 @@
 
 A long run is not started blind. A run longer than `PROBE_ABOVE` seconds of simulated time is
 first integrated over its first `PROBE_SPAN` second(s) with the same engine, tolerances and
-input; the steps that took, scaled to the whole ``t_final``, are the run's estimated work. A
-fixed-step method's work is exact (``t_final / dt``). A run whose estimate exceeds the step
+input; the steps that took, scaled to the whole ``t_final``, are the run's estimated work (a
+fixed-step method's work is exact: ``t_final / dt``). A shorter run is not probed: the
+solver's limit per segment bounds it (exit 1 when spent). A run whose estimate exceeds the step
 budget (``--max-steps``, default `furutagen.sim.simulation.DEFAULT_MAX_STEPS`) is refused with
 exit 2 before it starts, saying the estimate and how to raise the budget; the solver's own
 limit per segment stays the backstop for a run whose later motion is busier than its start.
@@ -57,10 +58,10 @@ def check_steps(what: str, t_final: float, max_steps: int, fixed_step: float | N
     -------
     int or None — the estimated steps, or None when the run is short enough not to be probed.
     """
+    if t_final <= PROBE_ABOVE or (probe is None and fixed_step is None):
+        return None                           # short: the solver's limit per segment suffices
     if fixed_step is not None:
         estimate, how = math.ceil(t_final / fixed_step), f"t-final / dt = {t_final:g} / {fixed_step:g}"
-    elif t_final <= PROBE_ABOVE or probe is None:
-        return None
     else:
         steps = probe(PROBE_SPAN)
         estimate = math.ceil(max(steps, 1) * t_final / PROBE_SPAN)
@@ -69,7 +70,7 @@ def check_steps(what: str, t_final: float, max_steps: int, fixed_step: float | N
         raise InputError(f"t-final {t_final:g} s implies about {estimate:.3g} solver steps ({how}), "
                          f"more than the step budget of {max_steps:.3g} (--max-steps): raise --max-steps "
                          f"(at most 1e9) to run it, or shorten --t-final")
-    if announce is not None and (fixed_step is None or estimate > 10**6):
+    if announce is not None:
         announce(f"{what}: t-final {t_final:g} s, about {estimate:.3g} solver steps ({how}); "
                  f"budget {max_steps:.3g} (--max-steps)")
     return estimate

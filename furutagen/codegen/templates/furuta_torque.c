@@ -4,7 +4,16 @@
    (an optional BOM, no NUL byte) read like Python's csv module (excel dialect: quotes, CR, LF
    or CRLF line ends, fields of at most 131072 characters); rows of whitespace only are
    skipped; the header is t,tau and every other row two numbers t,tau, in Python's float()
-   grammar; zero-order hold. Every error names the file and the line. */
+   grammar; zero-order hold. Every error names the file and the line. Only a regular file is
+   read (on POSIX systems a FIFO or device is refused before reading: it could block or never
+   end), and at most READ_LIMIT bytes of it (furutagen/core/files.py: READ_LIMITS). */
+#if defined(__unix__) || defined(__APPLE__)
+#define _POSIX_C_SOURCE 200809L /* open, fstat, fdopen; before any header */
+#include <fcntl.h>
+#include <sys/stat.h>
+#include <unistd.h>
+#define FURUTA_POSIX_FILES 1
+#endif
 #include "furuta.h"
 
 #include <errno.h>
@@ -14,6 +23,7 @@
 #include <string.h>
 
 #define FIELD_LIMIT 131072 /* csv.field_size_limit() of Python, in characters */
+#define READ_LIMIT 67108864L /* 64 MiB: the most bytes read from a torque file */
 
 static int fail(char *err, size_t errlen, const char *spec, const char *why) {
     if (err && errlen) snprintf(err, errlen, "torque '%s': %s", spec, why);
@@ -384,21 +394,68 @@ static void reset_record(csv_reader *r) {
     r->nonblank = 0;
 }
 
+#ifdef FURUTA_POSIX_FILES
+/* the file opened for reading if it is a regular file; NULL with a message otherwise */
+static FILE *open_regular(const char *path, char *err, size_t errlen) {
+    struct stat st;
+    const char *kind;
+    /* O_NONBLOCK: opening a FIFO must not wait for a writer (it is refused just below) */
+    int fd = open(path, O_RDONLY | O_NONBLOCK | O_NOCTTY);
+    FILE *fh;
+    memset(&st, 0, sizeof st);
+    if (fd < 0) {
+        if (err && errlen) snprintf(err, errlen, "torque file '%s': %s", path, strerror(errno));
+        return NULL;
+    }
+    if (fstat(fd, &st) != 0 || !S_ISREG(st.st_mode)) {
+        kind = S_ISDIR(st.st_mode) ? "a folder" : S_ISFIFO(st.st_mode) ? "a FIFO (named pipe)"
+             : S_ISCHR(st.st_mode) ? "a character device" : "a special file";
+        close(fd);
+        if (err && errlen)
+            snprintf(err, errlen, "torque file '%s' is %s, not a regular file: only regular files are read", path,
+                     kind);
+        return NULL;
+    }
+    fh = fdopen(fd, "rb");
+    if (!fh) {
+        close(fd);
+        if (err && errlen) snprintf(err, errlen, "torque file '%s': %s", path, strerror(errno));
+    }
+    return fh;
+}
+#endif
+
 static int read_file(const char *path, bytes *data, char *err, size_t errlen) {
+#ifdef FURUTA_POSIX_FILES
+    FILE *fh = open_regular(path, err, errlen);
+#else
     FILE *fh = fopen(path, "rb");
+#endif
     char chunk[65536];
     size_t got;
+    long total = 0;
     int bad;
     if (!fh) {
+#ifndef FURUTA_POSIX_FILES
         if (err && errlen) snprintf(err, errlen, "torque file '%s': %s", path, strerror(errno));
+#endif
         return -1;
     }
-    while ((got = fread(chunk, 1, sizeof chunk, fh)) > 0)
+    while ((got = fread(chunk, 1, sizeof chunk, fh)) > 0) {
+        total += (long)got;
+        if (total > READ_LIMIT) {
+            fclose(fh);
+            if (err && errlen)
+                snprintf(err, errlen, "torque file '%s' is larger than 64 MiB, the most furutagen reads from a "
+                         "torque file", path);
+            return -1;
+        }
         if (put(data, chunk, got)) {
             fclose(fh);
             if (err && errlen) snprintf(err, errlen, "torque file '%s': out of memory", path);
             return -1;
         }
+    }
     bad = ferror(fh);
     if (bad) {
         int e = errno;
