@@ -327,7 +327,7 @@ def test_valgrind_sees_no_error_and_no_leak(plain, args):
     proc = subprocess.run(["valgrind", "-q", "--error-exitcode=99", "--leak-check=full",
                            "--errors-for-leak-kinds=definite", str(plain / "furuta_sim"), *args],
                           stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, timeout=TIMEOUT)
-    assert proc.returncode in (0, 1), proc.stderr
+    assert proc.returncode in (0, 1, 2), proc.stderr   # rk4 over 1e6 s: refused by the step budget
     assert "==" not in proc.stderr, proc.stderr
 
 

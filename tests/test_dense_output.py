@@ -42,7 +42,7 @@ def table(proc) -> np.ndarray:
 
 
 def steps(proc) -> tuple:
-    words = proc.stderr.split()
+    words = proc.stderr.strip().splitlines()[-1].split()   # a long run says its estimate first
     return int(words[1]), int(words[3])   # "furuta_sim: N steps, M rhs/residual evaluations, ..."
 
 

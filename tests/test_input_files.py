@@ -75,7 +75,7 @@ def test_unreadable_csv_exits_2_naming_the_file(tmp_path, kind):
     assert r.exit_code == 2, r.output
     message = error_line(r)
     assert str(f) in message
-    assert ("is a directory" if kind == "directory" else "no such file") in message.lower()
+    assert ("is a folder" if kind == "directory" else "does not exist") in message.lower()
 
 
 def test_bom_crlf_and_blank_lines_are_fine(tmp_path):

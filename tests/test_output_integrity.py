@@ -2,7 +2,8 @@
 
 A failed or interrupted run leaves the output as it was (no new empty folder, no mix of new
 and old files, no hidden temporary files); a rerun removes only the stale files an earlier
-run wrote; replacing a file keeps its permissions; FIFOs and devices are written through.
+run wrote; replacing a file keeps its permissions; character devices are written through, FIFOs
+refused.
 """
 from __future__ import annotations
 
@@ -11,7 +12,6 @@ import signal
 import stat
 import subprocess
 import sys
-import threading
 from pathlib import Path
 
 import pytest
@@ -188,18 +188,12 @@ def test_dev_stdout_means_standard_output(tmp_path, monkeypatch, name):
     assert r.stdout.startswith("<?xml") and list(tmp_path.iterdir()) == []
 
 
-def test_fifo_is_written_through(tmp_path):
+def test_fifo_is_refused_before_opening(tmp_path):
+    """Opening a FIFO for writing waits for a reader, for ever if none comes (issue 28)."""
     fifo = tmp_path / "pipe"
     os.mkfifo(fifo)
-    got = []
-    reader = threading.Thread(target=lambda: got.append(fifo.read_bytes()), daemon=True)
-    reader.start()
-    r = invoke("urdf", "--out", fifo)
-    if reader.is_alive():                   # the writer never opened it: release the reader
-        os.close(os.open(fifo, os.O_WRONLY | os.O_NONBLOCK))
-    reader.join(30)
-    assert r.exit_code == 0, r.output
-    assert got and got[0].startswith(b"<?xml")
+    r = invoke("urdf", "--out", fifo)       # no reader: it would block here
+    assert r.exit_code == 2 and "FIFO" in one_error_line(r)
     assert stat.S_ISFIFO(fifo.lstat().st_mode)
     assert [p.name for p in tmp_path.iterdir()] == ["pipe"]
 

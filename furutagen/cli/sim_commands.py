@@ -53,6 +53,9 @@ from furutagen.cli.group import main
               help="Step budget: of the whole run as estimated before it starts (a run over 10 s is "
                    "probed over its first second; docs/robustness.md), and the solver's limit per "
                    "input segment (every engine).  [default: 10^7, furutagen.sim.simulation.DEFAULT_MAX_STEPS]")
+@click.option("--max-points", default=None, type=int,
+              help="Budget of output rows (trajectory.csv is about 120 bytes a row; at most 2e7).  "
+                   "[default: 2e6, furutagen.sim.budget.DEFAULT_MAX_POINTS]")
 @click.option("--dt", default=1e-3, show_default=True, type=float,
               help="Largest step of --engine c --method rk4, s (with --controller: at most --control-dt).")
 @click.option("--controller", type=click.Choice(["lqr", "swingup"]), default=None,
@@ -68,7 +71,7 @@ from furutagen.cli.group import main
 @click.option("--quiet", is_flag=True, help="No progress messages.")
 @handle_errors
 def simulate(model, preset, params_file, sets, urdf_file, convention, x0, torque, voltage, t_final,
-             points, engine, method, rtol, atol, accuracy, compares, out_dir, max_steps, dt, controller,
+             points, engine, method, rtol, atol, accuracy, compares, out_dir, max_steps, max_points, dt, controller,
              control_dt, encoder_counts, u_max, no_plots, animate, quiet):
     """Simulate the plant and write its files.
 
@@ -90,6 +93,9 @@ def simulate(model, preset, params_file, sets, urdf_file, convention, x0, torque
         raise InputError("--points does not apply with --controller: the rows are the sample times "
                          "(set --control-dt)")
     points = 1001 if points is None else points
+    from furutagen.sim.budget import check_points
+
+    check_points(points, max_points)
     if controller is None:
         if control_dt is not None or encoder_counts is not None:
             raise InputError("--control-dt and --encoder-counts need --controller lqr|swingup")

@@ -24,9 +24,8 @@ def _decimation_hint(path, samples: int | None = None) -> str:
     import shlex
 
     k = "K" if samples is None else str(-(-samples // MAX_SAMPLES))
-    return (f"identify fits at most {MAX_SAMPLES} samples: decimate the log, e.g. keep every "
-            f"{k}{'' if k == 'K' else 'th'} sample with: awk 'NR == 1 || (NR - 2) % {k} == 0' "
-            f"{shlex.quote(str(path))} > decimated.csv")
+    return (f"identify fits at most {MAX_SAMPLES} samples: decimate the log, e.g. keep one sample "
+            f"in {k} with: awk 'NR == 1 || (NR - 2) % {k} == 0' {shlex.quote(str(path))} > decimated.csv")
 
 
 @dataclass(frozen=True)

@@ -25,6 +25,11 @@ PROBE_ABOVE = 10.0
 #: The probe integrates this much of the run's start (s).
 PROBE_SPAN = 1.0
 
+#: Output rows a command writes unless ``--max-points`` raises it (at most
+#: `furutagen.sim.simulation.MAX_POINTS`); a trajectory.csv row is about `CSV_ROW_BYTES`.
+DEFAULT_MAX_POINTS = 2_000_000
+CSV_ROW_BYTES = 120
+
 #: Called with one line saying the estimated work of a probed run (the CLI points it at
 #: stderr); None says nothing.
 announce: Callable[[str], None] | None = None
@@ -74,3 +79,17 @@ def check_steps(what: str, t_final: float, max_steps: int, fixed_step: float | N
         announce(f"{what}: t-final {t_final:g} s, about {estimate:.3g} solver steps ({how}); "
                  f"budget {max_steps:.3g} (--max-steps)")
     return estimate
+
+
+def check_points(points, max_points: int | None = None) -> None:
+    """Refuse (`InputError`) more output rows than the budget ``max_points`` (default
+    `DEFAULT_MAX_POINTS`), saying the bytes they would take."""
+    from furutagen.sim.simulation import MAX_POINTS
+
+    budget = DEFAULT_MAX_POINTS if max_points is None else max_points
+    if isinstance(budget, bool) or not isinstance(budget, int) or not 2 <= budget <= MAX_POINTS:
+        raise InputError(f"--max-points must be an integer in [2, {MAX_POINTS:.0e}], got {max_points!r}")
+    if isinstance(points, int) and not isinstance(points, bool) and points > budget:
+        raise InputError(f"--points {points} is about {points * CSV_ROW_BYTES:.3g} bytes of CSV "
+                         f"({CSV_ROW_BYTES} a row), more than the budget of {budget} rows (--max-points): "
+                         f"raise --max-points (at most {MAX_POINTS:.0e}) to write them")

@@ -43,7 +43,7 @@ static const char *USAGE =
     "            --max-steps 10000000 (integration steps per input segment, never outputs; a run\n"
     "            over 10 s is first probed over its first second, rk4 counted exactly, and refused\n"
     "            when its estimated steps exceed it)\n"
-    "            --max-points 1000000 (rows of output: about 120 bytes of CSV each)\n"
+    "            --max-points 2000000 (rows of output: about 120 bytes of CSV each)\n"
     "  --controller closes the loop (furuta_control.h): sampled every --control-dt (default @@CONTROL_DT@@ s)\n"
     "            with zero-order hold, the input clipped at u_max; the rows are the sample times.\n"
     "            The LQR gain is furutagen's design for the @@PRESET@@ preset at dt = @@CONTROL_DT@@ s\n"
@@ -57,7 +57,7 @@ static const char *USAGE =
 #define MAX_X0 1e6
 #define MAX_RK4_STEPS 1e10
 /* Work budgets (docs/robustness.md; furutagen/sim/budget.py does the same for simulate) */
-#define DEFAULT_MAX_POINTS 1000000L /* rows written unless --max-points raises it */
+#define DEFAULT_MAX_POINTS 2000000L /* rows written unless --max-points raises it */
 #define CSV_ROW_BYTES 120           /* about: eight %.17g numbers and commas (118 measured) */
 #define PROBE_ABOVE 10.0            /* s: longer runs are probed before they start */
 #define PROBE_SPAN 1.0              /* s: the probe integrates the run's first second */
