@@ -289,6 +289,14 @@ def test_identify_row_limit_names_a_decimation(tmp_path, monkeypatch):
     assert "at most 100 samples" in line and "% 3 == 0" in line
 
 
+def test_identify_log_over_the_byte_limit_names_a_decimation(tmp_path, monkeypatch):
+    f = tmp_path / "huge.csv"
+    f.write_text("t,theta0,theta1,u\n" + "".join(f"{k * 1e-3:.3f},0,3.14,0\n" for k in range(2000)))
+    monkeypatch.setitem(files.READ_LIMITS, "log", 4096)
+    line = one_error_line(invoke("identify", "--data", f, "--free", "I1"))
+    assert "larger than 4096 bytes" in line and "about" in line and "decimate the log" in line
+
+
 # --- 4. work budgets -----------------------------------------------------------------------
 
 @pytest.mark.parametrize("engine", [["--engine", "idas"], ["--engine", "scipy"],
@@ -335,14 +343,14 @@ def test_furuta_sim_budgets_and_input_kinds(tmp_path):
     from furutagen import codegen
 
     codegen.write(tmp_path / "gen", codegen.generate(None))
-    proc = subprocess.run(["make", "-s", "-C", str(tmp_path / "gen"), "furuta_sim"], capture_output=True,
+    proc = subprocess.run(["make", "-s", "-C", str(tmp_path / "gen"), "furuta_sim"], check=False, capture_output=True,
                           text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr
     os.mkfifo(tmp_path / "fifo")
     os.symlink("/dev/zero", tmp_path / "zero")
 
     def sim(*args):
-        return subprocess.run([str(tmp_path / "gen" / "furuta_sim"), *args], capture_output=True, text=True,
+        return subprocess.run([str(tmp_path / "gen" / "furuta_sim"), *args], check=False, capture_output=True, text=True,
                               timeout=120)
 
     for args, words in [(["--t-final", "1e6"], "implies about"), (["--t-final", "1e6", "--method", "rk4"], "1e+09"),

@@ -29,7 +29,7 @@ def interrupted(signum) -> None:
     name = signal.Signals(signum).name
     try:
         click.echo(f"Error: interrupted by {name}", err=True)
-    except Exception:   # stderr gone (a closed terminal): the exit code still says it
+    except OSError:     # stderr gone (a closed terminal): the exit code still says it
         pass
     sys.exit(EXIT_CODES[signum])
 
@@ -147,7 +147,6 @@ def resolve_plant(model, preset, params_file, sets, urdf_file=None, quiet=False)
     """
     from furutagen.model import modelcache
     from furutagen.model.plant import resolve
-
     from furutagen.sim import budget
 
     modelcache.announce = None if quiet else (lambda message: click.echo(message, err=True))

@@ -4,6 +4,7 @@ from __future__ import annotations
 import csv
 import io
 import math
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -17,6 +18,14 @@ MIN_SAMPLES = 20
 #: The most samples `identify` fits: its work and memory grow with them (a 2e4-sample fit takes
 #: about 40 s on a loaded 2-core machine); a longer log is refused with a decimation hint.
 MAX_SAMPLES = 50_000
+
+
+def _estimated_rows(path) -> int:
+    """Rows of a (large, regular) file: its size over the mean line length of its first MiB."""
+    with open(path, "rb") as f:
+        head = f.read(1 << 20)
+        size = os.fstat(f.fileno()).st_size
+    return max(1, round(size * head.count(b"\n") / max(1, len(head))))
 
 
 def _decimation_hint(path, samples: int | None = None) -> str:
@@ -55,7 +64,8 @@ def read_log(path: str | Path, convention=None) -> Log:
         raw = read_input(path, "log")          # regular files only, at most 64 MiB
     except InputError as exc:
         if "larger than" in str(exc):
-            raise InputError(f"{exc}; {_decimation_hint(path)}") from None
+            rows = _estimated_rows(path)
+            raise InputError(f"{exc} (about {rows:.2g} samples); {_decimation_hint(path, rows)}") from None
         raise
     samples = sum(1 for line in raw.splitlines() if line.strip()) - 1   # before parsing them
     if samples > MAX_SAMPLES:

@@ -14,7 +14,7 @@ May import: core, model (nothing above ``sim``).
 from __future__ import annotations
 
 import math
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 
