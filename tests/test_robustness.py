@@ -1,9 +1,9 @@
 """Robustness (issue 28): hangs, internal errors, devices and interrupts, one test per class.
 
-1. Path kinds, for every command (hypothesis, seeded): every ``--out`` and every input file
-   (``--params``, ``--urdf``, ``--torque csv:``, ``--data``) drawn from: a regular file (valid
-   content), a FIFO, a symbolic link to /dev/zero, a folder, a path under a regular file, a
-   name over NAME_MAX and a path over PATH_MAX. A regular path (and a folder where the output is
+1. Path kinds, for every command: every kind of ``--out``, and input files (``--params``,
+   ``--urdf``, ``--torque csv:``, ``--data``) of kinds drawn by hypothesis (seeded): a regular
+   file (valid content), a FIFO, a symbolic link to /dev/zero, a folder, a path under a regular
+   file, a name over NAME_MAX and a path over PATH_MAX. A regular path (and a folder where the output is
    a folder) runs; every other kind exits 2 with one ``Error:`` line before opening anything:
    no hang (the ``time_limit`` fixture fails a test that blocks), no internal error, no
    traceback, nothing created, no temporary file left.
@@ -187,18 +187,22 @@ def run_case(command: str, option: str, kind: str, kinds: Path):
 @pytest.mark.slow
 @pytest.mark.parametrize("command", sorted(COMMANDS))
 def test_path_kinds(command, kinds_dir):
-    """Every --out and input-file kind, per command: runs, or one Error line and exit 2."""
+    """Every --out kind, and drawn input-file kinds, per command: runs, or one Error line, exit 2."""
     _, out_role, inputs = COMMANDS[command]
-    options = (["--out"] if out_role else []) + inputs
     kinds = [k for k in KINDS if not (command in REFUSALS_ONLY and k in ("regular", "folder"))]
+    os.environ.setdefault("MPLBACKEND", "Agg")
+    if out_role:
+        for kind in kinds:                     # every kind of --out, each time
+            run_case(command, "--out", kind, kinds_dir)
+    if not inputs:
+        return
 
-    @settings(max_examples=8, deadline=None, derandomize=True, database=None,
+    @settings(max_examples=5, deadline=None, derandomize=True, database=None,
               suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
-    @given(option=st.sampled_from(options), kind=st.sampled_from(kinds))
+    @given(option=st.sampled_from(inputs), kind=st.sampled_from(kinds))
     def case(option, kind):
         run_case(command, option, kind, kinds_dir)
 
-    os.environ.setdefault("MPLBACKEND", "Agg")
     case()
 
 
