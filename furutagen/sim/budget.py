@@ -9,7 +9,7 @@ budget (``--max-steps``, default `furutagen.sim.simulation.DEFAULT_MAX_STEPS`) i
 exit 2 before it starts, saying the estimate and how to raise the budget; the solver's own
 limit per segment stays the backstop for a run whose later motion is busier than its start.
 
-May import: core, model (nothing above ``sim``).
+May import: core, model, ``sim.results`` (not ``sim.simulation``, which calls this).
 """
 from __future__ import annotations
 
@@ -19,6 +19,7 @@ from collections.abc import Callable
 import numpy as np
 
 from furutagen.core.errors import InputError
+from furutagen.sim.results import MAX_POINTS
 
 #: Runs longer than this (s of simulated time) are probed before they start.
 PROBE_ABOVE = 10.0
@@ -26,7 +27,7 @@ PROBE_ABOVE = 10.0
 PROBE_SPAN = 1.0
 
 #: Output rows a command writes unless ``--max-points`` raises it (at most
-#: `furutagen.sim.simulation.MAX_POINTS`); a trajectory.csv row is about `CSV_ROW_BYTES`.
+#: `furutagen.sim.results.MAX_POINTS`); a trajectory.csv row is about `CSV_ROW_BYTES`.
 DEFAULT_MAX_POINTS = 2_000_000
 CSV_ROW_BYTES = 120
 
@@ -84,8 +85,6 @@ def check_steps(what: str, t_final: float, max_steps: int, fixed_step: float | N
 def check_points(points, max_points: int | None = None) -> None:
     """Refuse (`InputError`) more output rows than the budget ``max_points`` (default
     `DEFAULT_MAX_POINTS`), saying the bytes they would take."""
-    from furutagen.sim.simulation import MAX_POINTS
-
     budget = DEFAULT_MAX_POINTS if max_points is None else max_points
     if isinstance(budget, bool) or not isinstance(budget, int) or not 2 <= budget <= MAX_POINTS:
         raise InputError(f"--max-points must be an integer in [2, {MAX_POINTS:.0e}], got {max_points!r}")
