@@ -47,6 +47,9 @@ COMMANDS = {
     "presets": ([], "file", []),
     "linearize": (["--k", "1"], "file", ["--params", "--urdf"]),
     "control lqr": ([], "file", ["--params", "--urdf"]),
+    "control lqr.plots": ([], "folder", []),
+    "control kalman": ([], "file", ["--params"]),
+    "control place": (["--poles=-5,-6,-7,-8"], "file", ["--params"]),
     "control swingup": ([], None, ["--params"]),
     "check": (["--samples", "2", "--quiet"], "file", ["--params", "--urdf"]),
     "simulate": (SIM, "folder", ["--params", "--urdf", "--torque"]),
@@ -56,14 +59,18 @@ COMMANDS = {
                    []),
     "phase": (["--t-final", "0.05", "--quiet"], "folder", ["--params"]),
     "codegen": ([], "folder", ["--params"]),
+    "codegen.casadi": (["--out", "{work}/c"], "folder", []),
     "fmu": ([], "file", ["--params"]),
     "basin": (["--grid", "2", "--t-final", "0.05", "--no-plots", "--quiet"], "folder", ["--params"]),
     "montecarlo": (["--vary", "m1=normal:0.2866:0.001", "--runs", "2", "--t-final", "0.05", "--no-plots",
                     "--quiet"], "folder", ["--params"]),
     "identify": (["--free", "I1", "--quiet"], "file", ["--params", "--data"]),
+    "identify.figure": (["--free", "I1", "--quiet"], "file", []),
     "excite": (["--amplitude", "0.01", "--duration", "0.1", "--quiet"], "file", ["--params"]),
     "reproduce": (["--quiet"], "folder", ["--params"]),
 }
+#: the option of a second output ("command.kind" in COMMANDS); else --out
+OUT_OPTION = {"plots": "--plots", "casadi": "--casadi", "figure": "--figure"}
 #: commands too slow to run for real here: only their refusals are drawn
 REFUSALS_ONLY = {"reproduce"}
 KINDS = ["regular", "fifo", "device", "folder", "under_file", "long_name", "long_path"]
@@ -77,8 +84,10 @@ def test_every_command_with_a_path_is_covered():
         subs = cmd.commands.items() if hasattr(cmd, "commands") else [(None, cmd)]
         for sub, c in subs:
             opts = {o for p in c.params for o in getattr(p, "opts", [])}
+            full = f"{name} {sub}" if sub else name
             if opts & {"--out", "--params", "--urdf", "--data", "--torque"}:
-                names.add(f"{name} {sub}" if sub else name)
+                names.add(full)
+            names |= {f"{full}.{k}" for k, o in OUT_OPTION.items() if o in opts}
     assert names <= set(COMMANDS), sorted(names - set(COMMANDS))
 
 
@@ -148,14 +157,20 @@ def run_case(command: str, option: str, kind: str, kinds: Path):
     base = Path(tempfile.mkdtemp(prefix="kind-", dir=kinds.parent))
     work = base / "work"
     work.mkdir()
-    argv = [*name, *args]
+    argv = [*name, *(a.format(work=work) for a in args)]
+    out_opt = OUT_OPTION.get(command.partition(".")[2], "--out")
+    if command.endswith(".figure"):
+        suffix = ".png"
     role = out_role if option == "--out" else option
-    for opt in COMMANDS[command][2] + (["--out"] if out_role else []):
+    given = COMMANDS[command][2] + (["--data"] if name[0] == "identify" else [])   # required
+    for opt in sorted(set(given)) + (["--out"] if out_role else []):
         r = out_role if opt == "--out" else opt
         value = path_of(kind if opt == option else "regular", kinds, work, r, suffix)
         if opt == "--torque":
             argv += ["--torque", f"csv:{value}"]
-        elif opt == option or opt in ("--out", "--data"):   # --out and --data always given
+        elif opt == "--out":
+            argv += [out_opt, value]
+        elif opt == option or opt == "--data":                 # --data always given
             argv += [opt, value]
     before, before_work = snapshot(kinds), snapshot(work)
     try:
