@@ -69,8 +69,9 @@ def codegen(model, preset, params_file, sets, out_dir, single, check, prefix, ca
 @main.command()
 @model_options
 @click.option("--out", required=True, type=click.Path(dir_okay=False), help="The FMU file to write (FILE.fmu).")
-@click.option("--kind", type=click.Choice(["cs", "me", "both"]), default="both", show_default=True,
-              help="cs: co-simulation; me: model exchange; both: one FMU with both.")
+@click.option("--kind", type=click.Choice(["cs", "me", "both"]), default=None,
+              help="cs: co-simulation; me: model exchange; both: one FMU with both "
+                   "[default: both; with --controller: cs, the only choice].")
 @click.option("--x0", default=None, help="Start values of the state th0,th1,dth0,dth1 (default: the preset's).")
 @click.option("--method", type=click.Choice(["rk4", "dopri"]), default="rk4", show_default=True,
               help="Co-simulation integrator within each communication step (input held).")
@@ -78,18 +79,47 @@ def codegen(model, preset, params_file, sets, out_dir, single, check, prefix, ca
 @click.option("--rtol", default=1e-9, show_default=True, type=float, help="dopri relative tolerance.")
 @click.option("--atol", default=1e-9, show_default=True, type=float, help="dopri absolute tolerance.")
 @click.option("--identifier", default=None, help="modelIdentifier (default furuta_PRESET_MODEL).")
+@click.option("--sources", is_flag=True,
+              help="Also pack the C sources and sources/buildDescription.xml (a source FMU that FMPy, "
+                   "Simulink or any FMI tool compiles on its own platform, e.g. Windows).")
+@click.option("--controller", type=click.Choice(["lqr", "swingup"]), default=None,
+              help="Export the closed loop: furutagen's controller (default design for the plant) sampled "
+                   "inside the FMU; inputs theta0_ref and u_ff, outputs u (applied) and mode.")
+@click.option("--control-dt", default=None, type=float,
+              help="The controller's sample time, s (default 0.002, furutagen.control's).")
+@convention_option
+@design_options
 @handle_errors
-def fmu(model, preset, params_file, sets, out, kind, x0, method, dt, rtol, atol, identifier):
+def fmu(model, preset, params_file, sets, out, kind, x0, method, dt, rtol, atol, identifier, sources, controller,
+        control_dt, convention, q_text, r_value, gain_text, poles_text, friction_comp, swingup_sets):
     """Build an FMI 2.0 FMU from the generated C.
 
-    Linux x86-64 binary; input u (V or N m), outputs theta0 theta1 dtheta0 dtheta1 tau energy,
-    every parameter tunable, the plant's values as start values. Simulink: FMU Import block;
-    OpenModelica: importFMU("FILE.fmu").
+    Linux x86-64 binary (with --sources also the C sources, for any platform); input u (V or N m),
+    outputs theta0 theta1 dtheta0 dtheta1 tau energy, every parameter tunable, the plant's values
+    as start values. With --controller, the closed loop. Simulink: FMU Import block; OpenModelica:
+    importFMU("FILE.fmu").
     """
-    plant = resolve_plant(model, preset, params_file, sets)
-    from furutagen.interop.fmu import write_fmu
+    from furutagen.core.errors import InputError
 
+    plant = resolve_plant(model, preset, params_file, sets)
+    from furutagen.interop.fmu import controller_spec, write_fmu
+
+    if controller is None and control_dt is not None:
+        raise InputError("--control-dt is the sample time of --controller: give --controller lqr|swingup")
+    designed = any(v is not None for v in (q_text, r_value, gain_text, poles_text, friction_comp)) or swingup_sets
+    if controller is None and designed:
+        raise InputError("the design options shape the closed loop: give --controller lqr|swingup")
+    conv = get_convention(convention)
+    spec = controller_spec(
+        plant, controller, control_dt, q=parse_numbers(q_text, "--q", 4) if q_text is not None else None,
+        r=r_value, settings=swingup_settings(plant, params_file, swingup_sets),
+        gain=[float(v) for v in conv.gain_in(parse_numbers(gain_text, "--gain", 4))] if gain_text else None,
+        poles=parse_poles(poles_text) if poles_text is not None else None, friction_comp=friction_comp,
+        plant_label=plant_label(plant, params_file, sets)) if controller else None
+    kind = kind or ("cs" if controller else "both")
     state = parse_x0(x0) if x0 is not None else None
     write_fmu(out, plant, x0=state, kind=kind, method=method, dt=dt, rtol=rtol, atol=atol,
-              identifier=identifier)
-    click.echo(f"wrote {out} ({kind}, {plant.preset} {plant.model}, input in {plant.input_unit})", err=True)
+              identifier=identifier, controller=spec, sources=sources)
+    what = f"closed loop with {controller} at {spec['dt']:g} s" if spec else f"input in {plant.input_unit}"
+    click.echo(f"wrote {out} ({kind}, {plant.preset} {plant.model}, {what}"
+               f"{', with sources' if sources else ''})", err=True)
