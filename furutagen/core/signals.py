@@ -66,6 +66,7 @@ class sigterm_raises:
 
     def __exit__(self, exc_type, exc, tb):
         if self.active:
+            _last.clear()                      # handled: a later block starts afresh
             signal.signal(signal.SIGTERM, self.previous)
             if self.previous_int is signal.default_int_handler:
                 signal.signal(signal.SIGINT, self.previous_int)
@@ -85,3 +86,13 @@ def interrupt_from(message: str) -> BaseException | None:
     if "KeyboardInterrupt" not in message and "Terminated" not in message:
         return None
     return Terminated() if _last and _last[-1] == signal.SIGTERM else KeyboardInterrupt()
+
+
+def raise_pending() -> None:
+    """Raise again an interrupt that arrived within `sigterm_raises`, should the first raise
+    have been lost: an exception raised while Python runs a finalizer or a callback whose
+    errors it ignores is printed as "Exception ignored" and dropped, and the run would go on.
+    Long loops call this between steps; it costs a list lookup.
+    """
+    if _last:
+        raise Terminated() if _last[-1] == signal.SIGTERM else KeyboardInterrupt()

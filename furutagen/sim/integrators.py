@@ -141,8 +141,11 @@ class _ScipyEngine:
         calls = [0]
         budget = 20 * self.max_steps  # right-hand-side calls; solve_ivp itself has no step limit
 
+        from furutagen.core.signals import raise_pending
+
         def rhs(t, y):
             calls[0] += 1
+            raise_pending()             # an interrupt whose first raise was lost ends the run
             if calls[0] > budget:
                 raise _Budget()
             u = feedback(t, y) if feedback is not None else float(seg.value(t))
