@@ -52,8 +52,12 @@ from furutagen.cli.group import main
 @click.option("--out", "out_dir", default="simulation", show_default=True,
               type=click.Path(file_okay=False), help="Output folder.")
 @click.option("--max-steps", default=None, type=int,
-              help="Step budget per input segment (every engine).  [default: 10^7, "
-                   "furutagen.sim.simulation.DEFAULT_MAX_STEPS]")
+              help="Step budget: of the whole run as estimated before it starts (a run over 10 s is "
+                   "probed over its first second; docs/robustness.md), and the solver's limit per "
+                   "input segment (every engine).  [default: 10^7, furutagen.sim.simulation.DEFAULT_MAX_STEPS]")
+@click.option("--max-points", default=None, type=int,
+              help="Budget of output rows (trajectory.csv is about 120 bytes a row; at most 2e7).  "
+                   "[default: 2e6, furutagen.sim.budget.DEFAULT_MAX_POINTS]")
 @click.option("--dt", default=1e-3, show_default=True, type=float,
               help="Largest step of --engine c --method rk4, s (with --controller: at most --control-dt).")
 @click.option("--controller", type=click.Choice(["lqr", "swingup", "lqg"]), default=None,
@@ -75,7 +79,7 @@ from furutagen.cli.group import main
 @click.option("--quiet", is_flag=True, help="No progress messages.")
 @handle_errors
 def simulate(model, preset, params_file, sets, urdf_file, convention, x0, torque, voltage, t_final,
-             points, engine, method, rtol, atol, accuracy, compares, out_dir, max_steps, dt, controller,
+             points, engine, method, rtol, atol, accuracy, compares, out_dir, max_steps, max_points, dt, controller,
              control_dt, encoder_counts, estimator, process_noise, q_text, r_value, gain_text, poles_text,
              friction_comp, swingup_sets, u_max, no_plots, animate, quiet):
     """Simulate the plant and write its files.
@@ -98,6 +102,9 @@ def simulate(model, preset, params_file, sets, urdf_file, convention, x0, torque
         raise InputError("--points does not apply with --controller: the rows are the sample times "
                          "(set --control-dt)")
     points = 1001 if points is None else points
+    from furutagen.sim.budget import check_points
+
+    check_points(points, max_points)
     designed = any(v is not None for v in (q_text, r_value, gain_text, poles_text, friction_comp)) or swingup_sets
     if controller is None:
         if control_dt is not None or encoder_counts is not None or estimator is not None or designed:
@@ -208,7 +215,7 @@ def sweep(model, preset, params_file, sets, convention, grids, x0, torque, volta
     plant = resolve_plant(model, preset, params_file, sets, quiet=quiet)
     conv = get_convention(convention)
     from furutagen.core.errors import InputError
-    from furutagen.core.files import check_output_file
+    from furutagen.core.files import check_output_dir, check_output_file
     from furutagen.model.params import PARAM_NAMES, invalid_rows
     from furutagen.core.executor import Progress, parse_scheduler
     from furutagen.sim.batch import CHUNK_BYTES, kept_rows, parse_grid, simulate_batch
@@ -218,7 +225,9 @@ def sweep(model, preset, params_file, sets, convention, grids, x0, torque, volta
     zarr_out = str(out).endswith(".zarr")
     if resume and not zarr_out:
         raise InputError("--resume continues a .zarr store; give --out NAME.zarr")
-    if not zarr_out:
+    if zarr_out:
+        check_output_dir(out)   # a store is a folder: not under a file, not a FIFO, not too long
+    else:
         check_output_file(out)  # an impossible --out fails before the runs
     parse_scheduler(scheduler)
     axes = parse_grid(grids)

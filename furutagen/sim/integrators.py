@@ -79,6 +79,13 @@ class _CasadiEngine:
             sink.seek(0)
             said = sink.read().decode("utf-8", "replace")
         if failure is not None:
+            from furutagen.core.signals import interrupt_from
+
+            # CasADi polls for signals and reports Ctrl-C or SIGTERM as a failed residual:
+            # it is an interrupt, not a solver failure
+            interrupt = interrupt_from(str(failure) + said)
+            if interrupt is not None:
+                raise interrupt from None
             raise SolverError(f"{self.plugin} failed between t = {a:g} and {b:g} s: "
                               f"{_solver_reason(str(failure), said)}") from None
         if said:  # a successful run's diagnostics are shown as SUNDIALS printed them
@@ -134,8 +141,11 @@ class _ScipyEngine:
         calls = [0]
         budget = 20 * self.max_steps  # right-hand-side calls; solve_ivp itself has no step limit
 
+        from furutagen.core.signals import raise_pending
+
         def rhs(t, y):
             calls[0] += 1
+            raise_pending()             # an interrupt whose first raise was lost ends the run
             if calls[0] > budget:
                 raise _Budget()
             u = feedback(t, y) if feedback is not None else float(seg.value(t))

@@ -170,6 +170,13 @@ def simulate(plant="paper", x0=None, u=None, t_final: float | None = None, point
         runner = engines.get("open_loop", engine)(plant, rtol, atol, max_steps, method, dt)
     else:
         runner = python_engine(plant, engine, method, rtol, atol, max_steps)
+    from furutagen.sim import budget   # the run's work, estimated and checked before it starts
+
+    fixed = dt if engine == "c" and method == "rk4" else None
+    budget.check_steps(f"{engine} {method or ''}".strip(), float(t_final), max_steps, fixed,
+                       lambda span: budget.probe_steps(
+                           runner, [(0.0, span, None)] if feedback is not None else profile.pieces(span),
+                           x0, feedback))
 
     t = output_grid(float(t_final), points)
     X = np.empty((points, 4))

@@ -1,0 +1,94 @@
+"""Work budgets: what a simulation request implies, said and checked before the work starts.
+
+A long run is not started blind. A run longer than `PROBE_ABOVE` seconds of simulated time is
+first integrated over its first `PROBE_SPAN` second(s) with the same engine, tolerances and
+input; the steps that took, scaled to the whole ``t_final``, are the run's estimated work (a
+fixed-step method's work is exact: ``t_final / dt``). A shorter run is not probed: the
+solver's limit per segment bounds it (exit 1 when spent). A run whose estimate exceeds the step
+budget (``--max-steps``, default `furutagen.sim.simulation.DEFAULT_MAX_STEPS`) is refused with
+exit 2 before it starts, saying the estimate and how to raise the budget; the solver's own
+limit per segment stays the backstop for a run whose later motion is busier than its start.
+
+May import: core, model, ``sim.results`` (not ``sim.simulation``, which calls this).
+"""
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+
+import numpy as np
+
+from furutagen.core.errors import InputError
+from furutagen.sim.results import MAX_POINTS
+
+#: Runs longer than this (s of simulated time) are probed before they start.
+PROBE_ABOVE = 10.0
+#: The probe integrates this much of the run's start (s).
+PROBE_SPAN = 1.0
+
+#: Output rows a command writes unless ``--max-points`` raises it (at most
+#: `furutagen.sim.results.MAX_POINTS`); a trajectory.csv row is about `CSV_ROW_BYTES`.
+DEFAULT_MAX_POINTS = 2_000_000
+CSV_ROW_BYTES = 120
+
+#: Called with one line saying the estimated work of a probed run (the CLI points it at
+#: stderr); None says nothing.
+announce: Callable[[str], None] | None = None
+
+
+def probe_steps(runner, pieces, x0, feedback=None) -> int:
+    """Solver steps ``runner`` takes over ``pieces`` [(a, b, segment)] from ``x0``, no output."""
+    state = np.array(x0, float)
+    steps = 0
+    for a, b, seg in pieces:
+        if b - a <= 1e-12 * max(1.0, abs(a)):
+            continue
+        kwargs = {"feedback": feedback} if feedback is not None else {}
+        _, state, stats = runner.integrate(state, a, b, seg, np.empty(0), **kwargs)
+        steps += int(stats.get("steps", 0))
+    return steps
+
+
+def check_steps(what: str, t_final: float, max_steps: int, fixed_step: float | None = None,
+                probe: Callable[[float], int] | None = None) -> int | None:
+    """Estimate a run's solver steps; refuse it (`InputError`) when that exceeds ``max_steps``.
+
+    Parameters
+    ----------
+    what : the engine and method, for the messages ("idas", "scipy RK45", "c rk4")
+    t_final : s;  max_steps : the step budget of the run
+    fixed_step : s, the step of a fixed-step method (the work is then exact)
+    probe : ``probe(span) -> steps`` over ``[0, span]`` (adaptive methods)
+
+    Returns
+    -------
+    int or None — the estimated steps, or None when the run is short enough not to be probed.
+    """
+    if t_final <= PROBE_ABOVE or (probe is None and fixed_step is None):
+        return None                           # short: the solver's limit per segment suffices
+    if fixed_step is not None:
+        estimate, how = math.ceil(t_final / fixed_step), f"t-final / dt = {t_final:g} / {fixed_step:g}"
+    else:
+        steps = probe(PROBE_SPAN)
+        estimate = math.ceil(max(steps, 1) * t_final / PROBE_SPAN)
+        how = f"{what} took {steps} steps over the first {PROBE_SPAN:g} s"
+    if estimate > max_steps:
+        raise InputError(f"t-final {t_final:g} s implies about {estimate:.3g} solver steps ({how}), "
+                         f"more than the step budget of {max_steps:.3g} (--max-steps): raise --max-steps "
+                         f"(at most 1e9) to run it, or shorten --t-final")
+    if announce is not None:
+        announce(f"{what}: t-final {t_final:g} s, about {estimate:.3g} solver steps ({how}); "
+                 f"budget {max_steps:.3g} (--max-steps)")
+    return estimate
+
+
+def check_points(points, max_points: int | None = None) -> None:
+    """Refuse (`InputError`) more output rows than the budget ``max_points`` (default
+    `DEFAULT_MAX_POINTS`), saying the bytes they would take."""
+    budget = DEFAULT_MAX_POINTS if max_points is None else max_points
+    if isinstance(budget, bool) or not isinstance(budget, int) or not 2 <= budget <= MAX_POINTS:
+        raise InputError(f"--max-points must be an integer in [2, {MAX_POINTS:.0e}], got {max_points!r}")
+    if isinstance(points, int) and not isinstance(points, bool) and points > budget:
+        raise InputError(f"--points {points} is about {points * CSV_ROW_BYTES:.3g} bytes of CSV "
+                         f"({CSV_ROW_BYTES} a row), more than the budget of {budget} rows (--max-points): "
+                         f"raise --max-points (at most {MAX_POINTS:.0e}) to write them")
