@@ -68,11 +68,14 @@ COMMANDS = {
     "identify.figure": (["--free", "I1", "--quiet"], "file", []),
     "excite": (["--amplitude", "0.01", "--duration", "0.1", "--quiet"], "file", ["--params"]),
     "reproduce": (["--quiet"], "folder", ["--params"]),
+    "run": (["--device", "sim", "--controller", "lqr", "--duration", "0.02", "--no-plots", "--quiet"], "folder",
+            ["--params"]),
+    "rig": (["--pty"], None, ["--params"]),
 }
 #: the option of a second output ("command.kind" in COMMANDS); else --out
 OUT_OPTION = {"plots": "--plots", "casadi": "--casadi", "figure": "--figure"}
 #: commands too slow to run for real here: only their refusals are drawn
-REFUSALS_ONLY = {"reproduce"}
+REFUSALS_ONLY = {"reproduce", "rig"}     # rig serves until it is stopped
 KINDS = ["regular", "fifo", "device", "folder", "under_file", "long_name", "long_path"]
 SUFFIX = {"--params": ".toml", "--urdf": ".urdf", "--torque": ".csv", "--data": ".csv"}
 
