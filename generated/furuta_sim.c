@@ -45,7 +45,7 @@ static const char *USAGE =
     "            The LQR gain is furutagen's design for the paper preset at dt = 0.002 s\n"
     "            (--gain overrides it); --encoder-counts quantises the measured angles.\n";
 
-/* Bounds of the flags, those of `furutagen simulate` (furutagen/simulation.py). */
+/* Bounds of the flags, those of `furutagen simulate` (furutagen/sim/simulation.py). */
 #define MAX_T_FINAL 1e6
 #define MAX_POINTS 20000000L
 #define MAX_STEPS 1000000000L

@@ -238,8 +238,9 @@ def test_basin_cli_and_thread_independence(runner, tmp_path):
 
     plant = qube(u_max=5.0)
     ctrl = make_controller(plant, "lqr", 0.002)
-    one = basin(plant, ctrl, grid=(9, 7), t_final=2.0, jobs=1)
-    two = basin(plant, ctrl, grid=(9, 7), t_final=2.0, jobs=2)
+    # the full horizon: `final` is then the state at t_final (early exit stops at the decision)
+    one = basin(plant, ctrl, grid=(9, 7), t_final=2.0, jobs=1, early_exit=False)
+    two = basin(plant, ctrl, grid=(9, 7), t_final=2.0, jobs=2, early_exit=False)
     assert np.array_equal(one.final, two.final) and np.array_equal(one.captured, two.captured)
     assert 0 < one.fraction < 1      # the upright is caught, the far side is not
     # spot-check one grid point against the single-run closed loop

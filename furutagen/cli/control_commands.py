@@ -135,6 +135,8 @@ def control_swingup(model, preset, params_file, sets, convention, u_max, fmt):
 @closed_loop_options
 @click.option("--method", type=click.Choice(["rk4", "dopri", "idas"]), default="rk4", show_default=True,
               help="Generated-C integrator of each sample interval (rk4 at 1 ms).")
+@click.option("--full-horizon", is_flag=True,
+              help="Run every cell to --t-final (no early exit once a run is caught or fallen).")
 @scale_options
 @click.option("--out", "out_dir", default="basin", show_default=True, type=click.Path(file_okay=False),
               help="Output folder: basin.json, basin_plane.png, basin_cylinder.png.")
@@ -142,7 +144,7 @@ def control_swingup(model, preset, params_file, sets, convention, u_max, fmt):
 @click.option("--quiet", is_flag=True, help="No progress messages.")
 @handle_errors
 def basin(model, preset, params_file, sets, convention, controller, grid, theta1_range, dtheta1_range,
-          t_final, control_dt, u_max, method, jobs, scheduler, chunk, out_dir, no_plots, quiet):
+          t_final, control_dt, u_max, method, full_horizon, jobs, scheduler, chunk, out_dir, no_plots, quiet):
     """Map a controller's region of attraction.
 
     On the cylinder S1 x R, from closed-loop runs on the generated C.
@@ -175,7 +177,7 @@ def basin(model, preset, params_file, sets, convention, controller, grid, theta1
 
     parse_scheduler(scheduler)  # a malformed address fails before any work
     result = run_basin(plant, ctrl, grid, th_range, v_range, t_final, method, jobs=jobs, progress=progress,
-                       scheduler=scheduler, chunk=chunk)
+                       scheduler=scheduler, chunk=chunk, early_exit=not full_horizon)
     files = {"basin.json": json.dumps(result.to_json(conv), indent=2) + "\n"}
     if not no_plots:
         from furutagen.output import control_plots as cplots

@@ -53,15 +53,16 @@ def _versions() -> dict:
     return out
 
 
-def _source_bytes(names) -> bytes:
-    return b"".join(n.encode() + b"\0" + (PACKAGE / n).read_bytes() + b"\0" for n in names)
+def _source_bytes(names, base: Path = PACKAGE) -> bytes:
+    return b"".join(n.encode() + b"\0" + (base / n).read_bytes() + b"\0" for n in names)
 
 
 @lru_cache(maxsize=None)
 def _all_sources() -> tuple:
-    files = [p for p in PACKAGE.rglob("*") if p.is_file() and "__pycache__" not in p.parts
+    # the whole package (furutagen/), not only model/: the C templates live in codegen/
+    files = [p for p in PACKAGE.parent.rglob("*") if p.is_file() and "__pycache__" not in p.parts
              and p.suffix not in (".pyc", ".so", ".o")]
-    return tuple(sorted(str(p.relative_to(PACKAGE)) for p in files))
+    return tuple(sorted(str(p.relative_to(PACKAGE.parent)) for p in files))
 
 
 def _digest(parts: bytes) -> str:
@@ -77,7 +78,7 @@ def model_key() -> str:
 def c_key() -> str:
     """Hash of the versions and every source file of the package (the generated C's inputs)."""
     v = _versions()
-    return _digest(b"c\0" + repr(sorted(v.items())).encode() + _source_bytes(_all_sources()))
+    return _digest(b"c\0" + repr(sorted(v.items())).encode() + _source_bytes(_all_sources(), PACKAGE.parent))
 
 
 def model_path(model: str, actuator: str) -> Path:

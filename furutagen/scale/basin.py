@@ -29,12 +29,23 @@ class BasinResult:
     dtheta1: np.ndarray
     captured: np.ndarray          # (n, m) bool
     failed: np.ndarray            # (n, m) bool (counted as not captured)
-    final: np.ndarray             # (n, m, 4) final states
+    final: np.ndarray             # (n, m, 4) the state where each run stopped (at t_stop)
     controller: dict
     t_final: float
     method: str
     wall_time: float
     plant: object
+    decision: np.ndarray = None   # (n, m) int: 0 ran to t_final, 1 caught early, 2 fallen early
+    t_stop: np.ndarray = None     # (n, m) s
+    rules: dict | None = None     # `decision_rules` (None: every run to t_final)
+
+    @property
+    def uncertain(self) -> np.ndarray:
+        """(n, m) bool: cells decided early that border a cell of the other label — where an
+        early decision is the most likely to differ from the full-horizon label."""
+        if self.decision is None:
+            return np.zeros(self.captured.shape, dtype=bool)
+        return (self.decision != 0) & boundary_cells(self.captured)
 
     @property
     def fraction(self) -> float:
@@ -55,6 +66,27 @@ class BasinResult:
                          "rest at theta0 = 0",
             "convention": "furutagen" if convention is None else convention.name,
             "plant": self.plant.describe(),
+            "early_exit": self._early_exit_json(),
+            "uncertain": [[sign * float(self.theta1[i]), sign * float(self.dtheta1[j])]
+                          for i, j in zip(*np.nonzero(self.uncertain))],
+        }
+
+    def _early_exit_json(self) -> dict | None:
+        if self.rules is None:
+            return None
+        d = self.decision
+        return {
+            "rule": "a run stops at the first sample where it is caught (LQR mode, true state, "
+                    "V = e' P e < caught_level, e = (wrap th0, wrap th1, dth0, dth1), or V < far_level "
+                    "with time left for V to fall below caught_level at decay_per_sample) or fallen (input "
+                    "saturated along dtheta0 with |dtheta0| > spin_rate for spin_hold s); "
+                    "'uncertain' lists the early-decided cells on the boundary of the map",
+            "caught_level": self.rules["caught_level"], "far_level": self.rules["far_level"],
+            "decay_per_sample": self.rules["decay"], "P": self.rules["P"],
+            "spin_rate": self.rules["spin_rate"], "spin_hold": self.rules["spin_hold"],
+            "caught_early": int(np.sum(d == 1)), "fallen_early": int(np.sum(d == 2)),
+            "ran_to_t_final": int(np.sum(d == 0)),
+            "mean_stop_time_s": float(np.mean(self.t_stop)),
         }
 
 
@@ -66,19 +98,108 @@ def default_speed_range(plant) -> float:
     return 2.5 * math.sqrt(mgl / J1)
 
 
+#: The fallen rule's thresholds: the arm above this fraction of its top speed (the speed the
+#: saturated input holds against the arm's damping and the motor's back-EMF) with the input
+#: saturated along its motion, for SPIN_HOLD seconds without a break.
+SPIN_FRACTION = 0.5
+SPIN_HOLD = 0.1
+#: The caught ellipsoid is this fraction (in V) of the largest one inside the capture box and
+#: the unsaturated region: a margin for the nonlinearity between samples.
+CAUGHT_MARGIN = 0.25
+#: The far ellipsoid stays within this pendulum angle, rad (the linearization holds there).
+FAR_ANGLE = 0.15
+
+
+def arm_top_speed(plant) -> float:
+    """The arm's speed, rad/s, at which the saturated input just balances its friction (and, with
+    a DC motor, the back-EMF); inf when nothing limits it (no u_max, or no damping at all)."""
+    p = plant.params
+    if math.isinf(p.u_max):
+        return math.inf
+    if plant.actuator == "dcmotor":   # eta Kg km (u_max - Kg km w) / Rm = b0 w + fc0
+        gain = p.eta * p.Kg * p.km / p.Rm
+        drag = p.b0 + gain * p.Kg * p.km
+        return max(gain * p.u_max - p.fc0, 0.0) / drag if drag > 0 else math.inf
+    return max(p.u_max - p.fc0, 0.0) / p.b0 if p.b0 > 0 else math.inf
+
+
+def decision_rules(plant, controller) -> dict | None:
+    """The early-exit rules of `basin` for ``controller`` on ``plant`` (None: none apply).
+
+    caught: the controller is in its LQR mode, sees the true state, and ``V = e' P e`` with
+    ``e = (wrap th0, wrap th1, dth0, dth1)`` is below ``caught_level``, or below ``far_level``
+    with enough samples left for V to shrink below ``caught_level`` at the rate ``decay``.
+    ``P`` solves ``(Acl / s)' P (Acl / s) - P = -I`` for the sampled closed loop ``Acl = Ad - Bd K``
+    (zero-order hold at the controller's dt, the linearization at the upright) with ``s`` halfway
+    between its spectral radius and 1, so ``V(t_k+1) <= s^2 V(t_k)`` (``decay = s^2``) near the
+    upright. ``caught_level`` is CAUGHT_MARGIN times the largest level whose ellipsoid lies inside
+    the capture box (|th1| < 2 deg, |dth1| < 0.5 rad/s) and where ``|K e| <= u_max``: from inside
+    it a run stays captured to t_final. ``far_level`` is CAUGHT_MARGIN times the largest with
+    ``|K e| <= u_max`` and |th1| <= FAR_ANGLE (and half the swing-up's release angle).
+    fallen: the input saturated along the arm's motion while ``|dth0|`` exceeds SPIN_FRACTION of
+    the arm's top speed (`arm_top_speed`), for SPIN_HOLD s without a break (the runaway spin).
+    """
+    from scipy.linalg import solve_discrete_lyapunov
+
+    from furutagen.analysis.linearization import linearize
+    from furutagen.control.loop import CAPTURE_ANGLE, CAPTURE_RATE
+    from furutagen.control.lqr import zoh
+
+    if controller.dt is None or controller.kind not in ("lqr", "swingup"):
+        return None
+    eq = linearize(plant, None, [0])[0]
+    K = np.asarray(controller.K, dtype=float).reshape(1, 4)
+    Ad, Bd = zoh(eq.A, eq.B, controller.dt)
+    Acl = Ad - Bd @ K
+    radius = float(np.max(np.abs(np.linalg.eigvals(Acl))))
+    top = arm_top_speed(plant)
+    rules = {"P": np.eye(4).tolist(), "caught_level": 0.0, "far_level": 0.0, "decay": 1.0,
+             "spin_rate": SPIN_FRACTION * top if math.isfinite(top) else 0.0, "spin_hold": SPIN_HOLD}
+    if not radius < 1:      # the LQR does not stabilise the linearization: no caught rule
+        return rules
+    s = 0.5 * (radius + 1.0)
+    P = solve_discrete_lyapunov((Acl / s).T, np.eye(4))
+    P = 0.5 * (P + P.T)
+    Pinv = np.linalg.inv(P)
+
+    def level(bounds):   # the largest c with |a' e| <= b on the whole ellipsoid e' P e <= c
+        return CAUGHT_MARGIN * min(b * b / float(a @ Pinv @ a) for a, b in bounds)
+
+    unsaturated = [(K.ravel(), plant.params.u_max)] if math.isfinite(plant.params.u_max) else []
+    far_angle = FAR_ANGLE
+    if controller.kind == "swingup":
+        far_angle = min(far_angle, 0.5 * controller.settings.release_angle)
+    rules.update(P=P.tolist(), decay=s * s,
+                 caught_level=level([(np.eye(4)[1], CAPTURE_ANGLE), (np.eye(4)[3], CAPTURE_RATE)] + unsaturated),
+                 far_level=level([(np.eye(4)[1], far_angle)] + unsaturated))
+    return rules
+
+
+def boundary_cells(captured: np.ndarray) -> np.ndarray:
+    """(n, m) bool: cells with a 4-neighbour of the other label (theta1 periodic, dtheta1 not)."""
+    c = np.asarray(captured, dtype=bool)
+    out = (c != np.roll(c, 1, axis=0)) | (c != np.roll(c, -1, axis=0))
+    out[:, 1:] |= c[:, 1:] != c[:, :-1]
+    out[:, :-1] |= c[:, :-1] != c[:, 1:]
+    return out
+
+
 def basin(plant, controller, grid: int | tuple = 51, theta1_range=(-math.pi, math.pi),
           dtheta1_range=None, t_final: float = 5.0, method: str = "rk4", rtol=None, atol=None,
           step: float = 1e-3, jobs: int | None = None, max_steps: int = 500_000,
-          progress=None, scheduler=None, chunk: int | None = None) -> BasinResult:
+          progress=None, scheduler=None, chunk: int | None = None,
+          early_exit: bool = True) -> BasinResult:
     """Map where ``controller`` (a furutagen LQR or swing-up controller) catches the pendulum.
 
     ``scheduler``/``chunk`` as in `furutagen.scale.runner` (threads by default, or Dask).
+    ``early_exit``: stop each run once `decision_rules` decide it (dopri and rk4; IDAS runs
+    every cell to ``t_final``); False gives the full-horizon labels.
     """
     from furutagen.codegen.engine import C_METHODS
-    from furutagen.scale.closed_loop import controller_task, run_closed_loop_chunk
+    from furutagen.scale.closed_loop import controller_task, run_basin_chunk, run_closed_loop_chunk
     from furutagen.scale.runner import plan_chunks, run_tasks
     from furutagen.sim.simulation import default_tolerances
-    from furutagen.control.loop import Encoders, captured
+    from furutagen.control.loop import CAPTURE_ANGLE, CAPTURE_RATE, Encoders, wrap
 
     n, m = (grid, grid) if isinstance(grid, int) else grid
     for k in (n, m):
@@ -104,19 +225,34 @@ def basin(plant, controller, grid: int | tuple = 51, theta1_range=(-math.pi, mat
     th, dth = np.meshgrid(theta1, dtheta1, indexing="ij")
     X0 = np.column_stack([np.zeros(n * m), th.ravel(), np.zeros(n * m), dth.ravel()])
     samples = math.ceil(t_final / controller.dt)
-    chunks = plan_chunks(n * m, cost_per_run=2e-7 * samples * 4, chunk=chunk)
+    rules = decision_rules(plant, controller) if early_exit and method != "idas" else None
+    # early exit: most runs stop within the first second, so a chunk covers more of them
+    chunks = plan_chunks(n * m, cost_per_run=2e-7 * samples * 4 * (0.3 if rules else 1.0), chunk=chunk)
     ctask = controller_task(controller, Encoders())
     base = {"model": plant.model, "actuator": plant.actuator, "controller": ctask, "t_final": float(t_final),
             "method": method, "rtol": d_rtol if rtol is None else float(rtol),
             "atol": d_atol if atol is None else float(atol), "step": min(step, controller.dt),
-            "max_steps": max_steps, "P": np.array([plant.params.vector()])}
+            "max_steps": max_steps, "P": np.array([plant.params.vector()]), "rules": rules}
     tasks = [{**base, "X0": X0[a:b]} for a, b in chunks]
+    if scheduler is None:   # build or bind the library once, not once per thread
+        from furutagen.codegen.engine import load
+
+        load(plant.model, plant.actuator)
     start = time.perf_counter()
     report = None if progress is None else (lambda done, total: progress(done / total))
-    parts = run_tasks(run_closed_loop_chunk, tasks, scheduler, jobs, report)
+    # IDAS keeps the one-run-per-call loop; dopri and rk4 run a whole chunk per C call
+    parts = run_tasks(run_closed_loop_chunk if method == "idas" else run_basin_chunk, tasks, scheduler, jobs,
+                      report)
     wall = time.perf_counter() - start
     final = np.concatenate([p["final"] for p in parts]).reshape(n, m, 4)
     failed = (np.concatenate([p["rc"] for p in parts]) != 0).reshape(n, m)
-    cap = np.array([[(not failed[i, j]) and captured(final[i, j]) for j in range(m)] for i in range(n)])
+    if method == "idas":
+        decision = np.zeros((n, m), dtype=np.int32)
+        t_stop = np.full((n, m), float(t_final))
+    else:
+        decision = np.concatenate([p["decision"] for p in parts]).reshape(n, m)
+        t_stop = np.concatenate([p["t_stop"] for p in parts]).reshape(n, m)
+    at_end = (np.abs(wrap(final[..., 1])) < CAPTURE_ANGLE) & (np.abs(final[..., 3]) < CAPTURE_RATE)
+    cap = ~failed & np.where(decision == 0, at_end, decision == 1)
     return BasinResult(theta1, dtheta1, cap, failed, final, controller.describe(), float(t_final), method,
-                       wall, plant)
+                       wall, plant, decision, t_stop, rules)

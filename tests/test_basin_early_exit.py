@@ -1,0 +1,92 @@
+"""basin's early exit (issue 27): runs stopped once caught or fallen keep the full-horizon labels."""
+import json
+import math
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from furutagen.cli import main
+from furutagen.control.loop import CAPTURE_ANGLE, CAPTURE_RATE, make_controller, wrap
+from furutagen.model.plant import preset_plant
+from furutagen.scale.basin import basin, decision_rules
+
+
+def qube(**changes):
+    p = preset_plant("qube2")
+    return p.with_params(p.params.replace(**changes)) if changes else p
+
+
+@pytest.mark.parametrize("kind, changes, grid", [("lqr", {}, (24, 20)), ("swingup", {"u_max": 5.0}, (12, 10))])
+def test_early_exit_labels_equal_the_full_horizon(kind, changes, grid):
+    plant = qube(**changes)
+    ctrl = make_controller(plant, kind, 0.002)
+    full = basin(plant, ctrl, grid=grid, t_final=5.0, early_exit=False)
+    fast = basin(plant, ctrl, grid=grid, t_final=5.0)
+    assert np.all(full.decision == 0) and full.rules is None
+    differ = fast.captured != full.captured
+    # the issue's bound: at most 0.1 % of the cells may differ, and those are listed as uncertain
+    assert differ.sum() <= 1e-3 * differ.size
+    assert np.all(fast.uncertain[differ])
+    # the rules decide most runs early (not a speed-up in name only) ...
+    assert np.sum(fast.decision == 1) > 0
+    if kind == "lqr":
+        assert np.sum(fast.decision == 2) > 0
+    assert np.mean(fast.t_stop) < 0.6 * 5.0
+    # ... and the runs they do not decide are the same computation, bit for bit
+    end = fast.decision == 0
+    assert np.array_equal(fast.final[end], full.final[end])
+    # an early "caught" is a captured run, an early "fallen" is not
+    assert np.all(full.captured[fast.decision == 1]) and not np.any(full.captured[fast.decision == 2])
+
+
+def test_from_the_far_ellipsoid_every_run_is_captured_in_the_promised_time():
+    """The caught rule's premise: from V = far_level the closed loop reaches the capture box
+    within the samples the decay rate promises (seeded points on the ellipsoid's surface)."""
+    from furutagen.codegen.engine import load
+    from furutagen.scale.closed_loop import controller_task, run_basin_chunk
+    from furutagen.control.loop import Encoders
+
+    plant = qube()
+    ctrl = make_controller(plant, "lqr", 0.002)
+    rules = decision_rules(plant, ctrl)
+    P = np.array(rules["P"])
+    assert 0 < rules["caught_level"] < rules["far_level"] and 0 < rules["decay"] < 1
+    rng = np.random.default_rng(27)
+    d = rng.normal(size=(40, 4))
+    e = d * np.sqrt(rules["far_level"] / np.einsum("ij,jk,ik->i", d, P, d))[:, None]   # V(e) = far_level
+    need = math.ceil(math.log(rules["caught_level"] / rules["far_level"]) / math.log(rules["decay"]))
+    t_final = (need + 1) * ctrl.dt
+    load(plant.model, plant.actuator)
+    task = {"model": plant.model, "actuator": plant.actuator, "controller": controller_task(ctrl, Encoders()),
+            "t_final": t_final, "method": "rk4", "rtol": 1e-6, "atol": 1e-8, "step": 1e-3,
+            "max_steps": 500_000, "P": plant.params.vector(), "rules": None, "X0": e}
+    out = run_basin_chunk(task)
+    assert np.all(out["rc"] == 0) and np.all(out["decision"] == 0)
+    x = out["final"]
+    assert np.all(np.abs(wrap(x[:, 1])) < CAPTURE_ANGLE) and np.all(np.abs(x[:, 3]) < CAPTURE_RATE)
+    V = np.einsum("ij,jk,ik->i", np.column_stack([wrap(x[:, 0]), wrap(x[:, 1]), x[:, 2], x[:, 3]]), P,
+                  np.column_stack([wrap(x[:, 0]), wrap(x[:, 1]), x[:, 2], x[:, 3]]))
+    assert np.all(V < rules["caught_level"])
+
+
+def test_no_fallen_rule_without_an_input_limit():
+    plant = preset_plant("paper")     # a torque source without u_max: nothing limits the arm's speed
+    rules = decision_rules(plant, make_controller(plant, "lqr", 0.002))
+    assert rules["spin_rate"] == 0.0 and rules["caught_level"] > 0
+
+
+def test_basin_cli_reports_the_rule_and_full_horizon_flag(tmp_path):
+    runner = CliRunner()
+    args = ["basin", "--preset", "qube2", "--grid", "9", "--t-final", "3", "--no-plots", "--quiet"]
+    r = runner.invoke(main, [*args, "--out", str(tmp_path / "a")])
+    assert r.exit_code == 0, r.output
+    fast = json.loads((tmp_path / "a" / "basin.json").read_text())
+    ee = fast["early_exit"]
+    assert ee["caught_early"] + ee["fallen_early"] + ee["ran_to_t_final"] == 81
+    assert isinstance(fast["uncertain"], list) and "caught" in ee["rule"]
+    r = runner.invoke(main, [*args, "--full-horizon", "--out", str(tmp_path / "b")])
+    assert r.exit_code == 0, r.output
+    full = json.loads((tmp_path / "b" / "basin.json").read_text())
+    assert full["early_exit"] is None and full["uncertain"] == []
+    assert full["captured"] == fast["captured"]
