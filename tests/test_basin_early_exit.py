@@ -44,8 +44,8 @@ def test_from_the_far_ellipsoid_every_run_is_captured_in_the_promised_time():
     """The caught rule's premise: from V = far_level the closed loop reaches the capture box
     within the samples the decay rate promises (seeded points on the ellipsoid's surface)."""
     from furutagen.codegen.engine import load
-    from furutagen.scale.closed_loop import controller_task, run_basin_chunk
     from furutagen.control.loop import Encoders
+    from furutagen.scale.closed_loop import controller_task, run_basin_chunk
 
     plant = qube()
     ctrl = make_controller(plant, "lqr", 0.002)

@@ -16,9 +16,7 @@ from dataclasses import dataclass, field
 from functools import lru_cache
 
 import numpy as np
-import sympy as sp
 
-from furutagen.model import symbols as S
 from furutagen.core.errors import InputError
 from furutagen.model.params import PRESETS, Params
 
@@ -36,6 +34,9 @@ def symbolic_AB(plant, k: int):
 
 @lru_cache(maxsize=None)
 def _symbolic_AB(d, actuator: str, k: int):
+    import sympy as sp
+
+    from furutagen.model import symbols as S
     from furutagen.model.plant import friction_expr, torque_expr
 
     v = sp.Matrix(d.dq)
@@ -221,13 +222,16 @@ def observability(A, C, eigenvalues=None, rel_tol: float = RANK_TOL) -> RankTest
     return controllability(A.T, np.asarray(C, float).reshape(-1, A.shape[0]).T, eigenvalues, rel_tol)
 
 
-def linearize(plant="paper", params: Params | None = None, ks=range(-2, 3)) -> list[Equilibrium]:
+def linearize(plant="paper", params: Params | None = None, ks=range(-2, 3),
+              symbolic: bool = True) -> list[Equilibrium]:
     """Linearize ``plant`` at theta1 = k pi for each k; see the module docstring.
 
     Parameters
     ----------
     plant : Plant, or a model name used with ``params`` (default the paper preset)
     ks : integers k, |k| <= 1000
+    symbolic : False: A and B from CasADi's AD of the graph only (exact to rounding, no sympy,
+        milliseconds instead of seconds; A_sym/B_sym None, casadi_max_abs_difference 0)
 
     Returns
     -------
@@ -244,7 +248,10 @@ def linearize(plant="paper", params: Params | None = None, ks=range(-2, 3)) -> l
     if len(ks) > 100 or any(isinstance(k, int) and abs(k) > 1000 for k in ks):
         raise InputError(f"at most 100 equilibria with |k| <= 1000 are linearized, got {len(ks)} "
                          f"(k from {min(ks)} to {max(ks)})")
-    values = {S.P[n]: v for n, v in params.as_dict().items()}
+    if symbolic:
+        from furutagen.model import symbols as S
+
+        values = {S.P[n]: v for n, v in params.as_dict().items()}
     cm = plant.casadi
     p = params.vector()
     m1g_l1 = params.m1 * params.g * params.l1
@@ -252,11 +259,16 @@ def linearize(plant="paper", params: Params | None = None, ks=range(-2, 3)) -> l
     for k in ks:
         if isinstance(k, bool) or not isinstance(k, int):
             raise InputError(f"k must be an integer, got {k!r}")
-        A_sym, B_sym = symbolic_AB(plant, k)
-        A = np.array(A_sym.xreplace(values), dtype=float)
-        B = np.array(B_sym.xreplace(values), dtype=float)
         Ac, Bc = cm.linear([0, k * np.pi, 0, 0], 0.0, p)
-        diff = max(np.max(np.abs(np.array(Ac) - A)), np.max(np.abs(np.array(Bc) - B)))
+        if symbolic:
+            A_sym, B_sym = symbolic_AB(plant, k)
+            A = np.array(A_sym.xreplace(values), dtype=float)
+            B = np.array(B_sym.xreplace(values), dtype=float)
+            diff = max(np.max(np.abs(np.array(Ac) - A)), np.max(np.abs(np.array(Bc) - B)))
+        else:
+            A_sym = B_sym = None
+            A, B = np.array(Ac, dtype=float).reshape(4, 4), np.array(Bc, dtype=float).reshape(4, 1)
+            diff = 0.0
         zero_cols, rest = structural_states(A)
         eig = np.concatenate([np.zeros(len(zero_cols), complex),
                               np.linalg.eigvals(A[np.ix_(rest, rest)]).astype(complex)])
@@ -317,6 +329,9 @@ def potential_check(params: Params | None = None, ks=range(-3, 4)) -> list[dict]
 
     Computed from U's symbolic derivatives at each k pi: U' = 0 and the sign of U''.
     """
+    import sympy as sp
+
+    from furutagen.model import symbols as S
     from furutagen.model.derivation import derive
 
     params = params or PRESETS["paper"]

@@ -159,7 +159,7 @@ def design_lqr(plant, q=None, r=None, dt: float | None = None, dt_option: str = 
     from furutagen.analysis.linearization import linearize
 
     Q, R = _weights(plant, q, r)
-    eq = linearize(plant, None, [0])[0]
+    eq = linearize(plant, None, [0], symbolic=False)[0]   # CasADi's AD: no sympy, milliseconds
     if not eq.controllable:
         raise InputError("the plant is not controllable at the upright: no LQR gain exists")
     A, B = eq.A, eq.B

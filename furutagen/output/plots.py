@@ -46,6 +46,11 @@ def _margins(fig, left, bottom, right, top):
     fig.subplots_adjust(left=left / w, bottom=bottom / h, right=1 - right / w, top=1 - top / h)
 
 
+#: Margins (left, bottom, right, top), inches, of the one-axes time plots: room for the tick
+#: labels, the axis labels and the title, so they render once (``png(fig, tight=False)``).
+TIME_MARGINS = (0.95, 0.6, 0.25, 0.45)
+
+
 def _axes(ax, figsize=(7, 3.6), projection=None, margins=None):
     """The given axes and their figure, or a new figure of one axes (with `_margins` if given)."""
     if ax is not None:
@@ -58,7 +63,7 @@ def _axes(ax, figsize=(7, 3.6), projection=None, margins=None):
 
 def torque(t, tau, ax=None, title="Motor torque (paper Fig. 7)"):
     """Torque profile: t (N,) s, tau (N,) N m."""
-    fig, ax = _axes(ax)
+    fig, ax = _axes(ax, margins=TIME_MARGINS)
     ax.step(t, tau, where="post", color="tab:green", label=r"$\tau$")
     ax.set(xlabel="time t [s]", ylabel=r"torque $\tau$ [N m]", title=title)
     ax.grid(alpha=0.3)
@@ -69,6 +74,8 @@ def torque(t, tau, ax=None, title="Motor torque (paper Fig. 7)"):
 def motor_input(t, u, tau, title="Motor voltage and the torque it gives on the arm"):
     """Two panels sharing time: the applied voltage u (N,) V and the motor torque tau (N,) N m."""
     fig = Figure(figsize=(7, 4.8))
+    _margins(fig, *TIME_MARGINS)
+    fig.subplots_adjust(hspace=0.12)
     ax_u, ax_t = fig.subplots(2, 1, sharex=True)
     ax_u.step(t, u, where="post", color="tab:purple", label="applied voltage $u$ (after saturation)")
     ax_u.set(ylabel="voltage $u$ [V]", title=title)
@@ -86,6 +93,8 @@ def closed_loop(t, u, mode, energy, energy_ref, u_max, unit, title="Closed loop:
     import numpy as np
 
     fig = Figure(figsize=(7, 6.4))
+    _margins(fig, *TIME_MARGINS)
+    fig.subplots_adjust(hspace=0.12)
     ax_u, ax_m, ax_e = fig.subplots(3, 1, sharex=True, gridspec_kw={"height_ratios": [2, 1, 2]})
     ax_u.step(t, u, where="post", color="tab:purple", label=f"applied input $u$ [{unit}]")
     if np.isfinite(u_max):
@@ -109,7 +118,7 @@ def closed_loop(t, u, mode, energy, energy_ref, u_max, unit, title="Closed loop:
 def state(t, values, name, label, ax=None, title=None):
     """One state against time: values (N,), ``name`` a key of `STATE_LABELS`."""
     sym, unit, what = STATE_LABELS[name]
-    fig, ax = _axes(ax)
+    fig, ax = _axes(ax, margins=TIME_MARGINS)
     ax.plot(t, values, label=label)
     ax.set(xlabel="time t [s]", ylabel=f"{sym} [{unit}]", title=title or f"{what.capitalize()}")
     ax.grid(alpha=0.3)
@@ -213,6 +222,8 @@ def poses(times, states, L0, L1, title="Pose of arm and pendulum (paper Fig. 5)"
     cols = min(3, k)
     rows = -(-k // cols)
     fig = Figure(figsize=(3.6 * cols, 3.4 * rows))
+    _margins(fig, 0.15, 0.1, 0.15, 0.55)   # no ticks; the panel titles and the suptitle
+    fig.subplots_adjust(wspace=0.08, hspace=0.2)
     axes = np.atleast_1d(fig.subplots(rows, cols, squeeze=False)).ravel()
     for i, ax in enumerate(axes):
         if i >= k:

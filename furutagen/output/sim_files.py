@@ -79,27 +79,30 @@ def render(result: SimulationResult, others: list[SimulationResult], plots_on: b
         from furutagen.control.swingup import pendulum_energy
 
         ref = (result.controller.get("settings") or {}).get("energy_ref", 0.0)
+        # the figures of a run have fixed layouts (`plots.TIME_MARGINS`): each renders once
         files["control.png"] = plots.png(plots.closed_loop(
             t, result.u, result.mode, pendulum_energy(result.params, result.x[:, 1], result.x[:, 3]),
             ref, result.params.u_max, result.plant.input_unit,
-            title=f"Closed loop ({result.controller['kind']}, sampled every {result.controller['dt']:g} s)"))
+            title=f"Closed loop ({result.controller['kind']}, sampled every {result.controller['dt']:g} s)"),
+            tight=False)
     # the paper's figure numbers only where the run is the paper's kind (open loop, torque input)
     paper_like = result.controller is None and result.plant.actuator == "torque"
     if result.plant.actuator == "dcmotor":
-        files["input.png"] = plots.png(plots.motor_input(t, result.u, result.tau))
+        files["input.png"] = plots.png(plots.motor_input(t, result.u, result.tau), tight=False)
     else:
         files["torque.png"] = plots.png(plots.torque(
-            t, result.tau, title="Motor torque" + (" (paper Fig. 7)" if paper_like else "")))
+            t, result.tau, title="Motor torque" + (" (paper Fig. 7)" if paper_like else "")), tight=False)
     figure_numbers = {"theta1": 12, "theta0": 13, "dtheta1": 14, "dtheta0": 15}
     for name, fig_no in figure_numbers.items():
         i = plots.STATE_INDEX[name]
         what = plots.STATE_LABELS[name][2].capitalize()
         files[f"{name}.png"] = plots.png(plots.state(
-            t, result.x[:, i], name, _label(result), title=f"{what} (paper Fig. {fig_no})" if paper_like else what))
+            t, result.x[:, i], name, _label(result), title=f"{what} (paper Fig. {fig_no})" if paper_like else what),
+            tight=False)
     p = result.params
     snap = snapshot_times(result.t_final)
     states = np.array([np.interp(snap, t, result.x[:, i]) for i in range(4)]).T
-    files["poses.png"] = plots.png(plots.poses(snap, states, p.L0, p.L1))
+    files["poses.png"] = plots.png(plots.poses(snap, states, p.L0, p.L1), tight=False)
     for other in others:
         tag = other.model + ("_pinocchio" if other.engine == "pinocchio" else f"_{other.engine}")
         for name, fig_no in {"theta1": 16, "theta0": 17, "dtheta1": 18, "dtheta0": 19}.items():
