@@ -184,10 +184,15 @@ def simulate_batch(x0s, params: Params | list | None = None, plant="paper", u=No
         chunk_runs = max(1, min(chunk_runs_max, math.ceil(runs / (4 * jobs))))
     elif chunk_runs is None:
         chunk_runs = chunk_runs_max
+    # keep="final" on dopri or rk4: the C computes only the grid (0, t_final). Their steps never
+    # depend on the output times (dopri's outputs come from its continuous extension, rk4's step
+    # count from dt alone) and the row at t_final is the state there, so the kept row is the
+    # same bit for bit, without interpolating the other points - 2 rows of work per run.
+    c_points, c_rows = (2, np.array([1])) if keep == "final" and method in ("dopri", "rk4") else (points, rows)
     base = {"model": plant.model, "actuator": plant.actuator,
             "segments": [(s.start, s.end, s.offset, s.amp, s.freq) for s in profile.segments],
-            "t_final": float(t_final), "points": points, "method": method, "rtol": rtol, "atol": atol,
-            "dt": float(dt), "max_steps": int(max_steps), "rows": rows, "with_energy": with_energy}
+            "t_final": float(t_final), "points": c_points, "method": method, "rtol": rtol, "atol": atol,
+            "dt": float(dt), "max_steps": int(max_steps), "rows": c_rows, "with_energy": with_energy}
     chunks = [(a, min(runs, a + chunk_runs)) for a in range(0, runs, chunk_runs)]
     tasks = [{**base, "X0": X0[a:b], "P": P[a:b]} for a, b in chunks]
     x = np.zeros((runs, len(rows), 4))
