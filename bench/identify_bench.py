@@ -29,6 +29,22 @@ COUNTS = 2048
 Q = 2 * math.pi / COUNTS
 SIGMA = Q / math.sqrt(12)
 FREE = ("I0", "I1", "b1", "fc0")
+#: The six-parameter case of issue 27 (adds the arm's viscous friction and the motor constant).
+FREE6 = ("I0", "I1", "b0", "b1", "fc0", "km")
+
+
+def cpu_now():
+    """CPU seconds of this process and its finished children (the JIT's compiler runs)."""
+    import resource
+
+    ch = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return time.process_time() + ch.ru_utime + ch.ru_stime
+
+
+def timed_identify(base, log, free, jit=True):
+    c0 = cpu_now()
+    fit = identify(base, log, list(free), encoder_counts=COUNTS, jit=jit)
+    return fit, cpu_now() - c0
 
 
 def make_log():
@@ -90,11 +106,13 @@ def single_shooting(base, log, x_init):
 
     z0 = np.concatenate([np.ones(4), x_init])
     start = time.perf_counter()
+    c0 = cpu_now()
     sol = least_squares(residual, z0, method="trf", x_scale="jac", bounds=(
         np.concatenate([[1e-6, 1e-6, 0, 0], -np.inf * np.ones(4)]), np.inf * np.ones(8)), max_nfev=200)
     wall = time.perf_counter() - start
+    cpu = cpu_now() - c0
     est = dict(zip(FREE, (sol.x[:4] * scale).tolist()))
-    return {"wall_time_s": wall, "cost": float(sol.cost), "nfev": int(sol.nfev), "estimates": est,
+    return {"wall_time_s": wall, "cpu_s": cpu, "cost": float(sol.cost), "nfev": int(sol.nfev), "estimates": est,
             "status": sol.message}
 
 
@@ -107,11 +125,20 @@ def main():
     vel = np.gradient(log.theta, log.t, axis=0)[0]
     x_init = np.array([*log.theta[0], *vel])
     pairs = []
+    import os
+
     for _ in range(args.pairs):          # A B A B: both see the same machine load
-        fit = identify(base, log, list(FREE), encoder_counts=COUNTS)
+        load = os.getloadavg()[0]
+        fit, cpu = timed_identify(base, log, FREE)
+        interp, cpu_interp = timed_identify(base, log, FREE, jit=False)
         ss = single_shooting(base, log, x_init)
-        pairs.append({"furutagen_s": fit.wall_time_s, "scipy_s": ss["wall_time_s"],
-                      "ratio": ss["wall_time_s"] / fit.wall_time_s})
+        pairs.append({"furutagen_s": fit.wall_time_s, "furutagen_cpu_s": cpu,
+                      "furutagen_interpreted_s": interp.wall_time_s, "furutagen_interpreted_cpu_s": cpu_interp,
+                      "scipy_s": ss["wall_time_s"], "scipy_cpu_s": ss["cpu_s"],
+                      "ratio": ss["wall_time_s"] / fit.wall_time_s, "cpu_ratio": ss["cpu_s"] / cpu,
+                      "load": load})
+        print(json.dumps(pairs[-1]), flush=True)
+    six, six_cpu = timed_identify(base, log, FREE6)
     ms_cost = 0.5 * log.n * (fit.rms_residual["theta0"] ** 2 + fit.rms_residual["theta1"] ** 2) / SIGMA ** 2
     ratios = [p["ratio"] for p in pairs]
     truth = {n: getattr(true.params, n) for n in FREE}
@@ -121,7 +148,12 @@ def main():
                                            "std_errors": fit.std_errors},
            "scipy_least_squares_single_shooting": ss,
            "pairs": pairs,
-           "speedup": {"median": float(np.median(ratios)), "min": min(ratios), "max": max(ratios)}}
+           "speedup": {"median": float(np.median(ratios)), "min": min(ratios), "max": max(ratios)},
+           "cpu_speedup_median": float(np.median([p["cpu_ratio"] for p in pairs])),
+           "six_parameters": {"free": list(FREE6), "wall_time_s": six.wall_time_s, "cpu_s": six_cpu,
+                              "iterations": six.iterations, "estimates": six.estimates,
+                              "std_errors": six.std_errors,
+                              "truth": {n: getattr(true.params, n) for n in FREE6}}}
     print(json.dumps(res, indent=2))
     if args.json:
         with open(args.json, "w") as fh:
