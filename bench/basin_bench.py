@@ -51,7 +51,8 @@ def agreement(grid):
 
 def whole_process(args):
     load = os.getloadavg()[0]
-    proc = subprocess.run(["/usr/bin/time", "-f", "TIME %e %U %S", *args], capture_output=True, text=True)
+    proc = subprocess.run(["/usr/bin/time", "-f", "TIME %e %U %S", *args], capture_output=True, text=True,
+                          check=False)
     if proc.returncode != 0:
         raise RuntimeError(proc.stderr[-2000:])
     wall, user, sys_ = (float(v) for v in re.search(r"TIME ([\d.]+) ([\d.]+) ([\d.]+)", proc.stderr).groups())
@@ -81,7 +82,9 @@ def main():
                       "cpu_ratio": full["cpu_s"] / fast["cpu_s"], "cells_differ": differ,
                       "uncertain": len(e["uncertain"])})
         print(json.dumps(pairs[-1]), flush=True)
-    med = lambda key, sub: statistics.median(p[key][sub] for p in pairs)   # noqa: E731
+    def med(key, sub):
+        return statistics.median(p[key][sub] for p in pairs)
+
     res["whole_process"] = {"grid": a.grid, "pairs": pairs,
                             "median": {"early_wall_s": med("early_exit", "wall_s"),
                                        "early_cpu_s": med("early_exit", "cpu_s"),

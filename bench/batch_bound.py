@@ -53,7 +53,7 @@ print((time.perf_counter() - t0) / len(sample), (time.thread_time() - c0) / len(
 
 
 def run(code):
-    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=False)
     if proc.returncode != 0:
         raise RuntimeError(proc.stderr[-3000:])
     out = proc.stdout
