@@ -23,7 +23,7 @@ import numpy as np
 
 
 def agreement(grid):
-    from furutagen.control.loop import make_controller
+    from furutagen.control.controllers import make_controller
     from furutagen.model.plant import preset_plant
     from furutagen.scale.basin import basin
 

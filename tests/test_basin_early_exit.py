@@ -7,7 +7,8 @@ import pytest
 from click.testing import CliRunner
 
 from furutagen.cli import main
-from furutagen.control.loop import CAPTURE_ANGLE, CAPTURE_RATE, make_controller, wrap
+from furutagen.control.controllers import make_controller
+from furutagen.sim.closed_loop import CAPTURE_ANGLE, CAPTURE_RATE, wrap
 from furutagen.model.plant import preset_plant
 from furutagen.scale.basin import basin, decision_rules
 
@@ -44,7 +45,7 @@ def test_from_the_far_ellipsoid_every_run_is_captured_in_the_promised_time():
     """The caught rule's premise: from V = far_level the closed loop reaches the capture box
     within the samples the decay rate promises (seeded points on the ellipsoid's surface)."""
     from furutagen.codegen.engine import load
-    from furutagen.control.loop import Encoders
+    from furutagen.sim.closed_loop import Encoders
     from furutagen.scale.closed_loop import controller_task, run_basin_chunk
 
     plant = qube()

@@ -23,7 +23,8 @@ from functools import lru_cache
 from importlib import metadata
 from pathlib import Path
 
-PACKAGE = Path(__file__).resolve().parent
+MODEL_DIR = Path(__file__).resolve().parent        # furutagen/model
+PACKAGE = MODEL_DIR.parent                          # furutagen: every source the generated C depends on
 #: Modules whose source decides the CasADi Functions of a hand-derived plant.
 MODEL_SOURCES = ("symbols.py", "dynamics.py", "derivation.py", "plant.py", "params.py",
                  "casadi_model.py", "modelcache.py")
@@ -53,16 +54,15 @@ def _versions() -> dict:
     return out
 
 
-def _source_bytes(names, base: Path = PACKAGE) -> bytes:
-    return b"".join(n.encode() + b"\0" + (base / n).read_bytes() + b"\0" for n in names)
+def _source_bytes(names, root: Path = PACKAGE) -> bytes:
+    return b"".join(n.encode() + b"\0" + (root / n).read_bytes() + b"\0" for n in names)
 
 
 @lru_cache(maxsize=None)
 def _all_sources() -> tuple:
-    # the whole package (furutagen/), not only model/: the C templates live in codegen/
-    files = [p for p in PACKAGE.parent.rglob("*") if p.is_file() and "__pycache__" not in p.parts
+    files = [p for p in PACKAGE.rglob("*") if p.is_file() and "__pycache__" not in p.parts
              and p.suffix not in (".pyc", ".so", ".o")]
-    return tuple(sorted(str(p.relative_to(PACKAGE.parent)) for p in files))
+    return tuple(sorted(str(p.relative_to(PACKAGE)) for p in files))
 
 
 def _digest(parts: bytes) -> str:
@@ -72,13 +72,13 @@ def _digest(parts: bytes) -> str:
 def model_key() -> str:
     """Hash of the versions and `MODEL_SOURCES` (the folder name under ``models/``)."""
     v = _versions()
-    return _digest(repr(sorted(v.items())).encode() + _source_bytes(MODEL_SOURCES))
+    return _digest(repr(sorted(v.items())).encode() + _source_bytes(MODEL_SOURCES, MODEL_DIR))
 
 
 def c_key() -> str:
     """Hash of the versions and every source file of the package (the generated C's inputs)."""
     v = _versions()
-    return _digest(b"c\0" + repr(sorted(v.items())).encode() + _source_bytes(_all_sources(), PACKAGE.parent))
+    return _digest(b"c\0" + repr(sorted(v.items())).encode() + _source_bytes(_all_sources()))
 
 
 def model_path(model: str, actuator: str) -> Path:

@@ -3,7 +3,7 @@
 Every grid point (theta1, dtheta1), with the arm at rest at theta0 = 0, is one closed-loop run of
 ``t_final`` seconds (the controller sampled every ``dt``, the input held and clipped at u_max);
 it is *captured* when at ``t_final`` the pendulum is within 2° of the upright and turns slower
-than 0.5 rad/s (`furutagen.control.loop.captured`). theta1 is periodic, so the grid covers one
+than 0.5 rad/s (`furutagen.sim.closed_loop.captured`). theta1 is periodic, so the grid covers one
 turn [-pi, pi) and the figures show the plane and the cylinder.
 
 The runs are calls of the C library's ``furuta_closed_loop`` through ctypes from a thread pool
@@ -142,7 +142,7 @@ def decision_rules(plant, controller) -> dict | None:
     from scipy.linalg import solve_discrete_lyapunov
 
     from furutagen.analysis.linearization import linearize
-    from furutagen.control.loop import CAPTURE_ANGLE, CAPTURE_RATE
+    from furutagen.sim.closed_loop import CAPTURE_ANGLE, CAPTURE_RATE
     from furutagen.control.lqr import zoh
 
     if controller.dt is None or controller.kind not in ("lqr", "swingup"):
@@ -191,15 +191,15 @@ def basin(plant, controller, grid: int | tuple = 51, theta1_range=(-math.pi, mat
           early_exit: bool = True) -> BasinResult:
     """Map where ``controller`` (a furutagen LQR or swing-up controller) catches the pendulum.
 
-    ``scheduler``/``chunk`` as in `furutagen.scale.runner` (threads by default, or Dask).
+    ``scheduler``/``chunk`` as in `furutagen.core.executor` (threads by default, or Dask).
     ``early_exit``: stop each run once `decision_rules` decide it (dopri and rk4; IDAS runs
     every cell to ``t_final``); False gives the full-horizon labels.
     """
     from furutagen.codegen.engine import C_METHODS
+    from furutagen.core.executor import plan_chunks, run_tasks
     from furutagen.scale.closed_loop import controller_task, run_basin_chunk, run_closed_loop_chunk
-    from furutagen.scale.runner import plan_chunks, run_tasks
+    from furutagen.sim.closed_loop import CAPTURE_ANGLE, CAPTURE_RATE, Encoders, wrap
     from furutagen.sim.simulation import default_tolerances
-    from furutagen.control.loop import CAPTURE_ANGLE, CAPTURE_RATE, Encoders, wrap
 
     n, m = (grid, grid) if isinstance(grid, int) else grid
     for k in (n, m):

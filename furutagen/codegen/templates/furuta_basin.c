@@ -22,7 +22,10 @@ static int caught(const furuta_basin_rules *r, const furuta_controller *c, int m
                   long samples_left) {
     furuta_real e[NX];
     double v, need;
-    if (!(r->caught_level > 0) || mode != FURUTA_MODE_CATCH || c->encoder_counts > 0) return 0;
+    /* the rule is about the plain LQR on the true state: not with encoders (an estimator) or a
+       friction feedforward added to it */
+    if (!(r->caught_level > 0) || mode != FURUTA_MODE_CATCH || c->encoder_counts > 0 || c->ff_amplitude != 0)
+        return 0;
     e[0] = furuta_wrap(x[0]);
     e[1] = furuta_wrap(x[1]);
     e[2] = x[2];

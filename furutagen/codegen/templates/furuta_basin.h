@@ -5,7 +5,8 @@
  *
  * Every run is the closed loop of furuta_closed_loop (same controller, same integrator, same
  * samples); after the controller's sample at t_k the run may stop early:
- *   caught  - the controller is in its LQR (catch) mode, it sees the true state, and
+ *   caught  - the controller is in its LQR (catch) mode, it sees the true state (no encoders,
+ *             no friction feedforward), and
  *             V = e' P e < caught_level, e = (wrap th0, wrap th1, dth0, dth1): P and the level
  *             come from the sampled closed loop's Lyapunov function (V shrinks by at least the
  *             factor decay per sample), the level small enough that the ellipsoid lies inside

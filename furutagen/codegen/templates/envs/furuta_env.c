@@ -2,20 +2,18 @@
 /*
  * furuta_env.c - the stepping loops of furutagen's Gymnasium environments (furutagen.envs):
  * one control period = n classic RK4 steps of length h (furuta_rk4_step) with the input held,
- * for one state or for a batch of states in one call. Built by furutagen.interop.cbuild with
+ * for one state or for a batch of states in one call. Built by furutagen.codegen.cbuild with
  * hidden visibility: only these functions are exported.
+ *
+ * The single environment calls furuta_env_run(env, u) once per step: the loop, the observation
+ * (in the environment's sign convention), the info values, the reward and the termination in one
+ * foreign call, so that the Python side of a step only builds the info dict. The rewards are
+ * those of furutagen.envs.core's tasks (Task.reward, the reference; tests compare the two).
  */
 #include <math.h>
 #include <string.h>
 
-#include "furuta.h"
-
-#define ENV_EXPORT __attribute__((visibility("default")))
-
-ENV_EXPORT int furuta_env_step(furuta_real x[FURUTA_NX], furuta_real u, const furuta_real p[FURUTA_NP],
-                               furuta_real h, int n);
-ENV_EXPORT int furuta_env_step_batch(int count, furuta_real *X, const furuta_real *U, const furuta_real *P,
-                                     int p_stride, furuta_real h, int n, int *finite);
+#include "furuta_env.h"
 
 /* x (in/out) after n RK4 steps of h under the input u; 0, or -1 if the state is not finite. */
 int furuta_env_step(furuta_real x[FURUTA_NX], furuta_real u, const furuta_real p[FURUTA_NP], furuta_real h, int n) {
@@ -42,4 +40,94 @@ int furuta_env_step_batch(int count, furuta_real *X, const furuta_real *U, const
         bad += !ok;
     }
     return bad;
+}
+
+/* a mod m (m > 0) as Python's float % and numpy's np.mod compute it, into [0, m). */
+static double py_mod(double a, double m) {
+    double r = fmod(a, m);
+    if (r != 0 && r < 0) r += m;
+    return r;
+}
+
+static furuta_real clip(furuta_real v, furuta_real r) { return v > r ? r : v < -r ? -r : v; }
+
+/* Angle into [-pi, pi) (gym-brt's normalisation of alpha). */
+static furuta_real wrap_pi(furuta_real a) {
+    const double pi = 3.14159265358979323846;
+    return (furuta_real)(py_mod((double)a + pi, 2 * pi) - pi);
+}
+
+/* Observation and aux of the current state with the input u held (u as given: it is saturated
+   here as in the model), written into row `row` of obs and states (each skipped if NULL), and
+   row advanced. 0, or -1 if the state is not finite (obs then of the state with its non-finite
+   entries replaced by 0). */
+int furuta_env_observe(furuta_env *e, furuta_real u) {
+    furuta_real s = e->quanser ? -1 : 1, xs[FURUTA_NX], ua = 0, tau = 0;
+    float obs[6];
+    int i, ok = 1, nobs = e->angles ? 4 : 6;
+    for (i = 0; i < FURUTA_NX; i++) {
+        if (!isfinite(e->x[i])) {
+            e->x[i] = 0;
+            ok = 0;
+        }
+    }
+    xs[0] = e->x[0];
+    xs[1] = s * e->x[1];
+    xs[2] = e->x[2];
+    xs[3] = s * e->x[3];
+    furuta_actuator(e->x, u, e->p, &ua, &tau);
+    for (i = 0; i < FURUTA_NX; i++) e->aux[i] = xs[i];
+    if (e->states) memcpy(e->states + (size_t)e->row * FURUTA_NX, xs, sizeof xs);
+    e->aux[4] = ua;
+    e->aux[5] = tau;
+    e->aux[6] = furuta_energy(e->x, e->p);
+    e->aux[7] = wrap_pi(xs[1]);
+    if (e->angles) {
+        obs[0] = (float)clip(xs[0], FURUTA_ENV_ARM_OBS);
+        obs[1] = (float)e->aux[7];
+        obs[2] = (float)clip(xs[2], e->max_rate);
+        obs[3] = (float)clip(xs[3], e->max_rate);
+    } else {
+        obs[0] = (float)cos(xs[0]);
+        obs[1] = (float)sin(xs[0]);
+        obs[2] = (float)cos(xs[1]);
+        obs[3] = (float)sin(xs[1]);
+        obs[4] = (float)clip(xs[2], e->max_rate);
+        obs[5] = (float)clip(xs[3], e->max_rate);
+    }
+    if (e->obs) memcpy(e->obs + (size_t)e->row * (size_t)nobs, obs, sizeof(float) * (size_t)nobs);
+    e->row++;
+    return ok ? 0 : -1;
+}
+
+/* One control period under u (held, saturated inside the model), furuta_env_observe, the reward
+   into aux[8] and the termination code (FURUTA_ENV_*). */
+int furuta_env_run(furuta_env *e, furuta_real u) {
+    const double pi = 3.14159265358979323846;
+    int bad = furuta_env_step(e->x, u, e->p, e->h, e->n);
+    furuta_real r, eff, up;
+    if (furuta_env_observe(e, u) != 0 || bad) {
+        e->aux[8] = 0;
+        return FURUTA_ENV_NONFINITE;
+    }
+    if (fabs(e->x[0]) > e->arm_limit) {
+        e->aux[8] = -e->arm_penalty;
+        return FURUTA_ENV_ARM;
+    }
+    eff = e->aux[4] / e->u_max;
+    eff = e->effort_weight * eff * eff;
+    up = fabs(pi - py_mod(pi - e->x[1], 2 * pi));   /* |wrap(theta1)|, wrap into (-pi, pi] */
+    switch (e->reward_kind) {
+    case FURUTA_ENV_REWARD_COSINE:
+        r = 0.5 * (1.0 + cos(e->x[1])) - eff;
+        break;
+    case FURUTA_ENV_REWARD_QUBE:
+        r = 1.0 - (0.8 * up + 0.2 * fabs(e->x[0])) / pi;
+        r = (r > 0 ? r : 0) - eff;
+        break;
+    default:
+        r = 1.0 - eff;
+    }
+    e->aux[8] = r;
+    return up > e->band ? FURUTA_ENV_FELL : FURUTA_ENV_RUNNING;
 }
