@@ -96,8 +96,8 @@ def run_basin_chunk(task: dict) -> dict:
     lib = _bind_basin(load(task["model"], task["actuator"]))
     c = _Controller()
     for name, value in task["controller"].items():
-        if name == "K":
-            c.K = (ctypes.c_double * 4)(*value)
+        if isinstance(value, list):
+            getattr(c, name)[:] = value
         else:
             setattr(c, name, value)
     opt = _Options(C_METHODS[task["method"]], task["rtol"], task["atol"], task["step"], task["max_steps"])
