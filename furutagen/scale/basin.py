@@ -147,7 +147,7 @@ def decision_rules(plant, controller) -> dict | None:
 
     if controller.dt is None or controller.kind not in ("lqr", "swingup"):
         return None
-    eq = linearize(plant, None, [0])[0]
+    eq = linearize(plant, None, [0], symbolic=False)[0]
     K = np.asarray(controller.K, dtype=float).reshape(1, 4)
     Ad, Bd = zoh(eq.A, eq.B, controller.dt)
     Acl = Ad - Bd @ K
