@@ -163,7 +163,7 @@ def design_lqr(plant, q=None, r=None, dt: float | None = None, dt_option: str = 
     from furutagen.control.friction import design_model, design_plant
 
     Q, R = _weights(plant, q, r)
-    eq = linearize(design_plant(plant), None, [0])[0]     # the smooth plant: Coulomb excluded
+    eq = linearize(design_plant(plant), None, [0], symbolic=False)[0]   # the smooth plant; CasADi's AD
     if not eq.controllable:
         raise InputError("the plant is not controllable at the upright: no LQR gain exists")
     A, B = eq.A, eq.B
