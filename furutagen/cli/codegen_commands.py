@@ -3,9 +3,8 @@ from __future__ import annotations
 
 import click
 
-from furutagen.cli.common import (convention_option, design_options, get_convention, handle_errors, model_options,
-                                  parse_numbers, parse_poles, parse_x0, plant_label, resolve_plant,
-                                  swingup_settings)
+from furutagen.cli.common import (convention_option, design_kwargs, design_options, get_convention, handle_errors,
+                                  model_options, parse_x0, plant_label, resolve_plant)
 from furutagen.cli.group import main
 
 
@@ -40,12 +39,9 @@ def codegen(model, preset, params_file, sets, out_dir, single, check, prefix, ca
     plant = resolve_plant(model, preset, params_file, sets)
     conv = get_convention(convention)
     # the default controller is designed here and rendered by codegen (which never designs)
-    spec = controller_spec(
-        plant, q=parse_numbers(q_text, "--q", 4) if q_text is not None else None, r=r_value,
-        settings=swingup_settings(plant, params_file, swingup_sets),
-        gain=[float(v) for v in conv.gain_in(parse_numbers(gain_text, "--gain", 4))] if gain_text else None,
-        poles=parse_poles(poles_text) if poles_text is not None else None, friction_comp=friction_comp,
-        plant_label=plant_label(plant, params_file, sets))
+    spec = controller_spec(plant, plant_label=plant_label(plant, params_file, sets),
+                           **design_kwargs(plant, conv, params_file, q_text, r_value, gain_text, poles_text,
+                                           friction_comp, swingup_sets))
     if check:
         if casadi_dir is not None:
             raise InputError("--check compares the C folder; give --casadi without --check")
@@ -110,12 +106,9 @@ def fmu(model, preset, params_file, sets, out, kind, x0, method, dt, rtol, atol,
     if controller is None and designed:
         raise InputError("the design options shape the closed loop: give --controller lqr|swingup")
     conv = get_convention(convention)
-    spec = controller_spec(
-        plant, controller, control_dt, q=parse_numbers(q_text, "--q", 4) if q_text is not None else None,
-        r=r_value, settings=swingup_settings(plant, params_file, swingup_sets),
-        gain=[float(v) for v in conv.gain_in(parse_numbers(gain_text, "--gain", 4))] if gain_text else None,
-        poles=parse_poles(poles_text) if poles_text is not None else None, friction_comp=friction_comp,
-        plant_label=plant_label(plant, params_file, sets)) if controller else None
+    spec = controller_spec(plant, controller, control_dt, plant_label=plant_label(plant, params_file, sets),
+                           **design_kwargs(plant, conv, params_file, q_text, r_value, gain_text, poles_text,
+                                           friction_comp, swingup_sets)) if controller else None
     kind = kind or ("cs" if controller else "both")
     state = parse_x0(x0) if x0 is not None else None
     write_fmu(out, plant, x0=state, kind=kind, method=method, dt=dt, rtol=rtol, atol=atol,

@@ -255,19 +255,25 @@ def swingup_settings(plant, params_file, sets):
     return dataclasses.replace(default_settings(plant), **changes).validate()
 
 
+def design_kwargs(plant, convention, params_file=None, q_text=None, r_value=None, gain_text=None,
+                  poles_text=None, friction_comp=None, swingup_sets=()) -> dict:
+    """The design options as keyword arguments of `furutagen.control.make_controller` and
+    `furutagen.control.controller_spec` (the gain converted from ``convention`` to furutagen's)."""
+    gain = None
+    if gain_text is not None:
+        gain = [float(v) for v in convention.gain_in(parse_numbers(gain_text, "--gain", 4))]
+    return {"q": parse_numbers(q_text, "--q", 4) if q_text is not None else None, "r": r_value,
+            "gain": gain, "poles": parse_poles(poles_text) if poles_text is not None else None,
+            "friction_comp": friction_comp, "settings": swingup_settings(plant, params_file, swingup_sets)}
+
+
 def build_controller(plant, kind, dt, convention, params_file=None, q_text=None, r_value=None,
                      gain_text=None, poles_text=None, friction_comp=None, swingup_sets=()):
     """The controller the design options describe (designed on the smooth plant)."""
     from furutagen.control import make_controller
 
-    gain = None
-    if gain_text is not None:
-        gain = [float(v) for v in convention.gain_in(parse_numbers(gain_text, "--gain", 4))]
-    q = parse_numbers(q_text, "--q", 4) if q_text is not None else None
-    poles = parse_poles(poles_text) if poles_text is not None else None
-    settings = swingup_settings(plant, params_file, swingup_sets)
-    return make_controller(plant, kind, dt, q=q, r=r_value, settings=settings, gain=gain,
-                           friction_comp=friction_comp, poles=poles)
+    return make_controller(plant, kind, dt, **design_kwargs(plant, convention, params_file, q_text, r_value,
+                                                           gain_text, poles_text, friction_comp, swingup_sets))
 
 
 def plant_label(plant, params_file=None, sets=()) -> str:
