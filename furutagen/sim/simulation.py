@@ -347,25 +347,45 @@ class _ScipyEngine:
             tau = plant.torque(plant.saturate(u), y[n])
             return np.concatenate([y[n:], self.accel(y[:n], y[n:], float(tau))])
 
-        try:
-            with warnings.catch_warnings():
-                warnings.simplefilter("error", RuntimeWarning)  # overflow -> a clean failure
-                sol = solve_ivp(rhs, (a, b), x, method=self.method, rtol=self.rtol, atol=self.atol,
-                                dense_output=True)
-        except _Budget:
-            raise SolverError(f"scipy {self.method}: more than {budget} right-hand-side evaluations "
-                              f"between t = {a:g} and {b:g} s (raise --max-steps)") from None
-        except (RuntimeWarning, FloatingPointError, np.linalg.LinAlgError, ValueError) as exc:
-            raise SolverError(f"scipy {self.method} failed between t = {a:g} and {b:g} s: "
-                              f"{str(exc).splitlines()[0] if str(exc) else type(exc).__name__}") from None
+        # Judge the result, not the warnings: an implicit method (Radau, BDF) tries Newton
+        # iterates far from the solution, which may overflow in the right-hand side; the method
+        # rejects that step and retries smaller. Such warnings are recorded, and only named in the
+        # reason when the run does fail or its solution is not finite.
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", RuntimeWarning)
+            try:
+                with np.errstate(over="warn", invalid="warn", divide="warn"):
+                    sol = solve_ivp(rhs, (a, b), x, method=self.method, rtol=self.rtol,
+                                    atol=self.atol, dense_output=True)
+            except _Budget:
+                raise SolverError(f"scipy {self.method}: more than {budget} right-hand-side evaluations "
+                                  f"between t = {a:g} and {b:g} s (raise --max-steps)") from None
+            except (FloatingPointError, np.linalg.LinAlgError, ValueError) as exc:
+                raise SolverError(f"scipy {self.method} failed between t = {a:g} and {b:g} s: "
+                                  f"{str(exc).splitlines()[0] if str(exc) else type(exc).__name__}"
+                                  f"{_warned(caught)}") from None
         if not sol.success:
-            raise SolverError(f"scipy {self.method} failed between t = {a:g} and {b:g} s: {sol.message}")
+            raise SolverError(f"scipy {self.method} failed between t = {a:g} and {b:g} s: "
+                              f"{sol.message}{_warned(caught)}")
+        if not np.all(np.isfinite(sol.y[:, -1])):
+            raise SolverError(f"scipy {self.method}: the solution became non-finite between "
+                              f"t = {a:g} and {b:g} s{_warned(caught)}")
         X = sol.sol(times).T if len(times) else np.empty((0, len(x)))
         if len(times) and times[-1] == b:
             X[-1] = sol.y[:, -1]
         stats = {"steps": len(sol.t) - 1, "rhs_evals": int(sol.nfev), "jacobian_evals": int(sol.njev),
                  "lu_decompositions": int(sol.nlu)}
         return X, sol.y[:, -1], stats
+
+
+def _warned(caught) -> str:
+    """``" (numpy warned: ...)"`` naming the distinct RuntimeWarnings of a failed run, or ""."""
+    texts = []
+    for w in caught:
+        text = str(w.message).splitlines()[0] if str(w.message) else type(w.message).__name__
+        if text not in texts:
+            texts.append(text)
+    return f" (numpy warned: {'; '.join(texts[:3])})" if texts else ""
 
 
 class _Budget(Exception):
