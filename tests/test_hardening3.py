@@ -56,3 +56,61 @@ def test_scipy_engine_still_fails_cleanly_on_a_non_finite_solution():
     with pytest.raises(SolverError, match="scipy"):
         _ScipyEngine(blows_up, plant, "RK45", 1e-8, 1e-8, 1000).integrate(
             np.array([0.0, 3.0, 0.0, 0.0]), 0.0, 1.0, seg, np.linspace(0.1, 1.0, 10))
+
+
+# ---- 2. check --urdf compares the URDF's bodies with the selected preset -----------------------
+
+def _far_urdf(tmp_path):
+    from furutagen.model.urdf import committed_urdf_path
+
+    text = committed_urdf_path("paper").read_text()
+    com = '<origin xyz="0.0 0.0 0.154985" rpy="0 0 0"/>\n      <mass'   # the pendulum's COM, l1
+    assert text.count(com) == 1
+    f = tmp_path / "far.urdf"
+    f.write_text(text.replace(com, com.replace("0.154985", "0.162734")))     # 5 % further out
+    return f
+
+
+def test_check_urdf_fails_on_a_body_that_differs_from_the_preset(tmp_path):
+    f = _far_urdf(tmp_path)
+    r = run("check", "--urdf", f, "--model", "paper", "--samples", 5)
+    assert r.exit_code == 1, r.output
+    assert "parameter l1: 0.154985 in the selected parameters, 0.162734 in the URDF" in r.output
+    assert "l1   selected 0.154985" in r.output and "over" in r.output
+    assert r.output.startswith("furutagen check — model 'paper' with the parameters of preset 'paper'")
+    data = json.loads(run("check", "--urdf", f, "--model", "paper", "--samples", 5,
+                          "--format", "json").stdout)
+    assert not data["passed"] and data["model"] == "paper"
+    assert data["parameters"]["source"] == "preset"
+    [d] = data["parameters"]["differences"]
+    assert d["name"] == "l1" and d["preset"] == 0.154985 and d["urdf"] == 0.162734
+    assert d["relative"] == pytest.approx((0.162734 - 0.154985) / 0.162734)
+
+
+def test_check_urdf_params_takes_the_urdfs_own_and_names_the_model_it_compared(tmp_path):
+    f = _far_urdf(tmp_path)
+    r = run("check", "--urdf", f, "--model", "rigid", "--urdf-params", "--samples", 5,
+            "--format", "json")
+    assert r.exit_code == 0, r.output
+    data = json.loads(r.output)
+    # the URDF carries the paper model's inertia (I1n = I1r = 0): that model was compared, and the
+    # JSON says so (it used to say the selected 'rigid')
+    assert data["passed"] and data["model"] == "paper" and data["parameters"]["source"] == "urdf"
+    # listed, not failed: l1, and the slender bar's I1n that the paper URDF leaves out
+    assert [d["name"] for d in data["parameters"]["differences"]] == ["l1", "I1n"]
+    text = run("check", "--urdf", f, "--model", "rigid", "--urdf-params", "--samples", 5).output
+    assert text.startswith("furutagen check — model 'paper' with the URDF's own parameters")
+
+
+def test_check_urdf_passes_the_preset_it_was_written_for_and_tolerance_is_stated(tmp_path):
+    from furutagen.model.urdf import committed_urdf_path
+
+    r = run("check", "--urdf", committed_urdf_path("rigid"), "--model", "rigid", "--samples", 5)
+    assert r.exit_code == 0, r.output
+    assert "relative tolerance 1e-06" in r.output and "all equal" in r.output
+    # a loose --param-tol lets the 5 % difference through the parameter test (the dynamics still
+    # differ, and say so)
+    r = run("check", "--urdf", _far_urdf(tmp_path), "--model", "paper", "--samples", 5,
+            "--param-tol", 0.1)
+    assert r.exit_code == 1 and "parameter l1" not in r.output and "ddq: hand vs urdf" in r.output
+    assert run("check", "--urdf-params").exit_code == 2

@@ -158,13 +158,15 @@ def test_cli_check_double_pendulum(runner):
     ('<origin xyz="0.0 0.0 0.154985"', '<origin xyz="0.0 0.0 0.16"'),
 ])
 def test_check_urdf_uses_the_urdfs_own_bodies(runner, tmp_path, old, new):
-    # A URDF with another mass or centre of mass is another (valid) pendulum: all three
-    # backends take its own bodies, so they agree (they used to compare against the preset).
+    # A URDF with another mass or centre of mass is another (valid) pendulum: with --urdf-params
+    # all three backends take its own bodies, so they agree. (Without it, the URDF is compared
+    # with the preset and the difference fails: tests/test_hardening3.py, item 2.)
     text = prototype_urdf(P, "paper")
     assert old in text
     f = tmp_path / "other.urdf"
     f.write_text(text.replace(old, new))
-    r = runner.invoke(main, ["check", "--urdf", str(f), "--samples", "10", "--format", "json"])
+    r = runner.invoke(main, ["check", "--urdf", str(f), "--urdf-params", "--samples", "10",
+                             "--format", "json"])
     assert r.exit_code == 0, r.output
     data = json.loads(r.output)
     assert [c["a"] + " vs " + c["b"] for c in data["comparisons"]] == [
@@ -183,7 +185,9 @@ def test_qube2_urdf_passes_check(runner, tmp_path):
     for model in ("paper", "rigid"):
         r = runner.invoke(main, ["urdf", "--preset", "qube2", "--model", model, "--out", str(f)])
         assert r.exit_code == 0, r.output
-        r = runner.invoke(main, ["check", "--urdf", str(f), "--samples", "20"])
+        # the URDF is compared with the preset and model it was written for
+        r = runner.invoke(main, ["check", "--urdf", str(f), "--preset", "qube2", "--model", model,
+                                 "--samples", "20"])
         assert r.exit_code == 0, r.output
         assert "PASSED" in r.output
 

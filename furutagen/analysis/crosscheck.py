@@ -17,6 +17,12 @@ from furutagen.model.multibody import PinocchioModel
 from furutagen.model.params import Params
 
 QUANTITIES = ("M", "C", "Cdq", "G", "ddq")
+#: The body parameters a URDF of the prototype's shape carries, per hand model (the paper model
+#: has no I1n, I1r: its pendulum turns about its joint axis only).
+URDF_BODY_PARAMS = {"paper": ("L0", "l1", "m1", "I0", "I1"),
+                    "rigid": ("L0", "l1", "m1", "I0", "I1", "I1n", "I1r")}
+#: Default relative tolerance between the selected parameters and a URDF's (`--param-tol`).
+PARAM_TOL = 1e-6
 
 
 @dataclass
@@ -34,6 +40,10 @@ class CheckResult:
     failures: list = field(default_factory=list)
     warnings: list = field(default_factory=list)
     notes: list = field(default_factory=list)
+    #: with a URDF of the prototype's shape: which parameters the hand model took ("preset": the
+    #: selected preset/parameter file, "urdf": the URDF's own), the relative tolerance and every
+    #: difference {name, preset, urdf, relative} between the two
+    parameters: dict | None = None
 
     def to_json(self) -> dict:
         return asdict(self)
@@ -79,13 +89,18 @@ def _round_off_scale(model, states) -> str:
 
 def check(plant="paper", params: Params | None = None, urdf_text: str | None = None,
           urdf_source: str | None = None, samples: int = 100, seed: int = 0,
-          tol: float = 1e-10) -> CheckResult:
+          tol: float = 1e-10, urdf_params: bool = False,
+          param_tol: float = PARAM_TOL) -> CheckResult:
     """Compare (a) the hand model, (b) the generic URDF derivation, (c) Pinocchio on the URDF.
 
     Without ``urdf_text`` the prototype's URDF is written for the plant's model and parameters
-    (for the paper preset it equals the committed ``urdf/furuta_<model>.urdf``). With a URDF, its
-    own masses, lengths and inertias are used throughout: (a) runs only when the URDF has the
-    prototype's shape, with the parameters read back from it.
+    (for the paper preset it equals the committed ``urdf/furuta_<model>.urdf``). With a URDF
+    (the CAD model, as in the paper), (b) and (c) take its own bodies; when it has the
+    prototype's shape, its masses, lengths and inertias are compared with the plant's
+    (`URDF_BODY_PARAMS` of the plant's model): every relative difference above ``param_tol`` is
+    a failure, and (a) is the plant's model with the plant's parameters — unless
+    ``urdf_params``, when (a) takes the URDF's own parameters and the model its inertias imply
+    (``paper`` when ``I1n = I1r = 0``, else ``rigid``) and the differences are only listed.
     """
     from furutagen.model.chain import chain_model
     from furutagen.model.derivation import derive
@@ -109,12 +124,26 @@ def check(plant="paper", params: Params | None = None, urdf_text: str | None = N
         urdf_source = urdf_source or f"prototype URDF ({model} model, written from the parameters)"
     robot = parse_urdf(urdf_text, urdf_source or "URDF")
 
+    if not (param_tol >= 0 and np.isfinite(param_tol)):
+        raise InputError(f"--param-tol must be a non-negative number, got {param_tol!r}")
     backends = {}
+    parameters, param_failures = None, []
     if is_prototype_shape(robot):
         hand_model, hand_params = model, params
-        if from_file:  # the URDF's own bodies; its pendulum inertia says which hand model it is
-            hand_params = params_from_urdf(robot, params.g)
-            hand_model = "paper" if hand_params.I1n == 0 and hand_params.I1r == 0 else "rigid"
+        if from_file:
+            own = params_from_urdf(robot, params.g)
+            if urdf_params:   # the URDF's own bodies; its pendulum inertia says which model it is
+                hand_params = own
+                hand_model = "paper" if own.I1n == 0 and own.I1r == 0 else "rigid"
+            parameters = _compare_parameters(params, own, model, param_tol, urdf_params,
+                                             plant.preset)
+            if not urdf_params:
+                param_failures = [
+                    f"parameter {d['name']}: {d['preset']:.6g} in the selected parameters, "
+                    f"{d['urdf']:.6g} in the URDF (relative difference {d['relative']:.2g} > "
+                    f"param-tol {param_tol:g}; --urdf-params takes the URDF's own)"
+                    for d in parameters["differences"] if d["relative"] > param_tol]
+        model = hand_model
         backends["hand"] = NumericModel(derive(hand_model).dynamics, hand_params)
     backends["urdf"], backend_note = chain_model(robot, params.g)
     backends["pinocchio"] = PinocchioModel(urdf_text, params.g)
@@ -126,7 +155,7 @@ def check(plant="paper", params: Params | None = None, urdf_text: str | None = N
     states = [(rng.uniform(-np.pi, np.pi, n), rng.uniform(-10, 10, n), rng.uniform(-1, 1))
               for _ in range(samples)]
     names = list(backends)
-    comparisons, failures = [], []
+    comparisons, failures = [], list(param_failures)
     for i, a in enumerate(names):
         for b in names[i + 1:]:
             err = _max_errors(backends[a], backends[b], states)
@@ -143,7 +172,21 @@ def check(plant="paper", params: Params | None = None, urdf_text: str | None = N
     return CheckResult(passed=not failures, tol=tol, samples=samples, seed=seed, model=model,
                        urdf=urdf_source or "URDF", ran=[f"{c['a']} vs {c['b']}" for c in comparisons],
                        comparisons=comparisons, failures=failures,
-                       warnings=physical_inertia_warnings(robot), notes=notes)
+                       warnings=physical_inertia_warnings(robot), notes=notes,
+                       parameters=parameters)
+
+
+def _compare_parameters(params: Params, own: Params, model: str, tol: float, urdf_params: bool,
+                        preset: str) -> dict:
+    """The selected parameters against a URDF's (`CheckResult.parameters`)."""
+    differences = []
+    for name in URDF_BODY_PARAMS[model]:
+        a, b = getattr(params, name), getattr(own, name)
+        relative = abs(a - b) / max(abs(a), abs(b)) if max(abs(a), abs(b)) > 0 else 0.0
+        if relative > 0:
+            differences.append({"name": name, "preset": a, "urdf": b, "relative": relative})
+    return {"source": "urdf" if urdf_params else "preset", "preset": preset, "tol": tol,
+            "compared": list(URDF_BODY_PARAMS[model]), "differences": differences}
 
 
 def format_table(result: CheckResult) -> str:
@@ -153,9 +196,28 @@ def format_table(result: CheckResult) -> str:
     for c in result.comparisons:
         rows.append(f"{c['a'] + ' vs ' + c['b']:<22}"
                     + "".join(f"{c['max_abs_error'][q]:>11.2e}" for q in QUANTITIES))
-    lines = [f"furutagen check — model {result.model!r}, {result.urdf}",
-             f"{result.samples} seeded random states (seed {result.seed}); max abs errors:", "",
-             *rows, ""]
+    pars = result.parameters
+    if pars is None:
+        header = f"furutagen check — model {result.model!r}, {result.urdf}"
+    elif pars["source"] == "urdf":
+        header = (f"furutagen check — model {result.model!r} with the URDF's own parameters "
+                  f"(--urdf-params), {result.urdf}")
+    else:
+        header = (f"furutagen check — model {result.model!r} with the parameters of preset "
+                  f"{pars['preset']!r} (and any --params/--set), against {result.urdf}")
+    lines = [header]
+    if pars is not None:
+        lines.append(f"parameters compared with the URDF's ({', '.join(pars['compared'])}; "
+                     f"relative tolerance {pars['tol']:g}):")
+        if not pars["differences"]:
+            lines.append("  all equal")
+        for d in pars["differences"]:
+            flag = "  over" if d["relative"] > pars["tol"] and pars["source"] == "preset" else ""
+            lines.append(f"  {d['name']:<4} selected {d['preset']:<12.6g} URDF {d['urdf']:<12.6g} "
+                         f"relative difference {d['relative']:.2g}{flag}")
+        lines.append("")
+    lines += [f"{result.samples} seeded random states (seed {result.seed}); max abs errors:", "",
+              *rows, ""]
     lines += [f"note: {n}" for n in result.notes]
     lines += [f"warning: {w}" for w in result.warnings]
     lines.append(f"PASSED (all errors <= {result.tol:g})" if result.passed

@@ -57,6 +57,13 @@ def urdf(model, preset, params_file, sets, out):
 @click.option("--urdf", "urdf_file", type=click.Path(dir_okay=False),
               help="URDF to check, with its own masses and inertias (default: the prototype's, "
                    "written for --model and the parameters).")
+@click.option("--urdf-params", is_flag=True,
+              help="With --urdf: the hand model takes the URDF's own masses, lengths and inertias "
+                   "(and the model they imply) instead of the selected preset/parameters; the "
+                   "differences are listed but do not fail.")
+@click.option("--param-tol", default=1e-6, show_default=True, type=float,
+              help="With --urdf: largest relative difference allowed between a selected parameter "
+                   "and the URDF's (L0, l1, m1, I0, I1; rigid also I1n, I1r).")
 @click.option("--samples", default=100, show_default=True, type=int, help="Random states.")
 @click.option("--seed", default=0, show_default=True, type=int, help="Seed of the random states (>= 0).")
 @click.option("--tol", default=1e-10, show_default=True, type=float, help="Max abs error allowed.")
@@ -66,11 +73,14 @@ def urdf(model, preset, params_file, sets, out):
 @click.option("--quiet", is_flag=True,
               help="No progress messages or warnings on stderr (errors still print).")
 @handle_errors
-def check(model, preset, params_file, sets, urdf_file, samples, seed, tol, fmt, out, quiet):
+def check(model, preset, params_file, sets, urdf_file, urdf_params, param_tol, samples, seed, tol,
+          fmt, out, quiet):
     """Cross-check the model against Pinocchio.
 
     Compares the hand derivation, the generic URDF derivation and Pinocchio (M, C, C dq, G, ddq)
-    at seeded random states; exit 1 when an error exceeds --tol.
+    at seeded random states; exit 1 when an error exceeds --tol. With --urdf (a CAD model of the
+    prototype's shape), its masses, lengths and inertias are also compared with the selected
+    preset/parameters: a relative difference above --param-tol exits 1 (unless --urdf-params).
     """
     plant = resolve_plant(model, preset, params_file, sets, quiet=quiet)
     from furutagen.analysis.crosscheck import check as run_check
@@ -81,7 +91,11 @@ def check(model, preset, params_file, sets, urdf_file, samples, seed, tol, fmt, 
     if urdf_file:
         text, _ = read_urdf(urdf_file)
         source = urdf_file
-    result = run_check(plant, None, text, source, samples, seed, tol)
+    if urdf_params and not urdf_file:
+        from furutagen.core.errors import InputError
+
+        raise InputError("--urdf-params needs --urdf FILE")
+    result = run_check(plant, None, text, source, samples, seed, tol, urdf_params, param_tol)
     if fmt == "json":
         emit(json.dumps(result.to_json(), indent=2) + "\n", out, quiet)
     else:
