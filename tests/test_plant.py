@@ -124,7 +124,7 @@ def test_energy_never_rises_without_input_with_coulomb_friction():
 
 def test_saturation_respected_by_every_engine():
     limited = make_plant("paper", QUBE.replace(u_max=1.0), preset="qube2")
-    reference = simulate(preset_plant("qube2"), u="step:1:0", t_final=1.0, points=101,
+    reference = simulate(preset_plant("qube2", "paper"), u="step:1:0", t_final=1.0, points=101,
                          engine="scipy", method="DOP853", rtol=1e-12, atol=1e-12)
     engines = [("idas", None), ("cvodes", None), ("scipy", None), ("pinocchio", None)]
     if shutil.which("gcc"):

@@ -66,9 +66,10 @@ def model_options(fn):
                       help="Parameter TOML: optional base = \"PRESET\", a [parameters] table, "
                            "[arm]/[pendulum] geometry (overrides the base preset).")(fn)
     fn = click.option("--preset", default="paper", show_default=True, help=_preset_help())(fn)
-    fn = click.option("--model", type=click.Choice(MODEL_CHOICES), default="paper",
-                      show_default=True,
-                      help="paper: eqs. (32)-(35) as published; rigid: full pendulum inertia.")(fn)
+    fn = click.option("--model", type=click.Choice(MODEL_CHOICES), default=None,
+                      help="paper: eqs. (32)-(35) as published; rigid: full pendulum inertia. "
+                           "Default: the preset's default model (paper: paper; qube2: rigid; "
+                           "'furutagen presets' says why).")(fn)
     return fn
 
 

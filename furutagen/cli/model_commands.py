@@ -27,7 +27,7 @@ def derive(model, preset, params_file, sets, fmt, steps, out):
     from furutagen.model.derivation import derive as derive_model
     from furutagen.model.errata import find_errata
 
-    deriv = derive_model(model)
+    deriv = derive_model(plant.model)
     errata = find_errata()
     if fmt == "json":
         text = json.dumps(export.to_json(deriv, plant, errata, steps), indent=2) + "\n"
@@ -126,7 +126,8 @@ def presets(fmt, out):
         exp = info["default_experiment"]
         lines += [f"{name}: {info['description']}",
                   f"  actuator {info['actuator']} (input in {info['input_unit']}); default experiment: "
-                  f"x0 = {exp['x0']}, input {exp['input']}, {exp['t_final']:g} s"]
+                  f"x0 = {exp['x0']}, input {exp['input']}, {exp['t_final']:g} s",
+                  f"  default model {info['default_model']} (--model paper|rigid): {info['model_note']}"]
         for pname, row in info["parameters"].items():
             value = "inf" if row["value"] is None else f"{row['value']:.6g}"
             lines.append(f"  {pname:<6} = {value:<12} {row['unit']:<10} {row['meaning']}  [{row['source']}]")

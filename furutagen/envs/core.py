@@ -40,7 +40,7 @@ def library(model: str, actuator: str):
     return lib
 
 
-def resolve_plant(preset="qube2", model="paper", plant=None, sets=()):
+def resolve_plant(preset="qube2", model=None, plant=None, sets=()):
     """The environment's `Plant`: a given one, or the preset's (with ``--set``-style overrides)."""
     if plant is not None:
         from furutagen.model.plant import as_plant
@@ -129,7 +129,7 @@ TASKS = {"balance": Balance, "swingup": Swingup}
 class Setup:
     """The resolved plant, limits, timing and spaces of one environment (shared by its copies)."""
 
-    def __init__(self, task: Task, preset="qube2", model="paper", plant=None, sets=(), u_max=None,
+    def __init__(self, task: Task, preset="qube2", model=None, plant=None, sets=(), u_max=None,
                  control_dt: float = 0.01, substeps: int = 10, max_rate: float = 100.0):
         from gymnasium import spaces
 

@@ -13,7 +13,7 @@ class FurutaEnv(gymnasium.Env):
 
     Parameters
     ----------
-    preset, model : the plant (`furutagen.model.plant.resolve`), default ``qube2`` / ``paper``
+    preset, model : the plant (`furutagen.model.plant.resolve`), default ``qube2`` / its default model (rigid)
     plant : a resolved `Plant` instead (overrides ``preset``/``model``)
     sets : ``("NAME=VALUE", ...)`` parameter overrides, as ``--set``
     u_max : the action bound in the actuator's unit (default the plant's ``u_max``)
@@ -26,7 +26,7 @@ class FurutaEnv(gymnasium.Env):
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 100}
 
-    def __init__(self, preset="qube2", model="paper", plant=None, sets=(), u_max=None, control_dt=0.01,
+    def __init__(self, preset="qube2", model=None, plant=None, sets=(), u_max=None, control_dt=0.01,
                  substeps=10, render_mode=None, task: Task | None = None, max_rate=100.0):
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")

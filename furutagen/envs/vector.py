@@ -21,7 +21,7 @@ class FurutaVectorEnv(VectorEnv):
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 100, "autoreset_mode": AutoresetMode.NEXT_STEP}
 
-    def __init__(self, num_envs: int = 1, preset="qube2", model="paper", plant=None, sets=(), u_max=None,
+    def __init__(self, num_envs: int = 1, preset="qube2", model=None, plant=None, sets=(), u_max=None,
                  control_dt=0.01, substeps=10, render_mode=None, task: Task | None = None,
                  max_episode_steps: int | None = None, max_rate=100.0):
         if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:

@@ -196,6 +196,8 @@ class Preset:
     sources : parameter name -> where its value comes from
     x0 : (4,) default initial state (theta0, theta1, dtheta0, dtheta1), rad, rad/s
     input_spec : default input SPEC (N m or V), t_final : default duration, s
+    default_model : the hand model used when ``--model`` is not given ("paper" or "rigid")
+    model_note : one line on why that model is the default
     """
 
     name: str
@@ -206,10 +208,13 @@ class Preset:
     x0: tuple = (0.0, math.pi, 0.0, 0.0)
     input_spec: str = "zero"
     t_final: float = 5.0
+    default_model: str = "paper"
+    model_note: str = ""
 
     def to_json(self) -> dict:
         return {
             "description": self.description, "actuator": self.actuator,
+            "default_model": self.default_model, "model_note": self.model_note,
             "input_unit": "V" if self.actuator == "dcmotor" else "N m",
             "default_experiment": {"x0": list(self.x0), "input": self.input_spec,
                                    "t_final": self.t_final},
@@ -230,7 +235,9 @@ _PAPER = Preset(
              "I1n": "slender bar: I1n = I1 (the paper gives one pendulum inertia)",
              "I1r": "slender bar: no inertia about the rod's own axis",
              "b0": "the paper's model is undamped", "b1": "the paper's model is undamped"},
-    input_spec="pulse:0.5:0.2", t_final=5.0)
+    input_spec="pulse:0.5:0.2", t_final=5.0, default_model="paper",
+    model_note="the paper's own equations (32)-(35); --model rigid adds the pendulum's rotational "
+               "energy about the vertical")
 
 # Quanser QUBE-Servo 2, with the values and inertia formulas of Quanser's courseware model
 # (QUBE-Servo 2 rotary pendulum lab, parameter script qube2_rotpen_param.m): Jr = mr Lr^2/12
@@ -271,7 +278,18 @@ _QUBE2 = Preset(
              "u_max": "+-10 V: the motor-voltage saturation of Quanser's QUBE-Servo 2 lab models "
                       "(check your amplifier's rating)",
              "v_eps": "furutagen's Coulomb smoothing default"},
-    x0=(0.0, math.pi, 0.0, 0.0), input_spec="pulse:1:0.2", t_final=3.0)
+    x0=(0.0, math.pi, 0.0, 0.0), input_spec="pulse:1:0.2", t_final=3.0,
+    # rigid: the pendulum's own rotational energy about the vertical, 1/2 Jp sin^2(theta1)
+    # dtheta0^2 (up to 3.3e-5 kg m^2, ~10 % of M00), is part of the real body (an independent
+    # Pinocchio model of the QUBE agrees with rigid, and with paper only if the rod's inertia
+    # about its normal axis is zero). The linearization at the upright is the same in both,
+    # so Quanser's workbook numbers reproduce either way; --model paper is the workbook's
+    # nonlinear model.
+    default_model="rigid",
+    model_note="the full rigid body (the rod's inertia Jp also about its normal axis); the "
+               "upright linearization equals Quanser's workbook model either way, and --model "
+               "paper is the workbook's nonlinear model (it leaves out 1/2 Jp sin^2(alpha) "
+               "dtheta^2)")
 
 #: name -> Preset.
 PRESET_INFO: dict[str, Preset] = {p.name: p for p in (_PAPER, _QUBE2)}

@@ -237,9 +237,20 @@ def friction_expr(dyn):
     return sp.ImmutableMatrix(dyn.D * v + coulomb)
 
 
-def make_plant(model: str = "paper", params: Params | None = None, actuator: str | None = None,
+def default_model(preset: str) -> str:
+    """The hand model a preset uses when none is asked for (`Preset.default_model`)."""
+    info = PRESET_INFO.get(preset)
+    if info is None:
+        raise InputError(f"unknown preset {preset!r}; known presets: {', '.join(PRESET_INFO)}")
+    return info.default_model
+
+
+def make_plant(model: str | None = None, params: Params | None = None, actuator: str | None = None,
                preset: str = "paper") -> Plant:
     """The hand-derived plant ``model`` with ``params`` (default: the preset's) and actuator.
+
+    ``model`` None is the preset's default model (`default_model`: paper for ``paper``, rigid
+    for ``qube2``).
 
     The derivation is deferred (`DeferredDynamics`): it runs when the expressions are first
     needed, which a command served by the model cache never does.
@@ -247,20 +258,25 @@ def make_plant(model: str = "paper", params: Params | None = None, actuator: str
     info = PRESET_INFO.get(preset)
     if info is None:
         raise InputError(f"unknown preset {preset!r}; known presets: {', '.join(PRESET_INFO)}")
+    if model is None:
+        model = info.default_model
     if model not in MODELS:
         raise InputError(f"unknown model {model!r}; known models: {', '.join(MODELS)}")
     return Plant(DeferredDynamics(model), params if params is not None else info.params,
                  actuator or info.actuator, preset)
 
 
-def preset_plant(preset: str = "paper", model: str = "paper") -> Plant:
-    """The plant of a preset, e.g. ``preset_plant("qube2")``."""
+def preset_plant(preset: str = "paper", model: str | None = None) -> Plant:
+    """The plant of a preset, e.g. ``preset_plant("qube2")`` (its default model unless ``model``)."""
     return make_plant(model, None, None, preset)
 
 
-def resolve(model: str = "paper", preset: str = "paper", params_file=None, sets=(),
+def resolve(model: str | None = None, preset: str = "paper", params_file=None, sets=(),
             urdf_file=None) -> Plant:
     """The model options of every command (the design contract) resolved into one `Plant`.
+
+    ``model`` None is the default model of the base preset (the parameter file's ``base``, else
+    ``preset``): see `default_model`.
 
     With ``urdf_file`` the mechanics (masses, lengths, inertias, joint damping) come from the
     URDF, the motor on its first joint; gravity, Coulomb friction, motor and limit from the rest.
@@ -268,6 +284,8 @@ def resolve(model: str = "paper", preset: str = "paper", params_file=None, sets=
     from furutagen.model.params import load_config
 
     cfg = load_config(preset, params_file, sets)
+    if model is None:
+        model = default_model(cfg.base)
     if urdf_file is None:
         plant = make_plant(model, cfg.params, cfg.actuator, cfg.base)
         return dataclasses.replace(plant, warnings=cfg.warnings)
@@ -284,7 +302,7 @@ def as_plant(plant, params: Params | None = None) -> Plant:
     if isinstance(plant, Plant):
         return plant.with_params(params) if params is not None else plant
     if isinstance(plant, str):
-        return make_plant(plant, params)
+        return make_plant(plant, params)   # a model name: of the paper preset unless params say
     from furutagen.model.dynamics import Dynamics
 
     if isinstance(plant, Dynamics):
