@@ -114,3 +114,95 @@ def test_check_urdf_passes_the_preset_it_was_written_for_and_tolerance_is_stated
             "--param-tol", 0.1)
     assert r.exit_code == 1 and "parameter l1" not in r.output and "ddq: hand vs urdf" in r.output
     assert run("check", "--urdf-params").exit_code == 2
+
+
+# ---- 6. identify checks the log's signs first, and bounds its time ------------------------------
+
+def _qube_log(tmp_path, name="log.csv", edit=None, duration=2.0):
+    """A synthetic QUBE log (rigid model, chirp, 500 Hz, 2048-count encoders) written as CSV."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    from test_identify import BASE, synthetic_log, write_log
+
+    log, _ = synthetic_log(BASE, kind="chirp", amplitude=0.6, duration=duration)
+    if edit is not None:
+        from furutagen.identify.log import Log
+
+        log = Log(log.path, log.t, edit(log.theta.copy()), log.u)
+    f = tmp_path / name
+    write_log(f, log)
+    return f
+
+
+def _hanging_zero(theta):
+    theta[:, 1] -= math.pi
+    return theta
+
+
+def _quanser_hanging_zero(theta):      # a QUBE's raw pendulum encoder: Quanser's sign, zero hanging
+    theta[:, 1] = math.pi - theta[:, 1]
+    return theta
+
+
+@pytest.mark.parametrize("edit, args, fix", [
+    (_hanging_zero, (), "give --pendulum-zero hanging"),
+    (lambda th: th * np.array([1, -1]), (), "give --convention quanser"),
+    (_quanser_hanging_zero, (), "give --pendulum-zero hanging and --convention quanser"),
+    (lambda th: th * np.array([-1, 1]), (), "give the theta0 column negated"),
+    (lambda th: -th, (), "give the u column negated"),
+])
+def test_identify_names_the_option_that_fixes_a_log_in_the_wrong_convention(tmp_path, edit, args, fix):
+    f = _qube_log(tmp_path, edit=edit)
+    r = run("identify", "--preset", "qube2", "--data", f, "--free", "b1", "--encoder-counts", 2048, *args)
+    assert r.exit_code == 2, r.output
+    [line] = [x for x in r.output.splitlines() if x.startswith("Error:")]
+    assert "does not match the model's signs" in line and line.endswith(fix), line
+
+
+def test_identify_reads_a_quanser_log_zeroed_hanging_with_the_named_options(tmp_path):
+    f = _qube_log(tmp_path, edit=_quanser_hanging_zero, duration=1.0)
+    r = run("identify", "--preset", "qube2", "--data", f, "--free", "b1", "--encoder-counts", 2048,
+            "--pendulum-zero", "hanging", "--convention", "quanser", "--format", "json", "--quiet")
+    assert r.exit_code == 0, r.output
+    data = json.loads(r.stdout)
+    assert data["estimates"]["b1"] == pytest.approx(5e-5, rel=0.2)
+    assert data["quality"]["ratio"] < 3 and not data["quality"]["poor"]
+
+
+def test_identify_max_time_bounds_the_solver(tmp_path):
+    f = _qube_log(tmp_path, duration=1.0)
+    r = run("identify", "--preset", "qube2", "--data", f, "--free", "b1,I1", "--max-time", 1e-3)
+    assert r.exit_code == 1, r.output
+    assert "did not finish within --max-time 0.001 s" in r.output
+    assert run("identify", "--preset", "qube2", "--data", f, "--free", "b1", "--max-time", 0).exit_code == 2
+
+
+def test_identify_keeps_estimates_inside_their_bounds(tmp_path):
+    """IPOPT may end a hair below a bound of 0 (b1 = -4.86e-13 was refused as bad input)."""
+    from furutagen.identify.fit import identify
+    from furutagen.identify.log import read_log
+    from furutagen.model.plant import preset_plant
+
+    log = read_log(_qube_log(tmp_path, duration=1.0))
+    plant = preset_plant("qube2")
+    plant = plant.with_params(plant.params.replace(b1=0.0, fc1=0.0))
+    fit = identify(plant, log, ["fc1"], encoder_counts=2048)     # no pendulum friction in the log
+    assert fit.estimates["fc1"] >= 0.0
+
+
+# ---- 7. a fit far above the encoder noise is a poor fit ----------------------------------------
+
+def test_identify_reports_a_poor_fit_with_its_ratio_and_exit_1(tmp_path):
+    f = _qube_log(tmp_path, duration=1.0)
+    out = tmp_path / "fit.toml"
+    # the fixed pendulum mass is 25 % heavier than the log's: the fitted b1 cannot make up for it
+    # (IPOPT says Solve_Succeeded; the residual is ~50x the quantisation noise)
+    r = run("identify", "--preset", "qube2", "--set", "m1=0.03", "--data", f, "--free", "b1",
+            "--encoder-counts", 2048, "--out", out)
+    assert r.exit_code == 1, r.output
+    assert "fit quality: rms residual / encoder noise" in r.output and "POOR" in r.output
+    [line] = [x for x in r.output.splitlines() if x.startswith("Error:")]
+    assert "poor fit: the rms residual" in line and "x the encoder noise" in line
+    assert not out.exists()

@@ -125,7 +125,9 @@ def test_bad_logs_exit_2(tmp_path, text, message):
 def test_bad_free_sets_exit_2(tmp_path, free, message):
     data = tmp_path / "log.csv"
     data.write_text("t,theta0,theta1,u\n" + "".join(f"{k * 0.01},0,3,0\n" for k in range(30)))
-    r = CliRunner().invoke(main, ["identify", "--preset", "qube2", "--data", str(data), "--free", free])
+    # --model paper: qube2's default model is rigid (issue 21), which has I1n
+    r = CliRunner().invoke(main, ["identify", "--preset", "qube2", "--model", "paper", "--data", str(data),
+                                  "--free", free])
     assert r.exit_code == 2 and message in r.output
 
 

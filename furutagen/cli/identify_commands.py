@@ -27,6 +27,12 @@ from furutagen.cli.group import main
               help="Counts per revolution of the encoders: weights from their quantisation.")
 @click.option("--node-every", type=click.IntRange(2, 10000), default=50, show_default=True,
               help="Samples between multiple-shooting nodes.")
+@click.option("--pendulum-zero", type=click.Choice(["upright", "hanging"]), default="upright",
+              show_default=True,
+              help="Where the log's pendulum angle is zero: upright (furutagen's and Quanser's "
+                   "convention) or hanging (a QUBE encoder's native zero); hanging adds pi.")
+@click.option("--max-time", type=float, default=300.0, show_default=True,
+              help="Wall-clock bound of the solver, s (exit 1 when reached).")
 @click.option("--format", "fmt", type=click.Choice(["text", "json"]), default="text", show_default=True,
               help="text: a table of estimates; json: the contract's object.")
 @click.option("--out", type=click.Path(dir_okay=False),
@@ -36,11 +42,14 @@ from furutagen.cli.group import main
 @click.option("--quiet", is_flag=True, help="No progress messages.")
 @handle_errors
 def identify(model, preset, params_file, sets, convention, data_file, free_text, encoder_counts,
-             node_every, fmt, out, figure, quiet):
+             node_every, pendulum_zero, max_time, fmt, out, figure, quiet):
     """Fit parameters to a rig's log.
 
     CasADi + IPOPT, multiple shooting over the log, standard errors from the Gauss-Newton covariance; a free set
-    the log cannot determine exits 1 naming the combinations it does determine.
+    the log cannot determine exits 1 naming the combinations it does determine. The log is first
+    checked against the model's signs (pendulum zero, directions: exit 2 naming the option that
+    fixes it). With --encoder-counts, a residual over 10x the encoder noise is a poor fit: the
+    result is printed, --out is not written, exit 1.
     """
     plant = resolve_plant(model, preset, params_file, sets, quiet=quiet)
     conv = get_convention(convention)
@@ -49,14 +58,17 @@ def identify(model, preset, params_file, sets, convention, data_file, free_text,
     from furutagen.identify.fit import parse_free
     from furutagen.identify.log import read_log
 
-    log = read_log(data_file, conv)
+    from furutagen.identify.sanity import check_log
+
+    log = read_log(data_file, conv, pendulum_zero)
     free = parse_free(free_text, plant)
+    check_log(plant, log, conv.name, pendulum_zero)
     for path in (out, figure):
         if path is not None:
             check_output_file(path)
     if not quiet:
         click.echo(f"fitting {', '.join(free)} to {log.n} samples ({log.t[-1] - log.t[0]:g} s) ...", err=True)
-    fit = fit_log(plant, log, free, encoder_counts, node_every)
+    fit = fit_log(plant, log, free, encoder_counts, node_every, max_time=max_time, check_signs=False)
     data = {"plant": plant.describe(), **fit.to_json()}
     if fmt == "json":
         emit(json.dumps(data, indent=2) + "\n", None)
@@ -72,8 +84,13 @@ def identify(model, preset, params_file, sets, convention, data_file, free_text,
         lines.append(f"  rms residual: theta0 {fit.rms_residual['theta0']:.3g} rad, theta1 "
                      f"{fit.rms_residual['theta1']:.3g} rad")
         lines += [f"  note: {n}" for n in fit.notes]
+        if fit.quality is not None:
+            lines.append(f"  fit quality: rms residual / encoder noise = {fit.quality['ratio']:.3g} "
+                         f"({'POOR' if fit.poor else 'good'}; limit {fit.quality['limit']:g})")
         emit("\n".join(lines) + "\n", None)
-    if out is not None:
+    if fit.poor and out is not None and not quiet:
+        click.echo(f"not writing {out}: a poor fit is no parameter file", err=True)
+    if out is not None and not fit.poor:
         from furutagen.core.files import write_file
         from furutagen.model.params import to_toml
 
@@ -88,6 +105,10 @@ def identify(model, preset, params_file, sets, convention, data_file, free_text,
         from furutagen.output.identify_plots import fit_png
 
         write_file(figure, fit_png(*free_run(fit, log)))
+    if fit.poor:
+        from furutagen.core.errors import SolverError
+
+        raise SolverError(fit.poor_fit_message())
 
 
 @main.command()

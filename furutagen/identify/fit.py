@@ -29,6 +29,11 @@ from furutagen.model.params import PARAM_NAMES
 FITTABLE = ("L0", "l1", "m1", "I0", "I1", "I1n", "I1r", "b0", "b1", "fc0", "fc1", "Rm", "km", "Kg", "eta")
 #: Scale of a parameter whose base value is 0 (friction): the fit's unknown is value / scale.
 ZERO_SCALE = {"b0": 1e-3, "b1": 1e-4, "fc0": 1e-3, "fc1": 1e-4, "I1n": 1e-5, "I1r": 1e-6}
+#: Wall-clock bound of the IPOPT solve, s (`--max-time`).
+DEFAULT_MAX_TIME = 300.0
+#: A fit whose rms angle residual is more than this many times the encoder noise
+#: ``(2 pi / N) / sqrt(12)`` is poor: the model or the fixed parameters do not describe the log.
+POOR_FIT_RATIO = 10.0
 
 
 @dataclass
@@ -50,13 +55,28 @@ class Fit:
     plant: object             # the fitted Plant
     samples: int
     notes: list = field(default_factory=list)
+    #: with ``encoder_counts``: {"noise_rad", "rms_rad" (the larger angle's), "ratio", "limit",
+    #: "poor"}; else None (the noise is not known, the fit is not judged)
+    quality: dict | None = None
+
+    @property
+    def poor(self) -> bool:
+        return bool(self.quality and self.quality["poor"])
 
     def to_json(self) -> dict:
         return {"free": self.free, "estimates": self.estimates, "std_errors": self.std_errors,
                 "correlation": self.correlation, "rms_residual": self.rms_residual,
                 "converged": self.converged, "status": self.status, "iterations": self.iterations,
                 "wall_time_s": self.wall_time_s, "initial_state": self.initial_state,
-                "sigma_rad": self.sigma, "samples": self.samples, "notes": self.notes}
+                "sigma_rad": self.sigma, "samples": self.samples, "notes": self.notes,
+                "quality": self.quality}
+
+    def poor_fit_message(self) -> str:
+        q = self.quality
+        return (f"poor fit: the rms residual {q['rms_rad']:.3g} rad is {q['ratio']:.0f}x the encoder "
+                f"noise {q['noise_rad']:.3g} rad (limit {q['limit']:g}x): the fixed parameters or the "
+                "model do not describe this log, and the estimates mean little — free the wrong "
+                "ones, or check --preset/--params and the log's convention")
 
 
 def parse_free(text: str, plant) -> list[str]:
@@ -96,10 +116,22 @@ def _velocity_guess(t, theta):
 
 
 def identify(plant, log, free: list[str], encoder_counts: int | None = None, node_every: int = 50,
-             max_iter: int = 200) -> Fit:
-    """Fit ``free`` parameters of ``plant`` to ``log`` (see the module docstring)."""
+             max_iter: int = 200, max_time: float = DEFAULT_MAX_TIME, check_signs: bool = True) -> Fit:
+    """Fit ``free`` parameters of ``plant`` to ``log`` (see the module docstring).
+
+    ``check_signs`` first checks the log's pendulum zero and directions against the model
+    (`furutagen.identify.sanity.check_log`, an `InputError` naming the fix); ``max_time`` bounds
+    IPOPT's wall time (s; a `SolverError` when reached).
+    """
     import casadi as ca
 
+    if isinstance(max_time, bool) or not isinstance(max_time, (int, float)) or not (
+            math.isfinite(max_time) and max_time > 0):
+        raise InputError(f"--max-time must be a positive number of seconds, got {max_time!r}")
+    if check_signs:
+        from furutagen.identify.sanity import check_log
+
+        check_log(plant, log)
     if encoder_counts is not None and not (isinstance(encoder_counts, int) and 4 <= encoder_counts <= 10**9):
         raise InputError(f"--encoder-counts must be an integer in [4, 1e9], got {encoder_counts!r}")
     if len(log.t) > 200_000:
@@ -144,7 +176,7 @@ def identify(plant, log, free: list[str], encoder_counts: int | None = None, nod
     w0 = np.concatenate([np.ones(len(free)), X0.T.ravel()])
     nlp = {"x": w, "f": 0.5 * ca.sumsqr(r), "g": g}
     opts = {"ipopt": {"print_level": 0, "max_iter": max_iter, "tol": 1e-10, "acceptable_tol": 1e-8,
-                      "sb": "yes"}, "print_time": False}
+                      "sb": "yes", "max_wall_time": float(max_time)}, "print_time": False}
     # Gauss-Newton Hessian J^T J of the least squares (the residuals' and the continuity
     # constraints' second derivatives dropped): first derivatives only, so each IPOPT iteration
     # is cheap; it is exact at a zero-residual fit and quadratic near small-residual ones.
@@ -161,7 +193,12 @@ def identify(plant, log, free: list[str], encoder_counts: int | None = None, nod
     stats = solver.stats()
     status = stats.get("return_status", "unknown")
     converged = bool(stats.get("success", False))
-    ws = np.array(sol["x"]).ravel()
+    if status == "Maximum_WallTime_Exceeded":
+        raise SolverError(f"the fit did not finish within --max-time {max_time:g} s (IPOPT stopped "
+                          f"after {stats.get('iter_count')} iterations): check the log's convention "
+                          "and the fixed parameters, or allow more time")
+    # IPOPT may end a hair outside a bound (its bound_relax_factor): keep the bounds exactly
+    ws = np.clip(np.array(sol["x"]).ravel(), lbw, ubw)
     # (a free set the log cannot see is named below, converged or not: IPOPT may wander along
     # the flat direction without converging, and the reason is then the useful message)
     # Gauss-Newton covariance of the equality-constrained least squares
@@ -203,10 +240,17 @@ def identify(plant, log, free: list[str], encoder_counts: int | None = None, nod
                      f"{sigma:.3g} rad; residual variance ratio {s2:.3g} (1 means the residuals are the "
                      "quantisation alone)")
     else:
-        notes.append(f"unit weights; sigma estimated from the residuals: {math.sqrt(s2):.3g} rad")
+        notes.append(f"unit weights; sigma estimated from the residuals: {math.sqrt(s2):.3g} rad "
+                     "(give --encoder-counts N to judge the fit against the encoder noise)")
+    quality = None
+    if encoder_counts:
+        worst = max(rms.values())
+        quality = {"noise_rad": sigma, "rms_rad": worst, "ratio": worst / sigma,
+                   "limit": POOR_FIT_RATIO, "poor": bool(worst > POOR_FIT_RATIO * sigma)}
     return Fit(free, values, dict(zip(free, se.tolist())), corr.tolist(), rms, converged, status,
                int(stats.get("iter_count", 0)), time.perf_counter() - start, Xsol[0].tolist(),
-               float(sigma if encoder_counts else math.sqrt(s2)), fitted, plant.with_params(fitted), n, notes)
+               float(sigma if encoder_counts else math.sqrt(s2)), fitted, plant.with_params(fitted), n,
+               notes, quality)
 
 
 def free_run(fit: Fit, log):

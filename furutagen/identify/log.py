@@ -35,8 +35,19 @@ class Log:
         return len(self.t)
 
 
-def read_log(path: str | Path, convention=None) -> Log:
-    """Read ``path``; every problem is an `InputError` naming the file and the line."""
+#: Where the log's pendulum angle is zero: furutagen's upright, or hanging (a QUBE encoder's
+#: native zero, where it was switched on).
+PENDULUM_ZEROS = ("upright", "hanging")
+
+
+def read_log(path: str | Path, convention=None, pendulum_zero: str = "upright") -> Log:
+    """Read ``path``; every problem is an `InputError` naming the file and the line.
+
+    ``convention`` maps the logged angles to furutagen's; with ``pendulum_zero="hanging"`` the
+    logged pendulum angle is zero hanging, and pi is added after the convention's map.
+    """
+    if pendulum_zero not in PENDULUM_ZEROS:
+        raise InputError(f"pendulum zero must be one of {', '.join(PENDULUM_ZEROS)}, got {pendulum_zero!r}")
     where = repr(str(path))
     try:
         raw = Path(path).read_bytes()
@@ -90,4 +101,6 @@ def read_log(path: str | Path, convention=None) -> Log:
     theta = data[:, 1:3]
     if convention is not None:
         theta = convention.states_in(np.column_stack([theta, np.zeros_like(theta)]))[:, :2]
+    if pendulum_zero == "hanging":
+        theta = np.column_stack([theta[:, 0], theta[:, 1] + math.pi])
     return Log(str(path), t, theta, data[:, 3])
