@@ -206,3 +206,53 @@ def test_identify_reports_a_poor_fit_with_its_ratio_and_exit_1(tmp_path):
     [line] = [x for x in r.output.splitlines() if x.startswith("Error:")]
     assert "poor fit: the rms residual" in line and "x the encoder noise" in line
     assert not out.exists()
+
+
+# ---- 9. a CSV input sets the default duration and says so -------------------------------------
+
+def _u_csv(tmp_path, t_end=8.0):
+    f = tmp_path / "u.csv"
+    f.write_text("t,u\n" + "".join(f"{k * 0.5!r},{0.2 * (-1) ** k}\n" for k in range(int(t_end / 0.5) + 1)))
+    return f
+
+
+def test_csv_input_runs_to_its_own_end_and_says_so(tmp_path):
+    f = _u_csv(tmp_path)
+    r = run("simulate", "--preset", "qube2", "--voltage", f"csv:{f}", "--points", 81, "--no-plots",
+            "--out", tmp_path / "s")
+    assert r.exit_code == 0, r.output
+    assert f"the input csv:{f} lasts 8 s: simulating to t = 8 s" in r.output
+    data = json.loads((tmp_path / "s" / "summary.json").read_text())
+    assert data["t_final"] == 8.0
+    r = run("simulate", "--preset", "qube2", "--voltage", f"csv:{f}", "--t-final", 3, "--points", 31,
+            "--no-plots", "--out", tmp_path / "s2")
+    assert r.exit_code == 0 and "lasts 8 s; simulating only to --t-final 3 s" in r.output
+
+
+def test_python_simulate_runs_a_csv_input_to_its_end(tmp_path):
+    from furutagen.model.plant import preset_plant
+    from furutagen.sim.simulation import simulate
+
+    r = simulate(preset_plant("qube2"), u=f"csv:{_u_csv(tmp_path, 2.0)}", points=21, engine="cvodes")
+    assert r.t_final == 2.0 and r.t[-1] == 2.0
+
+
+# ---- 13. --quiet keeps the result line; voltage errors say voltage -----------------------------
+
+def test_quiet_simulate_keeps_the_result_line_only(tmp_path):
+    r = run("simulate", "--preset", "qube2", "--t-final", 0.2, "--points", 11, "--no-plots", "--quiet",
+            "--set", "m1=0.03", "--out", tmp_path / "s")       # m1 alone warns about kept inertias
+    assert r.exit_code == 0, r.output
+    [line] = r.stderr.splitlines()
+    assert line.startswith("idas: 11 points to t = 0.2 s") and "final state" in line
+
+
+@pytest.mark.parametrize("spec, fragment", [
+    ("pulse:1", "malformed voltage spec 'pulse:1'"),
+    ("csv:/nonexistent.csv", "voltage file '/nonexistent.csv'"),
+    ("step:x:0", "voltage 'step:x:0': AMP"),
+])
+def test_voltage_errors_call_it_voltage(tmp_path, spec, fragment):
+    r = run("simulate", "--preset", "qube2", "--voltage", spec, "--no-plots", "--out", tmp_path / "s")
+    assert r.exit_code == 2
+    assert fragment in r.output and "torque" not in r.output, r.output

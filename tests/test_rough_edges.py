@@ -65,10 +65,17 @@ def test_quiet_silences_phase_and_sweep_and_check(tmp_path):
         "check": ["check", "--preset", "qube2", "--set", "m1=0.03", "--samples", "2", "--quiet",
                   "--format", "json", "--out", tmp_path / "c.json"],
     }
+    # --quiet silences progress, notes and warnings but keeps the one result line (issue 21);
+    # check's result is its report (here in --out), so nothing is left on stderr
+    results = {"phase": "separatrix energy", "sweep": "runs", "check": None}
     for name, args in runs.items():
         result = CliRunner().invoke(main, [str(a) for a in args])
         assert result.exit_code == 0, (name, result.output)
-        assert result.stderr == "", (name, result.stderr)
+        if results[name] is None:
+            assert result.stderr == "", (name, result.stderr)
+        else:
+            assert len(result.stderr.splitlines()) == 1 and results[name] in result.stderr, (name, result.stderr)
+            assert "wrote" not in result.stderr or name == "sweep", result.stderr
 
 
 def test_quiet_keeps_the_error_line(tmp_path):

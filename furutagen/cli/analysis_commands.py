@@ -97,7 +97,7 @@ def linearize(model, preset, params_file, sets, urdf_file, convention, k_values,
 @click.option("--out", "out_dir", default="phase", show_default=True, type=click.Path(file_okay=False),
               help="Output folder: potential.png, phase_plane.png, phase_cylinder.png, phase.json.")
 @click.option("--quiet", is_flag=True,
-              help="No progress messages or warnings on stderr (errors still print).")
+              help="No progress messages or warnings on stderr (the result line and errors still print).")
 @handle_errors
 def phase(model, preset, params_file, sets, p0, arm_locked, theta_range, t_final, trajectories, out_dir,
           quiet):
@@ -120,12 +120,12 @@ def phase(model, preset, params_file, sets, p0, arm_locked, theta_range, t_final
     paths = sim_files.write(out_dir, sim_files.render_phase(portrait))
     sep = portrait.separatrix_energy
     kinds = [t.kind for t in portrait.trajectories]
-    if quiet:
-        return
+    # the result line prints even with --quiet (which silences progress and warnings)
     click.echo(f"separatrix energy {sep:.6g} J; {len(kinds)} trajectories: "
                + ", ".join(f"{kinds.count(k)} {k}" for k in ("libration", "rotation", "separatrix")),
                err=True)
-    click.echo(f"wrote {len(paths)} files to {out_dir}", err=True)
+    if not quiet:
+        click.echo(f"wrote {len(paths)} files to {out_dir}", err=True)
 
 
 def _parse_range(text):

@@ -184,9 +184,9 @@ def basin(model, preset, params_file, sets, convention, controller, grid, theta1
         files["basin_plane.png"] = png(cplots.basin_plane(result))
         files["basin_cylinder.png"] = png(cplots.basin_cylinder(result))
     paths = write_folder(out_dir, files)
-    if not quiet:
-        click.echo(f"{result.captured.size} runs ({method}) in {result.wall_time:.2f} s: "
-                   f"{100 * result.fraction:.1f} % captured; wrote {len(paths)} files to {out_dir}", err=True)
+    # the result line prints even with --quiet (which silences progress and warnings)
+    click.echo(f"{result.captured.size} runs ({method}) in {result.wall_time:.2f} s: "
+               f"{100 * result.fraction:.1f} % captured; wrote {len(paths)} files to {out_dir}", err=True)
 
 
 @main.command()
@@ -251,7 +251,7 @@ def montecarlo(model, preset, params_file, sets, controller, varies, runs, seed,
 
         files["montecarlo.png"] = png(montecarlo_figure(result))
     paths = write_folder(out_dir, files)
-    if not quiet:
-        lo, hi = summary["ci95"]
-        click.echo(f"{runs} runs in {result.wall_time:.2f} s: success {100 * summary['success_rate']:.1f} % "
-                   f"(95 % CI {100 * lo:.1f}-{100 * hi:.1f} %); wrote {len(paths)} files to {out_dir}", err=True)
+    # the result line prints even with --quiet (which silences progress and warnings)
+    lo, hi = summary["ci95"]
+    click.echo(f"{runs} runs in {result.wall_time:.2f} s: success {100 * summary['success_rate']:.1f} % "
+               f"(95 % CI {100 * lo:.1f}-{100 * hi:.1f} %); wrote {len(paths)} files to {out_dir}", err=True)

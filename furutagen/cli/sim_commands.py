@@ -64,7 +64,8 @@ from furutagen.cli.group import main
 @u_max_option
 @click.option("--no-plots", is_flag=True, help="Only trajectory.csv and the JSON files.")
 @click.option("--animate", is_flag=True, help="Also write motion.gif.")
-@click.option("--quiet", is_flag=True, help="No progress messages.")
+@click.option("--quiet", is_flag=True,
+              help="No progress messages, notes or warnings; the result lines still print.")
 @handle_errors
 def simulate(model, preset, params_file, sets, urdf_file, convention, x0, torque, voltage, t_final,
              points, engine, method, rtol, atol, accuracy, compares, out_dir, max_steps, dt, controller,
@@ -101,6 +102,14 @@ def simulate(model, preset, params_file, sets, urdf_file, convention, x0, torque
         profile = None
     if accuracy is not None and (rtol is not None or atol is not None):
         raise InputError("give --accuracy or --rtol/--atol, not both")
+    recorded = getattr(profile, "duration", None)
+    if recorded and not quiet:
+        if t_final is None:
+            click.echo(f"the input {profile.spec} lasts {recorded:g} s: simulating to t = {recorded:g} s "
+                       "(--t-final to change)", err=True)
+        elif recorded > t_final:
+            click.echo(f"note: the input {profile.spec} lasts {recorded:g} s; simulating only to "
+                       f"--t-final {t_final:g} s", err=True)
     check_output_dir(out_dir)  # an unwritable --out fails before any work; nothing is created
     show = not quiet and sys.stderr.isatty()
 
@@ -120,27 +129,28 @@ def simulate(model, preset, params_file, sets, urdf_file, convention, x0, torque
         others.append(sim_files.comparison_run(what, result))
     files = sim_files.render(result, others, plots_on=not no_plots, animate=animate, convention=conv)
     paths = sim_files.write(out_dir, files)
+    # the result lines print even with --quiet, which silences progress, notes and warnings only
+    fs = conv.states_out(result.final_state)
+    click.echo(f"{engine}: {len(result.t)} points to t = {result.t_final:g} s in "
+               f"{result.wall_time:.3f} s ({result.stats.get('steps', 0)} steps); final state "
+               f"({fs[0]:.6f}, {fs[1]:.6f}, {fs[2]:.6f}, {fs[3]:.6f})", err=True)
+    if result.controller is not None:
+        c = result.controller
+
+        caught = "not caught" if c["catch_time"] is None else f"caught at {c['catch_time']:.6g} s"
+        held = ("not held within 2 deg" if c["settled_time"] is None
+                else f"within 2 deg from {c['settled_time']:.6g} s")
+        if c["kind"] == "lqr":      # no swing phase: nothing to catch
+            caught = "balancing"
+        click.echo(f"  {c['kind']}: {caught}, {held}, peak |u| {c['peak_u']:.3g} {plant.input_unit}, "
+                   f"arm excursion {c['arm_excursion']:.3g} rad", err=True)
+    from furutagen.sim.simulation import compare
+
+    for o in others:
+        c = compare(result, o)
+        click.echo(f"  vs {c['b']}: max abs error " + ", ".join(
+            f"{k} {v:.3g}" for k, v in c["max_abs_error"].items()), err=True)
     if not quiet:
-        fs = conv.states_out(result.final_state)
-        click.echo(f"{engine}: {len(result.t)} points to t = {result.t_final:g} s in "
-                   f"{result.wall_time:.3f} s ({result.stats.get('steps', 0)} steps); final state "
-                   f"({fs[0]:.6f}, {fs[1]:.6f}, {fs[2]:.6f}, {fs[3]:.6f})", err=True)
-        if result.controller is not None:
-            c = result.controller
-
-            caught = "not caught" if c["catch_time"] is None else f"caught at {c['catch_time']:.6g} s"
-            held = ("not held within 2 deg" if c["settled_time"] is None
-                    else f"within 2 deg from {c['settled_time']:.6g} s")
-            if c["kind"] == "lqr":      # no swing phase: nothing to catch
-                caught = "balancing"
-            click.echo(f"  {c['kind']}: {caught}, {held}, peak |u| {c['peak_u']:.3g} {plant.input_unit}, "
-                       f"arm excursion {c['arm_excursion']:.3g} rad", err=True)
-        from furutagen.sim.simulation import compare
-
-        for o in others:
-            c = compare(result, o)
-            click.echo(f"  vs {c['b']}: max abs error " + ", ".join(
-                f"{k} {v:.3g}" for k, v in c["max_abs_error"].items()), err=True)
         click.echo(f"wrote {len(paths)} files to {out_dir}", err=True)
 
 
@@ -261,6 +271,6 @@ def sweep(model, preset, params_file, sets, convention, grids, x0, torque, volta
         result.x0 = conv.states_out(result.x0)
         result.save_npz(out, index)
         what = f"wrote {out}"
-    if not quiet:
-        note = f"; {len(failed)} runs failed (their reasons are in the output)" if failed else ""
-        click.echo(f"{runs} runs ({method}) in {result.wall_time:.3f} s{note}; {what}", err=True)
+    # the result line prints even with --quiet (which silences progress and warnings)
+    note = f"; {len(failed)} runs failed (their reasons are in the output)" if failed else ""
+    click.echo(f"{runs} runs ({method}) in {result.wall_time:.3f} s{note}; {what}", err=True)

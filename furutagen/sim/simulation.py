@@ -461,7 +461,7 @@ def resolve_input(plant, u=None, torque=None, voltage=None):
                          f"--torque SPEC (N m), not --voltage (or use a preset with a motor, e.g. qube2)")
     value = given[0][1] if given else PRESET_INFO[plant.preset].input_spec
     if isinstance(value, str):
-        return parse_torque(value)
+        return parse_torque(value, plant.input_word)
     if isinstance(value, Torque) or callable(value):
         return value
     raise InputError(f"the input must be a SPEC string or a callable u(t, x), got {value!r}")
@@ -531,7 +531,9 @@ def simulate(plant="paper", x0=None, u=None, t_final: float | None = None, point
                          f"engines, not {engine!r}")
     if engine == "scipy" and method is None:
         method = "RK45"
-    t_final = preset.t_final if t_final is None else t_final
+    if t_final is None:    # a recorded input (csv:FILE) runs to its end, else the preset's experiment
+        recorded = getattr(profile, "duration", None)
+        t_final = recorded if recorded else preset.t_final
     x0 = validate_x0(preset.x0 if x0 is None else x0)
     d_rtol, d_atol = default_tolerances(engine, method)
     rtol = d_rtol if rtol is None else float(rtol)

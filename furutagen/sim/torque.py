@@ -8,6 +8,7 @@ integration breakpoints: the solvers restart there instead of stepping across.
 from __future__ import annotations
 
 import csv
+import dataclasses
 import io
 import math
 from dataclasses import dataclass
@@ -34,10 +35,15 @@ class Segment:
 
 @dataclass(frozen=True)
 class Torque:
-    """A parsed SPEC: ordered, contiguous segments covering ``[0, inf)``."""
+    """A parsed SPEC: ordered, contiguous segments covering ``[0, inf)``.
+
+    ``duration`` is the length of a recorded input (``csv:FILE``: its last time, s), else None;
+    `furutagen.sim.simulation.simulate` runs that long when no ``t_final`` is given.
+    """
 
     spec: str
     segments: tuple
+    duration: float | None = None
 
     def value(self, t):
         """Torque at times ``t`` (right-continuous at breakpoints), N m."""
@@ -58,43 +64,46 @@ class Torque:
         return out
 
 
-def _num(text: str, what: str, spec: str) -> float:
+def _num(text: str, what: str, spec: str, word: str = "torque") -> float:
     try:
         value = float(text)
     except ValueError:
-        raise InputError(f"torque {spec!r}: {what} {text!r} is not a number") from None
+        raise InputError(f"{word} {spec!r}: {what} {text!r} is not a number") from None
     if not math.isfinite(value):
-        raise InputError(f"torque {spec!r}: {what} must be finite")
+        raise InputError(f"{word} {spec!r}: {what} must be finite")
     return value
 
 
-def parse_torque(spec: str) -> Torque:
-    """Parse a torque SPEC; malformed specs raise `InputError` with the expected forms."""
+def parse_torque(spec: str, word: str = "torque") -> Torque:
+    """Parse an input SPEC; malformed specs raise `InputError` with the expected forms.
+
+    ``word`` names the input in the messages: "torque" (N m) or "voltage" (V).
+    """
     kind, _, rest = spec.partition(":")
     inf = math.inf
     forms = "zero, pulse:AMP:WIDTH, step:AMP:T0, sine:AMP:FREQ_HZ, csv:FILE"
     if kind == "zero" and not rest:
         return Torque(spec, (Segment(0.0, inf, 0.0),))
     if kind == "csv":
-        return _from_csv(spec, rest)
+        return _from_csv(spec, rest, word)
     args = rest.split(":") if rest else []
     if kind not in ("pulse", "step", "sine") or len(args) != 2:
-        raise InputError(f"malformed torque spec {spec!r}; expected one of: {forms}")
-    amp = _num(args[0], "AMP", spec)
+        raise InputError(f"malformed {word} spec {spec!r}; expected one of: {forms}")
+    amp = _num(args[0], "AMP", spec, word)
     if kind == "pulse":
-        width = _num(args[1], "WIDTH", spec)
+        width = _num(args[1], "WIDTH", spec, word)
         if width <= 0:
-            raise InputError(f"torque {spec!r}: WIDTH must be > 0")
+            raise InputError(f"{word} {spec!r}: WIDTH must be > 0")
         return Torque(spec, (Segment(0.0, width, amp), Segment(width, inf, 0.0)))
     if kind == "step":
-        t0 = _num(args[1], "T0", spec)
+        t0 = _num(args[1], "T0", spec, word)
         if t0 < 0:
-            raise InputError(f"torque {spec!r}: T0 must be >= 0")
+            raise InputError(f"{word} {spec!r}: T0 must be >= 0")
         segs = (Segment(0.0, t0, 0.0), Segment(t0, inf, amp)) if t0 > 0 else (Segment(0.0, inf, amp),)
         return Torque(spec, segs)
-    freq = _num(args[1], "FREQ_HZ", spec)
+    freq = _num(args[1], "FREQ_HZ", spec, word)
     if freq < 0:
-        raise InputError(f"torque {spec!r}: FREQ_HZ must be >= 0")
+        raise InputError(f"{word} {spec!r}: FREQ_HZ must be >= 0")
     return Torque(spec, (Segment(0.0, inf, 0.0, amp, freq),))
 
 
@@ -109,7 +118,7 @@ def _csv_num(text: str, what: str, where: str) -> float:
     return value
 
 
-def _read_csv_rows(path: str) -> list[tuple[int, list[str]]]:
+def _read_csv_rows(path: str, word: str = "torque") -> list[tuple[int, list[str]]]:
     """The rows of the CSV file ``path`` with their line numbers (1-based, blank lines dropped).
 
     Every way a file can be unreadable (missing, a folder, not UTF-8, a NUL byte, a field
@@ -119,19 +128,19 @@ def _read_csv_rows(path: str) -> list[tuple[int, list[str]]]:
     try:
         data = Path(path).read_bytes()
     except OSError as exc:
-        raise InputError(f"torque file {path!r}: {exc.strerror or exc}") from None
+        raise InputError(f"{word} file {path!r}: {exc.strerror or exc}") from None
     if not data.strip():
-        raise InputError(f"torque file {path!r} line 1: the file is empty; expected the header 't,tau'")
+        raise InputError(f"{word} file {path!r} line 1: the file is empty; expected the header 't,tau'")
     # Decode ourselves rather than through open(): the error then says where the bad byte is.
     try:
         text = data.decode("utf-8-sig")
     except UnicodeDecodeError as exc:
         line = data[:exc.start].count(b"\n") + 1
-        raise InputError(f"torque file {path!r} line {line}: not UTF-8 text "
+        raise InputError(f"{word} file {path!r} line {line}: not UTF-8 text "
                          f"(byte 0x{data[exc.start]:02x})") from None
     if "\0" in text:
         line = text[:text.index("\0")].count("\n") + 1
-        raise InputError(f"torque file {path!r} line {line}: contains a NUL byte (a binary file?)")
+        raise InputError(f"{word} file {path!r} line {line}: contains a NUL byte (a binary file?)")
     reader = csv.reader(io.StringIO(text, newline=""))
     rows = []
     try:
@@ -139,20 +148,20 @@ def _read_csv_rows(path: str) -> list[tuple[int, list[str]]]:
             if any(c.strip() for c in row):
                 rows.append((reader.line_num, row))
     except csv.Error as exc:
-        raise InputError(f"torque file {path!r} line {reader.line_num}: {exc}") from None
+        raise InputError(f"{word} file {path!r} line {reader.line_num}: {exc}") from None
     return rows
 
 
-def _from_csv(spec: str, path: str) -> Torque:
+def _from_csv(spec: str, path: str, word: str = "torque") -> Torque:
     """A zero-order-hold torque from the CSV file ``path`` (header ``t,tau``, then rows ``t,tau``).
 
     Times are s, >= 0, strictly increasing; torques N m, finite. Before the first time the
     torque is 0. Every error names the file and the line.
     """
     if not path:
-        raise InputError("torque csv:FILE needs a file name")
-    rows = _read_csv_rows(path)
-    where = f"torque file {path!r}"
+        raise InputError(f"{word} csv:FILE needs a file name")
+    rows = _read_csv_rows(path, word)
+    where = f"{word} file {path!r}"
     if not rows:
         raise InputError(f"{where} line 1: the file is empty; expected the header 't,tau'")
     line, header = rows[0]
@@ -166,7 +175,7 @@ def _from_csv(spec: str, path: str) -> Torque:
         if len(row) != 2:
             raise InputError(f"{where} line {line}: expected two columns t,tau, got {len(row)}")
         t = _csv_num(row[0], "t", f"{where} line {line}")
-        tau = _csv_num(row[1], "tau", f"{where} line {line}")
+        tau = _csv_num(row[1], "tau" if word == "torque" else "u", f"{where} line {line}")
         if t < 0:
             raise InputError(f"{where} line {line}: t = {t:g} s; times must be >= 0")
         if times and t <= times[-1]:
@@ -174,7 +183,7 @@ def _from_csv(spec: str, path: str) -> Torque:
                              f"{times[-1]:g} s); times must be strictly increasing")
         times.append(t)
         values.append(tau)
-    return held(times, values, spec)
+    return dataclasses.replace(held(times, values, spec), duration=times[-1])
 
 
 def held(times, values, spec: str = "samples") -> Torque:
