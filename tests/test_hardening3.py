@@ -124,9 +124,11 @@ def _qube_log(tmp_path, name="log.csv", edit=None, duration=2.0):
     from pathlib import Path
 
     sys.path.insert(0, str(Path(__file__).parent))
-    from test_identify import BASE, synthetic_log, write_log
+    from test_identify import synthetic_log, write_log
 
-    log, _ = synthetic_log(BASE, kind="chirp", amplitude=0.6, duration=duration)
+    from furutagen.model.plant import preset_plant
+
+    log, _ = synthetic_log(preset_plant("qube2"), kind="chirp", amplitude=0.6, duration=duration)
     if edit is not None:
         from furutagen.identify.log import Log
 
@@ -256,3 +258,58 @@ def test_voltage_errors_call_it_voltage(tmp_path, spec, fragment):
     r = run("simulate", "--preset", "qube2", "--voltage", spec, "--no-plots", "--out", tmp_path / "s")
     assert r.exit_code == 2
     assert fragment in r.output and "torque" not in r.output, r.output
+
+
+# ---- 10. parameter files: base rules, conflicts, kept l1, magnitudes, degrees ---------------------
+
+def test_a_file_without_base_warns_that_it_lays_over_paper(tmp_path):
+    from furutagen.model.params import load_config
+
+    f = tmp_path / "nobase.toml"
+    f.write_text("[parameters]\nb0 = 1e-4\n")
+    r = run("linearize", "--params", f, "--k", 1)
+    assert r.exit_code == 0, r.output
+    assert "has no base = \"PRESET\" line: its values are laid over the default preset 'paper'" in r.output
+    # a given --preset is the base: nothing to warn about
+    assert load_config("qube2", f).base == "qube2" and not load_config("qube2", f).warnings
+
+
+def test_preset_conflicting_with_the_files_base_is_refused(tmp_path):
+    f = tmp_path / "q.toml"
+    f.write_text('base = "qube2"\n[parameters]\nb0 = 1e-4\n')
+    r = run("linearize", "--preset", "paper", "--params", f, "--k", 1)
+    assert r.exit_code == 2 and "--preset paper conflicts with base = \"qube2\"" in r.output
+    assert run("linearize", "--preset", "qube2", "--params", f, "--k", 1).exit_code == 0
+    assert run("linearize", "--params", f, "--k", 1).exit_code == 0
+
+
+def test_kept_inertia_warning_names_l1_when_the_rod_length_changes():
+    from furutagen.model.params import load_config
+
+    [w] = load_config("qube2", None, ["L1=0.2"]).warnings
+    assert "the pendulum's L1 changed but l1, I1, I1n, I1r are kept" in w
+    [w] = load_config("qube2", None, ["m1=0.03"]).warnings      # --set counts like the file
+    assert "the pendulum's m1 changed" in w
+
+
+@pytest.mark.parametrize("table, fragment", [
+    ("[pendulum]\nmass = 24\nlength = 0.129\n", "m1 = 24 kg"),
+    ("[pendulum]\nmass = 0.024\nlength = 129\n", "L1 = 129 m"),
+    ("[arm]\nlength = 85\n", "L0 = 85 m"),
+])
+def test_implausible_magnitudes_warn_about_units(tmp_path, table, fragment):
+    f = tmp_path / "units.toml"
+    f.write_text('base = "qube2"\n' + table)
+    r = run("linearize", "--params", f, "--k", 1)
+    assert r.exit_code == 0, r.output
+    assert fragment in r.output and "by mistake?" in r.output
+
+
+def test_x0_in_degrees_warns(tmp_path):
+    r = run("simulate", "--x0", "0,180,0,0", "--t-final", 0.05, "--points", 3, "--no-plots",
+            "--out", tmp_path / "s")
+    assert r.exit_code == 0
+    assert "warning: --x0 th1 = 180 rad is more than a turn: degrees by mistake?" in r.output
+    r = run("simulate", "--x0", "0,pi,0,0", "--t-final", 0.05, "--points", 3, "--no-plots",
+            "--out", tmp_path / "s")
+    assert "warning" not in r.output

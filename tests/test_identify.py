@@ -15,7 +15,7 @@ from furutagen.model.plant import preset_plant
 from furutagen.sim.simulation import simulate
 from furutagen.sim.torque import held
 
-BASE = preset_plant("qube2")
+BASE = preset_plant("qube2", "paper")   # the model these recoveries were measured on (qube2 defaults to rigid)
 COUNTS = 2048
 Q = 2 * math.pi / COUNTS
 
@@ -89,7 +89,7 @@ def test_cli_identify_fit_toml_round_trip(tmp_path, rng):
                 "wall_time_s"):
         assert key in out
     assert abs(out["estimates"]["b1"] - 2e-4) < 4 * out["std_errors"]["b1"]
-    cfg = load_config("paper", fit_file)
+    cfg = load_config(None, fit_file)
     assert cfg.base == "qube2" and cfg.actuator == "dcmotor" and cfg.params.b1 == out["estimates"]["b1"]
     assert fig.stat().st_size > 10_000
     sim = CliRunner().invoke(main, ["simulate", "--params", str(fit_file), "--voltage", "step:1:0",

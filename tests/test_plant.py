@@ -59,7 +59,7 @@ def test_quanser_workbook_model_in_quanser_convention(model, damping):
         params = QUBE
         A_q, B_q = quanser_workbook_model(**{**WORKBOOK, "Dr": QUBE.b0, "Dp": QUBE.b1})
     else:
-        params = load_config("paper", COURSEWARE).params
+        params = load_config(None, COURSEWARE).params
         A_q, B_q = quanser_workbook_model(**WORKBOOK)
     eq = linearize(make_plant(model, params, preset="qube2"), None, [0])[0]
     A, B = get_convention("quanser").system_out(eq.A, eq.B)
@@ -146,7 +146,7 @@ def test_presets_round_trip_json_and_toml(runner, tmp_path, name):
     assert all(v["source"] and v["unit"] and v["meaning"] for v in info["parameters"].values())
     f = tmp_path / "p.toml"
     f.write_text(to_toml(PRESETS[name], name))
-    loaded = load_config("paper", f)
+    loaded = load_config(None, f)
     assert loaded.params == PRESETS[name] and loaded.base == name
     assert loaded.actuator == PRESET_INFO[name].actuator and not loaded.warnings
 
@@ -155,7 +155,7 @@ def test_qube_by_geometry_equals_the_preset(tmp_path):
     f = tmp_path / "qube.toml"
     f.write_text('base = "qube2"\n[arm]\nmass = 0.095\nlength = 0.085\npivot = "centre"\n'
                  '[pendulum]\nmass = 0.024\nlength = 0.129\n')
-    cfg = load_config("paper", f)
+    cfg = load_config(None, f)
     for name in ("L0", "I0", "m1", "L1", "l1", "I1", "I1n", "I1r"):
         assert getattr(cfg.params, name) == pytest.approx(getattr(QUBE, name), rel=1e-15), name
     assert not cfg.warnings and any("m L^2/12" in n for n in cfg.notes)
@@ -164,7 +164,7 @@ def test_qube_by_geometry_equals_the_preset(tmp_path):
 def test_changed_mass_warns_about_kept_inertias(runner, tmp_path):
     f = tmp_path / "heavier.toml"
     f.write_text('base = "qube2"\n[parameters]\nm1 = 0.03\n')
-    cfg = load_config("paper", f)
+    cfg = load_config(None, f)
     assert len(cfg.warnings) == 1 and "I1, I1n, I1r" in cfg.warnings[0] and "qube2" in cfg.warnings[0]
     r = runner.invoke(main, ["linearize", "--params", str(f), "--k", "1"])
     assert r.exit_code == 0 and "warning: the pendulum's m1 changed" in r.output

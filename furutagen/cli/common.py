@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import functools
+import math
 import os
 import sys
 
@@ -65,7 +66,9 @@ def model_options(fn):
     fn = click.option("--params", "params_file", type=click.Path(dir_okay=False),
                       help="Parameter TOML: optional base = \"PRESET\", a [parameters] table, "
                            "[arm]/[pendulum] geometry (overrides the base preset).")(fn)
-    fn = click.option("--preset", default="paper", show_default=True, help=_preset_help())(fn)
+    fn = click.option("--preset", default=None,
+                      help=_preset_help() + " Default: paper, or the base of --params FILE (a "
+                           "file whose base differs from --preset is refused).")(fn)
     fn = click.option("--model", type=click.Choice(MODEL_CHOICES), default=None,
                       help="paper: eqs. (32)-(35) as published; rigid: full pendulum inertia. "
                            "Default: the preset's default model (paper: paper; qube2: rigid; "
@@ -156,4 +159,8 @@ def parse_x0(text, convention=None):
     if len(parts) != 4 or not all(parts):
         raise InputError(f"--x0 expects four numbers th0,th1,dth0,dth1, got {text!r}")
     values = validate_x0([parse_number(p, "--x0") for p in parts])
+    for name, v in zip(("th0", "th1"), values[:2]):
+        if abs(v) > 2 * math.pi + 1e-9:     # 0,180,0,0: degrees typed for radians
+            click.echo(f"warning: --x0 {name} = {v:g} rad is more than a turn: degrees by mistake? "
+                       f"furutagen's angles are radians (hanging is pi: --x0 0,pi,0,0)", err=True)
     return tuple(convention.states_in(values).tolist()) if convention is not None else values

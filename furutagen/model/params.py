@@ -493,17 +493,39 @@ _BODIES = {"arm": (("L0",), ("I0",)),
 
 
 def kept_inertia_warnings(changed: Iterable[str], base: str) -> list[str]:
-    """A warning for each body whose mass or length changed while its inertias were kept."""
+    """A warning for each body whose mass or length changed while its inertias were kept (and,
+    for the pendulum, a new length ``L1`` with its centre of mass ``l1`` kept)."""
     changed = set(changed)
     out = []
     for body, (sizes, inertias) in _BODIES.items():
         moved = [s for s in sizes if s in changed]
         kept = [i for i in inertias if i not in changed]
+        if body == "pendulum" and "L1" in changed and "l1" not in changed:
+            moved.remove("L1")          # the rod's length moved and its centre of mass did not
+            kept.insert(0, "l1")
+            if not moved:
+                moved = ["L1"]
         if moved and kept:
             out.append(f"the {body}'s {', '.join(moved)} changed but {', '.join(kept)} "
                        f"{'is' if len(kept) == 1 else 'are'} kept from the base preset {base!r}; "
                        f"give {'it' if len(kept) == 1 else 'them'} or describe the {body} by geometry "
                        f"in [{body}]")
+    return out
+
+
+#: Magnitudes above which a value is most likely in the wrong unit (a desktop pendulum):
+#: masses in grams, lengths in millimetres. Only a warning: a large rig is possible.
+PLAUSIBLE = {"m1": (20.0, "kg", "grams"), "L0": (5.0, "m", "millimetres"),
+             "l1": (5.0, "m", "millimetres"), "L1": (5.0, "m", "millimetres")}
+
+
+def magnitude_warnings(values: Mapping[str, float], where: str) -> list[str]:
+    """A warning for each value of ``values`` beyond `PLAUSIBLE` (wrong unit?)."""
+    out = []
+    for name, (limit, unit, other) in PLAUSIBLE.items():
+        if name in values and abs(values[name]) > limit:
+            out.append(f"{name} = {values[name]:g} {unit} ({where}) is implausibly large for a "
+                       f"rotary pendulum: {other} by mistake? furutagen's values are SI ({unit})")
     return out
 
 
@@ -518,31 +540,53 @@ class LoadedParams:
     notes: tuple = ()
 
 
-def load_config(preset: str = "paper", toml_file: str | Path | None = None,
+DEFAULT_PRESET = "paper"
+
+
+def load_config(preset: str | None = None, toml_file: str | Path | None = None,
                 overrides: Mapping[str, float] | Iterable[str] = ()) -> LoadedParams:
-    """Base preset (the file's ``base``, else ``preset``), the file, then ``--set`` (last wins)."""
-    get_preset(preset)
+    """Base preset (the file's ``base``, else ``preset``), the file, then ``--set`` (last wins).
+
+    ``preset`` None means not given (the default preset, `DEFAULT_PRESET`). A file whose
+    ``base`` differs from a given ``preset`` is refused (which one was meant?); a file without
+    ``base`` lays over ``preset``, with a warning when ``preset`` was not given either.
+    """
+    if preset is not None:
+        get_preset(preset)
     pfile = read_param_file(toml_file) if toml_file is not None else None
-    base = pfile.base if pfile is not None and pfile.base else preset
+    warnings: list[str] = []
+    if pfile is not None and pfile.base and preset is not None and preset != pfile.base:
+        raise InputError(f"--preset {preset} conflicts with base = \"{pfile.base}\" in "
+                         f"{pfile.path!r}: give one (the file's base decides the parameters it "
+                         "does not set)")
+    if pfile is not None and not pfile.base and preset is None:
+        warnings.append(f"{pfile.path!r} has no base = \"PRESET\" line: its values are laid over "
+                        f"the default preset {DEFAULT_PRESET!r} ({get_preset(DEFAULT_PRESET).description}); "
+                        f"write base = \"{DEFAULT_PRESET}\" (or another preset) to say so")
+    base = pfile.base if pfile is not None and pfile.base else (preset or DEFAULT_PRESET)
     info = get_preset(base)
     values = info.params.as_dict()
-    warnings: list[str] = []
     notes: tuple = ()
     actuator = info.actuator
+    changed: dict = {}
     if pfile is not None:
         from_file = {**pfile.values, **pfile.derived}
         values.update(from_file)
-        warnings += kept_inertia_warnings(from_file, base)
+        changed.update(from_file)
+        warnings += magnitude_warnings({**pfile.values, **pfile.derived}, f"from {pfile.path!r}")
         notes = pfile.notes
         actuator = pfile.actuator or actuator
     if not isinstance(overrides, Mapping):
         overrides = parse_set(overrides)
     _check_names(overrides)
     values.update(overrides)
+    changed.update(overrides)
+    warnings += magnitude_warnings(overrides, "from --set")
+    warnings += kept_inertia_warnings(changed, base)
     return LoadedParams(Params(**values), actuator, base, tuple(warnings), notes)
 
 
-def load_params(preset: str = "paper", toml_file: str | Path | None = None,
+def load_params(preset: str | None = None, toml_file: str | Path | None = None,
                 overrides: Mapping[str, float] | Iterable[str] = ()) -> Params:
     """Only the `Params` of `load_config`."""
     return load_config(preset, toml_file, overrides).params

@@ -271,12 +271,13 @@ def preset_plant(preset: str = "paper", model: str | None = None) -> Plant:
     return make_plant(model, None, None, preset)
 
 
-def resolve(model: str | None = None, preset: str = "paper", params_file=None, sets=(),
+def resolve(model: str | None = None, preset: str | None = None, params_file=None, sets=(),
             urdf_file=None) -> Plant:
     """The model options of every command (the design contract) resolved into one `Plant`.
 
     ``model`` None is the default model of the base preset (the parameter file's ``base``, else
-    ``preset``): see `default_model`.
+    ``preset``): see `default_model`. ``preset`` None is "not given" (`load_config`: the default
+    preset, or the file's base).
 
     With ``urdf_file`` the mechanics (masses, lengths, inertias, joint damping) come from the
     URDF, the motor on its first joint; gravity, Coulomb friction, motor and limit from the rest.
