@@ -45,7 +45,7 @@ static const char *USAGE =
     "            The LQR gain is furutagen's design for the paper preset at dt = 0.002 s\n"
     "            (--gain overrides it); --encoder-counts quantises the measured angles.\n";
 
-/* Bounds of the flags, those of `furutagen simulate` (furutagen/simulation.py). */
+/* Bounds of the flags, those of `furutagen simulate` (furutagen/sim/simulation.py). */
 #define MAX_T_FINAL 1e6
 #define MAX_POINTS 20000000L
 #define MAX_STEPS 1000000000L
@@ -136,7 +136,7 @@ static int parse_four(const char *value, double bound, furuta_real out[FURUTA_NX
 /* The closed loop: rows at the sample times, each with the input applied from that time on. */
 static int run_closed_loop(int kind, double control_dt, long encoder_counts, const furuta_real *gain,
                            const furuta_real x0[FURUTA_NX], const furuta_real p[FURUTA_NP], double t_final,
-                           furuta_options *opt, double rtol, double atol) {
+                           furuta_options *opt, double rtol, double atol, long rows) {
     furuta_controller c;
     furuta_stats stats;
     furuta_real *x, *u, xf[FURUTA_NX];
@@ -154,6 +154,12 @@ static int run_closed_loop(int kind, double control_dt, long encoder_counts, con
     opt->rtol = rtol > 0 ? rtol : opt->method == FURUTA_IDAS ? 1e-11 : 1e-09;
     opt->atol = atol > 0 ? atol : opt->method == FURUTA_IDAS ? 1e-11 : 1e-09;
     n = furuta_closed_loop_samples(t_final, c.dt);
+    if (rows && rows != n + 1) { /* --points given: the rows are the sample times, so only their count fits */
+        char why[200];
+        snprintf(why, sizeof why, "with --controller the rows are the %ld sample times (t-final %g s, "
+                 "control-dt %g s): --points must be %ld or left out", n + 1, t_final, c.dt, n + 1);
+        return bad(why, NULL);
+    }
     x = (furuta_real *)malloc(sizeof(furuta_real) * FURUTA_NX * (size_t)(n + 1));
     u = (furuta_real *)malloc(sizeof(furuta_real) * (size_t)(n + 1));
     if (!x || !u) {
@@ -297,9 +303,8 @@ int main(int argc, char **argv) {
         return bad("--control-dt, --u-max, --encoder-counts and --gain need --controller lqr|swingup", NULL);
     if (controller >= 0) {
         if (input_given) return bad("give --controller or an open-loop input, not both", NULL);
-        if (points_given) return bad("with --controller the rows are the sample times: --points does not apply", NULL);
         return run_closed_loop(controller, control_dt, encoder_counts, gain_given ? gain : NULL, x0, p, t_final,
-                               &opt, rtol, atol);
+                               &opt, rtol, atol, points_given ? points : 0);
     }
     opt.rtol = rtol > 0 ? rtol : opt.method == FURUTA_IDAS ? 1e-11 : 1e-09;
     opt.atol = atol > 0 ? atol : opt.method == FURUTA_IDAS ? 1e-11 : 1e-09;

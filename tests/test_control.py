@@ -309,7 +309,7 @@ def test_closed_loop_options_are_checked_and_named(runner, tmp_path):
              (["simulate", "--controller", "lqr", "--control-dt", "0"], "--control-dt must be"),
              (["simulate", "--controller", "lqr", "--control-dt", "0.5"], "--control-dt 0.5 s is too coarse"),
              (["basin", "--control-dt", "0", "--grid", "5"], "--control-dt must be"),
-             (["simulate", "--controller", "lqr", "--points", "50"], "--points does not apply"),
+             (["simulate", "--controller", "lqr", "--points", "50"], "--points) must be 1501 or left out"),
              (["simulate", "--controller", "lqr", "--engine", "c", "--method", "rk4", "--dt", "0"], "dt must be")]
     for args, message in cases:
         r = runner.invoke(main, [*args, "--preset", "qube2", "--out", str(tmp_path / "x")])

@@ -313,3 +313,46 @@ def test_x0_in_degrees_warns(tmp_path):
     r = run("simulate", "--x0", "0,pi,0,0", "--t-final", 0.05, "--points", 3, "--no-plots",
             "--out", tmp_path / "s")
     assert "warning" not in r.output
+
+
+# ---- 11. --points equal to the number of sample times is accepted with a controller -------------
+
+def test_points_equal_to_the_sample_count_is_accepted_with_a_controller(tmp_path):
+    args = ("simulate", "--preset", "qube2", "--controller", "lqr", "--x0", "0,0.1,0,0", "--t-final", 0.1,
+            "--no-plots", "--quiet")
+    r = run(*args, "--points", 51, "--out", tmp_path / "ok")     # 0.1 s / 0.002 s + 1
+    assert r.exit_code == 0, r.output
+    assert len((tmp_path / "ok" / "trajectory.csv").read_text().splitlines()) == 1 + 51
+    r = run(*args, "--points", 50, "--out", tmp_path / "bad")
+    assert r.exit_code == 2 and "the 51 sample times" in r.output and not (tmp_path / "bad").exists()
+
+
+def test_python_simulate_accepts_the_sample_count_as_points():
+    from furutagen.core.errors import InputError
+    from furutagen.model.plant import preset_plant
+    from furutagen.sim.simulation import simulate
+
+    plant = preset_plant("qube2")
+    r = simulate(plant, x0=(0, 0.1, 0, 0), controller="lqr", t_final=0.1, points=51, engine="cvodes")
+    assert len(r.t) == 51
+    with pytest.raises(InputError, match="must be 51 or left out"):
+        simulate(plant, x0=(0, 0.1, 0, 0), controller="lqr", t_final=0.1, points=1001, engine="cvodes")
+
+
+@pytest.mark.needs_cc
+@pytest.mark.needs_sundials
+def test_furuta_sim_accepts_the_sample_count_as_points(tmp_path):
+    import subprocess
+
+    from furutagen import codegen
+
+    codegen.write(tmp_path, codegen.generate())
+    proc = subprocess.run(["make", "-s", "-C", str(tmp_path), "furuta_sim"], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    sim = [str(tmp_path / "furuta_sim"), "--controller", "lqr", "--x0", "0,0.1,0,0", "--t-final", "0.1",
+           "--method", "dopri"]
+    ok = subprocess.run([*sim, "--points", "51"], capture_output=True, text=True)
+    assert ok.returncode == 0, ok.stderr
+    assert len(ok.stdout.splitlines()) == 1 + 51
+    bad = subprocess.run([*sim, "--points", "50"], capture_output=True, text=True)
+    assert bad.returncode == 2 and "the 51 sample times" in bad.stderr

@@ -33,7 +33,8 @@ from furutagen.cli.group import main
               help="Motor voltage, V (plants with a DC motor, e.g. --preset qube2); same SPEC forms.")
 @click.option("--t-final", default=None, type=float, help="Duration, s (default: the preset's).")
 @click.option("--points", default=None, type=int,
-              help="Output grid size [default: 1001]; with --controller the rows are the sample times.")
+              help="Output grid size [default: 1001]; with --controller the rows are the sample "
+                   "times (--points may only repeat their number).")
 @click.option("--engine", default="idas", show_default=True, type=click.Choice(
               ["idas", "cvodes", "scipy", "pinocchio", "c"]),
               help="c: the generated C, compiled and cached.")
@@ -86,10 +87,6 @@ def simulate(model, preset, params_file, sets, urdf_file, convention, x0, torque
 
     max_steps = DEFAULT_MAX_STEPS if max_steps is None else max_steps
     state = parse_x0(x0, conv) if x0 is not None else None
-    if controller is not None and points is not None:
-        raise InputError("--points does not apply with --controller: the rows are the sample times "
-                         "(set --control-dt)")
-    points = 1001 if points is None else points
     if controller is None:
         if control_dt is not None or encoder_counts is not None:
             raise InputError("--control-dt and --encoder-counts need --controller lqr|swingup")

@@ -467,7 +467,7 @@ def resolve_input(plant, u=None, torque=None, voltage=None):
     raise InputError(f"the input must be a SPEC string or a callable u(t, x), got {value!r}")
 
 
-def simulate(plant="paper", x0=None, u=None, t_final: float | None = None, points: int = 1001,
+def simulate(plant="paper", x0=None, u=None, t_final: float | None = None, points: int | None = None,
              engine: str | None = None, rtol: float | None = None, atol: float | None = None,
              method: str | None = None, *, params: Params | None = None, torque=None, voltage=None,
              progress: Callable[[float], None] | None = None, max_steps: int = DEFAULT_MAX_STEPS,
@@ -482,7 +482,9 @@ def simulate(plant="paper", x0=None, u=None, t_final: float | None = None, point
     u : the input: a SPEC string, a `Torque` profile, or a callable ``u(t, x) -> float`` in the
         actuator's unit (see the module docstring); default the preset's experiment
     torque, voltage : a SPEC that must match the plant's actuator (what the CLI flags give)
-    t_final : s, default the preset's;  points : output grid size (uniform, incl. 0 and t_final)
+    t_final : s, default the preset's (a ``csv:FILE`` input: its own length)
+    points : output grid size (uniform, incl. 0 and t_final), default 1001; with a controller the
+        rows are the sample times, and ``points``, if given, must equal their number
     engine : one of `ENGINES` (default idas, or scipy for a callable input)
     method : scipy method (engine "scipy", default RK45) or c method (idas, dopri, rk4)
     rtol, atol : default `DEFAULT_TOLERANCES[engine]`
@@ -521,7 +523,8 @@ def simulate(plant="paper", x0=None, u=None, t_final: float | None = None, point
         raise InputError(f"dt must be a finite step > 0, got {dt!r}")
     if controller is not None:
         return _closed_loop(plant, controller, control_dt, encoder_counts, x0, u, torque, voltage,
-                            t_final, engine, rtol, atol, method, max_steps, dt, progress)
+                            t_final, engine, rtol, atol, method, max_steps, dt, progress, points)
+    points = 1001 if points is None else points
     profile = resolve_input(plant, u, torque, voltage)
     feedback = None if isinstance(profile, Torque) else profile
     if engine is None:
@@ -673,7 +676,7 @@ def _with_accuracy(target, rtol, atol, kwargs):
 
 
 def _closed_loop(plant, controller, control_dt, encoder_counts, x0, u, torque, voltage, t_final,
-                 engine, rtol, atol, method, max_steps, dt, progress):
+                 engine, rtol, atol, method, max_steps, dt, progress, points=None):
     """`simulate` with a controller: build it, then run the sampled loop on the chosen engine."""
     from furutagen.control.loop import CallableController, Encoders, closed_loop, make_controller
     from furutagen.control.lqr import DEFAULT_DT
@@ -699,6 +702,12 @@ def _closed_loop(plant, controller, control_dt, encoder_counts, x0, u, torque, v
     preset = PRESET_INFO[plant.preset]
     x0 = preset.x0 if x0 is None else x0
     t_final = preset.t_final if t_final is None else t_final
+    if points is not None and isinstance(t_final, (int, float)) and t_final > 0:
+        rows = len(sample_times(float(t_final), ctrl.dt))
+        if points != rows:   # the rows are the sample times: a matching count is no contradiction
+            raise InputError(f"with a controller the rows are the {rows} sample times (t_final "
+                             f"{t_final:g} s, control-dt {ctrl.dt:g} s): points (--points) must be {rows} or "
+                             f"left out, got {points!r}")
     engine = engine or "idas"
     encoders = Encoders(encoder_counts)
     return closed_loop(plant, ctrl, x0, t_final, engine, encoders, rtol, atol, method, max_steps,
