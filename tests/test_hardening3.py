@@ -356,3 +356,18 @@ def test_furuta_sim_accepts_the_sample_count_as_points(tmp_path):
     assert len(ok.stdout.splitlines()) == 1 + 51
     bad = subprocess.run([*sim, "--points", "50"], capture_output=True, text=True)
     assert bad.returncode == 2 and "the 51 sample times" in bad.stderr
+
+
+# ---- 12. codegen refuses a folder holding another model's files without --force ------------------
+
+def test_codegen_refuses_to_overwrite_another_models_files(tmp_path):
+    out = tmp_path / "gen"
+    assert run("codegen", "--out", out).exit_code == 0
+    before = (out / "MANIFEST.json").read_text()
+    r = run("codegen", "--preset", "qube2", "--out", out)
+    assert r.exit_code == 2
+    assert "holds the generated files of another model (model paper, preset paper, torque" in r.output
+    assert "give --force" in r.output and (out / "MANIFEST.json").read_text() == before
+    assert run("codegen", "--out", out).exit_code == 0                 # the same model: fine
+    r = run("codegen", "--preset", "qube2", "--out", out, "--force")
+    assert r.exit_code == 0 and '"preset": "qube2"' in (out / "MANIFEST.json").read_text()

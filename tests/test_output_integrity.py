@@ -132,13 +132,13 @@ def test_codegen_rerun_removes_stale_file_and_conflict_changes_nothing(tmp_path)
     assert invoke("codegen", "--out", out).exit_code == 0
     assert (out / "furuta_idas.c").is_file()
     (out / "notes.txt").write_text("mine")
-    assert invoke("codegen", "--float", "--out", out).exit_code == 0   # no IDAS part
+    assert invoke("codegen", "--float", "--force", "--out", out).exit_code == 0   # no IDAS part
     assert not (out / "furuta_idas.c").exists() and (out / "notes.txt").exists()
 
     (out / "furuta.c").unlink()
     (out / "furuta.c").mkdir()
     before = snapshot(out)
-    r = invoke("codegen", "--out", out)
+    r = invoke("codegen", "--force", "--out", out)   # --force: the folder holds the float model
     assert r.exit_code == 2 and "furuta.c" in one_error_line(r)
     assert snapshot(out) == before
 

@@ -18,8 +18,11 @@ from furutagen.cli.group import main
                    "CMake target NAME), so two models link into one program.")
 @click.option("--casadi", "casadi_dir", default=None, type=click.Path(file_okay=False), metavar="DIR",
               help="Also write the CasADi functions as serialised DIR/NAME.casadi files (casadi.Function.load).")
+@click.option("--force", is_flag=True,
+              help="Replace the generated files of another model (or preset, parameters, precision, "
+                   "prefix) in --out; without it such a folder is refused.")
 @handle_errors
-def codegen(model, preset, params_file, sets, out_dir, single, check, prefix, casadi_dir):
+def codegen(model, preset, params_file, sets, out_dir, single, check, prefix, casadi_dir, force):
     """Emit C code and its build files.
 
     Model functions, IDAS simulator, dependency-free integrators, build files.
@@ -43,13 +46,53 @@ def codegen(model, preset, params_file, sets, out_dir, single, check, prefix, ca
     check_output_dir(out_dir)
     if casadi_dir is not None:
         check_output_dir(casadi_dir)
-    paths = write_folder(out_dir, cg.generate(plant, single, prefix))
+    files = cg.generate(plant, single, prefix)
+    if not force:
+        _refuse_another_model(out_dir, files["MANIFEST.json"])
+    paths = write_folder(out_dir, files)
     click.echo(f"wrote {len(paths)} files to {out_dir}; build with: make -C {out_dir}", err=True)
     if casadi_dir is not None:
         from furutagen.interop.control import save_casadi
 
         saved = save_casadi(plant, casadi_dir)
         click.echo(f"wrote {len(saved)} CasADi functions to {casadi_dir} (casadi.Function.load)", err=True)
+
+
+#: What makes generated files another model's: the MANIFEST.json keys that shape the code.
+_IDENTITY = ("model", "preset", "actuator", "precision", "prefix", "parameters")
+
+
+def _refuse_another_model(out_dir, manifest_text: str) -> None:
+    """An `InputError` when ``out_dir`` holds the generated files of another model (its
+    MANIFEST.json differs in `_IDENTITY`): running ``codegen`` from the repository root would
+    otherwise overwrite the committed ``generated/`` with, say, the qube2 model."""
+    import json
+    from pathlib import Path
+
+    from furutagen.core.errors import InputError
+
+    path = Path(out_dir) / "MANIFEST.json"
+    if not path.is_file():
+        return
+    try:
+        old = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, ValueError):
+        raise InputError(f"{out_dir} holds a MANIFEST.json that is not furutagen's: give --force "
+                         "to write the generated files there anyway, or another --out") from None
+    new = json.loads(manifest_text)
+    if not isinstance(old, dict):
+        old = {}
+    differ = [k for k in _IDENTITY if old.get(k) != new.get(k)]
+    if not differ:
+        return
+
+    def show(m):
+        return (f"model {m.get('model')}, preset {m.get('preset')}, {m.get('actuator')}, "
+                f"{m.get('precision')}, prefix {m.get('prefix')}")
+
+    what = ", ".join(differ)
+    raise InputError(f"{out_dir} holds the generated files of another model ({show(old)}; this run: "
+                     f"{show(new)}; they differ in {what}): give --force to replace them, or another --out")
 
 
 @main.command()
