@@ -206,7 +206,7 @@ def test_cli_simulate_with_controller(runner, tmp_path):
     assert (out / "control.png").stat().st_size > 10_000
     rows = np.loadtxt(out / "trajectory.csv", delimiter=",", skiprows=1)
     assert np.allclose(np.diff(rows[:, 0]), 0.002) and np.max(np.abs(rows[:, 5])) <= 5.0
-    for args, message in ((["--torque", "zero"], "not both"), (["--control-dt", "0.01"], "need --controller")):
+    for args, message in ((["--torque", "zero"], "not both"), (["--control-dt", "0.01"], "needs --controller")):
         bad = runner.invoke(main, ["simulate", "--out", str(tmp_path / "x"), "--no-plots", *args]
                             + (["--controller", "lqr"] if "not both" in message else []))
         assert bad.exit_code == 2 and message in bad.output

@@ -371,3 +371,41 @@ def test_codegen_refuses_to_overwrite_another_models_files(tmp_path):
     assert run("codegen", "--out", out).exit_code == 0                 # the same model: fine
     r = run("codegen", "--preset", "qube2", "--out", out, "--force")
     assert r.exit_code == 0 and '"preset": "qube2"' in (out / "MANIFEST.json").read_text()
+
+
+# ---- 8. open-loop --encoder-counts writes the encoder log; the shipped sample log is ours --------
+
+def test_open_loop_encoder_counts_writes_the_log_identify_reads(tmp_path):
+    from furutagen.identify.log import read_log
+
+    r = run("simulate", "--preset", "qube2", "--voltage", "sine:1:2", "--t-final", 0.5, "--points", 251,
+            "--encoder-counts", 1024, "--no-plots", "--quiet", "--convention", "quanser", "--out", tmp_path / "s")
+    assert r.exit_code == 0, r.output
+    log = read_log(tmp_path / "s" / "encoder_log.csv")
+    counts = log.theta / (2 * math.pi / 1024)
+    assert np.allclose(counts, np.round(counts), rtol=0, atol=1e-9) and log.n == 251
+    traj = np.loadtxt(tmp_path / "s" / "trajectory.csv", delimiter=",", skiprows=1)
+    assert np.max(np.abs(log.theta - traj[:, 1:3])) <= math.pi / 1024 + 1e-12   # half a count, same convention
+    assert np.array_equal(log.u, traj[:, 5])
+    assert json.loads((tmp_path / "s" / "summary.json").read_text())["encoder_counts"] == 1024
+
+
+def test_shipped_sample_log_is_the_simulators_output(tmp_path):
+    """examples/qube2-log.csv: the commands of docs/hardening-notes.md, rerun (counts may differ by
+    one at a handful of samples where a solver's last digits land on a count's edge)."""
+    from pathlib import Path
+
+    from furutagen.identify.log import read_log
+
+    root = Path(__file__).resolve().parents[1]
+    u = tmp_path / "u.csv"
+    assert run("excite", "--preset", "qube2", "--kind", "chirp", "--amplitude", 0.6, "--duration", 4,
+               "--rate", 500, "--out", u, "--quiet").exit_code == 0
+    r = run("simulate", "--preset", "qube2", "--set", "I1=4.3e-5", "--set", "b1=2e-4", "--set", "fc0=4e-4",
+            "--voltage", f"csv:{u}", "--encoder-counts", 2048, "--points", 2001, "--no-plots", "--quiet",
+            "--out", tmp_path / "s")
+    assert r.exit_code == 0, r.output
+    ours, shipped = read_log(tmp_path / "s" / "encoder_log.csv"), read_log(root / "examples" / "qube2-log.csv")
+    assert np.array_equal(ours.t, shipped.t) and np.array_equal(ours.u, shipped.u)
+    off = np.abs(ours.theta - shipped.theta) / (2 * math.pi / 2048)
+    assert off.max() <= 1 + 1e-9 and np.mean(off > 0.5) < 0.005

@@ -78,7 +78,8 @@ def test_cli_identify_fit_toml_round_trip(tmp_path, rng):
     data = tmp_path / "log.csv"
     write_log(data, log)
     fit_file, fig = tmp_path / "fit.toml", tmp_path / "fit.png"
-    r = CliRunner().invoke(main, ["identify", "--preset", "qube2", "--data", str(data), "--free", "b1",
+    r = CliRunner().invoke(main, ["identify", "--preset", "qube2", "--model", "paper",   # BASE's model
+                                  "--data", str(data), "--free", "b1",
                                   "--encoder-counts", str(COUNTS), "--out", str(fit_file), "--figure",
                                   str(fig), "--format", "json", "--quiet"])
     assert r.exit_code == 0, r.output

@@ -61,7 +61,9 @@ from furutagen.cli.group import main
 @click.option("--control-dt", type=float, default=None,
               help="Controller sample time, s (default 0.002).")
 @click.option("--encoder-counts", type=int, default=None,
-              help="Quantise the measured angles to 2 pi / N and estimate the velocities from them.")
+              help="Encoders of N counts per revolution: with --controller the controller measures "
+                   "the quantised angles (velocities estimated from them); open loop, DIR/"
+                   "encoder_log.csv is the t,theta0,theta1,u log they record (for identify).")
 @u_max_option
 @click.option("--no-plots", is_flag=True, help="Only trajectory.csv and the JSON files.")
 @click.option("--animate", is_flag=True, help="Also write motion.gif.")
@@ -88,8 +90,8 @@ def simulate(model, preset, params_file, sets, urdf_file, convention, x0, torque
     max_steps = DEFAULT_MAX_STEPS if max_steps is None else max_steps
     state = parse_x0(x0, conv) if x0 is not None else None
     if controller is None:
-        if control_dt is not None or encoder_counts is not None:
-            raise InputError("--control-dt and --encoder-counts need --controller lqr|swingup")
+        if control_dt is not None:
+            raise InputError("--control-dt is a controller's sample time: it needs --controller lqr|swingup")
         profile = resolve_input(plant, None, torque, voltage)
     else:
         if torque is not None or voltage is not None:

@@ -66,6 +66,8 @@ def render(result: SimulationResult, others: list[SimulationResult], plots_on: b
 
     files = {"trajectory.csv": result.to_csv(convention).encode(),
              "summary.json": (json.dumps(result.summary(convention), indent=2) + "\n").encode()}
+    if getattr(result, "encoder_counts", None) is not None and result.controller is None:
+        files["encoder_log.csv"] = result.encoder_log(convention).encode()
     if others:
         comparisons = [compare(result, o) for o in others]
         files["comparison.json"] = (json.dumps({"reference": _label(result),

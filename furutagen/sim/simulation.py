@@ -122,6 +122,7 @@ class SimulationResult:
     controller: dict | None = None
     mode: np.ndarray | None = None     # closed loop: the controller's mode at each row
     accuracy: dict | None = None       # with simulate(accuracy=TOL): target, rtol, estimate, runs
+    encoder_counts: int | None = None  # open loop with encoder_counts: what the encoder log quantises to
 
     @property
     def model(self) -> str:
@@ -168,7 +169,21 @@ class SimulationResult:
                 out["controller"]["K"] = [float(k) for k in convention.gain_out(self.controller["K"])]
         if self.accuracy is not None:
             out["accuracy"] = self.accuracy
+        if self.encoder_counts is not None:
+            out["encoder_counts"] = self.encoder_counts
         return out
+
+    def encoder_log(self, convention=None) -> str:
+        """``t,theta0,theta1,u`` with the angles as ``encoder_counts``-count encoders read them
+        (rounded to whole counts of ``2 pi / N``, in ``convention``): the log a rig records and
+        `furutagen identify` reads. Only for a run with ``encoder_counts``."""
+        if self.encoder_counts is None:
+            raise InputError("an encoder log needs encoder_counts")
+        x = self.x if convention is None else convention.states_out(self.x)
+        step = 2 * math.pi / self.encoder_counts
+        q = np.round(x[:, :2] / step) * step
+        rows = [f"{t:.17g},{a:.17g},{b:.17g},{u:.17g}" for t, (a, b), u in zip(self.t, q, self.u)]
+        return "t,theta0,theta1,u\n" + "\n".join(rows) + "\n"
 
 
 def validate_x0(x0) -> tuple:
@@ -500,7 +515,9 @@ def simulate(plant="paper", x0=None, u=None, t_final: float | None = None, point
         filtered velocity estimates; the result's ``controller`` dict is summary.json's block
     control_dt : sample time, s (default the controller's, else 0.002 s); a furutagen controller
         is refused at any other sample time than the one it was designed for
-    encoder_counts : quantise the measured angles to 2 pi / N and estimate the velocities
+    encoder_counts : quantise the measured angles to 2 pi / N and estimate the velocities (with a
+        controller); open loop, the result's `SimulationResult.encoder_log` is the log such
+        encoders record
     accuracy : a target final-state error (max abs over the four states, rad and rad/s) instead
         of ``rtol``/``atol``: see `ACCURACY_START`. The result's ``accuracy`` says what was done.
 
@@ -525,6 +542,9 @@ def simulate(plant="paper", x0=None, u=None, t_final: float | None = None, point
         return _closed_loop(plant, controller, control_dt, encoder_counts, x0, u, torque, voltage,
                             t_final, engine, rtol, atol, method, max_steps, dt, progress, points)
     points = 1001 if points is None else points
+    if encoder_counts is not None and (isinstance(encoder_counts, bool) or not isinstance(encoder_counts, int)
+                                       or not 4 <= encoder_counts <= 10**9):
+        raise InputError(f"--encoder-counts must be an integer in [4, 1e9], got {encoder_counts!r}")
     profile = resolve_input(plant, u, torque, voltage)
     feedback = None if isinstance(profile, Torque) else profile
     if engine is None:
@@ -592,7 +612,8 @@ def simulate(plant="paper", x0=None, u=None, t_final: float | None = None, point
     energy = _energy(plant, runner, X)
     stats["segments"] = len(pieces)
     return SimulationResult(engine, plant, x0, spec, float(t_final), rtol, atol, method, t, X,
-                            u_applied, tau, energy, stats, wall, [a for a, _, _ in pieces[1:]])
+                            u_applied, tau, energy, stats, wall, [a for a, _, _ in pieces[1:]],
+                            encoder_counts=encoder_counts)
 
 
 def _energy(plant, runner, X):
