@@ -409,3 +409,71 @@ def test_shipped_sample_log_is_the_simulators_output(tmp_path):
     assert np.array_equal(ours.t, shipped.t) and np.array_equal(ours.u, shipped.u)
     off = np.abs(ours.theta - shipped.theta) / (2 * math.pi / 2048)
     assert off.max() <= 1 + 1e-9 and np.mean(off > 0.5) < 0.005
+
+
+# ---- 14. figures: pi axes with reference lines, legends naming what ran, limits, panels ----------
+
+def _hlines(ax):
+    return {round(float(line.get_ydata()[0]), 12) for line in ax.lines
+            if len(set(np.asarray(line.get_ydata(), float).tolist())) == 1 and len(line.get_ydata()) == 2}
+
+
+def test_angle_axes_are_in_multiples_of_pi_with_reference_lines():
+    from furutagen.output import plots
+
+    t = np.linspace(0, 1, 50)
+    ax = plots.state(t, np.pi + 0.8 * np.sin(6 * t), "theta1", "run").axes[0]
+    labels = [tick.get_text() for tick in ax.get_yticklabels()]
+    assert r"$\pi$" in labels and r"$\pi/2$" in labels and "0" in labels
+    assert {0.0, round(np.pi, 12)} <= _hlines(ax)
+    ax = plots.state(t, 25 * t, "theta0", "run").axes[0]
+    labels = [tick.get_text() for tick in ax.get_yticklabels()]
+    assert r"$8\pi$" in labels and len(labels) <= 9 and 0.0 in _hlines(ax)
+
+
+def test_simulate_figures_name_the_preset_and_model_run_and_control_png_shows_the_pendulum():
+    from furutagen.model.plant import preset_plant
+    from furutagen.output import plots
+    from furutagen.sim.simulation import simulate
+
+    r = simulate(preset_plant("qube2"), t_final=0.2, points=21, engine="cvodes")
+    from furutagen.output.sim_files import _label
+
+    assert _label(r) == "qube2 preset, rigid model, cvodes"
+    t = np.linspace(0, 1, 11)
+    fig = plots.closed_loop(t, np.zeros(11), ["swing"] * 11, np.zeros(11), 0.02, 10.0, "V",
+                            theta1=np.full(11, np.pi), swing_limit=5.0)
+    assert len(fig.axes) == 4 and "theta_1" in fig.axes[0].get_ylabel()
+    legend = [x.get_text() for x in fig.axes[1].get_legend().get_texts()]
+    assert any("±10 V" in x for x in legend) and any("swing limit ±5 V" in x for x in legend)
+
+
+def test_identify_figure_has_the_input_panel_and_a_readable_residual_panel():
+    from furutagen.output.identify_plots import fit_figure
+
+    t = np.linspace(0, 2, 1001)
+    rng = np.random.default_rng(3)
+    log = np.column_stack([np.sin(t), -np.pi + 0.1 * np.sin(5 * t)])
+    fig = fit_figure(t, log, log + rng.normal(0, 1e-3, log.shape), u=np.sign(np.sin(3 * t)), unit="V",
+                     names=("arm theta", "pendulum alpha"), convention="quanser", sigma=9e-4)
+    assert len(fig.axes) == 4 and fig.axes[2].get_ylabel() == "input $u$ [V]"
+    assert "quanser convention" in fig.axes[0].get_legend().get_texts()[0].get_text()
+    res = fig.axes[3]
+    assert any(line.get_linestyle() == "None" and line.get_marker() == "." for line in res.lines)
+    rms = [line for line in res.lines if line.get_linestyle() == "-"]
+    assert len(rms) == 2 and all(np.nanmax(line.get_ydata()) < 3e-3 for line in rms)   # the RMS, not noise
+
+
+def test_basin_plane_has_its_pi_tick_at_the_right_edge():
+    from types import SimpleNamespace
+
+    from furutagen.output.control_plots import basin_plane
+
+    th = np.linspace(-np.pi, np.pi, 8, endpoint=False)           # periodic grid, as basin() makes
+    cap = np.zeros((8, 5), bool)
+    cap[4, 2] = True
+    result = SimpleNamespace(theta1=th, dtheta1=np.linspace(-1, 1, 5), captured=cap, fraction=cap.mean(),
+                             controller={"kind": "lqr"}, t_final=1.0)
+    ax = basin_plane(result).axes[0]
+    assert ax.get_xlim()[1] == pytest.approx(np.pi)
+    assert ax.get_xticks()[-1] == pytest.approx(np.pi) and ax.get_xticklabels()[-1].get_text() == r"$\pi$"

@@ -104,7 +104,19 @@ def identify(model, preset, params_file, sets, convention, data_file, free_text,
         from furutagen.identify.fit import free_run
         from furutagen.output.identify_plots import fit_png
 
-        write_file(figure, fit_png(*free_run(fit, log)))
+        import numpy as np
+
+        t, th_log, th_sim = free_run(fit, log)
+        # shown as the user logged them: in their convention, the input held from each sample
+        def out(theta):
+            return conv.states_out(np.column_stack([theta, np.zeros_like(theta)]))[:, :2]
+
+        held_u = log.u[np.clip(np.searchsorted(log.t, t, side="right") - 1, 0, log.n - 1)]
+        names = (f"arm {conv.names[0]}", f"pendulum {conv.names[1]}")
+        write_file(figure, fit_png(t, out(th_log), out(th_sim), u=held_u, unit=plant.input_unit,
+                                   names=names, convention=conv.name,
+                                   sigma=fit.sigma if encoder_counts else None,
+                                   title=f"Log and fitted model ({plant.preset} preset, {plant.model} model)"))
     if fit.poor:
         from furutagen.core.errors import SolverError
 

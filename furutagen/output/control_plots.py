@@ -7,7 +7,8 @@ from matplotlib.patches import Patch
 
 
 def _pi_ticks(ax, lo, hi):
-    ticks = np.arange(np.ceil(lo / (np.pi / 2)), np.floor(hi / (np.pi / 2)) + 1) * np.pi / 2
+    """x ticks at multiples of pi/2 over [lo, hi] (the ends included to round-off)."""
+    ticks = np.arange(np.ceil(lo / (np.pi / 2) - 1e-9), np.floor(hi / (np.pi / 2) + 1e-9) + 1) * np.pi / 2
     ax.set_xticks(ticks)
     ax.set_xticklabels([_pi_label(t) for t in ticks])
 
@@ -29,15 +30,23 @@ def basin_plane(result, title=None):
     th, dth, cap = result.theta1, result.dtheta1, result.captured.astype(float)
     dx = th[1] - th[0] if len(th) > 1 else 1.0
     dy = dth[1] - dth[0] if len(dth) > 1 else 1.0
-    extent = (th[0] - dx / 2, th[-1] + dx / 2, dth[0] - dy / 2, dth[-1] + dy / 2)
+    # a periodic grid (-pi .. pi - cell) ends a cell short of pi: repeat its first column at pi
+    # (the same state) so the picture spans the whole turn, pi at the right edge with its tick
+    periodic = len(th) > 1 and abs(th[-1] + dx - (th[0] + 2 * np.pi)) < 1e-9 * max(1.0, abs(th[0]))
+    th_img, cap_img = (np.append(th, th[0] + 2 * np.pi), np.vstack([cap, cap[:1]])) if periodic else (th, cap)
+    extent = (th_img[0] - dx / 2, th_img[-1] + dx / 2, dth[0] - dy / 2, dth[-1] + dy / 2)
     from matplotlib.colors import ListedColormap
 
-    ax.imshow(cap.T, origin="lower", extent=extent, aspect="auto", interpolation="nearest",
+    ax.imshow(cap_img.T, origin="lower", extent=extent, aspect="auto", interpolation="nearest",
               cmap=ListedColormap([(0.88, 0.88, 0.88), (0.2, 0.6, 0.3)]), vmin=0, vmax=1)
     if len(th) > 1 and len(dth) > 1 and 0 < cap.mean() < 1:
-        ax.contour(th, dth, cap.T, levels=[0.5], colors="k", linewidths=1.0)
+        ax.contour(th_img, dth, cap_img.T, levels=[0.5], colors="k", linewidths=1.0)
     ax.plot([0], [0], marker="*", color="tab:red", ms=12, ls="none")
-    _pi_ticks(ax, extent[0], extent[1])
+    if periodic:
+        ax.set_xlim(th_img[0], th_img[-1])
+        _pi_ticks(ax, th_img[0], th_img[-1])
+    else:
+        _pi_ticks(ax, extent[0], extent[1])
     handles = [Patch(color=(0.2, 0.6, 0.3), label=f"captured ({100 * result.fraction:.1f} %)"),
                Patch(color=(0.88, 0.88, 0.88), label="not captured"),
                ax.lines[-1]]

@@ -19,6 +19,52 @@ STATE_INDEX = {"theta0": 0, "theta1": 1, "dtheta0": 2, "dtheta1": 3}
 
 #: Resolution of every figure file, dots per inch.
 DPI = 110
+ANGLES = ("theta0", "theta1")
+
+
+def pi_label(value: float, step: float) -> str:
+    """``value`` (a multiple of ``step``, itself pi/2 times a power of 2) as a multiple of pi."""
+    from fractions import Fraction
+
+    frac = Fraction(round(value / step) * Fraction(step / np.pi).limit_denominator(8)).limit_denominator(8)
+    if frac == 0:
+        return "0"
+    num, den = frac.numerator, frac.denominator
+    sign = "-" if num < 0 else ""
+    num = abs(num)
+    head = "" if num == 1 else str(num)
+    return rf"${sign}{head}\pi$" if den == 1 else rf"${sign}{head}\pi/{den}$"
+
+
+def pi_ticks(ax, lo: float, hi: float, axis: str = "y") -> float:
+    """Ticks at multiples of pi/2 (or pi, 2 pi, ... for wide ranges, at most 9) over [lo, hi].
+
+    Returns the tick step, rad.
+    """
+    span = max(hi - lo, 1e-12)
+    step = np.pi / 2
+    while span / step > 8:
+        step *= 2
+    ticks = np.arange(np.ceil(lo / step - 1e-9), np.floor(hi / step + 1e-9) + 1) * step
+    labels = [pi_label(t, step) for t in ticks]
+    if axis == "y":
+        ax.set_yticks(ticks, labels)
+    else:
+        ax.set_xticks(ticks, labels)
+    return step
+
+
+def angle_axis(ax, values, name: str) -> None:
+    """An angle axis (``name`` in `ANGLES`) in multiples of pi with its reference lines: 0 and
+    pi for the pendulum (upright, hanging), 0 for the arm."""
+    lo, hi = float(np.nanmin(values)), float(np.nanmax(values))
+    refs = [(0.0, "upright (0)"), (np.pi, r"hanging ($\pi$)")] if name == "theta1" else [(0.0, "zero (0)")]
+    for value, label in refs:
+        ax.axhline(value, color="0.55", lw=0.8, ls=(0, (4, 3)), zorder=0, label=label)
+    lo, hi = min(lo, *(v for v, _ in refs)), max(hi, *(v for v, _ in refs))
+    pad = 0.05 * max(hi - lo, 0.5)
+    ax.set_ylim(lo - pad, hi + pad)
+    pi_ticks(ax, lo - pad, hi + pad)
 
 
 def png(fig, tight: bool = True) -> bytes:
@@ -80,19 +126,40 @@ def motor_input(t, u, tau, title="Motor voltage and the torque it gives on the a
     return fig
 
 
-def closed_loop(t, u, mode, energy, energy_ref, u_max, unit, title="Closed loop: input, mode and energy"):
-    """Three panels sharing time: the applied input u (N,), the mode (N,) of str, the pendulum's
-    energy (N,) J against its reference (the upright at rest is 0 J)."""
+def closed_loop(t, u, mode, energy, energy_ref, u_max, unit, title="Closed loop: input, mode and energy",
+                theta1=None, swing_limit=None):
+    """Panels sharing time: the pendulum angle theta1 (N,) rad wrapped to (-pi, pi] (if given),
+    the applied input u (N,) with the limits drawn (``u_max``; the swing-up's ``swing_limit``
+    while pumping, if given and below it), the mode (N,) of str, the pendulum's energy (N,) J
+    against its reference (the upright at rest is 0 J)."""
     import numpy as np
 
-    fig = Figure(figsize=(7, 6.4))
-    ax_u, ax_m, ax_e = fig.subplots(3, 1, sharex=True, gridspec_kw={"height_ratios": [2, 1, 2]})
+    panels = 4 if theta1 is not None else 3
+    fig = Figure(figsize=(7, 8.2 if theta1 is not None else 6.4))
+    axes = fig.subplots(panels, 1, sharex=True,
+                        gridspec_kw={"height_ratios": ([2] if theta1 is not None else []) + [2, 1, 2]})
+    if theta1 is not None:
+        ax_a = axes[0]
+        wrapped = np.angle(np.exp(1j * np.asarray(theta1, dtype=float)))
+        shown = wrapped.copy()
+        shown[1:][np.abs(np.diff(wrapped)) > np.pi] = np.nan     # no vertical line across the wrap
+        ax_a.plot(t, shown, color="tab:red", lw=1.0, label=r"pendulum $\theta_1$ (wrapped to $(-\pi, \pi]$)")
+        angle_axis(ax_a, wrapped, "theta1")
+        ax_a.set(ylabel=r"$\theta_1$ [rad]", title=title)
+        axes = axes[1:]
+    ax_u, ax_m, ax_e = axes
     ax_u.step(t, u, where="post", color="tab:purple", label=f"applied input $u$ [{unit}]")
     if np.isfinite(u_max):
         for sign in (1, -1):
             ax_u.axhline(sign * u_max, color="0.5", ls="--", lw=0.8,
-                         label=r"limit $\pm u_{\max}$" if sign > 0 else None)
-    ax_u.set(ylabel=f"input $u$ [{unit}]", title=title)
+                         label=rf"limit $\pm u_{{\max}}$ = ±{u_max:g} {unit}" if sign > 0 else None)
+    if swing_limit is not None and (not np.isfinite(u_max) or swing_limit < u_max):
+        for sign in (1, -1):
+            ax_u.axhline(sign * swing_limit, color="tab:orange", ls=":", lw=0.9,
+                         label=f"swing limit ±{swing_limit:g} {unit} (while pumping)" if sign > 0 else None)
+    ax_u.set(ylabel=f"input $u$ [{unit}]")
+    if theta1 is None:
+        ax_u.set_title(title)
     catch = np.array([m == "catch" for m in mode], dtype=float)
     ax_m.step(t, catch, where="post", color="tab:red", label="mode (0 swing, 1 catch: LQR)")
     ax_m.set(ylabel="mode", yticks=[0, 1], yticklabels=["swing", "catch"], ylim=(-0.2, 1.2))
@@ -100,7 +167,7 @@ def closed_loop(t, u, mode, energy, energy_ref, u_max, unit, title="Closed loop:
     ax_e.axhline(energy_ref, color="tab:green", ls="--", lw=0.9, label="energy reference")
     ax_e.axhline(0.0, color="0.3", ls=":", lw=0.9, label="upright at rest (0 J)")
     ax_e.set(xlabel="time t [s]", ylabel="energy $E$ [J]")
-    for ax in (ax_u, ax_m, ax_e):
+    for ax in fig.axes:
         ax.grid(alpha=0.3)
         ax.legend(loc="upper right", fontsize=7)
     return fig
@@ -111,9 +178,11 @@ def state(t, values, name, label, ax=None, title=None):
     sym, unit, what = STATE_LABELS[name]
     fig, ax = _axes(ax)
     ax.plot(t, values, label=label)
+    if name in ANGLES:
+        angle_axis(ax, values, name)
     ax.set(xlabel="time t [s]", ylabel=f"{sym} [{unit}]", title=title or f"{what.capitalize()}")
     ax.grid(alpha=0.3)
-    ax.legend(loc="best")
+    ax.legend(loc="best", fontsize="small")
     return fig
 
 
@@ -124,6 +193,8 @@ def overlay(t, runs, name, ax=None, title=None):
     styles = ["-", "--", ":", "-."]
     for i, (label, values) in enumerate(runs):
         ax.plot(t, values, styles[i % len(styles)], label=label, lw=1.6 if i == 0 else 1.2)
+    if name in ANGLES:
+        angle_axis(ax, np.concatenate([np.asarray(v, float) for _, v in runs]), name)
     ax.set(xlabel="time t [s]", ylabel=f"{sym} [{unit}]", title=title or f"{what.capitalize()}: comparison")
     ax.grid(alpha=0.3)
     ax.legend(loc="best")

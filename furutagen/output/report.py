@@ -314,7 +314,8 @@ def _control(ctx: Context) -> str:
     E = pendulum_energy(plant.params, run.x[:, 1], run.x[:, 3])
     files = sim_files.render(run, [], plots_on=True)
     ctx.files.add("control/swingup.png", files["control.png"])
-    lines += [f"Energy swing-up from hanging (θ1 = π − 0.05), u limited to {ctrl.settings.swing_limit:g} V, "
+    lines += [f"Energy swing-up from hanging (θ1 = π − 0.05), u limited to ±{ctrl.settings.swing_limit:g} V "
+              f"while swinging and to u_max = ±{plant.params.u_max:g} V in the catch (both drawn in the figure), "
               f"8 s on the {engine} engine: "
               + (f"caught at t = {c['catch_time']:.3f} s, within 2° from t = {c['settled_time']:.3f} s, "
                  f"peak |u| {c['peak_u']:.3g} V, arm excursion {c['arm_excursion']:.3g} rad."

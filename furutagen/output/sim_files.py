@@ -51,8 +51,10 @@ def comparison_run(what: str, base: SimulationResult) -> SimulationResult:
 
 
 def _label(r: SimulationResult) -> str:
+    """The legend of a run: the preset, model and engine actually run."""
     eng = "multibody (Pinocchio ABA)" if r.engine == "pinocchio" else r.engine
-    return f"{r.model} model, {eng}"
+    mechanics = "URDF mechanics" if r.plant.urdf_text else f"{r.model} model"
+    return f"{r.plant.preset} preset, {mechanics}, {eng}"
 
 
 def render(result: SimulationResult, others: list[SimulationResult], plots_on: bool = True,
@@ -81,10 +83,12 @@ def render(result: SimulationResult, others: list[SimulationResult], plots_on: b
         from furutagen.control.swingup import pendulum_energy
 
         ref = (result.controller.get("settings") or {}).get("energy_ref", 0.0)
+        swing = (result.controller.get("settings") or {}).get("swing_limit")
         files["control.png"] = plots.png(plots.closed_loop(
             t, result.u, result.mode, pendulum_energy(result.params, result.x[:, 1], result.x[:, 3]),
             ref, result.params.u_max, result.plant.input_unit,
-            title=f"Closed loop ({result.controller['kind']}, sampled every {result.controller['dt']:g} s)"))
+            title=f"Closed loop ({result.controller['kind']}, sampled every {result.controller['dt']:g} s; "
+                  f"{_label(result)})", theta1=result.x[:, 1], swing_limit=swing))
     # the paper's figure numbers only where the run is the paper's kind (open loop, torque input)
     paper_like = result.controller is None and result.plant.actuator == "torque"
     if result.plant.actuator == "dcmotor":
