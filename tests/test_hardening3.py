@@ -477,3 +477,34 @@ def test_basin_plane_has_its_pi_tick_at_the_right_edge():
     ax = basin_plane(result).axes[0]
     assert ax.get_xlim()[1] == pytest.approx(np.pi)
     assert ax.get_xticks()[-1] == pytest.approx(np.pi) and ax.get_xticklabels()[-1].get_text() == r"$\pi$"
+
+
+# ---- 5. the corrected README descriptions (docs/hardening-notes.md) hold ------------------------
+
+def test_swingup_description_starts_in_swing_centres_on_the_wrapped_arm_and_inverts_with_damping():
+    from furutagen.control.loop import make_controller
+    from furutagen.model.plant import preset_plant
+
+    plant = preset_plant("qube2")
+    ctrl = make_controller(plant, "swingup", 0.002)
+    ctrl.reset()
+    assert ctrl.mode == "swing"
+    x = np.array([0.3, math.pi - 0.2, 0.5, -1.0])
+    assert ctrl(x) == pytest.approx(ctrl(x + np.array([2 * math.pi, 0, 0, 0])), abs=1e-12)   # wrap(theta0)
+    # the inverse includes the damping: another b1 gives another input for the same acceleration
+    damped = make_controller(plant.with_params(plant.params.replace(b1=5e-3)), "swingup", 0.002)
+    assert damped.input_for_arm_acceleration(x, 1.0) != pytest.approx(ctrl.input_for_arm_acceleration(x, 1.0))
+    # order of the limits: the swing limit applies after the acceleration limit (u never beyond it)
+    far = np.array([0.0, math.pi, 0.0, 20.0])
+    assert abs(ctrl(far)) <= ctrl.settings.swing_limit + 1e-12
+
+
+def test_cvodes_on_the_free_rigid_state_of_the_paper_preset():
+    from furutagen.model.plant import make_plant
+    from furutagen.sim.simulation import simulate
+
+    kw = dict(x0=(1, math.pi, 2, -3), u="zero", t_final=5.0, points=101)
+    plant = make_plant("rigid", preset="paper")
+    ref = simulate(plant, engine="scipy", method="DOP853", rtol=1e-13, atol=1e-13, **kw)
+    err = np.max(np.abs(simulate(plant, engine="cvodes", **kw).x[-1] - ref.x[-1]))
+    assert 1e-9 < err < 1e-7          # 3.7e-8 measured (docs/hardening-notes.md), not 2.2e-6
