@@ -58,10 +58,11 @@ def angle_axis(ax, values, name: str) -> None:
     """An angle axis (``name`` in `ANGLES`) in multiples of pi with its reference lines: 0 and
     pi for the pendulum (upright, hanging), 0 for the arm."""
     lo, hi = float(np.nanmin(values)), float(np.nanmax(values))
-    refs = [(0.0, "upright (0)"), (np.pi, r"hanging ($\pi$)")] if name == "theta1" else [(0.0, "zero (0)")]
-    for value, label in refs:
-        ax.axhline(value, color="0.55", lw=0.8, ls=(0, (4, 3)), zorder=0, label=label)
-    lo, hi = min(lo, *(v for v, _ in refs)), max(hi, *(v for v, _ in refs))
+    refs = ([(0.0, "upright (0)", "tab:green", ":"), (np.pi, r"hanging ($\pi$)", "0.5", "--")]
+            if name == "theta1" else [(0.0, "zero (0)", "0.5", "--")])
+    for value, label, colour, style in refs:
+        ax.axhline(value, color=colour, lw=0.9, ls=style, zorder=0, label=label)
+    lo, hi = min(lo, *(r[0] for r in refs)), max(hi, *(r[0] for r in refs))
     pad = 0.05 * max(hi - lo, 0.5)
     ax.set_ylim(lo - pad, hi + pad)
     pi_ticks(ax, lo - pad, hi + pad)
