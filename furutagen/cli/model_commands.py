@@ -55,8 +55,9 @@ def urdf(model, preset, params_file, sets, out):
 @main.command()
 @model_options
 @click.option("--urdf", "urdf_file", type=click.Path(dir_okay=False),
-              help="URDF to check, with its own masses and inertias (default: the prototype's, "
-                   "written for --model and the parameters).")
+              help="URDF to check (a CAD model): its masses, lengths and inertias are compared with "
+                   "the selected preset/parameters, then the backends (default: the prototype's "
+                   "URDF, written for --model and the parameters).")
 @click.option("--urdf-params", is_flag=True,
               help="With --urdf: the hand model takes the URDF's own masses, lengths and inertias "
                    "(and the model they imply) instead of the selected preset/parameters; the "
