@@ -19,7 +19,7 @@ def test_scipy_engine_judges_the_result_not_a_runtime_warning():
     """An overflow in a right-hand side evaluation that the method survives (Radau rejects the
     Newton iterate and retries) used to fail the run because warnings were errors."""
     from furutagen.model.plant import preset_plant
-    from furutagen.sim.simulation import _numeric_accel, _ScipyEngine
+    from furutagen.sim.integrators import _numeric_accel, _ScipyEngine
     from furutagen.sim.torque import parse_torque
 
     plant = preset_plant("paper")
@@ -44,7 +44,7 @@ def test_scipy_engine_judges_the_result_not_a_runtime_warning():
 def test_scipy_engine_still_fails_cleanly_on_a_non_finite_solution():
     from furutagen.core.errors import SolverError
     from furutagen.model.plant import preset_plant
-    from furutagen.sim.simulation import _ScipyEngine
+    from furutagen.sim.integrators import _ScipyEngine
     from furutagen.sim.torque import parse_torque
 
     plant = preset_plant("paper")
@@ -482,7 +482,7 @@ def test_basin_plane_has_its_pi_tick_at_the_right_edge():
 # ---- 5. the corrected README descriptions (docs/hardening-notes.md) hold ------------------------
 
 def test_swingup_description_starts_in_swing_centres_on_the_wrapped_arm_and_inverts_with_damping():
-    from furutagen.control.loop import make_controller
+    from furutagen.control.controllers import make_controller
     from furutagen.model.plant import preset_plant
 
     plant = preset_plant("qube2")

@@ -1,0 +1,206 @@
+"""The furutagen controllers: LQR balance and energy swing-up, as sampled systems.
+
+They implement the controller protocol of `furutagen.sim.closed_loop` (``dt``, ``kind``,
+``mode``, ``reset()``, ``__call__(x) -> u``, ``describe()``); `make_controller` builds one by name
+with the default or given design. The loop itself (hold, saturation, encoders) is the simulation
+layer's.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from furutagen.core.errors import InputError
+from furutagen.control.swingup import pumping_factor
+from furutagen.model.conventions import wrap
+from furutagen.sim import engines
+
+
+class LQRController:
+    """``u = -K (x - 0) + u_ff`` with both angles wrapped to (-pi, pi] (the upright, any turn of
+    the arm); ``u_ff`` the friction feedforward (`furutagen.control.friction`) when given."""
+
+    kind = "lqr"
+
+    def __init__(self, K, dt: float | None, design=None, feedforward=None, source: str = "lqr"):
+        self.K = np.asarray(K, dtype=float).ravel()
+        if self.K.shape != (4,) or not np.all(np.isfinite(self.K)):
+            raise InputError(f"a gain K needs four finite numbers, got {np.asarray(K).tolist()!r}")
+        self.dt = dt
+        self.design = design
+        self.feedforward = feedforward
+        self.source = source          # "lqr", "place" or "given" (--gain)
+        self.mode = "catch"
+        self.u_ff = 0.0
+
+    def reset(self) -> None:
+        self.mode = "catch"
+        self.u_ff = 0.0
+
+    def feedback(self, x) -> float:
+        e = np.array([wrap(x[0]), wrap(x[1]), x[2], x[3]])
+        return float(-self.K @ e)
+
+    def __call__(self, x) -> float:
+        self.u_ff = self.feedforward(x) if self.feedforward is not None else 0.0
+        return self.feedback(x) + self.u_ff
+
+    def describe(self) -> dict:
+        out = {"kind": self.kind, "K": self.K.tolist(), "dt": self.dt, "gain_source": self.source,
+               "friction_compensation": None if self.feedforward is None else self.feedforward.describe()}
+        if self.design is not None and hasattr(self.design, "design_model"):
+            out["design_model"] = self.design.design_model
+        return out
+
+
+class SwingUpController:
+    """Energy pumping plus arm centring, then the LQR inside the catch region (with hysteresis)."""
+
+    kind = "swingup"
+
+    def __init__(self, plant, K, dt: float | None, settings=None, feedforward=None, design=None,
+                 source: str = "lqr"):
+        from furutagen.control.friction import design_plant
+        from furutagen.control.swingup import default_settings, pendulum_constants
+
+        self.settings = (settings or default_settings(plant)).validate()
+        self.lqr = LQRController(K, dt, design, feedforward, source)
+        self.dt = dt
+        self.feedforward = feedforward
+        self.J1, self.mgl, _ = pendulum_constants(plant.params)
+        self.plant = design_plant(plant)     # the inverse below is the smooth model's (no Coulomb)
+        self._p = self.plant.params.vector()
+        self.mode = "swing"
+        self.u_ff = 0.0
+
+    @property
+    def K(self):
+        return self.lqr.K
+
+    def reset(self) -> None:
+        self.mode = "swing"
+        self.u_ff = 0.0
+
+    def energy(self, theta1, dtheta1) -> float:
+        return 0.5 * self.J1 * dtheta1 ** 2 + self.mgl * (math.cos(theta1) - 1.0)
+
+    def __call__(self, x) -> float:
+        s = self.settings
+        angle = float(wrap(x[1]))
+        E = self.energy(x[1], x[3])
+        near = abs(E - s.energy_ref) < s.catch_energy
+        if self.mode == "swing" and abs(angle) < s.catch_angle and near:
+            self.mode = "catch"
+        elif self.mode == "catch" and abs(angle) > s.release_angle:
+            self.mode = "swing"
+        if self.mode == "catch":
+            u = self.lqr(x)
+            self.u_ff = self.lqr.u_ff
+            return u
+        pump = s.energy_gain * (s.energy_ref - E) * pumping_factor(s, self.mgl, E, x[1], x[3])
+        centre = -s.centre_gain * float(wrap(x[0])) - s.centre_damping * x[2]
+        accel = float(np.clip(pump + centre, -s.accel_limit, s.accel_limit))
+        u = float(np.clip(self.input_for_arm_acceleration(x, accel), -s.swing_limit, s.swing_limit))
+        self.u_ff = self.feedforward(x) if self.feedforward is not None else 0.0
+        return u + self.u_ff
+
+    def input_for_arm_acceleration(self, x, accel: float) -> float:
+        """The input that gives the arm the acceleration ``accel`` (collocated partial feedback
+        linearization): the pendulum row of the model gives ddtheta1 for that arm acceleration,
+        the arm row the torque, the actuator's inverse the input (motor: back-EMF added back)."""
+        cm, p = self.plant.casadi, self._p
+        M = np.array(cm.mass(x, p))
+        h = np.array(cm.coriolis(x, p)) @ np.asarray(x[2:]) + np.array(cm.gravity(x, p)).ravel() \
+            + self.plant.friction(np.asarray(x[2:]))
+        dd1 = -(M[1, 0] * accel + h[1]) / M[1, 1]
+        tau = M[0, 0] * accel + M[0, 1] * dd1 + h[0]
+        q = self.plant.params
+        if self.plant.actuator == "dcmotor":
+            return tau * q.Rm / (q.eta * q.Kg * q.km) + q.Kg * q.km * x[2]
+        return tau
+
+    def describe(self) -> dict:
+        return {**self.lqr.describe(), "kind": self.kind, "settings": self.settings.to_json()}
+
+
+def make_controller(plant, kind, dt, q=None, r=None, settings=None, gain=None, friction_comp=None,
+                    friction_width=None, poles=None):
+    """A furutagen controller by name ("lqr", "swingup") with the default or given design.
+
+    The gain: ``gain`` (4 numbers, furutagen's states) when given, else pole placement at
+    ``poles`` (`furutagen.control.place`), else the LQR with weights ``q``, ``r``; every design is
+    on the smooth plant (`furutagen.control.friction.design_plant`). ``friction_comp``: "on",
+    "off" or None (on when fc0 > 0) adds the Coulomb feedforward of width ``friction_width``.
+    """
+    from furutagen.control.friction import DEFAULT_WIDTH, friction_feedforward
+    from furutagen.control.lqr import design_lqr
+
+    if kind == "lqg":       # the LQR with the Kalman filter (the loop builds the filter)
+        ctrl = make_controller(plant, "lqr", dt, q, r, settings, gain, friction_comp, friction_width, poles)
+        ctrl.default_estimator = "kalman"
+        ctrl.kind = "lqg"
+        return ctrl
+    if kind not in ("lqr", "swingup"):
+        raise InputError(f"unknown controller {kind!r}; known controllers: lqr, swingup, lqg")
+    given = [name for name, v in (("--gain", gain), ("--poles", poles)) if v is not None]
+    if len(given) > 1 or (given and (q is not None or r is not None)):
+        raise InputError("give one of --gain, --poles or --q/--r")
+    if gain is not None:
+        design, K, source = None, np.asarray(gain, dtype=float), "given"
+    elif poles is not None:
+        from furutagen.control.place import design_place
+
+        design = design_place(plant, poles, dt, dt_option="--control-dt")
+        K, source = design.K, "place"
+    else:
+        design = design_lqr(plant, q, r, dt, dt_option="--control-dt")
+        K, source = design.K, "lqr"
+    ff = friction_feedforward(plant, friction_comp, DEFAULT_WIDTH if friction_width is None else friction_width)
+    if kind == "lqr":
+        return LQRController(K, dt, design, ff, source)
+    return SwingUpController(plant, K, dt, settings, ff, design, source)
+
+
+def controller_spec(plant, dt: float | None = None, q=None, r=None, settings=None, gain=None, poles=None,
+                    friction_comp=None, plant_label: str | None = None) -> dict:
+    """The default controller that ``furutagen codegen`` bakes into the generated C: the gain
+    (LQR by default; 10 significant digits: the last digits of a Riccati solution differ between
+    LAPACK builds, and generated/ must not; 10 keep the C's closed loop within 1e-9 of Python's),
+    the swing-up settings and the friction feedforward, as plain data for
+    `furutagen.codegen.generate(controller=...)`. ``plant_label`` names the plant in the C's comment
+    (default: the preset).
+
+    Returns ``{"K": [4], "dt": s, "design": text, "settings": {name: value}}``.
+    """
+    from furutagen.control.lqr import DEFAULT_DT
+
+    dt = DEFAULT_DT if dt is None else dt
+    ctrl = make_controller(plant, "swingup", dt, q=q, r=r, settings=settings, gain=gain, poles=poles,
+                           friction_comp=friction_comp)
+    design = ctrl.lqr.design
+    if ctrl.lqr.source == "given":
+        how = "K given by the user (--gain)"
+    elif ctrl.lqr.source == "place":
+        how = "poles placed at " + ", ".join(f"{z.real:g}{z.imag:+g}j" for z in design.poles) + \
+              f" (1/s), ZOH at dt = {dt:g} s"
+    else:
+        how = (f"Q = diag({', '.join(f'{v:g}' for v in np.diag(design.Q))}), R = {design.R:g}, "
+               f"ZOH at dt = {dt:g} s")
+    label = plant_label or f"preset {plant.preset}, model {plant.model}"
+    fields = dict(ctrl.settings.to_json())
+    if ctrl.feedforward is not None:
+        fields.update(ff_amplitude=ctrl.feedforward.amplitude, ff_width=ctrl.feedforward.width)
+    return {"K": [float(f"{k:.10g}") for k in ctrl.K], "dt": float(dt),
+            "design": f"{how}; on the smooth plant (Coulomb friction excluded); plant: {label}",
+            "settings": fields}
+
+
+def _registered(kind):
+    def make(plant, dt, **options):
+        return make_controller(plant, kind, dt, **options)
+    return make
+
+
+for _kind in ("lqr", "swingup", "lqg"):
+    engines.register("controller", _kind, _registered(_kind))
