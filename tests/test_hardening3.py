@@ -508,3 +508,11 @@ def test_cvodes_on_the_free_rigid_state_of_the_paper_preset():
     ref = simulate(plant, engine="scipy", method="DOP853", rtol=1e-13, atol=1e-13, **kw)
     err = np.max(np.abs(simulate(plant, engine="cvodes", **kw).x[-1] - ref.x[-1]))
     assert 1e-9 < err < 1e-7          # 3.7e-8 measured (docs/hardening-notes.md), not 2.2e-6
+
+
+def test_a_failed_check_leaves_out_as_it_was_and_prints_its_report(tmp_path):
+    out = tmp_path / "report.txt"
+    out.write_text("previous\n")
+    r = run("check", "--urdf", _far_urdf(tmp_path), "--model", "paper", "--samples", 3, "--out", out)
+    assert r.exit_code == 1 and out.read_text() == "previous\n"
+    assert "l1   selected 0.154985" in r.stdout and f"{out} not written" in r.stderr

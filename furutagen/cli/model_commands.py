@@ -97,12 +97,12 @@ def check(model, preset, params_file, sets, urdf_file, urdf_params, param_tol, s
 
         raise InputError("--urdf-params needs --urdf FILE")
     result = run_check(plant, None, text, source, samples, seed, tol, urdf_params, param_tol)
-    if fmt == "json":
-        emit(json.dumps(result.to_json(), indent=2) + "\n", out, quiet)
-    else:
-        emit(format_table(result), out, quiet)
+    report = json.dumps(result.to_json(), indent=2) + "\n" if fmt == "json" else format_table(result)
+    # a failed run leaves --out as it was (the output contract): its report goes to stdout
+    emit(report, out if result.passed else None, quiet)
     if not result.passed:
-        click.echo("Error: check failed: " + "; ".join(result.failures), err=True)
+        kept = f" ({out} not written: the report is on stdout)" if out else ""
+        click.echo("Error: check failed" + kept + ": " + "; ".join(result.failures), err=True)
         sys.exit(1)
 
 
