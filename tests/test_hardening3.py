@@ -283,13 +283,13 @@ def test_preset_conflicting_with_the_files_base_is_refused(tmp_path):
     assert run("linearize", "--params", f, "--k", 1).exit_code == 0
 
 
-def test_kept_inertia_warning_names_l1_when_the_rod_length_changes():
+def test_kept_inertia_warning_names_l1_when_the_rod_length_changes(tmp_path):
     from furutagen.model.params import load_config
 
-    [w] = load_config("qube2", None, ["L1=0.2"]).warnings
+    f = tmp_path / "rod.toml"
+    f.write_text('base = "qube2"\n[parameters]\nL1 = 0.2\n')
+    [w] = load_config(None, f).warnings
     assert "the pendulum's L1 changed but l1, I1, I1n, I1r are kept" in w
-    [w] = load_config("qube2", None, ["m1=0.03"]).warnings      # --set counts like the file
-    assert "the pendulum's m1 changed" in w
 
 
 @pytest.mark.parametrize("table, fragment", [

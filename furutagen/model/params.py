@@ -585,9 +585,8 @@ def load_config(preset: str | None = None, toml_file: str | Path | None = None,
         overrides = parse_set(overrides)
     _check_names(overrides)
     values.update(overrides)
-    changed.update(overrides)
     warnings += magnitude_warnings(overrides, "from --set")
-    warnings += kept_inertia_warnings(changed, base)
+    warnings += kept_inertia_warnings(changed, base)   # the file's bodies (--set is deliberate)
     return LoadedParams(Params(**values), actuator, base, tuple(warnings), notes)
 
 
