@@ -15,7 +15,7 @@ from furutagen.model.plant import preset_plant
 from furutagen.sim.simulation import simulate
 from furutagen.sim.torque import held
 
-BASE = preset_plant("qube2")
+BASE = preset_plant("qube2", "paper")   # the model these recoveries were measured on (qube2 defaults to rigid)
 COUNTS = 2048
 Q = 2 * math.pi / COUNTS
 
@@ -78,7 +78,8 @@ def test_cli_identify_fit_toml_round_trip(tmp_path, rng):
     data = tmp_path / "log.csv"
     write_log(data, log)
     fit_file, fig = tmp_path / "fit.toml", tmp_path / "fit.png"
-    r = CliRunner().invoke(main, ["identify", "--preset", "qube2", "--data", str(data), "--free", "b1",
+    r = CliRunner().invoke(main, ["identify", "--preset", "qube2", "--model", "paper",   # BASE's model
+                                  "--data", str(data), "--free", "b1",
                                   "--encoder-counts", str(COUNTS), "--out", str(fit_file), "--figure",
                                   str(fig), "--format", "json", "--quiet"])
     assert r.exit_code == 0, r.output
@@ -89,7 +90,7 @@ def test_cli_identify_fit_toml_round_trip(tmp_path, rng):
                 "wall_time_s"):
         assert key in out
     assert abs(out["estimates"]["b1"] - 2e-4) < 4 * out["std_errors"]["b1"]
-    cfg = load_config("paper", fit_file)
+    cfg = load_config(None, fit_file)
     assert cfg.base == "qube2" and cfg.actuator == "dcmotor" and cfg.params.b1 == out["estimates"]["b1"]
     assert fig.stat().st_size > 10_000
     sim = CliRunner().invoke(main, ["simulate", "--params", str(fit_file), "--voltage", "step:1:0",
@@ -125,7 +126,9 @@ def test_bad_logs_exit_2(tmp_path, text, message):
 def test_bad_free_sets_exit_2(tmp_path, free, message):
     data = tmp_path / "log.csv"
     data.write_text("t,theta0,theta1,u\n" + "".join(f"{k * 0.01},0,3,0\n" for k in range(30)))
-    r = CliRunner().invoke(main, ["identify", "--preset", "qube2", "--data", str(data), "--free", free])
+    # --model paper: qube2's default model is rigid (issue 21), which has I1n
+    r = CliRunner().invoke(main, ["identify", "--preset", "qube2", "--model", "paper", "--data", str(data),
+                                  "--free", free])
     assert r.exit_code == 2 and message in r.output
 
 

@@ -27,7 +27,7 @@ def derive(model, preset, params_file, sets, fmt, steps, out):
     from furutagen.model.derivation import derive as derive_model
     from furutagen.model.errata import find_errata
 
-    deriv = derive_model(model)
+    deriv = derive_model(plant.model)
     errata = find_errata()
     if fmt == "json":
         text = json.dumps(export.to_json(deriv, plant, errata, steps), indent=2) + "\n"
@@ -55,8 +55,16 @@ def urdf(model, preset, params_file, sets, out):
 @main.command()
 @model_options
 @click.option("--urdf", "urdf_file", type=click.Path(dir_okay=False),
-              help="URDF to check, with its own masses and inertias (default: the prototype's, "
-                   "written for --model and the parameters).")
+              help="URDF to check (a CAD model): its masses, lengths and inertias are compared with "
+                   "the selected preset/parameters, then the backends (default: the prototype's "
+                   "URDF, written for --model and the parameters).")
+@click.option("--urdf-params", is_flag=True,
+              help="With --urdf: the hand model takes the URDF's own masses, lengths and inertias "
+                   "(and the model they imply) instead of the selected preset/parameters; the "
+                   "differences are listed but do not fail.")
+@click.option("--param-tol", default=1e-6, show_default=True, type=float,
+              help="With --urdf: largest relative difference allowed between a selected parameter "
+                   "and the URDF's (L0, l1, m1, I0, I1; rigid also I1n, I1r).")
 @click.option("--samples", default=100, show_default=True, type=int, help="Random states.")
 @click.option("--seed", default=0, show_default=True, type=int, help="Seed of the random states (>= 0).")
 @click.option("--tol", default=1e-10, show_default=True, type=float, help="Max abs error allowed.")
@@ -66,11 +74,14 @@ def urdf(model, preset, params_file, sets, out):
 @click.option("--quiet", is_flag=True,
               help="No progress messages or warnings on stderr (errors still print).")
 @handle_errors
-def check(model, preset, params_file, sets, urdf_file, samples, seed, tol, fmt, out, quiet):
+def check(model, preset, params_file, sets, urdf_file, urdf_params, param_tol, samples, seed, tol,
+          fmt, out, quiet):
     """Cross-check the model against Pinocchio.
 
     Compares the hand derivation, the generic URDF derivation and Pinocchio (M, C, C dq, G, ddq)
-    at seeded random states; exit 1 when an error exceeds --tol.
+    at seeded random states; exit 1 when an error exceeds --tol. With --urdf (a CAD model of the
+    prototype's shape), its masses, lengths and inertias are also compared with the selected
+    preset/parameters: a relative difference above --param-tol exits 1 (unless --urdf-params).
     """
     plant = resolve_plant(model, preset, params_file, sets, quiet=quiet)
     from furutagen.analysis.crosscheck import check as run_check
@@ -81,13 +92,17 @@ def check(model, preset, params_file, sets, urdf_file, samples, seed, tol, fmt, 
     if urdf_file:
         text, _ = read_urdf(urdf_file)
         source = urdf_file
-    result = run_check(plant, None, text, source, samples, seed, tol)
-    if fmt == "json":
-        emit(json.dumps(result.to_json(), indent=2) + "\n", out, quiet)
-    else:
-        emit(format_table(result), out, quiet)
+    if urdf_params and not urdf_file:
+        from furutagen.core.errors import InputError
+
+        raise InputError("--urdf-params needs --urdf FILE")
+    result = run_check(plant, None, text, source, samples, seed, tol, urdf_params, param_tol)
+    report = json.dumps(result.to_json(), indent=2) + "\n" if fmt == "json" else format_table(result)
+    # a failed run leaves --out as it was (the output contract): its report goes to stdout
+    emit(report, out if result.passed else None, quiet)
     if not result.passed:
-        click.echo("Error: check failed: " + "; ".join(result.failures), err=True)
+        kept = f" ({out} not written: the report is on stdout)" if out else ""
+        click.echo("Error: check failed" + kept + ": " + "; ".join(result.failures), err=True)
         sys.exit(1)
 
 
@@ -112,7 +127,8 @@ def presets(fmt, out):
         exp = info["default_experiment"]
         lines += [f"{name}: {info['description']}",
                   f"  actuator {info['actuator']} (input in {info['input_unit']}); default experiment: "
-                  f"x0 = {exp['x0']}, input {exp['input']}, {exp['t_final']:g} s"]
+                  f"x0 = {exp['x0']}, input {exp['input']}, {exp['t_final']:g} s",
+                  f"  default model {info['default_model']} (--model paper|rigid): {info['model_note']}"]
         for pname, row in info["parameters"].items():
             value = "inf" if row["value"] is None else f"{row['value']:.6g}"
             lines.append(f"  {pname:<6} = {value:<12} {row['unit']:<10} {row['meaning']}  [{row['source']}]")

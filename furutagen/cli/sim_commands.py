@@ -35,7 +35,8 @@ from furutagen.cli.group import main
               help="Motor voltage, V (plants with a DC motor, e.g. --preset qube2); same SPEC forms.")
 @click.option("--t-final", default=None, type=float, help="Duration, s (default: the preset's).")
 @click.option("--points", default=None, type=int,
-              help="Output grid size [default: 1001]; with --controller the rows are the sample times.")
+              help="Output grid size [default: 1001]; with --controller the rows are the sample "
+                   "times (--points may only repeat their number).")
 @click.option("--engine", default="idas", show_default=True, type=click.Choice(
               ["idas", "cvodes", "scipy", "pinocchio", "c"]),
               help="c: the generated C, compiled and cached.")
@@ -66,7 +67,9 @@ from furutagen.cli.group import main
 @click.option("--control-dt", type=float, default=None,
               help="Controller sample time, s (default 0.002).")
 @click.option("--encoder-counts", type=int, default=None,
-              help="Quantise the measured angles to 2 pi / N and estimate the velocities from them.")
+              help="Encoders of N counts per revolution: with --controller the controller measures "
+                   "the quantised angles (velocities estimated from them); open loop, DIR/"
+                   "encoder_log.csv is the t,theta0,theta1,u log they record (for identify).")
 @click.option("--estimator", type=click.Choice(["diff", "kalman", "ekf"]), default=None,
               help="With --encoder-counts: diff (filtered difference, default), kalman (steady-state, "
                    "at the upright), ekf (extended, the nonlinear model; Python engines).")
@@ -76,7 +79,8 @@ from furutagen.cli.group import main
 @u_max_option
 @click.option("--no-plots", is_flag=True, help="Only trajectory.csv and the JSON files.")
 @click.option("--animate", is_flag=True, help="Also write motion.gif.")
-@click.option("--quiet", is_flag=True, help="No progress messages.")
+@click.option("--quiet", is_flag=True,
+              help="No progress messages, notes or warnings; the result lines still print.")
 @handle_errors
 def simulate(model, preset, params_file, sets, urdf_file, convention, x0, torque, voltage, t_final,
              points, engine, method, rtol, atol, accuracy, compares, out_dir, max_steps, max_points, dt, controller,
@@ -98,17 +102,14 @@ def simulate(model, preset, params_file, sets, urdf_file, convention, x0, torque
 
     max_steps = DEFAULT_MAX_STEPS if max_steps is None else max_steps
     state = parse_x0(x0, conv) if x0 is not None else None
-    if controller is not None and points is not None:
-        raise InputError("--points does not apply with --controller: the rows are the sample times "
-                         "(set --control-dt)")
-    points = 1001 if points is None else points
     from furutagen.sim.budget import check_points
 
-    check_points(points, max_points)
+    check_points(1001 if points is None else points, max_points)
     designed = any(v is not None for v in (q_text, r_value, gain_text, poles_text, friction_comp)) or swingup_sets
     if controller is None:
-        if control_dt is not None or encoder_counts is not None or estimator is not None or designed:
-            raise InputError("--control-dt, --encoder-counts, --estimator and the design options need "
+        # --encoder-counts alone is the open-loop encoder log (DIR/encoder_log.csv)
+        if control_dt is not None or estimator is not None or designed:
+            raise InputError("--control-dt, --estimator and the design options need "
                              "--controller lqr|swingup|lqg")
         profile = resolve_input(plant, None, torque, voltage)
     else:
@@ -124,6 +125,14 @@ def simulate(model, preset, params_file, sets, urdf_file, convention, x0, torque
                                       friction_comp, swingup_sets)
     if accuracy is not None and (rtol is not None or atol is not None):
         raise InputError("give --accuracy or --rtol/--atol, not both")
+    recorded = getattr(profile, "duration", None)
+    if recorded and not quiet:
+        if t_final is None:
+            click.echo(f"the input {profile.spec} lasts {recorded:g} s: simulating to t = {recorded:g} s "
+                       "(--t-final to change)", err=True)
+        elif recorded > t_final:
+            click.echo(f"note: the input {profile.spec} lasts {recorded:g} s; simulating only to "
+                       f"--t-final {t_final:g} s", err=True)
     check_output_dir(out_dir)  # an unwritable --out fails before any work; nothing is created
     show = not quiet and sys.stderr.isatty()
 
@@ -144,27 +153,28 @@ def simulate(model, preset, params_file, sets, urdf_file, convention, x0, torque
         others.append(sim_files.comparison_run(what, result))
     files = sim_files.render(result, others, plots_on=not no_plots, animate=animate, convention=conv)
     paths = sim_files.write(out_dir, files)
+    # the result lines print even with --quiet, which silences progress, notes and warnings only
+    fs = conv.states_out(result.final_state)
+    click.echo(f"{engine}: {len(result.t)} points to t = {result.t_final:g} s in "
+               f"{result.wall_time:.3f} s ({result.stats.get('steps', 0)} steps); final state "
+               f"({fs[0]:.6f}, {fs[1]:.6f}, {fs[2]:.6f}, {fs[3]:.6f})", err=True)
+    if result.controller is not None:
+        c = result.controller
+
+        caught = "not caught" if c["catch_time"] is None else f"caught at {c['catch_time']:.6g} s"
+        held = ("not held within 2 deg" if c["settled_time"] is None
+                else f"within 2 deg from {c['settled_time']:.6g} s")
+        if c["kind"] in ("lqr", "lqg"):      # no swing phase: nothing to catch
+            caught = "balancing"
+        click.echo(f"  {c['kind']}: {caught}, {held}, peak |u| {c['peak_u']:.3g} {plant.input_unit}, "
+                   f"arm excursion {c['arm_excursion']:.3g} rad", err=True)
+    from furutagen.sim.simulation import compare
+
+    for o in others:
+        c = compare(result, o)
+        click.echo(f"  vs {c['b']}: max abs error " + ", ".join(
+            f"{k} {v:.3g}" for k, v in c["max_abs_error"].items()), err=True)
     if not quiet:
-        fs = conv.states_out(result.final_state)
-        click.echo(f"{engine}: {len(result.t)} points to t = {result.t_final:g} s in "
-                   f"{result.wall_time:.3f} s ({result.stats.get('steps', 0)} steps); final state "
-                   f"({fs[0]:.6f}, {fs[1]:.6f}, {fs[2]:.6f}, {fs[3]:.6f})", err=True)
-        if result.controller is not None:
-            c = result.controller
-
-            caught = "not caught" if c["catch_time"] is None else f"caught at {c['catch_time']:.6g} s"
-            held = ("not held within 2 deg" if c["settled_time"] is None
-                    else f"within 2 deg from {c['settled_time']:.6g} s")
-            if c["kind"] in ("lqr", "lqg"):      # no swing phase: nothing to catch
-                caught = "balancing"
-            click.echo(f"  {c['kind']}: {caught}, {held}, peak |u| {c['peak_u']:.3g} {plant.input_unit}, "
-                       f"arm excursion {c['arm_excursion']:.3g} rad", err=True)
-        from furutagen.sim.simulation import compare
-
-        for o in others:
-            c = compare(result, o)
-            click.echo(f"  vs {c['b']}: max abs error " + ", ".join(
-                f"{k} {v:.3g}" for k, v in c["max_abs_error"].items()), err=True)
         click.echo(f"wrote {len(paths)} files to {out_dir}", err=True)
 
 
@@ -287,6 +297,6 @@ def sweep(model, preset, params_file, sets, convention, grids, x0, torque, volta
         result.x0 = conv.states_out(result.x0)
         result.save_npz(out, index)
         what = f"wrote {out}"
-    if not quiet:
-        note = f"; {len(failed)} runs failed (their reasons are in the output)" if failed else ""
-        click.echo(f"{runs} runs ({method}) in {result.wall_time:.3f} s{note}; {what}", err=True)
+    # the result line prints even with --quiet (which silences progress and warnings)
+    note = f"; {len(failed)} runs failed (their reasons are in the output)" if failed else ""
+    click.echo(f"{runs} runs ({method}) in {result.wall_time:.3f} s{note}; {what}", err=True)

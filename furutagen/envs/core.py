@@ -97,7 +97,7 @@ def stepper(model: str, actuator: str):
         return None
 
 
-def resolve_plant(preset="qube2", model="paper", plant=None, sets=()):
+def resolve_plant(preset="qube2", model=None, plant=None, sets=()):
     """The environment's `Plant`: a given one, or the preset's (with ``--set``-style overrides)."""
     if plant is not None:
         from furutagen.model.plant import as_plant
@@ -264,7 +264,7 @@ class Setup:
     """The resolved plant, limits, timing, conventions and spaces of one environment (shared by
     its copies). See `furutagen.envs` for the keyword arguments."""
 
-    def __init__(self, task: Task, preset="qube2", model="paper", plant=None, sets=(), u_max=None,
+    def __init__(self, task: Task, preset="qube2", model=None, plant=None, sets=(), u_max=None,
                  control_dt=None, substeps=None, max_rate: float = 100.0, *, control_hz=None,
                  voltage_limit=_UNSET, arm_limit=_UNSET, arm_penalty=None, max_episode_seconds=None,
                  convention: str = "furutagen", observation: str | None = None, effort_weight=None):

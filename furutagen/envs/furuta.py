@@ -32,7 +32,7 @@ class FurutaEnv(gymnasium.Env):
 
     Parameters
     ----------
-    preset, model : the plant (`furutagen.model.plant.resolve`), default ``qube2`` / ``paper``
+    preset, model : the plant (`furutagen.model.plant.resolve`), default ``qube2`` / its default model (rigid)
     plant : a resolved `Plant` instead (overrides ``preset``/``model``)
     sets : ``("NAME=VALUE", ...)`` parameter overrides, as ``--set``
     voltage_limit : V, the action bound of a motor (default the task's: 3 V for the Qube ids)
@@ -56,7 +56,7 @@ class FurutaEnv(gymnasium.Env):
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 100}
 
-    def __init__(self, preset="qube2", model="paper", plant=None, sets=(), u_max=None, control_dt=None,
+    def __init__(self, preset="qube2", model=None, plant=None, sets=(), u_max=None, control_dt=None,
                  substeps=None, render_mode=None, task: Task | None = None, max_rate=100.0, *, control_hz=None,
                  voltage_limit=_UNSET, arm_limit=_UNSET, arm_penalty=None, max_episode_seconds=None,
                  convention="furutagen", observation=None, effort_weight=None, stepper="auto"):

@@ -197,6 +197,8 @@ class Preset:
     sources : parameter name -> where its value comes from
     x0 : (4,) default initial state (theta0, theta1, dtheta0, dtheta1), rad, rad/s
     input_spec : default input SPEC (N m or V), t_final : default duration, s
+    default_model : the hand model used when ``--model`` is not given ("paper" or "rigid")
+    model_note : one line on why that model is the default
     """
 
     name: str
@@ -207,10 +209,13 @@ class Preset:
     x0: tuple = (0.0, math.pi, 0.0, 0.0)
     input_spec: str = "zero"
     t_final: float = 5.0
+    default_model: str = "paper"
+    model_note: str = ""
 
     def to_json(self) -> dict:
         return {
             "description": self.description, "actuator": self.actuator,
+            "default_model": self.default_model, "model_note": self.model_note,
             "input_unit": "V" if self.actuator == "dcmotor" else "N m",
             "default_experiment": {"x0": list(self.x0), "input": self.input_spec,
                                    "t_final": self.t_final},
@@ -231,7 +236,9 @@ _PAPER = Preset(
              "I1n": "slender bar: I1n = I1 (the paper gives one pendulum inertia)",
              "I1r": "slender bar: no inertia about the rod's own axis",
              "b0": "the paper's model is undamped", "b1": "the paper's model is undamped"},
-    input_spec="pulse:0.5:0.2", t_final=5.0)
+    input_spec="pulse:0.5:0.2", t_final=5.0, default_model="paper",
+    model_note="the paper's own equations (32)-(35); --model rigid adds the pendulum's rotational "
+               "energy about the vertical")
 
 # Quanser QUBE-Servo 2, with the values and inertia formulas of Quanser's courseware model
 # (QUBE-Servo 2 rotary pendulum lab, parameter script qube2_rotpen_param.m): Jr = mr Lr^2/12
@@ -272,7 +279,18 @@ _QUBE2 = Preset(
              "u_max": "+-10 V: the motor-voltage saturation of Quanser's QUBE-Servo 2 lab models "
                       "(check your amplifier's rating)",
              "v_eps": "furutagen's Coulomb smoothing default"},
-    x0=(0.0, math.pi, 0.0, 0.0), input_spec="pulse:1:0.2", t_final=3.0)
+    x0=(0.0, math.pi, 0.0, 0.0), input_spec="pulse:1:0.2", t_final=3.0,
+    # rigid: the pendulum's own rotational energy about the vertical, 1/2 Jp sin^2(theta1)
+    # dtheta0^2 (up to 3.3e-5 kg m^2, ~10 % of M00), is part of the real body (an independent
+    # Pinocchio model of the QUBE agrees with rigid, and with paper only if the rod's inertia
+    # about its normal axis is zero). The linearization at the upright is the same in both,
+    # so Quanser's workbook numbers reproduce either way; --model paper is the workbook's
+    # nonlinear model.
+    default_model="rigid",
+    model_note="the full rigid body (the rod's inertia Jp also about its normal axis); the "
+               "upright linearization equals Quanser's workbook model either way, and --model "
+               "paper is the workbook's nonlinear model (it leaves out 1/2 Jp sin^2(alpha) "
+               "dtheta^2)")
 
 #: name -> Preset.
 PRESET_INFO: dict[str, Preset] = {p.name: p for p in (_PAPER, _QUBE2)}
@@ -481,17 +499,39 @@ _BODIES = {"arm": (("L0",), ("I0",)),
 
 
 def kept_inertia_warnings(changed: Iterable[str], base: str) -> list[str]:
-    """A warning for each body whose mass or length changed while its inertias were kept."""
+    """A warning for each body whose mass or length changed while its inertias were kept (and,
+    for the pendulum, a new length ``L1`` with its centre of mass ``l1`` kept)."""
     changed = set(changed)
     out = []
     for body, (sizes, inertias) in _BODIES.items():
         moved = [s for s in sizes if s in changed]
         kept = [i for i in inertias if i not in changed]
+        if body == "pendulum" and "L1" in changed and "l1" not in changed:
+            moved.remove("L1")          # the rod's length moved and its centre of mass did not
+            kept.insert(0, "l1")
+            if not moved:
+                moved = ["L1"]
         if moved and kept:
             out.append(f"the {body}'s {', '.join(moved)} changed but {', '.join(kept)} "
                        f"{'is' if len(kept) == 1 else 'are'} kept from the base preset {base!r}; "
                        f"give {'it' if len(kept) == 1 else 'them'} or describe the {body} by geometry "
                        f"in [{body}]")
+    return out
+
+
+#: Magnitudes above which a value is most likely in the wrong unit (a desktop pendulum):
+#: masses in grams, lengths in millimetres. Only a warning: a large rig is possible.
+PLAUSIBLE = {"m1": (20.0, "kg", "grams"), "L0": (5.0, "m", "millimetres"),
+             "l1": (5.0, "m", "millimetres"), "L1": (5.0, "m", "millimetres")}
+
+
+def magnitude_warnings(values: Mapping[str, float], where: str) -> list[str]:
+    """A warning for each value of ``values`` beyond `PLAUSIBLE` (wrong unit?)."""
+    out = []
+    for name, (limit, unit, other) in PLAUSIBLE.items():
+        if name in values and abs(values[name]) > limit:
+            out.append(f"{name} = {values[name]:g} {unit} ({where}) is implausibly large for a "
+                       f"rotary pendulum: {other} by mistake? furutagen's values are SI ({unit})")
     return out
 
 
@@ -506,31 +546,52 @@ class LoadedParams:
     notes: tuple = ()
 
 
-def load_config(preset: str = "paper", toml_file: str | Path | None = None,
+DEFAULT_PRESET = "paper"
+
+
+def load_config(preset: str | None = None, toml_file: str | Path | None = None,
                 overrides: Mapping[str, float] | Iterable[str] = ()) -> LoadedParams:
-    """Base preset (the file's ``base``, else ``preset``), the file, then ``--set`` (last wins)."""
-    get_preset(preset)
+    """Base preset (the file's ``base``, else ``preset``), the file, then ``--set`` (last wins).
+
+    ``preset`` None means not given (the default preset, `DEFAULT_PRESET`). A file whose
+    ``base`` differs from a given ``preset`` is refused (which one was meant?); a file without
+    ``base`` lays over ``preset``, with a warning when ``preset`` was not given either.
+    """
+    if preset is not None:
+        get_preset(preset)
     pfile = read_param_file(toml_file) if toml_file is not None else None
-    base = pfile.base if pfile is not None and pfile.base else preset
+    warnings: list[str] = []
+    if pfile is not None and pfile.base and preset is not None and preset != pfile.base:
+        raise InputError(f"--preset {preset} conflicts with base = \"{pfile.base}\" in "
+                         f"{pfile.path!r}: give one (the file's base decides the parameters it "
+                         "does not set)")
+    if pfile is not None and not pfile.base and preset is None:
+        warnings.append(f"{pfile.path!r} has no base = \"PRESET\" line: its values are laid over "
+                        f"the default preset {DEFAULT_PRESET!r} ({get_preset(DEFAULT_PRESET).description}); "
+                        f"write base = \"{DEFAULT_PRESET}\" (or another preset) to say so")
+    base = pfile.base if pfile is not None and pfile.base else (preset or DEFAULT_PRESET)
     info = get_preset(base)
     values = info.params.as_dict()
-    warnings: list[str] = []
     notes: tuple = ()
     actuator = info.actuator
+    changed: dict = {}
     if pfile is not None:
         from_file = {**pfile.values, **pfile.derived}
         values.update(from_file)
-        warnings += kept_inertia_warnings(from_file, base)
+        changed.update(from_file)
+        warnings += magnitude_warnings({**pfile.values, **pfile.derived}, f"from {pfile.path!r}")
         notes = pfile.notes
         actuator = pfile.actuator or actuator
     if not isinstance(overrides, Mapping):
         overrides = parse_set(overrides)
     _check_names(overrides)
     values.update(overrides)
+    warnings += magnitude_warnings(overrides, "from --set")
+    warnings += kept_inertia_warnings(changed, base)   # the file's bodies (--set is deliberate)
     return LoadedParams(Params(**values), actuator, base, tuple(warnings), notes)
 
 
-def load_params(preset: str = "paper", toml_file: str | Path | None = None,
+def load_params(preset: str | None = None, toml_file: str | Path | None = None,
                 overrides: Mapping[str, float] | Iterable[str] = ()) -> Params:
     """Only the `Params` of `load_config`."""
     return load_config(preset, toml_file, overrides).params

@@ -85,6 +85,7 @@ class SimulationResult:
     accuracy: dict | None = None       # with simulate(accuracy=TOL): target, rtol, estimate, runs
     u_ff: np.ndarray | None = None     # closed loop: the friction feedforward inside u, per row
     estimate: np.ndarray | None = None  # closed loop: (N, 4) the state the controller saw
+    encoder_counts: int | None = None  # open loop with encoder_counts: what the encoder log quantises to
 
     @property
     def model(self) -> str:
@@ -136,7 +137,21 @@ class SimulationResult:
                 out["controller"]["K"] = [float(k) for k in convention.gain_out(self.controller["K"])]
         if self.accuracy is not None:
             out["accuracy"] = self.accuracy
+        if self.encoder_counts is not None:
+            out["encoder_counts"] = self.encoder_counts
         return out
+
+    def encoder_log(self, convention=None) -> str:
+        """``t,theta0,theta1,u`` with the angles as ``encoder_counts``-count encoders read them
+        (rounded to whole counts of ``2 pi / N``, in ``convention``): the log a rig records and
+        `furutagen identify` reads. Only for a run with ``encoder_counts``."""
+        if self.encoder_counts is None:
+            raise InputError("an encoder log needs encoder_counts")
+        x = self.x if convention is None else convention.states_out(self.x)
+        step = 2 * math.pi / self.encoder_counts
+        q = np.round(x[:, :2] / step) * step
+        rows = [f"{t:.17g},{a:.17g},{b:.17g},{u:.17g}" for t, (a, b), u in zip(self.t, q, self.u)]
+        return "t,theta0,theta1,u\n" + "\n".join(rows) + "\n"
 
 
 def validate_x0(x0) -> tuple:

@@ -78,13 +78,13 @@ def resolve_input(plant, u=None, torque=None, voltage=None):
                          f"--torque SPEC (N m), not --voltage (or use a preset with a motor, e.g. qube2)")
     value = given[0][1] if given else PRESET_INFO[plant.preset].input_spec
     if isinstance(value, str):
-        return parse_torque(value)
+        return parse_torque(value, plant.input_word)
     if isinstance(value, Torque) or callable(value):
         return value
     raise InputError(f"the input must be a SPEC string or a callable u(t, x), got {value!r}")
 
 
-def simulate(plant="paper", x0=None, u=None, t_final: float | None = None, points: int = 1001,
+def simulate(plant="paper", x0=None, u=None, t_final: float | None = None, points: int | None = None,
              engine: str | None = None, rtol: float | None = None, atol: float | None = None,
              method: str | None = None, *, params: Params | None = None, torque=None, voltage=None,
              progress: Callable[[float], None] | None = None, max_steps: int = DEFAULT_MAX_STEPS,
@@ -100,7 +100,9 @@ def simulate(plant="paper", x0=None, u=None, t_final: float | None = None, point
     u : the input: a SPEC string, a `Torque` profile, or a callable ``u(t, x) -> float`` in the
         actuator's unit (see the module docstring); default the preset's experiment
     torque, voltage : a SPEC that must match the plant's actuator (what the CLI flags give)
-    t_final : s, default the preset's;  points : output grid size (uniform, incl. 0 and t_final)
+    t_final : s, default the preset's (a ``csv:FILE`` input: its own length)
+    points : output grid size (uniform, incl. 0 and t_final), default 1001; with a controller the
+        rows are the sample times, and ``points``, if given, must equal their number
     engine : one of `ENGINES` (default idas, or scipy for a callable input)
     method : scipy method (engine "scipy", default RK45) or c method (idas, dopri, rk4)
     rtol, atol : default `DEFAULT_TOLERANCES[engine]`
@@ -111,12 +113,14 @@ def simulate(plant="paper", x0=None, u=None, t_final: float | None = None, point
         (`furutagen.control.make_controller(plant, kind, dt, q=, r=, settings=)` for your own
         weights or swing-up settings) or any callable ``u(t, x)``, run sampled every
         ``control_dt`` s with zero-order hold (see `furutagen.sim.closed_loop`); the rows are then the
-        sample times, ``points`` does not apply. ``x`` is what the controller measures: the true
+        sample times (``points`` may only repeat their number). ``x`` is what the controller measures: the true
         state (angles unwrapped), or with ``encoder_counts`` the quantised angles and their
         filtered velocity estimates; the result's ``controller`` dict is summary.json's block
     control_dt : sample time, s (default the controller's, else 0.002 s); a furutagen controller
         is refused at any other sample time than the one it was designed for
-    encoder_counts : quantise the measured angles to 2 pi / N and estimate the velocities
+    encoder_counts : quantise the measured angles to 2 pi / N and estimate the velocities (with a
+        controller); open loop, the result's `SimulationResult.encoder_log` is the log such
+        encoders record
     estimator : with ``encoder_counts``: "diff" (default: the filtered difference), "kalman", "ekf"
         (`furutagen.control.estimators`, noise ``process_noise`` rad/s^2) or an estimator object;
         the controller "lqg" is the LQR with the Kalman filter
@@ -144,9 +148,13 @@ def simulate(plant="paper", x0=None, u=None, t_final: float | None = None, point
     if controller is not None:
         return _closed_loop(plant, controller, control_dt, encoder_counts, x0, u, torque, voltage,
                             t_final, engine, rtol, atol, method, max_steps, dt, progress, estimator,
-                            process_noise)
+                            process_noise, points)
     if estimator is not None or process_noise is not None:
         raise InputError("an estimator runs in a closed loop: give a controller")
+    points = 1001 if points is None else points
+    if encoder_counts is not None and (isinstance(encoder_counts, bool) or not isinstance(encoder_counts, int)
+                                       or not 4 <= encoder_counts <= 10**9):
+        raise InputError(f"--encoder-counts must be an integer in [4, 1e9], got {encoder_counts!r}")
     profile = resolve_input(plant, u, torque, voltage)
     feedback = None if isinstance(profile, Torque) else profile
     if engine is None:
@@ -156,7 +164,9 @@ def simulate(plant="paper", x0=None, u=None, t_final: float | None = None, point
                          f"engines, not {engine!r}")
     if engine == "scipy" and method is None:
         method = "RK45"
-    t_final = preset.t_final if t_final is None else t_final
+    if t_final is None:    # a recorded input (csv:FILE) runs to its end, else the preset's experiment
+        recorded = getattr(profile, "duration", None)
+        t_final = recorded if recorded else preset.t_final
     x0 = validate_x0(preset.x0 if x0 is None else x0)
     d_rtol, d_atol = default_tolerances(engine, method)
     rtol = d_rtol if rtol is None else float(rtol)
@@ -215,7 +225,8 @@ def simulate(plant="paper", x0=None, u=None, t_final: float | None = None, point
     energy = _energy(plant, runner, X)
     stats["segments"] = len(pieces)
     return SimulationResult(engine, plant, x0, spec, float(t_final), rtol, atol, method, t, X,
-                            u_applied, tau, energy, stats, wall, [a for a, _, _ in pieces[1:]])
+                            u_applied, tau, energy, stats, wall, [a for a, _, _ in pieces[1:]],
+                            encoder_counts=encoder_counts)
 
 
 def _energy(plant, runner, X):
@@ -299,7 +310,8 @@ def _with_accuracy(target, rtol, atol, kwargs):
 
 
 def _closed_loop(plant, controller, control_dt, encoder_counts, x0, u, torque, voltage, t_final,
-                 engine, rtol, atol, method, max_steps, dt, progress, estimator=None, process_noise=None):
+                 engine, rtol, atol, method, max_steps, dt, progress, estimator=None, process_noise=None,
+                 points=None):
     """`simulate` with a controller: build it, then run the sampled loop on the chosen engine."""
     from furutagen.sim.closed_loop import DEFAULT_CONTROL_DT, CallableController, Encoders, closed_loop
 
@@ -324,6 +336,12 @@ def _closed_loop(plant, controller, control_dt, encoder_counts, x0, u, torque, v
     preset = PRESET_INFO[plant.preset]
     x0 = preset.x0 if x0 is None else x0
     t_final = preset.t_final if t_final is None else t_final
+    if points is not None and isinstance(t_final, (int, float)) and t_final > 0:
+        rows = len(sample_times(float(t_final), ctrl.dt))
+        if points != rows:   # the rows are the sample times: a matching count is no contradiction
+            raise InputError(f"with a controller the rows are the {rows} sample times (t_final "
+                             f"{t_final:g} s, control-dt {ctrl.dt:g} s): points (--points) must be {rows} or "
+                             f"left out, got {points!r}")
     engine = engine or "idas"
     encoders = Encoders(encoder_counts)
     if estimator is None:
