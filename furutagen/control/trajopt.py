@@ -1,0 +1,305 @@
+"""Optimal swing-up: a trajectory of the plant from one state to another, by CasADi ``Opti`` + IPOPT.
+
+Transcription: direct multiple shooting with a piecewise-constant input. The horizon ``T`` is cut
+into ``N`` equal intervals of ``h = T / N``; ``u_k`` is held over interval ``k`` (zero-order hold,
+exactly what ``simulate --voltage csv:FILE`` replays), and the state at knot ``k + 1`` must equal
+the state at knot ``k`` carried over the interval by ``substeps`` classical Runge-Kutta (RK4)
+steps of the plant's CasADi graph (``plant.casadi.fd``: mechanics, motor with back-EMF, viscous
+damping, Coulomb friction through its tanh smoothing). The input limit is a bound on ``u_k``
+(the graph's own clip is disabled during the optimisation by a large ``u_max`` in its parameter
+vector: a clip has no useful derivative at the bound, the bound is the constraint instead); an
+optional arm limit bounds ``|theta0|`` at every knot.
+
+Objectives:
+
+- minimum effort, fixed ``T``:   ``J = sum_k h u_k^2``  (unit^2 s);
+- minimum time, free ``T``:      ``J = T + effort_weight sum_k h (u_k / u_max)^2`` (s): the small
+  effort term removes the chattering of the singular arcs of a pure minimum-time problem (its
+  weight is reported; the time it costs is second order).
+
+The end state is the upright at rest, ``theta1 = 0``, ``dtheta0 = dtheta1 = 0``; the arm angle at
+the end is free (every arm angle is an equilibrium) within the arm limit — the tracking controller
+balances about the final knot's arm angle. The knots are accurate to the RK4 error of the
+sub-steps: `replay_error` integrates the held input with an adaptive solver and reports the
+largest difference on the knots (stored in trajectory.json, and checked by the tests).
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from furutagen.core.errors import InputError, SolverError
+from furutagen.model.params import PARAM_NAMES
+
+#: Large enough never to clip inside the graph during the optimisation (the bound does it).
+_NO_CLIP = 1e6
+DEFAULT_KNOTS = 60
+DEFAULT_SUBSTEPS = 10
+DEFAULT_EFFORT_WEIGHT = 1e-3
+
+
+@dataclass
+class Trajectory:
+    """An optimised trajectory.
+
+    Attributes
+    ----------
+    t : (N+1,) knot times, s, from 0
+    x : (N+1, 4) states at the knots — (theta0, theta1, dtheta0, dtheta1), rad, rad/s
+    u : (N,) input held over [t_k, t_k+1), in the plant's input unit
+    objective : the optimal cost (see the module docstring), ``objective_kind`` says which
+    """
+
+    t: np.ndarray
+    x: np.ndarray
+    u: np.ndarray
+    objective: float
+    objective_kind: str
+    status: str
+    success: bool
+    iterations: int
+    solve_time_s: float
+    u_max: float
+    arm_limit: float
+    substeps: int
+    effort_weight: float
+    plant: dict
+    params: dict
+    replay_max_error: float | None = None
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def t_final(self) -> float:
+        return float(self.t[-1])
+
+    @property
+    def h(self) -> float:
+        return float(self.t[1] - self.t[0])
+
+    def to_json(self) -> dict:
+        return {
+            "t": self.t.tolist(), "x": self.x.tolist(), "u": self.u.tolist(),
+            "state": ["theta0", "theta1", "dtheta0", "dtheta1"],
+            "hold": "u[k] held over [t[k], t[k+1]) (zero-order hold)",
+            "objective": self.objective, "objective_kind": self.objective_kind,
+            "solver": {"name": "ipopt", "status": self.status, "success": self.success,
+                       "iterations": self.iterations, "wall_time_s": self.solve_time_s},
+            "transcription": {"kind": "direct multiple shooting, piecewise-constant input",
+                              "intervals": len(self.u), "integrator": "RK4",
+                              "substeps_per_interval": self.substeps},
+            "t_final": self.t_final, "u_max": self.u_max,
+            "arm_limit": None if math.isinf(self.arm_limit) else self.arm_limit,
+            "effort_weight": self.effort_weight,
+            "replay_max_error": self.replay_max_error,
+            "plant": self.plant, "params": self.params, **self.extra,
+        }
+
+    @classmethod
+    def from_json(cls, data: dict) -> "Trajectory":
+        try:
+            t, x, u = (np.asarray(data[k], dtype=float) for k in ("t", "x", "u"))
+            solver = data["solver"]
+            traj = cls(t, x, u, float(data["objective"]), str(data["objective_kind"]), str(solver["status"]),
+                       bool(solver["success"]), int(solver["iterations"]), float(solver["wall_time_s"]),
+                       float(data["u_max"]), math.inf if data.get("arm_limit") is None else float(data["arm_limit"]),
+                       int(data["transcription"]["substeps_per_interval"]), float(data["effort_weight"]),
+                       dict(data["plant"]), dict(data["params"]), data.get("replay_max_error"))
+        except (KeyError, TypeError, ValueError) as exc:
+            raise InputError(f"not a furutagen trajectory.json (missing or bad field: {exc})") from None
+        n = len(traj.u)
+        if n < 2 or traj.t.shape != (n + 1,) or traj.x.shape != (n + 1, 4) or not np.all(np.diff(traj.t) > 0):
+            raise InputError(f"trajectory.json: expected t (N+1), x (N+1 x 4), u (N) with increasing t; "
+                             f"got t {traj.t.shape}, x {traj.x.shape}, u {traj.u.shape}")
+        if not (np.all(np.isfinite(traj.x)) and np.all(np.isfinite(traj.u))):
+            raise InputError("trajectory.json: x and u must be finite")
+        return traj
+
+
+def rk4_interval(plant, substeps: int):
+    """CasADi Function ``F(x, u, h, p) -> x_next``: ``substeps`` RK4 steps of ``h / substeps``
+    of the plant's forward dynamics with ``u`` held (x (4,), u scalar, h s, p (19,))."""
+    import casadi as ca
+
+    fd = plant.casadi.fd
+    x, u, h, p = ca.SX.sym("x", 4), ca.SX.sym("u"), ca.SX.sym("h"), ca.SX.sym("p", len(PARAM_NAMES))
+    dt = h / substeps
+    xk = x
+    for _ in range(substeps):
+        k1 = fd(xk, u, p)
+        k2 = fd(xk + dt / 2 * k1, u, p)
+        k3 = fd(xk + dt / 2 * k2, u, p)
+        k4 = fd(xk + dt * k3, u, p)
+        xk = xk + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return ca.Function("furuta_rk4_interval", [x, u, h, p], [xk], ["x", "u", "h", "p"], ["x_next"])
+
+
+def optimisation_params(plant) -> np.ndarray:
+    """The plant's parameter vector with the graph's clip disabled (the bound replaces it)."""
+    p = np.array(plant.params.vector(), dtype=float)
+    p[PARAM_NAMES.index("u_max")] = _NO_CLIP
+    return p
+
+
+def _check(u_max, arm_limit, t_final, knots, substeps, x0, plant):
+    if not (isinstance(u_max, (int, float)) and math.isfinite(u_max) and u_max > 0):
+        raise InputError(f"--u-max must be a finite input limit > 0, got {u_max!r}")
+    if plant.params.u_max < u_max:
+        raise InputError(f"--u-max {u_max:g} is above the plant's own limit u_max = {plant.params.u_max:g} "
+                         f"{plant.input_unit}")
+    if not (arm_limit > 0):
+        raise InputError(f"--arm-limit must be > 0 rad, got {arm_limit!r}")
+    if t_final is not None and not (math.isfinite(t_final) and 0.05 <= t_final <= 30):
+        raise InputError(f"--t-final must be in [0.05, 30] s, got {t_final!r}")
+    if isinstance(knots, bool) or not isinstance(knots, int) or not 4 <= knots <= 2000:
+        raise InputError(f"--knots must be an integer in [4, 2000], got {knots!r}")
+    if isinstance(substeps, bool) or not isinstance(substeps, int) or not 1 <= substeps <= 100:
+        raise InputError(f"--substeps must be an integer in [1, 100], got {substeps!r}")
+    if abs(x0[0]) > arm_limit:
+        raise InputError(f"the start's arm angle {x0[0]:g} rad is outside --arm-limit {arm_limit:g}")
+
+
+def optimise(plant, u_max: float, x0=(0.0, math.pi, 0.0, 0.0), t_final: float | None = None,
+             knots: int = DEFAULT_KNOTS, substeps: int = DEFAULT_SUBSTEPS, arm_limit: float = math.inf,
+             effort_weight: float = DEFAULT_EFFORT_WEIGHT, t_guess: float = 1.5, max_iter: int = 3000,
+             max_time: float = 20.0, replay: bool = True) -> Trajectory:
+    """Optimise a trajectory from ``x0`` to the upright at rest (see the module docstring).
+
+    Parameters
+    ----------
+    plant : the resolved `furutagen.model.plant.Plant`
+    u_max : the trajectory's input bound, in the plant's unit (at most the plant's ``u_max``; a
+        lower one leaves the tracking controller headroom)
+    x0 : (4,) start — (theta0, theta1, dtheta0, dtheta1)
+    t_final : the horizon, s (minimum effort) or None (minimum time, ``T`` in [0.1, max_time])
+    knots : N intervals;  substeps : RK4 steps per interval;  arm_limit : bound on |theta0|, rad
+    t_guess : the initial guess of ``T`` for minimum time, s
+    replay : also compute `replay_error` (adaptive integration of the held input)
+
+    Raises
+    ------
+    SolverError when IPOPT does not converge (its status in the message).
+    """
+    from furutagen.sim.results import validate_x0
+
+    x0 = np.array(validate_x0(x0), dtype=float)
+    _check(u_max, arm_limit, t_final, knots, substeps, x0, plant)
+    min_time = t_final is None
+    p = optimisation_params(plant)
+    target1 = 2 * math.pi * round(x0[1] / (2 * math.pi) - 1e-9)  # the upright at or below theta1(0)
+    # initial guess: the pendulum angle straight from start to target, arm still, no input
+    s = np.linspace(0.0, 1.0, knots + 1)
+    guess_x = np.zeros((4, knots + 1))
+    guess_x[0] = x0[0]
+    guess_x[1] = x0[1] + (target1 - x0[1]) * s
+    guess = (guess_x, np.zeros(knots), t_guess if min_time else float(t_final))
+    # Two stages: the coarse transcription (2 RK4 sub-steps) finds the optimum from the crude
+    # guess in many cheap iterations; the fine one (``substeps``) refines it in a few.
+    coarse = min(2, substeps)
+    total_iter, wall, solved = 0, 0.0, None
+    for stage_steps in ((coarse, substeps) if coarse < substeps else (substeps,)):
+        solved = _solve(plant, p, x0, target1, knots, stage_steps, u_max, arm_limit, min_time, t_final,
+                        effort_weight, max_time, max_iter, guess, refine=stage_steps != coarse)
+        ok, status, iters, stage_wall, get, X, U, T, f = solved
+        total_iter += iters
+        wall += stage_wall
+        if not ok:
+            raise SolverError(f"trajectory optimisation failed: IPOPT {status} after {total_iter} "
+                              "iterations (try --t-final longer, a larger --u-max or --arm-limit, or more "
+                              "--knots)")
+        guess = (np.array(get(X), dtype=float), np.array(get(U), dtype=float).reshape(-1),
+                 float(get(T)) if min_time else float(t_final))
+    ok, status, iters, _, get, X, U, T, f = solved
+    Tv = float(get(T)) if min_time else float(T)
+    xs = np.array(get(X), dtype=float).T
+    us = np.array(get(U), dtype=float).reshape(-1)
+    traj = Trajectory(np.linspace(0.0, Tv, knots + 1), xs, us, float(get(f)),
+                      "minimum time: T + effort_weight * sum h (u/u_max)^2, s" if min_time
+                      else f"minimum effort: sum h u^2, {plant.input_unit}^2 s",
+                      status, ok, total_iter, wall, float(u_max), float(arm_limit),
+                      substeps, float(effort_weight) if min_time else 0.0, plant.describe(),
+                      plant.params.as_dict())
+    if replay:
+        traj.replay_max_error = replay_error(plant, traj)
+    return traj
+
+
+def _solve(plant, p, x0, target1, knots, substeps, u_max, arm_limit, min_time, t_final, effort_weight,
+           max_time, max_iter, guess, refine=False):
+    """One IPOPT solve of the transcription with ``substeps`` RK4 steps per interval, from ``guess``
+    = (x (4, N+1), u (N,), T). Returns (ok, status, iterations, wall, value, X, U, T, objective)."""
+    import casadi as ca
+
+    F = rk4_interval(plant, substeps)
+    opti = ca.Opti()
+    X = opti.variable(4, knots + 1)
+    U = opti.variable(1, knots)
+    if min_time:
+        T = opti.variable()
+        opti.subject_to(opti.bounded(0.1, T, max_time))
+        opti.set_initial(T, guess[2])
+    else:
+        T = float(t_final)
+    h = T / knots
+    effort = ca.sumsqr(U) * h
+    f = T + effort_weight * effort / u_max ** 2 if min_time else effort
+    opti.minimize(f)
+    opti.subject_to(X[:, 0] == x0)
+    # one mapped call for all intervals: CasADi differentiates the interval once, not N times
+    opti.subject_to(X[:, 1:] == F.map(knots)(X[:, :-1], U, h, p))
+    opti.subject_to(opti.bounded(-u_max, U, u_max))
+    if math.isfinite(arm_limit):
+        opti.subject_to(opti.bounded(-arm_limit, X[0, :], arm_limit))
+    opti.subject_to(X[1:, knots] == ca.DM([target1, 0.0, 0.0]))
+    opti.set_initial(X, guess[0])
+    opti.set_initial(U, guess[1].reshape(1, -1))
+    options = {"print_time": False, "expand": not refine, "ipopt.print_level": 0, "ipopt.sb": "yes",
+               "ipopt.max_iter": max_iter, "ipopt.tol": 1e-9, "ipopt.constr_viol_tol": 1e-12}
+    if refine:   # start near the solution: a small barrier parameter, not IPOPT's default 0.1
+        options.update({"ipopt.mu_init": 1e-6, "ipopt.warm_start_init_point": "yes"})
+    else:
+        options["ipopt.mu_strategy"] = "adaptive"
+    opti.solver("ipopt", options)
+    start = time.perf_counter()
+    try:
+        sol = opti.solve()
+        ok, get, stats = True, sol.value, sol.stats()
+    except RuntimeError:
+        ok, get, stats = False, opti.debug.value, opti.stats()
+    wall = time.perf_counter() - start
+    return (ok, str(stats.get("return_status", "unknown")), int(stats.get("iter_count", 0)), wall, get, X, U,
+            T if min_time else ca.DM(T), f)
+
+
+def replay(plant, traj: Trajectory, rtol: float = 1e-12, atol: float = 1e-12, engine: str = "cvodes"):
+    """The held input of ``traj`` replayed open loop from its first knot: (N+1, 4) states at the knots."""
+    from furutagen.sim.simulation import simulate
+    from furutagen.sim.torque import held
+
+    profile = held(np.append(traj.t[:-1], traj.t[-1]), np.append(traj.u, 0.0), "trajectory")
+    r = simulate(plant, x0=traj.x[0], u=profile, t_final=traj.t_final, points=len(traj.t), engine=engine,
+                 rtol=rtol, atol=atol)
+    return r.x
+
+
+def replay_error(plant, traj: Trajectory) -> float:
+    """Largest |replayed - optimised| over the knots and the four states (rad, rad/s)."""
+    return float(np.max(np.abs(replay(plant, traj) - traj.x)))
+
+
+def held_input_csv(traj: Trajectory) -> str:
+    """``t,u`` rows of the held input (then 0 from t_final), for ``simulate --voltage csv:FILE``."""
+    rows = ["t,u"] + [f"{t:.17g},{u:.17g}" for t, u in zip(traj.t[:-1], traj.u)]
+    rows.append(f"{traj.t[-1]:.17g},0")
+    return "\n".join(rows) + "\n"
+
+
+def time_within(traj: Trajectory, angle: float = math.radians(2.0)) -> float:
+    """First knot time from which |wrap(theta1)| stays below ``angle`` to the end of the trajectory."""
+    from furutagen.model.conventions import wrap
+
+    ok = np.abs(wrap(traj.x[:, 1])) < angle
+    bad = np.nonzero(~ok)[0]
+    return float(traj.t[bad[-1] + 1]) if len(bad) else 0.0
