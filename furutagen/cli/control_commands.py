@@ -375,3 +375,77 @@ def montecarlo(model, preset, params_file, sets, controller, varies, runs, seed,
         lo, hi = summary["ci95"]
         click.echo(f"{runs} runs in {result.wall_time:.2f} s: success {100 * summary['success_rate']:.1f} % "
                    f"(95 % CI {100 * lo:.1f}-{100 * hi:.1f} %); wrote {len(paths)} files to {out_dir}", err=True)
+
+
+@control.command("trajopt")
+@model_options
+@click.option("--u-max", "u_max", type=float, required=True,
+              help="Input bound of the trajectory, in the plant's unit (also the plant's limit unless "
+                   "--set u_max= gives a larger one).")
+@click.option("--arm-limit", type=float, default=None, help="Bound on |theta0| at every knot, rad.")
+@click.option("--t-final", type=float, default=None, help="Fixed horizon, s: minimum effort.")
+@click.option("--min-time", is_flag=True, help="Free horizon: minimum time (the default without --t-final).")
+@click.option("--from", "x_from", default="0,pi,0,0", show_default=True,
+              help="Start state th0,th1,dth0,dth1 (rad, rad/s; pi allowed).")
+@click.option("--to", "x_to", type=click.Choice(["upright"]), default="upright", show_default=True,
+              help="End state: the upright at rest (arm angle free within --arm-limit).")
+@click.option("--knots", type=int, default=None, help="Intervals N of the transcription [default: 60].")
+@click.option("--substeps", type=int, default=None, help="RK4 steps per interval [default: 10].")
+@click.option("--out", "out_dir", default="trajopt", show_default=True, type=click.Path(file_okay=False),
+              help="Output folder: trajectory.json, input.csv, trajectory.png.")
+@click.option("--no-plots", is_flag=True, help="No figure.")
+@click.option("--quiet", is_flag=True, help="No progress messages.")
+@handle_errors
+def control_trajopt(model, preset, params_file, sets, u_max, arm_limit, t_final, min_time, x_from, x_to,
+                    knots, substeps, out_dir, no_plots, quiet):
+    """Optimise a swing-up: minimum time or minimum effort, CasADi Opti + IPOPT.
+
+    Direct multiple shooting with the input held per interval (RK4 sub-steps of the plant's CasADi
+    graph: motor, damping, smoothed Coulomb friction), |u| <= --u-max as a bound. Writes
+    trajectory.json (t, x, u at the knots, objective, solver status, iterations, open-loop replay
+    error), input.csv (t,u for simulate --voltage/--torque csv:FILE) and trajectory.png.
+    """
+    import math
+
+    import numpy as np
+
+    from furutagen.core.errors import InputError
+
+    if t_final is not None and min_time:
+        raise InputError("give --t-final (minimum effort) or --min-time, not both")
+    if u_max is None or not (math.isfinite(u_max) and u_max > 0):
+        raise InputError(f"--u-max must be a finite input limit > 0, got {u_max!r}")
+    plant = resolve_plant(model, preset, params_file, sets, quiet=quiet)
+    if plant.params.u_max > u_max or math.isinf(plant.params.u_max):
+        if not any(s.split("=")[0].strip() == "u_max" for s in sets):
+            plant = plant.with_params(plant.params.replace(u_max=u_max))
+    from furutagen.control import trajopt
+    from furutagen.core.files import check_output_dir, write_folder
+
+    x0 = parse_x0(x_from)
+    check_output_dir(out_dir)
+    if not quiet:
+        click.echo(f"optimising ({'minimum effort, T = %g s' % t_final if t_final else 'minimum time'}) ...",
+                   err=True)
+    traj = trajopt.optimise(plant, u_max, x0=x0, t_final=t_final,
+                            knots=trajopt.DEFAULT_KNOTS if knots is None else knots,
+                            substeps=trajopt.DEFAULT_SUBSTEPS if substeps is None else substeps,
+                            arm_limit=math.inf if arm_limit is None else arm_limit)
+    within = trajopt.time_within(traj)
+    data = traj.to_json()
+    data["time_within_2deg"] = within
+    files = {"trajectory.json": json.dumps(data, indent=2) + "\n", "input.csv": trajopt.held_input_csv(traj)}
+    if not no_plots:
+        from furutagen.output.optimal_plots import trajectory_figure
+        from furutagen.output.plots import png
+
+        files["trajectory.png"] = png(trajectory_figure(
+            traj.t, traj.x, traj.u, u_max, plant.input_unit, trajopt.replay(plant, traj),
+            title=f"Optimised swing-up ({plant.preset}, |u| <= {u_max:g} {plant.input_unit})"))
+    paths = write_folder(out_dir, files)
+    if not quiet:
+        click.echo(f"IPOPT {traj.status} in {traj.iterations} iterations ({traj.solve_time_s:.2f} s): "
+                   f"T = {traj.t_final:.6g} s, within 2 deg from {within:.6g} s, objective "
+                   f"{traj.objective:.6g}, peak |u| {float(np.max(np.abs(traj.u))):.3g} {plant.input_unit}, "
+                   f"open-loop replay max error {traj.replay_max_error:.2e}; wrote {len(paths)} files to "
+                   f"{out_dir}", err=True)

@@ -164,7 +164,7 @@ def _check(u_max, arm_limit, t_final, knots, substeps, x0, plant):
 def optimise(plant, u_max: float, x0=(0.0, math.pi, 0.0, 0.0), t_final: float | None = None,
              knots: int = DEFAULT_KNOTS, substeps: int = DEFAULT_SUBSTEPS, arm_limit: float = math.inf,
              effort_weight: float = DEFAULT_EFFORT_WEIGHT, t_guess: float = 1.5, max_iter: int = 3000,
-             max_time: float = 20.0, replay: bool = True) -> Trajectory:
+             max_time: float = 20.0, replay: bool = True, guess_from_swingup: bool = True) -> Trajectory:
     """Optimise a trajectory from ``x0`` to the upright at rest (see the module docstring).
 
     Parameters
@@ -177,6 +177,8 @@ def optimise(plant, u_max: float, x0=(0.0, math.pi, 0.0, 0.0), t_final: float | 
     knots : N intervals;  substeps : RK4 steps per interval;  arm_limit : bound on |theta0|, rad
     t_guess : the initial guess of ``T`` for minimum time, s
     replay : also compute `replay_error` (adaptive integration of the held input)
+    guess_from_swingup : when the straight-line initial guess fails, start again from a run of the
+        energy swing-up (`furutagen.control.swingup`) limited to ``u_max``
 
     Raises
     ------
@@ -188,29 +190,25 @@ def optimise(plant, u_max: float, x0=(0.0, math.pi, 0.0, 0.0), t_final: float | 
     _check(u_max, arm_limit, t_final, knots, substeps, x0, plant)
     min_time = t_final is None
     p = optimisation_params(plant)
-    target1 = 2 * math.pi * round(x0[1] / (2 * math.pi) - 1e-9)  # the upright at or below theta1(0)
-    # initial guess: the pendulum angle straight from start to target, arm still, no input
-    s = np.linspace(0.0, 1.0, knots + 1)
-    guess_x = np.zeros((4, knots + 1))
-    guess_x[0] = x0[0]
-    guess_x[1] = x0[1] + (target1 - x0[1]) * s
-    guess = (guess_x, np.zeros(knots), t_guess if min_time else float(t_final))
-    # Two stages: the coarse transcription (2 RK4 sub-steps) finds the optimum from the crude
-    # guess in many cheap iterations; the fine one (``substeps``) refines it in a few.
-    coarse = min(2, substeps)
-    total_iter, wall, solved = 0, 0.0, None
-    for stage_steps in ((coarse, substeps) if coarse < substeps else (substeps,)):
-        solved = _solve(plant, p, x0, target1, knots, stage_steps, u_max, arm_limit, min_time, t_final,
-                        effort_weight, max_time, max_iter, guess, refine=stage_steps != coarse)
-        ok, status, iters, stage_wall, get, X, U, T, f = solved
-        total_iter += iters
-        wall += stage_wall
-        if not ok:
-            raise SolverError(f"trajectory optimisation failed: IPOPT {status} after {total_iter} "
-                              "iterations (try --t-final longer, a larger --u-max or --arm-limit, or more "
-                              "--knots)")
-        guess = (np.array(get(X), dtype=float), np.array(get(U), dtype=float).reshape(-1),
-                 float(get(T)) if min_time else float(t_final))
+    guesses = [("straight line", _line_guess(x0, knots, t_guess if min_time else float(t_final)))]
+    if guess_from_swingup:
+        guesses.append(("energy swing-up", None))      # made only if the line fails (a simulation)
+    failures = []
+    for name, guess in guesses:
+        if guess is None:
+            guess = _swingup_guess(plant, u_max, x0, knots, None if min_time else float(t_final))
+            if guess is None:
+                failures.append(f"{name}: the energy swing-up does not reach the upright")
+                continue
+        try:
+            solved, total_iter, wall = _two_stages(plant, p, x0, knots, substeps, u_max, arm_limit, min_time,
+                                                   t_final, effort_weight, max_time, max_iter, guess)
+            break
+        except SolverError as exc:
+            failures.append(f"from the {name} guess: {exc}")
+    else:
+        raise SolverError("trajectory optimisation failed " + "; ".join(failures) +
+                          " (try --t-final longer, a larger --u-max or --arm-limit, or more --knots)")
     ok, status, iters, _, get, X, U, T, f = solved
     Tv = float(get(T)) if min_time else float(T)
     xs = np.array(get(X), dtype=float).T
@@ -224,6 +222,58 @@ def optimise(plant, u_max: float, x0=(0.0, math.pi, 0.0, 0.0), t_final: float | 
     if replay:
         traj.replay_max_error = replay_error(plant, traj)
     return traj
+
+
+def _line_guess(x0, knots, T):
+    """The pendulum angle straight from the start to the nearest upright below it, arm still, no input."""
+    target1 = 2 * math.pi * round(x0[1] / (2 * math.pi) - 1e-9)
+    guess_x = np.zeros((4, knots + 1))
+    guess_x[0] = x0[0]
+    guess_x[1] = x0[1] + (target1 - x0[1]) * np.linspace(0.0, 1.0, knots + 1)
+    return guess_x, np.zeros(knots), T
+
+
+def _swingup_guess(plant, u_max, x0, knots, T):
+    """States and inputs of the energy swing-up (limited to ``u_max``) resampled at the knots of
+    its time to within 2 deg (or of ``T``), or None if it does not get there in 10 s."""
+    from dataclasses import replace
+
+    from furutagen.control.controllers import make_controller
+    from furutagen.control.swingup import default_settings
+    from furutagen.sim.simulation import simulate
+
+    pl = plant.with_params(plant.params.replace(u_max=u_max))
+    s = default_settings(pl)
+    ctrl = make_controller(pl, "swingup", 0.002, settings=replace(s, swing_limit=min(s.swing_limit, u_max)))
+    r = simulate(pl, x0=x0, controller=ctrl, t_final=10.0, engine="cvodes", rtol=1e-8, atol=1e-8)
+    settled = r.controller["settled_time"]
+    if settled is None:
+        return None
+    T = settled if T is None else T
+    tk = np.linspace(0.0, T, knots + 1)
+    guess_x = np.array([np.interp(tk, r.t, r.x[:, i]) for i in range(4)])
+    guess_x[1, -1] = 2 * math.pi * round(guess_x[1, -1] / (2 * math.pi))
+    idx = np.minimum(np.searchsorted(r.t, tk[:-1], side="right") - 1, len(r.u) - 1)
+    return guess_x, np.clip(r.u[idx], -u_max, u_max), T
+
+
+def _two_stages(plant, p, x0, knots, substeps, u_max, arm_limit, min_time, t_final, effort_weight, max_time,
+                max_iter, guess):
+    """Coarse (2 RK4 sub-steps) from ``guess``, then fine (``substeps``) from the coarse optimum."""
+    coarse = min(2, substeps)
+    total_iter, wall, solved = 0, 0.0, None
+    for stage_steps in ((coarse, substeps) if coarse < substeps else (substeps,)):
+        target1 = 2 * math.pi * round(guess[0][1, -1] / (2 * math.pi))
+        solved = _solve(plant, p, x0, target1, knots, stage_steps, u_max, arm_limit, min_time, t_final,
+                        effort_weight, max_time, max_iter, guess, refine=stage_steps != coarse)
+        ok, status, iters, stage_wall, get, X, U, T, f = solved
+        total_iter += iters
+        wall += stage_wall
+        if not ok:
+            raise SolverError(f"IPOPT {status} after {total_iter} iterations")
+        guess = (np.array(get(X), dtype=float), np.array(get(U), dtype=float).reshape(-1),
+                 float(get(T)) if min_time else float(t_final))
+    return solved, total_iter, wall
 
 
 def _solve(plant, p, x0, target1, knots, substeps, u_max, arm_limit, min_time, t_final, effort_weight,

@@ -176,13 +176,15 @@ def closed_loop(plant, controller, x0, t_final: float, engine: str = "idas",
                              f"the controller samples every {dt!r} s")
     t = sample_times(t_final, dt)
     start = time.perf_counter()
-    if in_engine:
+    # a controller with no counterpart inside the engine (``runs_in_engine = False``: trajectory
+    # tracking, NMPC) runs here, sample by sample, on that engine's open-loop integrator
+    if in_engine and getattr(controller, "runs_in_engine", True):
         run = engines.get("closed_loop", engine)
         X, U, modes, stats, extra = run(plant, controller, encoders, x0, t_final, method, rtol, atol,
                                         max_steps, step, estimator)
     else:
         X, U, modes, stats, extra = _run_python(plant, controller, encoders, estimator, x0, t, engine, method,
-                                                rtol, atol, max_steps, progress)
+                                                rtol, atol, max_steps, progress, step)
     wall = time.perf_counter() - start
     if not np.all(np.isfinite(X)):
         raise SolverError(f"{engine}: the closed loop became non-finite")
@@ -222,10 +224,14 @@ def estimator_summary(encoders, estimator, X, X_hat) -> dict | None:
 
 
 def _run_python(plant, controller, encoders, estimator, x0, t, engine, method, rtol, atol, max_steps,
-                progress):
+                progress, step=1e-3):
     """The loop in Python: measure, estimate, control, hold, integrate one interval, per sample."""
 
-    runner = python_engine(plant, engine, method, rtol, atol, max_steps)
+    if engine in PYTHON_ENGINES:
+        runner = python_engine(plant, engine, method, rtol, atol, max_steps)
+    else:
+        runner = engines.get("open_loop", engine)(plant, rtol, atol, max_steps, method,
+                                                  min(step, controller.dt))
     dt, samples = controller.dt, len(t) - 1
     X = np.empty((samples + 1, 4))
     X_hat = np.empty((samples + 1, 4))
@@ -265,7 +271,7 @@ def _run_python(plant, controller, encoders, estimator, x0, t, engine, method, r
 
 def summarize(plant, controller, encoders, t, X, U, modes) -> dict:
     """The ``controller`` block of summary.json."""
-    catch = None
+    catch = getattr(controller, "catch_time", None)
     if controller.kind == "swingup" and modes[-1] == "catch":
         swings = [i for i, m in enumerate(modes) if m == "swing"]
         catch = float(t[swings[-1] + 1]) if swings else float(t[0])
