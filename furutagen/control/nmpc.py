@@ -1,0 +1,245 @@
+"""Nonlinear model predictive control: a receding-horizon swing-up and balance, solved every sample.
+
+The problem at each sample (measured state ``x̂``), on the sampled plant:
+
+    min  sum_{i<N} l(x_i, u_i) + w_N l(x_N, 0)
+    s.t. x_0 = x̂,   x_{i+1} = Phi(x_i, u_i)   (RK4, ``substeps`` steps over ``dt``, u held),
+         |u_i| <= u_max,   |theta0_i| <= arm_limit,
+    l = q0 theta0^2 + q1 (sin^2 theta1 + (1 - cos theta1)^2) + q2 dtheta0^2 + q3 dtheta1^2 + r u^2
+
+(``sin^2 + (1 - cos)^2 = 2 (1 - cos theta1)``: periodic in the pendulum angle, zero only upright).
+Multiple shooting: the decision vector is ``w = (x_0, u_0, x_1, u_1, ..., x_{N-1}, u_{N-1}, x_N)``
+(5 N + 4 numbers), the constraints ``g = (x_0 - x̂, x_1 - Phi(x_0, u_0), ...)`` (4 (N + 1)).
+
+Solver: CasADi's ``sqpmethod`` with the ``qrqp`` QP solver, at most ``max_iter`` SQP iterations
+per sample (an iteration cap, not a tolerance, bounds the time: ``max_iter = 1`` is the
+real-time iteration). Why these: both are CasADi's own C (no IPOPT, no external library), so
+CasADi generates the whole solver as self-contained C with fixed work arrays
+(`furutagen.codegen.nmpc`); qrqp is an active-set QP solver on sparse QR factorizations, exact
+on the small banded QPs here and deterministic (the same iterations in Python and in C). The
+Hessian is the exact one, convexified by eigenvalue clipping of each block so the QP stays convex.
+
+Warm start (the same in Python and C): after each solve the primal and dual solutions are shifted
+one stage (the last stage repeated). At the first sample the state blocks are the measured state
+and the inputs ``kick * u_max`` — the hanging state at rest is a stationary point of the cost (its
+gradient vanishes there), and a nonzero input guess breaks the symmetry.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import asdict, dataclass, replace
+
+import numpy as np
+
+from furutagen.core.errors import InputError
+from furutagen.sim import engines
+
+NX = 4
+
+
+@dataclass(frozen=True)
+class NMPCSettings:
+    """The NMPC problem and solver settings (see the module docstring)."""
+
+    dt: float = 0.01               # s: the sample time (100 Hz)
+    horizon: int = 40              # N stages: dt * N = 0.4 s of look-ahead
+    substeps: int = 2              # RK4 steps per stage
+    q: tuple = (1.0, 10.0, 0.02, 0.01)  # theta0, pendulum (1 - cos), dtheta0, dtheta1
+    r: float = 0.02                # per (input unit)^2
+    terminal: float = 10.0         # w_N
+    max_iter: int = 5              # SQP iterations per sample
+    arm_limit: float = 2.5         # rad
+    kick: float = 0.3              # the first guess of the input, as a fraction of u_max
+
+    def validate(self) -> "NMPCSettings":
+        if not (math.isfinite(self.dt) and 1e-4 <= self.dt <= 0.2):
+            raise InputError(f"NMPC dt must be in [1e-4, 0.2] s, got {self.dt!r}")
+        for name, lo, hi in (("horizon", 2, 400), ("substeps", 1, 20), ("max_iter", 1, 200)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
+                raise InputError(f"NMPC {name} must be an integer in [{lo}, {hi}], got {v!r}")
+        if len(self.q) != 4 or not all(math.isfinite(v) and v >= 0 for v in self.q):
+            raise InputError(f"NMPC q must be four weights >= 0, got {self.q!r}")
+        if not (self.r > 0 and self.terminal >= 0 and self.arm_limit > 0):
+            raise InputError("NMPC r must be > 0, terminal >= 0, arm_limit > 0")
+        return self
+
+    def to_json(self) -> dict:
+        d = asdict(self)
+        d["q"] = list(self.q)
+        return d
+
+
+@dataclass
+class NMPCProblem:
+    """The solver Function and the data its callers need (plain arrays; what codegen renders).
+
+    ``solver`` : CasADi nlpsol Function (x0, p, lbx, ubx, lbg, ubg, lam_x0, lam_g0) -> (x, f, g, lam_x, lam_g, ...)
+    ``lbx, ubx`` : (5N+4,) bounds of w;  ``lbg, ubg`` : (4(N+1),) zeros
+    """
+
+    solver: object
+    settings: NMPCSettings
+    u_max: float
+    lbx: np.ndarray
+    ubx: np.ndarray
+    lbg: np.ndarray
+    ubg: np.ndarray
+
+    @property
+    def nw(self) -> int:
+        return len(self.lbx)
+
+    @property
+    def ng(self) -> int:
+        return len(self.lbg)
+
+    def describe_run(self, ctrl) -> dict:
+        """summary.json's block for a controller (Python or C) that ran this problem."""
+        return describe(ctrl)
+
+    def first_guess(self, x) -> np.ndarray:
+        """The first sample's primal guess: every state block ``x``, every input ``kick * u_max``."""
+        N = self.settings.horizon
+        w = np.empty(self.nw)
+        for i in range(N + 1):
+            w[5 * i:5 * i + 4] = x
+            if i < N:
+                w[5 * i + 4] = self.settings.kick * self.u_max
+        return w
+
+
+def build_problem(plant, settings: NMPCSettings | None = None, name: str = "furuta_nmpc_solver") -> NMPCProblem:
+    """The NMPC's NLP and its sqpmethod/qrqp solver for ``plant`` (input limit: ``plant.params.u_max``)."""
+    import casadi as ca
+
+    from furutagen.control.trajopt import optimisation_params, rk4_interval
+
+    s = (settings or NMPCSettings()).validate()
+    u_max = float(plant.params.u_max)
+    if not math.isfinite(u_max):
+        raise InputError("NMPC needs a finite input limit: give --u-max")
+    phi = rk4_interval(plant, s.substeps)
+    pnum = ca.DM(optimisation_params(plant))
+    N = s.horizon
+    # MX with mapped stage Functions: the generated C holds one stage (and its derivatives), called
+    # N times, instead of N inlined copies
+    xk, uk = ca.SX.sym("x", NX), ca.SX.sym("u")
+    q0, q1, q2, q3 = s.q
+    cost = (q0 * xk[0] ** 2 + q1 * (ca.sin(xk[1]) ** 2 + (1 - ca.cos(xk[1])) ** 2) + q2 * xk[2] ** 2
+            + q3 * xk[3] ** 2 + s.r * uk ** 2)
+    stage = ca.Function("furuta_nmpc_stage", [xk, uk], [cost, phi(xk, uk, s.dt, pnum)], ["x", "u"], ["l", "x_next"])
+    w = ca.MX.sym("w", 5 * N + 4)
+    xhat = ca.MX.sym("xhat", NX)
+    body = ca.reshape(w[: 5 * N], 5, N)                 # column i = (x_i, u_i)
+    X, U = body[:4, :], body[4, :]
+    xN = w[5 * N:]
+    L, Xnext = stage.map(N)(X, U)
+    lN, _ = stage(xN, 0)
+    f = ca.sum2(L) + s.terminal * lN
+    nxt = ca.horzcat(X[:, 1:], xN)
+    g = ca.vertcat(X[:, 0] - xhat, ca.vec(nxt - Xnext))
+    nlp = {"x": w, "p": xhat, "f": f, "g": g}
+    opts = {"qpsol": "qrqp", "max_iter": s.max_iter, "print_header": False, "print_iteration": False,
+            "print_status": False, "print_time": False, "error_on_fail": False,
+            "convexify_strategy": "eigen-clip", "convexify_margin": 1e-7,
+            "qpsol_options": {"print_iter": False, "print_header": False, "print_info": False,
+                              "error_on_fail": False}}
+    solver = ca.nlpsol(name, "sqpmethod", nlp, opts)
+    lbx = np.full(5 * N + 4, -np.inf)
+    ubx = np.full(5 * N + 4, np.inf)
+    for i in range(N + 1):
+        lbx[5 * i], ubx[5 * i] = -s.arm_limit, s.arm_limit
+        if i < N:
+            lbx[5 * i + 4], ubx[5 * i + 4] = -u_max, u_max
+    zeros = np.zeros(NX * (N + 1))
+    return NMPCProblem(solver, s, u_max, lbx, ubx, zeros, zeros.copy())
+
+
+class NMPCController:
+    """The NMPC through CasADi in Python (controller protocol of `furutagen.sim.closed_loop`).
+
+    ``solve_times`` and ``iterations`` hold one entry per sample (s, SQP iterations).
+    """
+
+    kind = "nmpc"
+    runs_in_engine = False
+    backend = "python (CasADi)"
+
+    def __init__(self, problem: NMPCProblem):
+        self.problem = problem
+        self.dt = problem.settings.dt
+        self.mode = "nmpc"
+        self.reset()
+
+    def reset(self) -> None:
+        n = self.problem
+        self._w = None
+        self._lam_x = np.zeros(n.nw)
+        self._lam_g = np.zeros(n.ng)
+        self.solve_times: list[float] = []
+        self.iterations: list[int] = []
+
+    def __call__(self, x) -> float:
+        n = self.problem
+        x = np.asarray(x, dtype=float)
+        if self._w is None:
+            self._w = n.first_guess(x)
+        start = time.perf_counter()
+        sol = n.solver(x0=self._w, p=x, lbx=n.lbx, ubx=n.ubx, lbg=n.lbg, ubg=n.ubg,
+                       lam_x0=self._lam_x, lam_g0=self._lam_g)
+        self.solve_times.append(time.perf_counter() - start)
+        self.iterations.append(int(n.solver.stats().get("iter_count", -1)))
+        self._w = np.array(sol["x"]).ravel()
+        self._lam_x = np.array(sol["lam_x"]).ravel()
+        self._lam_g = np.array(sol["lam_g"]).ravel()
+        u = float(self._w[4])
+        shift(self.problem, self._w, self._lam_x, self._lam_g)
+        return u
+
+    def describe(self) -> dict:
+        return describe(self)
+
+
+def shift(problem: NMPCProblem, w, lam_x, lam_g) -> None:
+    """The warm start of the next sample, in place: every stage moves one on, the last stays.
+
+    w, lam_x : (5N+4,) — stage i at [5i, 5i+5) (x_i, u_i), x_N at [5N, 5N+4);  lam_g : (4(N+1),).
+    """
+    N = problem.settings.horizon
+    for a in (w, lam_x):
+        a[: 5 * N - 1] = a[5:5 * N + 4].copy()      # (x_1, u_1, ..., x_N) to the front; u_{N-1}, x_N stay
+    lam_g[: 4 * N] = lam_g[4:4 * (N + 1)].copy()
+
+
+def describe(ctrl) -> dict:
+    """The summary.json block of an NMPC controller (Python or C) after a run."""
+    s = ctrl.problem.settings
+    times = np.asarray(ctrl.solve_times, dtype=float)
+    its = np.asarray(ctrl.iterations, dtype=float)
+    out = {"kind": "nmpc", "backend": ctrl.backend, "dt": ctrl.dt, "settings": s.to_json(),
+           "horizon_s": s.dt * s.horizon, "u_max": ctrl.problem.u_max,
+           "solver": "CasADi sqpmethod + qrqp, exact Hessian convexified (eigen-clip), "
+                     f"at most {s.max_iter} SQP iterations per sample, warm-started by shifting",
+           "solve_time_s": None if len(times) == 0 else {
+               "median": float(np.median(times)), "max": float(np.max(times)), "mean": float(np.mean(times)),
+               "per_sample": times.tolist()}}
+    if len(its) and np.all(its >= 0):
+        out["iterations"] = {"median": float(np.median(its)), "max": int(np.max(its)),
+                             "at_cap_fraction": float(np.mean(its >= s.max_iter)),
+                             "per_sample": [int(v) for v in its]}
+    else:
+        out["iterations"] = None
+    return out
+
+
+def make_nmpc(plant, dt: float | None = None, **options) -> NMPCController:
+    """The default NMPC for ``plant`` at ``dt`` (default 0.01 s); options override `NMPCSettings`."""
+    settings = NMPCSettings(**options) if options else NMPCSettings()
+    if dt is not None:
+        settings = replace(settings, dt=float(dt))
+    return NMPCController(build_problem(plant, settings))
+
+
+engines.register("controller", "nmpc", make_nmpc)
