@@ -35,6 +35,7 @@ for _kind in ("lqr", "swingup", "lqg"):
     _engines.declare("controller", _kind, "furutagen.control.controllers")
 for _kind in ("kalman", "ekf"):
     _engines.declare("estimator", _kind, "furutagen.control.estimators")
+_engines.declare("controller", "nmpc", "furutagen.control.nmpc")
 
 __all__ = ["FurutaError", "InputError", "SolverError", "VerificationError",
            "PARAM_NAMES", "PRESETS", "Params", "load_params", "__version__", *_JOBS]

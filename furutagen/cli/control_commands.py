@@ -391,19 +391,24 @@ def montecarlo(model, preset, params_file, sets, controller, varies, runs, seed,
               help="End state: the upright at rest (arm angle free within --arm-limit).")
 @click.option("--knots", type=int, default=None, help="Intervals N of the transcription [default: 60].")
 @click.option("--substeps", type=int, default=None, help="RK4 steps per interval [default: 10].")
+@click.option("--c-tables", is_flag=True,
+              help="Also write the TVLQR gain schedule that tracks it as C tables (furuta_tvlqr.c/.h).")
+@click.option("--control-dt", type=float, default=0.002, show_default=True,
+              help="Target sample time of the tracking TVLQR (--c-tables), s; the samples fall on the knots.")
 @click.option("--out", "out_dir", default="trajopt", show_default=True, type=click.Path(file_okay=False),
               help="Output folder: trajectory.json, input.csv, trajectory.png.")
 @click.option("--no-plots", is_flag=True, help="No figure.")
 @click.option("--quiet", is_flag=True, help="No progress messages.")
 @handle_errors
 def control_trajopt(model, preset, params_file, sets, u_max, arm_limit, t_final, min_time, x_from, x_to,
-                    knots, substeps, out_dir, no_plots, quiet):
+                    knots, substeps, c_tables, control_dt, out_dir, no_plots, quiet):
     """Optimise a swing-up: minimum time or minimum effort, CasADi Opti + IPOPT.
 
     Direct multiple shooting with the input held per interval (RK4 sub-steps of the plant's CasADi
     graph: motor, damping, smoothed Coulomb friction), |u| <= --u-max as a bound. Writes
     trajectory.json (t, x, u at the knots, objective, solver status, iterations, open-loop replay
-    error), input.csv (t,u for simulate --voltage/--torque csv:FILE) and trajectory.png.
+    error), input.csv (t,u for simulate --voltage/--torque csv:FILE) and trajectory.png; with
+    --c-tables the tracking TVLQR's gain schedule as C (furuta_tvlqr.c/.h).
     """
     import math
 
@@ -435,6 +440,15 @@ def control_trajopt(model, preset, params_file, sets, u_max, arm_limit, t_final,
     data = traj.to_json()
     data["time_within_2deg"] = within
     files = {"trajectory.json": json.dumps(data, indent=2) + "\n", "input.csv": trajopt.held_input_csv(traj)}
+    if c_tables:
+        from furutagen.codegen.gain_schedule import render_gain_schedule
+        from furutagen.control.tvlqr import design_tvlqr
+
+        schedule = design_tvlqr(plant, traj, control_dt)
+        files.update(render_gain_schedule(schedule, unit=plant.input_unit))
+        data["tvlqr"] = {k: v for k, v in schedule.to_json().items() if k in ("dt", "per_interval", "samples", "Q",
+                                                                              "R", "K_final", "law")}
+        files["trajectory.json"] = json.dumps(data, indent=2) + "\n"
     if not no_plots:
         from furutagen.output.optimal_plots import trajectory_figure
         from furutagen.output.plots import png

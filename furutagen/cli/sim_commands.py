@@ -56,9 +56,15 @@ from furutagen.cli.group import main
                    "furutagen.sim.simulation.DEFAULT_MAX_STEPS]")
 @click.option("--dt", default=1e-3, show_default=True, type=float,
               help="Largest step of --engine c --method rk4, s (with --controller: at most --control-dt).")
-@click.option("--controller", type=click.Choice(["lqr", "swingup", "lqg"]), default=None,
-              help="Close the loop: LQR balance, energy swing-up, or LQG (the LQR with the Kalman filter; "
-                   "needs --encoder-counts). Sampled, zero-order hold; the CSV rows are the sample times.")
+@click.option("--controller", type=click.Choice(["lqr", "swingup", "lqg", "trajectory", "nmpc"]), default=None,
+              help="Close the loop: LQR balance, energy swing-up, LQG (the LQR with the Kalman filter; "
+                   "needs --encoder-counts), tracking of --trajectory (TVLQR, then LQR) or NMPC (with "
+                   "--engine c the generated-C solver). Sampled, zero-order hold; the CSV rows are the "
+                   "sample times.")
+@click.option("--trajectory", "trajectory_file", default=None, type=click.Path(dir_okay=False),
+              help="trajectory.json of control trajopt, tracked by --controller trajectory.")
+@click.option("--nmpc-horizon", type=int, default=None, help="NMPC stages N [default: 20].")
+@click.option("--nmpc-max-iter", type=int, default=None, help="NMPC SQP iterations per sample [default: 3].")
 @click.option("--control-dt", type=float, default=None,
               help="Controller sample time, s (default 0.002).")
 @click.option("--encoder-counts", type=int, default=None,
@@ -76,7 +82,7 @@ from furutagen.cli.group import main
 @handle_errors
 def simulate(model, preset, params_file, sets, urdf_file, convention, x0, torque, voltage, t_final,
              points, engine, method, rtol, atol, accuracy, compares, out_dir, max_steps, dt, controller,
-             control_dt, encoder_counts, estimator, process_noise, q_text, r_value, gain_text, poles_text,
+             trajectory_file, nmpc_horizon, nmpc_max_iter, control_dt, encoder_counts, estimator, process_noise, q_text, r_value, gain_text, poles_text,
              friction_comp, swingup_sets, u_max, no_plots, animate, quiet):
     """Simulate the plant and write its files.
 
@@ -99,6 +105,13 @@ def simulate(model, preset, params_file, sets, urdf_file, convention, x0, torque
                          "(set --control-dt)")
     points = 1001 if points is None else points
     designed = any(v is not None for v in (q_text, r_value, gain_text, poles_text, friction_comp)) or swingup_sets
+    if (trajectory_file is not None) != (controller == "trajectory"):
+        raise InputError("--controller trajectory needs --trajectory FILE (and --trajectory needs it)")
+    if controller != "nmpc" and (nmpc_horizon is not None or nmpc_max_iter is not None):
+        raise InputError("--nmpc-horizon and --nmpc-max-iter need --controller nmpc")
+    if controller in ("trajectory", "nmpc") and designed:
+        raise InputError(f"the design options (--q, --r, --gain, --poles, --friction-comp, --swingup) do not "
+                         f"apply to --controller {controller}")
     if controller is None:
         if control_dt is not None or encoder_counts is not None or estimator is not None or designed:
             raise InputError("--control-dt, --encoder-counts, --estimator and the design options need "
@@ -110,11 +123,18 @@ def simulate(model, preset, params_file, sets, urdf_file, convention, x0, torque
         if compares:
             raise InputError("--compare runs open-loop inputs only, not with --controller")
         profile = None
-        from furutagen.control.lqr import DEFAULT_DT
+        if controller in ("trajectory", "nmpc"):   # they need more than (plant, dt): built here
+            from furutagen.cli.optimal import build_optimal_controller
 
-        controller = build_controller(plant, controller, DEFAULT_DT if control_dt is None else control_dt,
-                                      conv, params_file, q_text, r_value, gain_text, poles_text,
-                                      friction_comp, swingup_sets)
+            controller = build_optimal_controller(plant, controller, engine, control_dt, trajectory_file,
+                                                  nmpc_horizon, nmpc_max_iter, quiet)
+            control_dt = None
+        else:
+            from furutagen.control.lqr import DEFAULT_DT
+
+            controller = build_controller(plant, controller, DEFAULT_DT if control_dt is None else control_dt,
+                                          conv, params_file, q_text, r_value, gain_text, poles_text,
+                                          friction_comp, swingup_sets)
     if accuracy is not None and (rtol is not None or atol is not None):
         raise InputError("give --accuracy or --rtol/--atol, not both")
     check_output_dir(out_dir)  # an unwritable --out fails before any work; nothing is created
@@ -150,6 +170,10 @@ def simulate(model, preset, params_file, sets, urdf_file, convention, x0, torque
                     else f"within 2 deg from {c['settled_time']:.6g} s")
             if c["kind"] in ("lqr", "lqg"):      # no swing phase: nothing to catch
                 caught = "balancing"
+            elif c["kind"] == "nmpc":
+                st = c["solve_time_s"]
+                caught = (f"{c['backend']}, horizon {c['horizon_s']:g} s, solve time median "
+                          f"{1e3 * st['median']:.3g} ms, max {1e3 * st['max']:.3g} ms")
             click.echo(f"  {c['kind']}: {caught}, {held}, peak |u| {c['peak_u']:.3g} {plant.input_unit}, "
                        f"arm excursion {c['arm_excursion']:.3g} rad", err=True)
         from furutagen.sim.simulation import compare

@@ -6,8 +6,8 @@ builds the problem and its solver). The C has fixed-size static work arrays (siz
 Function's ``sz_arg/sz_res/sz_iw/sz_w``): nothing is allocated after `furuta_nmpc_reset`, and
 the solver needs only libm. The library exports
 
-    int furuta_nmpc_reset(void);
-    int furuta_nmpc_step(const double x[4], double *u, double *solve_s);
+    int furuta_nmpc_reset(const double *params, const double *lbx, const double *ubx, double kick_u);
+    int furuta_nmpc_step(const double x[4], double *u, double *solve_s, double *cpu_s);
 
 `CNMPCController` runs it as a controller (the protocol of `furutagen.sim.closed_loop`), the
 solve time per sample measured inside the C (``clock_gettime(CLOCK_MONOTONIC)``).
@@ -15,12 +15,14 @@ solve time per sample measured inside the C (``clock_gettime(CLOCK_MONOTONIC)``)
 from __future__ import annotations
 
 import ctypes
+import math
 import tempfile
 from pathlib import Path
 
 import numpy as np
 
-from furutagen.codegen import _c_number, _render, _template
+from furutagen.codegen import _render, _template
+from furutagen.core.errors import SolverError
 
 SOLVER = "furuta_nmpc_solver"
 
@@ -37,10 +39,7 @@ def generate_nmpc(problem) -> dict[str, str]:
         cg.add(solver)
         cg.generate(tmp + "/")
         files = {name: Path(tmp, name).read_text() for name in (f"{SOLVER}.c", f"{SOLVER}.h")}
-    context = {"solver": SOLVER, "horizon": problem.settings.horizon,
-               "lbx": ", ".join(_c_number(v, False) for v in problem.lbx),
-               "ubx": ", ".join(_c_number(v, False) for v in problem.ubx),
-               "kick_u": _c_number(problem.settings.kick * problem.u_max, False),
+    context = {"solver": SOLVER, "horizon": problem.settings.horizon, "n_params": len(problem.params),
                "sz_arg": int(solver.sz_arg()), "sz_res": int(solver.sz_res()),
                "sz_iw": max(1, int(solver.sz_iw())), "sz_w": max(1, int(solver.sz_w()))}
     files["furuta_nmpc.c"] = _render(_template("furuta_nmpc.c"), context)
@@ -97,25 +96,31 @@ class CNMPCController:
         # the C keeps its warm start in static arrays: one library is one controller at a time
         self._lib = ctypes.CDLL(str(self.library), mode=ctypes.RTLD_LOCAL)
         dbl = ctypes.POINTER(ctypes.c_double)
-        self._lib.furuta_nmpc_step.argtypes = [dbl, dbl, dbl]
+        self._lib.furuta_nmpc_step.argtypes = [dbl, dbl, dbl, dbl]
         self._lib.furuta_nmpc_step.restype = ctypes.c_int
+        self._lib.furuta_nmpc_reset.argtypes = [dbl, dbl, dbl, ctypes.c_double]
         self._lib.furuta_nmpc_reset.restype = ctypes.c_int
         self.solve_times: list[float] = []
+        self.cpu_times: list[float] = []
         self.iterations: list[int] = []
 
     def reset(self) -> None:
-        from furutagen.core.errors import SolverError
-
-        if self._lib.furuta_nmpc_reset() != 0:
+        pr = self.problem
+        self._keep = [np.ascontiguousarray(a, dtype=float) for a in (pr.params, pr.lbx, pr.ubx)]
+        ptrs = [a.ctypes.data_as(ctypes.POINTER(ctypes.c_double)) for a in self._keep]
+        if self._lib.furuta_nmpc_reset(*ptrs, float(pr.settings.kick * pr.u_max)) != 0:
             raise SolverError("generated NMPC: the solver's memory could not be checked out")
-        self.solve_times, self.iterations = [], []
+        self.solve_times, self.cpu_times, self.iterations = [], [], []
 
     def __call__(self, x) -> float:
         xa = np.ascontiguousarray(x, dtype=float)
-        u, t = ctypes.c_double(), ctypes.c_double()
-        self._lib.furuta_nmpc_step(xa.ctypes.data_as(ctypes.POINTER(ctypes.c_double)), ctypes.byref(u),
-                                   ctypes.byref(t))
+        u, t, c = ctypes.c_double(), ctypes.c_double(), ctypes.c_double()
+        rc = self._lib.furuta_nmpc_step(xa.ctypes.data_as(ctypes.POINTER(ctypes.c_double)), ctypes.byref(u),
+                                        ctypes.byref(t), ctypes.byref(c))
+        if rc != 0 and not math.isfinite(u.value):
+            raise SolverError(f"generated NMPC: the solver failed (code {rc}) and returned no input")
         self.solve_times.append(t.value)
+        self.cpu_times.append(c.value)
         return float(u.value)
 
     def describe(self) -> dict:

@@ -43,12 +43,12 @@ class NMPCSettings:
     """The NMPC problem and solver settings (see the module docstring)."""
 
     dt: float = 0.01               # s: the sample time (100 Hz)
-    horizon: int = 40              # N stages: dt * N = 0.4 s of look-ahead
+    horizon: int = 20              # N stages: dt * N = 0.2 s of look-ahead
     substeps: int = 2              # RK4 steps per stage
     q: tuple = (1.0, 10.0, 0.02, 0.01)  # theta0, pendulum (1 - cos), dtheta0, dtheta1
     r: float = 0.02                # per (input unit)^2
     terminal: float = 10.0         # w_N
-    max_iter: int = 5              # SQP iterations per sample
+    max_iter: int = 3              # SQP iterations per sample
     arm_limit: float = 2.5         # rad
     kick: float = 0.3              # the first guess of the input, as a fraction of u_max
 
@@ -76,7 +76,9 @@ class NMPCProblem:
     """The solver Function and the data its callers need (plain arrays; what codegen renders).
 
     ``solver`` : CasADi nlpsol Function (x0, p, lbx, ubx, lbg, ubg, lam_x0, lam_g0) -> (x, f, g, lam_x, lam_g, ...)
-    ``lbx, ubx`` : (5N+4,) bounds of w;  ``lbg, ubg`` : (4(N+1),) zeros
+    ``lbx, ubx`` : (5N+4,) bounds of w;  ``lbg, ubg`` : (4(N+1),) zeros; the NLP's parameter is
+    ``p = (x̂ (4), plant parameters (19))``, so one solver (and one generated C) serves every plant
+    of the same structure and settings
     """
 
     solver: object
@@ -86,6 +88,7 @@ class NMPCProblem:
     ubx: np.ndarray
     lbg: np.ndarray
     ubg: np.ndarray
+    params: np.ndarray      # (19,) the plant's parameter vector (clip disabled): the NLP's p = (x̂, params)
 
     @property
     def nw(self) -> int:
@@ -121,26 +124,28 @@ def build_problem(plant, settings: NMPCSettings | None = None, name: str = "furu
     if not math.isfinite(u_max):
         raise InputError("NMPC needs a finite input limit: give --u-max")
     phi = rk4_interval(plant, s.substeps)
-    pnum = ca.DM(optimisation_params(plant))
+    pnum = ca.MX.sym("params", len(optimisation_params(plant)))   # the plant's values, at run time
     N = s.horizon
     # MX with mapped stage Functions: the generated C holds one stage (and its derivatives), called
     # N times, instead of N inlined copies
-    xk, uk = ca.SX.sym("x", NX), ca.SX.sym("u")
+    xk, uk, pk = ca.SX.sym("x", NX), ca.SX.sym("u"), ca.SX.sym("p", pnum.numel())
     q0, q1, q2, q3 = s.q
     cost = (q0 * xk[0] ** 2 + q1 * (ca.sin(xk[1]) ** 2 + (1 - ca.cos(xk[1])) ** 2) + q2 * xk[2] ** 2
             + q3 * xk[3] ** 2 + s.r * uk ** 2)
-    stage = ca.Function("furuta_nmpc_stage", [xk, uk], [cost, phi(xk, uk, s.dt, pnum)], ["x", "u"], ["l", "x_next"])
+    # p is data, never differentiated: without this CasADi's derivatives (and their C) cover p too
+    stage = ca.Function("furuta_nmpc_stage", [xk, uk, pk], [cost, phi(xk, uk, s.dt, pk)], ["x", "u", "p"],
+                        ["l", "x_next"], {"is_diff_in": [True, True, False], "cse": True})
     w = ca.MX.sym("w", 5 * N + 4)
     xhat = ca.MX.sym("xhat", NX)
     body = ca.reshape(w[: 5 * N], 5, N)                 # column i = (x_i, u_i)
     X, U = body[:4, :], body[4, :]
     xN = w[5 * N:]
-    L, Xnext = stage.map(N)(X, U)
-    lN, _ = stage(xN, 0)
+    L, Xnext = stage.map(N)(X, U, pnum)
+    lN, _ = stage(xN, 0, pnum)
     f = ca.sum2(L) + s.terminal * lN
     nxt = ca.horzcat(X[:, 1:], xN)
     g = ca.vertcat(X[:, 0] - xhat, ca.vec(nxt - Xnext))
-    nlp = {"x": w, "p": xhat, "f": f, "g": g}
+    nlp = {"x": w, "p": ca.vertcat(xhat, pnum), "f": f, "g": g}
     opts = {"qpsol": "qrqp", "max_iter": s.max_iter, "print_header": False, "print_iteration": False,
             "print_status": False, "print_time": False, "error_on_fail": False,
             "convexify_strategy": "eigen-clip", "convexify_margin": 1e-7,
@@ -154,7 +159,7 @@ def build_problem(plant, settings: NMPCSettings | None = None, name: str = "furu
         if i < N:
             lbx[5 * i + 4], ubx[5 * i + 4] = -u_max, u_max
     zeros = np.zeros(NX * (N + 1))
-    return NMPCProblem(solver, s, u_max, lbx, ubx, zeros, zeros.copy())
+    return NMPCProblem(solver, s, u_max, lbx, ubx, zeros, zeros.copy(), optimisation_params(plant))
 
 
 class NMPCController:
@@ -187,7 +192,7 @@ class NMPCController:
         if self._w is None:
             self._w = n.first_guess(x)
         start = time.perf_counter()
-        sol = n.solver(x0=self._w, p=x, lbx=n.lbx, ubx=n.ubx, lbg=n.lbg, ubg=n.ubg,
+        sol = n.solver(x0=self._w, p=np.concatenate([x, n.params]), lbx=n.lbx, ubx=n.ubx, lbg=n.lbg, ubg=n.ubg,
                        lam_x0=self._lam_x, lam_g0=self._lam_g)
         self.solve_times.append(time.perf_counter() - start)
         self.iterations.append(int(n.solver.stats().get("iter_count", -1)))
@@ -225,6 +230,12 @@ def describe(ctrl) -> dict:
            "solve_time_s": None if len(times) == 0 else {
                "median": float(np.median(times)), "max": float(np.max(times)), "mean": float(np.mean(times)),
                "per_sample": times.tolist()}}
+    cpu = np.asarray(getattr(ctrl, "cpu_times", []), dtype=float)
+    if len(cpu):
+        out["solve_cpu_time_s"] = {"median": float(np.median(cpu)), "max": float(np.max(cpu)),
+                                   "p99": float(np.percentile(cpu, 99)), "per_sample": cpu.tolist()}
+    if len(times):
+        out["solve_time_s"]["p99"] = float(np.percentile(times, 99))
     if len(its) and np.all(its >= 0):
         out["iterations"] = {"median": float(np.median(its)), "max": int(np.max(its)),
                              "at_cap_fraction": float(np.mean(its >= s.max_iter)),

@@ -13,22 +13,26 @@
 #define N_STAGES @@horizon@@
 #define NW (5 * N_STAGES + 4)
 #define NG (NX * (N_STAGES + 1))
+#define NP @@n_params@@
 
-static const casadi_real lbx[NW] = { @@lbx@@ };
-static const casadi_real ubx[NW] = { @@ubx@@ };
 static const casadi_real zero_g[NG] = { 0 };
-static const casadi_real kick_u = @@kick_u@@;
+static casadi_real lbx[NW], ubx[NW], kick_u;
 
 static casadi_real w[NW], lam_x[NW], lam_g[NG];
-static casadi_real w_out[NW], lam_x_out[NW], lam_g_out[NG], g_out[NG], f_out, lam_p_out[NX], xhat[NX];
+static casadi_real w_out[NW], lam_x_out[NW], lam_g_out[NG], g_out[NG], f_out, lam_p_out[NX + NP], xhat[NX + NP];
 static const casadi_real *arg[@@sz_arg@@];
 static casadi_real *res[@@sz_res@@];
 static casadi_int iw[@@sz_iw@@];
 static casadi_real work[@@sz_w@@];
 static int started = 0, mem = -1;
 
-/* Start (again): the first sample will build its guess from the measured state. 0 on success. */
-int furuta_nmpc_reset(void) {
+/* Start (again) with the plant's parameters (NP), the bounds of w (NW each) and the first input
+ * guess; the first sample builds its guess from the measured state. 0 on success. */
+int furuta_nmpc_reset(const double *params, const double *lb, const double *ub, double kick) {
+  int i;
+  for (i = 0; i < NP; ++i) xhat[NX + i] = params[i];
+  for (i = 0; i < NW; ++i) { lbx[i] = lb[i]; ubx[i] = ub[i]; }
+  kick_u = kick;
   if (mem < 0) {
     mem = @@solver@@_checkout();
     if (mem < 0) return 1;
@@ -39,16 +43,18 @@ int furuta_nmpc_reset(void) {
   return 0;
 }
 
-static double now_s(void) {
+static double clock_s(clockid_t which) {
   struct timespec ts;
-  clock_gettime(CLOCK_MONOTONIC, &ts);
+  clock_gettime(which, &ts);
   return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
 }
 
-/* One sample: the input for the measured state x (4). *solve_s gets the solver's wall time, s. */
-int furuta_nmpc_step(const double *x, double *u, double *solve_s) {
+/* One sample: the input for the measured state x (4). *solve_s gets the solver's wall time, s
+ * (CLOCK_MONOTONIC), *cpu_s the CPU time of this thread over the same call (what the solve costs
+ * when nothing else is scheduled on the core). */
+int furuta_nmpc_step(const double *x, double *u, double *solve_s, double *cpu_s) {
   int i, k, rc;
-  double t0;
+  double t0, c0;
   if (mem < 0) return 1;
   if (!started) {
     for (i = 0; i <= N_STAGES; ++i) {
@@ -61,9 +67,11 @@ int furuta_nmpc_step(const double *x, double *u, double *solve_s) {
   arg[0] = w; arg[1] = xhat; arg[2] = lbx; arg[3] = ubx; arg[4] = zero_g; arg[5] = zero_g;
   arg[6] = lam_x; arg[7] = lam_g;
   res[0] = w_out; res[1] = &f_out; res[2] = g_out; res[3] = lam_x_out; res[4] = lam_g_out; res[5] = lam_p_out;
-  t0 = now_s();
+  c0 = clock_s(CLOCK_THREAD_CPUTIME_ID);
+  t0 = clock_s(CLOCK_MONOTONIC);
   rc = @@solver@@(arg, res, iw, work, mem);
-  *solve_s = now_s() - t0;
+  *solve_s = clock_s(CLOCK_MONOTONIC) - t0;
+  *cpu_s = clock_s(CLOCK_THREAD_CPUTIME_ID) - c0;
   *u = w_out[4];
   /* the warm start of the next sample: every stage one on, the last stays (as nmpc.shift) */
   memcpy(w, w_out + 5, sizeof(casadi_real) * (5 * N_STAGES - 1));

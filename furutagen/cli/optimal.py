@@ -1,0 +1,57 @@
+"""The controllers of simulate that the CLI builds itself: trajectory tracking and NMPC."""
+from __future__ import annotations
+
+import json
+import math
+
+
+def load_trajectory(path, plant):
+    """A trajectory.json, checked against the plant it is run on (same parameters but u_max)."""
+    from furutagen.control.trajopt import Trajectory
+    from furutagen.core.errors import InputError
+
+    try:
+        with open(path, encoding="utf-8") as fh:
+            data = json.load(fh)
+    except OSError as exc:
+        raise InputError(f"--trajectory {path!r}: {exc.strerror}") from None
+    except json.JSONDecodeError as exc:
+        raise InputError(f"--trajectory {path!r} is not JSON: {exc.msg} (line {exc.lineno})") from None
+    if not isinstance(data, dict):
+        raise InputError(f"--trajectory {path!r} is not a trajectory.json object")
+    traj = Trajectory.from_json(data)
+    mine = plant.params.as_dict()
+    differ = [k for k, v in traj.params.items() if k != "u_max" and k in mine
+              and not math.isclose(float(v), mine[k], rel_tol=1e-12, abs_tol=0.0)]
+    if differ:
+        raise InputError(f"--trajectory {path!r} was optimised for other parameters ({', '.join(differ)}); "
+                         "give the same --preset/--params/--set")
+    if traj.u_max > plant.params.u_max * (1 + 1e-12):
+        raise InputError(f"--trajectory {path!r} needs |u| <= {traj.u_max:g}, above this plant's "
+                         f"u_max = {plant.params.u_max:g}")
+    return traj
+
+
+def build_optimal_controller(plant, kind, engine, control_dt, trajectory_file, horizon, max_iter, quiet):
+    """The ``trajectory`` (TVLQR of --trajectory) or ``nmpc`` (Python, or generated C on --engine c)."""
+    import click
+
+    if kind == "trajectory":
+        from furutagen.control.tvlqr import trajectory_controller
+
+        traj = load_trajectory(trajectory_file, plant)
+        return trajectory_controller(plant, traj, 0.002 if control_dt is None else control_dt)
+    from dataclasses import replace
+
+    from furutagen.control.nmpc import NMPCController, NMPCSettings, build_problem
+
+    s = NMPCSettings()
+    changes = {k: v for k, v in (("dt", control_dt), ("horizon", horizon), ("max_iter", max_iter)) if v is not None}
+    problem = build_problem(plant, replace(s, **changes))
+    if engine != "c":
+        return NMPCController(problem)
+    from furutagen.codegen.nmpc import CNMPCController
+
+    if not quiet:
+        click.echo("generating and compiling the NMPC solver's C (cached for next time) ...", err=True)
+    return CNMPCController(problem)
