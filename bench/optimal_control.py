@@ -19,7 +19,8 @@ Measures, from hanging at rest (0, pi, 0, 0), 4 s:
 - Monte Carlo: I0, I1, m1 each uniform within +-20 % of nominal (seeded), controllers designed
   on the nominal plant, a run held when it ends within 2 deg and 0.5 rad/s of the upright;
 - the held-out cases of bench/swingup_robustness.py (damping x offset x voltage) for NMPC
-  (designed on each case's plant, as the swing-up's LQR is) next to the energy law.
+  (designed on each case's plant, as the swing-up's LQR is) next to the energy law, and the
+  README's failing case of the energy law (b1 = 2e-4 at 5 V).
 """
 from __future__ import annotations
 
@@ -94,6 +95,24 @@ def monte_carlo(make_ctrl, runs, seed=0, x0=X0):
     return held
 
 
+def damped_case(settings, offsets=(0.0, 0.01, -0.05, 0.3)) -> dict:
+    """The README's failing case of the energy law: qube2 with b1 = 2e-4 N m s/rad at 5 V."""
+    pl = qube(5.0, b0=2.7e-4, b1=2e-4)
+    ctrls = {"energy swing-up": swingup(pl), "NMPC (generated C)": CNMPCController(build_problem(pl, settings))}
+    out = {}
+    for name, ctrl in ctrls.items():
+        held, times = 0, []
+        for off in offsets:
+            c = simulate(pl, x0=(0, math.pi + off, 0, 0), controller=ctrl, t_final=8.0, engine="c").controller
+            ok = bool(c["captured_at_end"] and c["settled_time"] is not None)
+            held += ok
+            times.append(c["settled_time"] if ok else None)
+        out[name] = {"held": held, "cases": len(offsets), "settled_times": times}
+        print(f"b1 = 2e-4 at 5 V (offsets {list(offsets)}): {name} {held}/{len(offsets)} held, "
+              f"within 2 deg from {times}", flush=True)
+    return out
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=200, help="Monte Carlo draws per controller")
@@ -101,7 +120,11 @@ def main():
     ap.add_argument("--nmpc-horizon", type=int, default=NMPCSettings.horizon)
     ap.add_argument("--nmpc-max-iter", type=int, default=NMPCSettings.max_iter)
     ap.add_argument("--out", default=str(Path(__file__).with_name("optimal_control.json")))
+    ap.add_argument("--only-damped", action="store_true", help="only the b1 = 2e-4 case (prints, writes nothing)")
     args = ap.parse_args()
+    if args.only_damped:
+        damped_case(replace(NMPCSettings(), horizon=args.nmpc_horizon, max_iter=args.nmpc_max_iter))
+        return
     out: dict = {"x0": list(X0), "t_run": T_RUN, "u_max": 5.0}
     plant = qube()
 
@@ -194,6 +217,7 @@ def main():
             held_out[f"{u_max:g} V"] = {**counts, "cases": n}
             print(f"held-out cases at {u_max:g} V: " + ", ".join(f"{k} {v}/{n}" for k, v in counts.items()), flush=True)
         out["held_out"] = held_out
+        out["b1_2e-4_5V"] = damped_case(settings)
     Path(args.out).write_text(json.dumps(out, indent=2) + "\n")
     print(f"wrote {args.out}")
 

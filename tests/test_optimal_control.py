@@ -230,3 +230,16 @@ def test_nmpc_generated_c_matches_python():
     assert np.max(np.abs(runs["c"].u)) > 1.0
     c = runs["c"].controller
     assert len(c["solve_cpu_time_s"]["per_sample"]) == len(runs["c"].t)
+
+
+@pytest.mark.needs_cc
+def test_simulate_nmpc_on_the_c_engine(tmp_path):
+    """--engine c runs the generated-C NMPC (the build of the test above, cached) on the C plant."""
+    r = CliRunner().invoke(main, ["simulate", *QUBE, "--u-max", "5", "--controller", "nmpc", "--nmpc-horizon", "8",
+                                  "--nmpc-max-iter", "3", "--t-final", "0.5", "--engine", "c", "--no-plots",
+                                  "--out", str(tmp_path / "c")])
+    assert r.exit_code == 0, r.output
+    c = json.loads((tmp_path / "c" / "summary.json").read_text())["controller"]
+    assert c["backend"].startswith("generated C") and c["iterations"] is None
+    assert len(c["solve_cpu_time_s"]["per_sample"]) == 51
+    assert "solve time median" in r.output

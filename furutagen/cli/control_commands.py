@@ -27,9 +27,10 @@ from furutagen.cli.group import main
 
 @main.group()
 def control():
-    """Design controllers (LQR, swing-up).
+    """Design controllers (LQR, swing-up, optimal swing-up trajectories).
 
-    LQR balance about the upright and the energy swing-up that hands over to it.
+    LQR balance about the upright, the energy swing-up that hands over to it, and trajectory
+    optimisation (trajopt) for the TVLQR tracking of simulate --controller trajectory.
     """
 
 

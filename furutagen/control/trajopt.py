@@ -17,7 +17,14 @@ Objectives:
   effort term removes the chattering of the singular arcs of a pure minimum-time problem (its
   weight is reported; the time it costs is second order).
 
-The end state is the upright at rest, ``theta1 = 0``, ``dtheta0 = dtheta1 = 0``; the arm angle at
+Solving: first with 2 RK4 sub-steps (cheap iterations from a crude guess, the problem expanded to
+CasADi SX), then with ``substeps`` from that optimum (a few iterations, the interval Function
+mapped over the knots). The first guess is the pendulum angle on a straight line to the upright,
+the arm still, no input; when IPOPT fails from it (a low ``u_max`` needs several swings), a run of
+the energy swing-up limited to ``u_max`` is the guess (and its time to within 2 deg the guess of
+``T``). IPOPT finds a local optimum: the minimum time is the best found from these guesses.
+
+The end state is the upright at rest, ``theta1 = 2 pi k`` (the multiple of 2 pi the guess ends at), ``dtheta0 = dtheta1 = 0``; the arm angle at
 the end is free (every arm angle is an equilibrium) within the arm limit — the tracking controller
 balances about the final knot's arm angle. The knots are accurate to the RK4 error of the
 sub-steps: `replay_error` integrates the held input with an adaptive solver and reports the
