@@ -113,6 +113,30 @@ def damped_case(settings, offsets=(0.0, 0.01, -0.05, 0.3)) -> dict:
     return out
 
 
+def tvlqr_held_out(u_max=5.0, headroom=0.8) -> dict:
+    """Trajectory + TVLQR on the held-out cases: one minimum-time trajectory per case (its plant and
+    start), optimised at ``headroom * u_max`` and tracked on the plant limited to ``u_max``."""
+    held, n, failed_opt = 0, 0, 0
+    for b0, b1 in HELD_OUT_DAMPINGS:
+        pl = qube(u_max, b0=b0, b1=b1)
+        for off in HELD_OUT_OFFSETS:
+            n += 1
+            x0 = (0.0, math.pi + off, 0.0, 0.0)
+            try:
+                traj = optimise(pl, headroom * u_max, x0=x0, knots=60, substeps=10, replay=False)
+            except Exception as exc:
+                failed_opt += 1
+                print(f"  b0 {b0:g}, b1 {b1:g}, offset {off:g}: no trajectory ({exc})", flush=True)
+                continue
+            c = simulate(pl, x0=x0, controller=trajectory_controller(pl, traj), t_final=8.0, engine="c").controller
+            ok = bool(c["captured_at_end"] and c["settled_time"] is not None)
+            held += ok
+            print(f"  b0 {b0:g}, b1 {b1:g}, offset {off:g}: T = {traj.t_final:.3f} s, held {ok}", flush=True)
+    print(f"held-out cases at {u_max:g} V, trajectory ({headroom * u_max:g} V) + TVLQR: {held}/{n} held "
+          f"({failed_opt} without a trajectory)", flush=True)
+    return {"held": held, "cases": n, "no_trajectory": failed_opt}
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=200, help="Monte Carlo draws per controller")
@@ -121,7 +145,12 @@ def main():
     ap.add_argument("--nmpc-max-iter", type=int, default=NMPCSettings.max_iter)
     ap.add_argument("--out", default=str(Path(__file__).with_name("optimal_control.json")))
     ap.add_argument("--only-damped", action="store_true", help="only the b1 = 2e-4 case (prints, writes nothing)")
+    ap.add_argument("--only-tvlqr-held-out", action="store_true",
+                    help="only trajectory + TVLQR on the held-out cases at 5 V (one optimisation per case; prints)")
     args = ap.parse_args()
+    if args.only_tvlqr_held_out:
+        tvlqr_held_out()
+        return
     if args.only_damped:
         damped_case(replace(NMPCSettings(), horizon=args.nmpc_horizon, max_iter=args.nmpc_max_iter))
         return

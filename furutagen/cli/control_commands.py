@@ -447,7 +447,7 @@ def control_trajopt(model, preset, params_file, sets, u_max, arm_limit, t_final,
 
         schedule = design_tvlqr(plant, traj, control_dt)
         files.update(render_gain_schedule(schedule, unit=plant.input_unit))
-        data["tvlqr"] = {k: v for k, v in schedule.to_json().items() if k in ("dt", "per_interval", "samples", "Q",
+        data["tvlqr"] = {k: v for k, v in schedule.to_json().items() if k in ("dt", "per_interval", "samples", "K", "Q",
                                                                               "R", "K_final", "law")}
         files["trajectory.json"] = json.dumps(data, indent=2) + "\n"
     if not no_plots:
