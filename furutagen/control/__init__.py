@@ -8,6 +8,12 @@
     the controllers as sampled systems (the protocol of `furutagen.sim.closed_loop`)
     and `make_controller`; importing it registers "lqr" and "swingup" with
     `furutagen.sim.engines`, so ``simulate(controller="lqr")`` finds them
+``trajopt``
+    optimal swing-up trajectories (multiple shooting, CasADi Opti + IPOPT)
+``tvlqr``
+    the time-varying LQR that tracks one, then the upright LQR
+``nmpc``
+    receding-horizon NMPC (sqpmethod + qrqp, C-generatable); registers "nmpc"
 
 The entry points: ``design_lqr(plant, q, r, dt)`` (an `LQRDesign`), ``make_controller(plant,
 "lqr" | "swingup", dt, q=, r=, settings=)`` (what ``simulate(controller=...)`` runs) and
