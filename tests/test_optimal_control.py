@@ -173,6 +173,17 @@ def test_minimum_effort_with_fixed_horizon():
     assert time_within(a) <= 1.2
 
 
+def test_swingup_guess_is_a_run_of_the_energy_law():
+    """The fallback first guess: the energy swing-up's run, resampled at the knots, ending upright."""
+    from furutagen.control.trajopt import _swingup_guess
+
+    plant = qube()
+    x, u, T = _swingup_guess(plant, 4.0, np.array([0, math.pi, 0, 0.0]), 50, None)
+    assert x.shape == (4, 51) and u.shape == (50,) and 0.3 < T < 10
+    assert np.allclose(x[:, 0], [0, math.pi, 0, 0]) and np.max(np.abs(u)) <= 4.0
+    assert x[1, -1] % (2 * math.pi) == pytest.approx(0.0, abs=1e-12)
+
+
 # ---------------------------------------------------------------- NMPC
 
 SMALL = NMPCSettings(horizon=8, max_iter=3)

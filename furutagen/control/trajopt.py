@@ -38,7 +38,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from furutagen.core.errors import InputError, SolverError
+from furutagen.core.errors import InputError, SolverError, ToolchainError
 from furutagen.model.params import PARAM_NAMES
 
 #: Large enough never to clip inside the graph during the optimisation (the bound does it).
@@ -252,7 +252,10 @@ def _swingup_guess(plant, u_max, x0, knots, T):
     pl = plant.with_params(plant.params.replace(u_max=u_max))
     s = default_settings(pl)
     ctrl = make_controller(pl, "swingup", 0.002, settings=replace(s, swing_limit=min(s.swing_limit, u_max)))
-    r = simulate(pl, x0=x0, controller=ctrl, t_final=10.0, engine="cvodes", rtol=1e-8, atol=1e-8)
+    try:       # the generated C closed loop when a compiler is there (fast), else CVODES
+        r = simulate(pl, x0=x0, controller=ctrl, t_final=10.0, engine="c")
+    except ToolchainError:
+        r = simulate(pl, x0=x0, controller=ctrl, t_final=10.0, engine="cvodes", rtol=1e-8, atol=1e-8)
     settled = r.controller["settled_time"]
     if settled is None:
         return None
