@@ -112,6 +112,10 @@ class CNMPCController:
             raise SolverError("generated NMPC: the solver's memory could not be checked out")
         self.solve_times, self.cpu_times, self.iterations = [], [], []
 
+    def step(self, t: float, x) -> float:
+        """The input for the measured ``x`` (one call per sample)."""
+        return self(x)
+
     def __call__(self, x) -> float:
         xa = np.ascontiguousarray(x, dtype=float)
         u, t, c = ctypes.c_double(), ctypes.c_double(), ctypes.c_double()

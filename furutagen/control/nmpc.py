@@ -186,6 +186,10 @@ class NMPCController:
         self.solve_times: list[float] = []
         self.iterations: list[int] = []
 
+    def step(self, t: float, x) -> float:
+        """The input for the measured ``x`` (the horizon is shifted every call: one call per sample)."""
+        return self(x)
+
     def __call__(self, x) -> float:
         n = self.problem
         x = np.asarray(x, dtype=float)

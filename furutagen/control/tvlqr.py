@@ -122,7 +122,7 @@ def design_tvlqr(plant, traj, target_dt: float = 0.002, q=None, r=None) -> GainS
 
 class TrajectoryController:
     """The TVLQR of a `GainSchedule`, then the upright LQR (controller protocol of
-    `furutagen.sim.closed_loop`). Sample ``j`` is the ``j``-th call after `reset`."""
+    `furutagen.sim.closed_loop`). Sample ``j = round(t / dt)`` in `step`; `__call__` counts calls."""
 
     kind = "trajectory"
     runs_in_engine = False      # no generated-C closed loop of its own: the loop runs in Python
@@ -142,6 +142,11 @@ class TrajectoryController:
     def catch_time(self):
         """The handover to the upright LQR, s, once the run has got there (else None)."""
         return self.schedule.samples * self.dt if self._j > self.schedule.samples else None
+
+    def step(self, t: float, x) -> float:
+        """The input at sample time ``t`` (sample ``j = round(t / dt)``) for the measured ``x``."""
+        self._j = int(round(t / self.dt))
+        return self(x)
 
     def __call__(self, x) -> float:
         sc = self.schedule
