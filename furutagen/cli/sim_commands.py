@@ -82,7 +82,8 @@ from furutagen.cli.group import main
 @handle_errors
 def simulate(model, preset, params_file, sets, urdf_file, convention, x0, torque, voltage, t_final,
              points, engine, method, rtol, atol, accuracy, compares, out_dir, max_steps, dt, controller,
-             trajectory_file, nmpc_horizon, nmpc_max_iter, control_dt, encoder_counts, estimator, process_noise, q_text, r_value, gain_text, poles_text,
+             trajectory_file, nmpc_horizon, nmpc_max_iter, control_dt, encoder_counts, estimator,
+             process_noise, q_text, r_value, gain_text, poles_text,
              friction_comp, swingup_sets, u_max, no_plots, animate, quiet):
     """Simulate the plant and write its files.
 
