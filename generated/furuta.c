@@ -129,6 +129,10 @@ int furuta_check_params(const furuta_real p[FURUTA_NP], char *err, size_t errlen
 #define SZ_RES_CORIOLIS 1
 #define SZ_IW_CORIOLIS 0
 #define SZ_W_CORIOLIS 8
+#define SZ_ARG_EKF_PREDICT 4
+#define SZ_RES_EKF_PREDICT 2
+#define SZ_IW_EKF_PREDICT 0
+#define SZ_W_EKF_PREDICT 532
 #define SZ_ARG_ENERGY 2
 #define SZ_RES_ENERGY 1
 #define SZ_IW_ENERGY 0
@@ -277,12 +281,30 @@ int furuta_actuator(const furuta_real x[FURUTA_NX], furuta_real u, const furuta_
     return furuta_cg_actuator(arg, res, iw, w, 0);
 }
 
+int furuta_ekf_predict(const furuta_real x[FURUTA_NX], furuta_real u,
+                       const furuta_real p[FURUTA_NP], furuta_real dt,
+                       furuta_real x_next[FURUTA_NX], furuta_real F[FURUTA_NX * FURUTA_NX]) {
+    const furuta_real *arg[SZ_ARG_EKF_PREDICT];
+    furuta_real *res[SZ_RES_EKF_PREDICT];
+    casadi_int iw[SZ_IW_EKF_PREDICT + 1];
+    furuta_real w[SZ_W_EKF_PREDICT + 1];
+    arg[0] = x;
+    arg[1] = &u;
+    arg[2] = p;
+    arg[3] = &dt;
+    res[0] = x_next;
+    res[1] = F;
+    return furuta_cg_ekf_predict(arg, res, iw, w, 0);
+}
+
 int furuta_check_work(void) {
     casadi_int n_arg, n_res, n_iw, n_w;
     furuta_cg_actuator_work(&n_arg, &n_res, &n_iw, &n_w);
     if (n_arg > SZ_ARG_ACTUATOR || n_res > SZ_RES_ACTUATOR || n_iw > SZ_IW_ACTUATOR || n_w > SZ_W_ACTUATOR) return -1;
     furuta_cg_coriolis_work(&n_arg, &n_res, &n_iw, &n_w);
     if (n_arg > SZ_ARG_CORIOLIS || n_res > SZ_RES_CORIOLIS || n_iw > SZ_IW_CORIOLIS || n_w > SZ_W_CORIOLIS) return -1;
+    furuta_cg_ekf_predict_work(&n_arg, &n_res, &n_iw, &n_w);
+    if (n_arg > SZ_ARG_EKF_PREDICT || n_res > SZ_RES_EKF_PREDICT || n_iw > SZ_IW_EKF_PREDICT || n_w > SZ_W_EKF_PREDICT) return -1;
     furuta_cg_energy_work(&n_arg, &n_res, &n_iw, &n_w);
     if (n_arg > SZ_ARG_ENERGY || n_res > SZ_RES_ENERGY || n_iw > SZ_IW_ENERGY || n_w > SZ_W_ENERGY) return -1;
     furuta_cg_fd_work(&n_arg, &n_res, &n_iw, &n_w);

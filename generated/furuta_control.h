@@ -25,7 +25,7 @@ extern "C" {
 typedef enum { FURUTA_CTRL_LQR = 0, FURUTA_CTRL_SWINGUP = 1 } furuta_controller_kind;
 typedef enum { FURUTA_MODE_SWING = 0, FURUTA_MODE_CATCH = 1 } furuta_controller_mode;
 /* What the controller's state estimate comes from (with encoder_counts > 0). */
-typedef enum { FURUTA_EST_DIFF = 0, FURUTA_EST_KALMAN = 1 } furuta_estimator_kind;
+typedef enum { FURUTA_EST_DIFF = 0, FURUTA_EST_KALMAN = 1, FURUTA_EST_EKF = 2 } furuta_estimator_kind;
 
 typedef struct {
     int kind;                 /* furuta_controller_kind */
@@ -46,6 +46,9 @@ typedef struct {
     /* Swing-up: the pumping factor -dth1 cos th1 is raised to at least start_rate (rad/s) while the
        energy is within start_band (a fraction of 2 m1 g l1) of the hanging rest (the kick). */
     furuta_real start_rate, start_band;
+    /* FURUTA_EST_EKF: the extended filter on the smooth plant (furuta_ekf_predict with fc0 = fc1 =
+       0), process covariance Qd (4x4 row-major) and the angles' measurement variances Rq. */
+    furuta_real Qd[FURUTA_NX * FURUTA_NX], Rq[FURUTA_NQ];
 } furuta_controller;
 
 typedef struct {
@@ -56,6 +59,7 @@ typedef struct {
     furuta_real u_prev;           /* the input applied over the last interval (after saturation) */
     furuta_real u_ff;             /* the last friction feedforward */
     int started;                  /* 0 until the first sample */
+    furuta_real P[FURUTA_NX * FURUTA_NX];  /* FURUTA_EST_EKF: the error covariance, row-major */
 } furuta_controller_state;
 
 /* The controller furutagen designed for the generated preset (LQR gain for dt = 0.002 s,
@@ -67,11 +71,13 @@ void furuta_controller_reset(const furuta_controller *c, furuta_controller_state
                              const furuta_real x0[FURUTA_NX]);
 /* The estimator alone (the same code furuta_controller_step runs): reset from the first
    measured angles q0 (rad), then one update per sample from the measured angles q and the input
-   applied over the last interval; xhat gets (theta0, theta1, dtheta0, dtheta1). */
+   applied over the last interval (the EKF predicts with the parameters p, Coulomb friction
+   zeroed); xhat gets (theta0, theta1, dtheta0, dtheta1). */
 void furuta_estimator_reset(const furuta_controller *c, furuta_controller_state *s,
                             const furuta_real q0[FURUTA_NQ]);
 void furuta_estimator_update(const furuta_controller *c, furuta_controller_state *s,
-                             const furuta_real q[FURUTA_NQ], furuta_real u_prev, furuta_real xhat[FURUTA_NX]);
+                             const furuta_real p[FURUTA_NP], const furuta_real q[FURUTA_NQ], furuta_real u_prev,
+                             furuta_real xhat[FURUTA_NX]);
 /* One sample: measure the true state x, return the controller's input (before saturation). */
 furuta_real furuta_controller_step(const furuta_controller *c, furuta_controller_state *s,
                                    const furuta_real p[FURUTA_NP], const furuta_real x[FURUTA_NX]);

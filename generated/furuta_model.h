@@ -180,6 +180,24 @@ int furuta_cg_actuator_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi
 #define furuta_cg_actuator_SZ_RES 2
 #define furuta_cg_actuator_SZ_IW 0
 #define furuta_cg_actuator_SZ_W 0
+int furuta_cg_ekf_predict(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
+int furuta_cg_ekf_predict_checkout(void);
+void furuta_cg_ekf_predict_release(int mem);
+void furuta_cg_ekf_predict_incref(void);
+void furuta_cg_ekf_predict_decref(void);
+casadi_int furuta_cg_ekf_predict_n_in(void);
+casadi_int furuta_cg_ekf_predict_n_out(void);
+casadi_real furuta_cg_ekf_predict_default_in(casadi_int i);
+const char* furuta_cg_ekf_predict_name_in(casadi_int i);
+const char* furuta_cg_ekf_predict_name_out(casadi_int i);
+const casadi_int* furuta_cg_ekf_predict_sparsity_in(casadi_int i);
+const casadi_int* furuta_cg_ekf_predict_sparsity_out(casadi_int i);
+int furuta_cg_ekf_predict_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+int furuta_cg_ekf_predict_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+#define furuta_cg_ekf_predict_SZ_ARG 4
+#define furuta_cg_ekf_predict_SZ_RES 2
+#define furuta_cg_ekf_predict_SZ_IW 0
+#define furuta_cg_ekf_predict_SZ_W 0
 void furuta_model_casadi_version(int* major, int* minor, int* patch);
 int furuta_model_casadi_int_size(void);
 int furuta_model_casadi_real_size(void);

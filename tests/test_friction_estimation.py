@@ -187,7 +187,9 @@ def test_kalman_filter_python_and_c_agree_per_step():
     state = (ctypes.c_char * 4096)()            # furuta_controller_state (opaque here, ample room)
     dbl = ctypes.POINTER(ctypes.c_double)
     lib.furuta_estimator_reset.argtypes = [ctypes.POINTER(_Controller), ctypes.c_void_p, dbl]
-    lib.furuta_estimator_update.argtypes = [ctypes.POINTER(_Controller), ctypes.c_void_p, dbl, ctypes.c_double, dbl]
+    lib.furuta_estimator_update.argtypes = [ctypes.POINTER(_Controller), ctypes.c_void_p, dbl, dbl, ctypes.c_double,
+                                            dbl]
+    p = np.array(QUBE.params.vector())
     Q, U = _filter_inputs()
     q0 = np.ascontiguousarray(Q[0])
     lib.furuta_estimator_reset(ctypes.byref(c), state, q0.ctypes.data_as(dbl))
@@ -195,8 +197,8 @@ def test_kalman_filter_python_and_c_agree_per_step():
     worst = 0.0
     for k in range(1, len(Q)):
         qk, out = np.ascontiguousarray(Q[k]), np.zeros(4)
-        lib.furuta_estimator_update(ctypes.byref(c), state, qk.ctypes.data_as(dbl), float(U[k - 1]),
-                                    out.ctypes.data_as(dbl))
+        lib.furuta_estimator_update(ctypes.byref(c), state, p.ctypes.data_as(dbl), qk.ctypes.data_as(dbl),
+                                    float(U[k - 1]), out.ctypes.data_as(dbl))
         worst = max(worst, float(np.max(np.abs(out - kf.update(Q[k], U[k - 1])))))
     assert worst < 1e-9
 
@@ -225,7 +227,7 @@ def test_kalman_in_python_and_c_closed_loops_agree():
     assert np.max(np.abs(py.estimate - c.estimate)) < 1e-6 and np.max(np.abs(py.x - c.x)) < 1e-6
 
 
-def test_ekf_tracks_a_swing_and_kalman_is_refused_on_the_c_engine_for_ekf():
+def test_ekf_tracks_a_swing():
     ekf = EKFEstimator(QUBE, 0.002, 2048)
     r = simulate(QUBE, x0=(0, math.pi - 1.0, 0, 0), u="zero", t_final=1.0, points=501, engine="scipy",
                  method="DOP853", rtol=1e-10, atol=1e-10)
@@ -238,9 +240,41 @@ def test_ekf_tracks_a_swing_and_kalman_is_refused_on_the_c_engine_for_ekf():
         errs.append(np.abs(x - r.x[k]))
     late = np.array(errs[100:])
     assert np.max(late[:, 3]) < 0.2      # rad/s, a swing of 1 rad (peak rate ~ 8 rad/s)
-    with pytest.raises(Exception, match="diff and kalman"):
-        simulate(QUBE, x0=(0, 0.2, 0, 0), controller="lqr", t_final=0.1, engine="c", encoder_counts=2048,
-                 estimator="ekf")
+
+
+@pytest.mark.needs_cc
+def test_ekf_python_and_c_agree_per_step_on_a_swing_with_friction():
+    from furutagen.codegen.engine import _bind_control, _Controller, c_controller, load
+    from furutagen.sim.closed_loop import Encoders
+
+    plant = qube(fc0=3e-4)                        # the EKF predicts on the smooth plant (fc zeroed)
+    ekf = EKFEstimator(plant, 0.002, 2048)
+    lib = _bind_control(load(plant.model, plant.actuator))
+    c = c_controller(make_controller(plant, "lqr", 0.002), Encoders(2048), ekf)
+    state = (ctypes.c_char * 8192)()
+    dbl = ctypes.POINTER(ctypes.c_double)
+    lib.furuta_estimator_reset.argtypes = [ctypes.POINTER(_Controller), ctypes.c_void_p, dbl]
+    lib.furuta_estimator_update.argtypes = [ctypes.POINTER(_Controller), ctypes.c_void_p, dbl, dbl, ctypes.c_double,
+                                            dbl]
+    r = simulate(plant, x0=(0, math.pi - 1.0, 0, 0), u="sine:1:2", t_final=1.0, points=501, engine="scipy",
+                 method="DOP853", rtol=1e-10, atol=1e-10)
+    q = 2 * math.pi / 2048
+    Q = np.round(r.x[:, :2] / q) * q
+    p = np.array(plant.params.vector())
+    lib.furuta_estimator_reset(ctypes.byref(c), state, np.ascontiguousarray(Q[0]).ctypes.data_as(dbl))
+    ekf.reset(Q[0])
+    worst = 0.0
+    for k in range(1, len(Q)):
+        out = np.zeros(4)
+        lib.furuta_estimator_update(ctypes.byref(c), state, p.ctypes.data_as(dbl),
+                                    np.ascontiguousarray(Q[k]).ctypes.data_as(dbl), float(r.u[k - 1]),
+                                    out.ctypes.data_as(dbl))
+        worst = max(worst, float(np.max(np.abs(out - ekf.update(Q[k], r.u[k - 1])))))
+    assert worst < 1e-9
+    # and in the closed loop: the swing-up on the EKF catches, the same in Python and in C
+    runs = [simulate(plant, x0=(0, math.pi, 0, 0), controller="swingup", t_final=1.5, engine=e, encoder_counts=2048,
+                     estimator="ekf", rtol=1e-10, atol=1e-10) for e in ("scipy", "c")]
+    assert runs[0].controller["catch_time"] == runs[1].controller["catch_time"] is not None
 
 
 def test_estimator_input_errors_exit_2(tmp_path):

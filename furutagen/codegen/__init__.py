@@ -42,7 +42,11 @@ FUNCTIONS = (
     ("energy", ["x", "p"], ["&E"]),
     ("linear", ["x", "&u", "p"], ["A", "B"]),
     ("actuator", ["x", "&u", "p"], ["u_applied", "tau"]),
+    ("ekf_predict", ["x", "&u", "p", "&dt"], ["x_next", "F"]),
 )
+#: RK4 steps per sample of the EKF's prediction (`furutagen.control.estimators.EKFEstimator.SUBSTEPS`;
+#: the test of the generated EKF checks that both agree to 1e-9 per step).
+EKF_SUBSTEPS = 4
 CASADI_PREFIX = "furuta_cg_"
 #: The default prefix of every C symbol, macro, header and library (``codegen --prefix NAME``).
 DEFAULT_PREFIX = "furuta"
@@ -131,7 +135,8 @@ def _casadi_sources(plant, single: bool):
     cm = casadi_model.build(plant, prefix=CASADI_PREFIX)
     opts = {"with_header": True, "casadi_real": "float" if single else "double"}
     gen = ca.CodeGenerator("furuta_model.c", opts)
-    for f in cm.functions():
+    functions = [*cm.functions(), _ekf_predict(cm)]
+    for f in functions:
         gen.add(f)
     with tempfile.TemporaryDirectory() as tmp:
         gen.generate(tmp + "/")
@@ -140,8 +145,29 @@ def _casadi_sources(plant, single: bool):
     if single:
         c_text = _single_precision_casadi(c_text)
     work = {f.name()[len(CASADI_PREFIX):]: (f.sz_arg(), f.sz_res(), f.sz_iw(), f.sz_w())
-            for f in cm.functions()}
+            for f in functions}
     return c_text, h_text, work
+
+
+def _ekf_predict(cm):
+    """``(x, u, p, dt) -> (x_next, F)``: `EKF_SUBSTEPS` classic RK4 steps of the model's ``fd`` over
+    one sample with the input held, and the exact Jacobian ``F = d x_next / d x`` (the EKF's
+    prediction; the caller gives the parameters of the smooth plant, Coulomb friction zeroed)."""
+    import casadi as ca
+
+    x, u, dt = ca.SX.sym("x", 4), ca.SX.sym("u"), ca.SX.sym("dt")
+    p = ca.SX.sym("p", len(PARAM_NAMES))
+    h = dt / EKF_SUBSTEPS
+    xk = x
+    for _ in range(EKF_SUBSTEPS):
+        k1 = cm.fd(xk, u, p)
+        k2 = cm.fd(xk + h / 2 * k1, u, p)
+        k3 = cm.fd(xk + h / 2 * k2, u, p)
+        k4 = cm.fd(xk + h * k3, u, p)
+        xk = xk + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    # densify: F is written as all 16 entries, column-major (a sparse output would omit the zeros)
+    return ca.Function(CASADI_PREFIX + "ekf_predict", [x, u, p, dt], [xk, ca.densify(ca.jacobian(xk, x))],
+                       ["x", "u", "p", "dt"], ["x_next", "F"])
 
 
 def _param_checks(plant) -> list[str]:
@@ -221,6 +247,9 @@ def _wrapper_source(plant, work: dict, single: bool) -> str:
                   "                  furuta_real A[FURUTA_NX * FURUTA_NX], furuta_real B[FURUTA_NX])",
         "actuator": "int furuta_actuator(const furuta_real x[FURUTA_NX], furuta_real u, const furuta_real p[FURUTA_NP],\n"
                     "                    furuta_real *u_applied, furuta_real *tau)",
+        "ekf_predict": "int furuta_ekf_predict(const furuta_real x[FURUTA_NX], furuta_real u,\n"
+                       "                       const furuta_real p[FURUTA_NP], furuta_real dt,\n"
+                       "                       furuta_real x_next[FURUTA_NX], furuta_real F[FURUTA_NX * FURUTA_NX])",
     }
     for name, inputs, outputs in FUNCTIONS:
         up = name.upper()

@@ -20,6 +20,8 @@ import numpy as np
 from furutagen.core.errors import FurutaError, InputError, SolverError, ToolchainError
 from furutagen.sim import engines
 
+EKF_SUBSTEPS = 4    # furutagen.codegen.EKF_SUBSTEPS (imported lazily there: codegen imports sympy-free but heavy)
+
 C_METHODS = {"idas": 0, "dopri": 1, "rk4": 2}
 
 
@@ -190,7 +192,8 @@ class _Controller(ctypes.Structure):
                 ("encoder_counts", ctypes.c_long), ("cutoff_hz", ctypes.c_double),
                 ("estimator", ctypes.c_int), ("Ad", ctypes.c_double * 16), ("Bd", ctypes.c_double * 4),
                 ("L", ctypes.c_double * 8), ("ff_amplitude", ctypes.c_double), ("ff_width", ctypes.c_double),
-                ("start_rate", ctypes.c_double), ("start_band", ctypes.c_double)]
+                ("start_rate", ctypes.c_double), ("start_band", ctypes.c_double),
+                ("Qd", ctypes.c_double * 16), ("Rq", ctypes.c_double * 2)]
 
 
 def c_controller(controller, encoders, estimator=None) -> _Controller:
@@ -211,16 +214,22 @@ def c_controller(controller, encoders, estimator=None) -> _Controller:
     if ff is not None:
         c.ff_amplitude, c.ff_width = float(ff.amplitude), float(ff.width)
     if estimator is not None:
-        if estimator.kind != "kalman":
-            raise InputError(f"the c engine runs the diff and kalman estimators, not {estimator.kind!r} "
-                             "(use a Python engine, e.g. --engine idas)")
+        if estimator.kind not in ("kalman", "ekf"):
+            raise InputError(f"the c engine runs the diff, kalman and ekf estimators, not {estimator.kind!r}")
         if not c.encoder_counts:
             raise InputError("an estimator needs --encoder-counts")
-        d = estimator.design
-        c.estimator = 1
-        c.Ad[:] = [float(v) for v in d.Ad.ravel()]
-        c.Bd[:] = [float(v) for v in d.Bd.ravel()]
-        c.L[:] = [float(v) for v in d.L.ravel()]
+        if estimator.kind == "kalman":
+            d = estimator.design
+            c.estimator = 1
+            c.Ad[:] = [float(v) for v in d.Ad.ravel()]
+            c.Bd[:] = [float(v) for v in d.Bd.ravel()]
+            c.L[:] = [float(v) for v in d.L.ravel()]
+        else:
+            if estimator.SUBSTEPS != EKF_SUBSTEPS:     # the generated prediction's RK4 steps
+                raise InputError(f"the generated EKF predicts with {EKF_SUBSTEPS} RK4 steps per sample")
+            c.estimator = 2
+            c.Qd[:] = [float(v) for v in estimator.Qd.ravel()]
+            c.Rq[:] = [float(v) for v in np.diag(estimator.R)]
     return c
 
 

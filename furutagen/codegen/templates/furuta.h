@@ -70,6 +70,10 @@ int furuta_jac(const furuta_real x[FURUTA_NX], const furuta_real xdot[FURUTA_NX]
 /* The applied input sat(u) and the actuator's torque on the arm tau [N m] at state x. */
 int furuta_actuator(const furuta_real x[FURUTA_NX], furuta_real u, const furuta_real p[FURUTA_NP],
                     furuta_real *u_applied, furuta_real *tau);
+/* The EKF's prediction: 4 classic RK4 steps of furuta_fd over dt with u held, and the exact
+   Jacobian F = d x_next / d x (column-major 4x4). */
+int furuta_ekf_predict(const furuta_real x[FURUTA_NX], furuta_real u, const furuta_real p[FURUTA_NP],
+                       furuta_real dt, furuta_real x_next[FURUTA_NX], furuta_real F[FURUTA_NX * FURUTA_NX]);
 /* M(q), C(q, dq) (Christoffel) 2x2 column-major; G(q) (2). Only q (and dq) of x are used. */
 int furuta_mass(const furuta_real x[FURUTA_NX], const furuta_real p[FURUTA_NP], furuta_real M[4]);
 int furuta_coriolis(const furuta_real x[FURUTA_NX], const furuta_real p[FURUTA_NP], furuta_real C[4]);

@@ -38,17 +38,68 @@ static furuta_real quantise(furuta_real q, long counts) {
 void furuta_estimator_reset(const furuta_controller *c, furuta_controller_state *s,
                             const furuta_real q0[FURUTA_NQ]) {
     int i;
-    (void)c;
     for (i = 0; i < NX; i++) s->xhat[i] = i < FURUTA_NQ ? q0[i] : 0;
     s->started = 0;
+    /* EKF: the angles known to the encoders' noise, the rates to within one count per sample */
+    memset(s->P, 0, sizeof s->P);
+    for (i = 0; i < FURUTA_NQ; i++) {
+        s->P[NX * i + i] = c->Rq[i];
+        s->P[NX * (i + 2) + i + 2] = (furuta_real)(12.0 * (double)c->Rq[i] / (c->dt * c->dt));
+    }
+}
+
+static void ekf_update(const furuta_controller *c, furuta_controller_state *s, const furuta_real p[FURUTA_NP],
+                       const furuta_real q[FURUTA_NQ], furuta_real u_prev) {
+    furuta_real ps[FURUTA_NP], prior[NX], F[NX * NX], FP[NX * NX], P[NX * NX], L[NX * FURUTA_NQ];
+    furuta_real S00, S01, S10, S11, det, e0, e1;
+    int i, j, k;
+    memcpy(ps, p, sizeof ps);
+    ps[FURUTA_P_fc0] = 0;          /* the smooth plant: Coulomb friction is the feedforward's */
+    ps[FURUTA_P_fc1] = 0;
+    furuta_ekf_predict(s->xhat, u_prev, ps, (furuta_real)c->dt, prior, F);   /* F column-major */
+    for (i = 0; i < NX; i++)       /* P = F P F^T + Qd */
+        for (j = 0; j < NX; j++) {
+            furuta_real acc = 0;
+            for (k = 0; k < NX; k++) acc += F[i + NX * k] * s->P[NX * k + j];
+            FP[NX * i + j] = acc;
+        }
+    for (i = 0; i < NX; i++)
+        for (j = 0; j < NX; j++) {
+            furuta_real acc = c->Qd[NX * i + j];
+            for (k = 0; k < NX; k++) acc += FP[NX * i + k] * F[j + NX * k];
+            P[NX * i + j] = acc;
+        }
+    S00 = P[0] + c->Rq[0];
+    S01 = P[1];
+    S10 = P[NX];
+    S11 = P[NX + 1] + c->Rq[1];
+    det = S00 * S11 - S01 * S10;
+    for (i = 0; i < NX; i++) {     /* L = P C^T S^-1 */
+        L[FURUTA_NQ * i] = (P[NX * i] * S11 - P[NX * i + 1] * S10) / det;
+        L[FURUTA_NQ * i + 1] = (P[NX * i + 1] * S00 - P[NX * i] * S01) / det;
+    }
+    e0 = q[0] - prior[0];
+    e1 = q[1] - prior[1];
+    for (i = 0; i < NX; i++) s->xhat[i] = prior[i] + L[FURUTA_NQ * i] * e0 + L[FURUTA_NQ * i + 1] * e1;
+    for (i = 0; i < NX; i++)       /* P = (I - L C) P, kept symmetric */
+        for (j = 0; j < NX; j++)
+            FP[NX * i + j] = P[NX * i + j] - L[FURUTA_NQ * i] * P[j] - L[FURUTA_NQ * i + 1] * P[NX + j];
+    for (i = 0; i < NX; i++)
+        for (j = 0; j < NX; j++) s->P[NX * i + j] = (furuta_real)0.5 * (FP[NX * i + j] + FP[NX * j + i]);
 }
 
 void furuta_estimator_update(const furuta_controller *c, furuta_controller_state *s,
-                             const furuta_real q[FURUTA_NQ], furuta_real u_prev, furuta_real xhat[NX]) {
-    /* x- = x_eq + Ad (x_hat - x_eq) + Bd u_prev, x_eq = (0, 2 pi k, 0, 0) nearest x_hat */
+                             const furuta_real p[FURUTA_NP], const furuta_real q[FURUTA_NQ], furuta_real u_prev,
+                             furuta_real xhat[NX]) {
+    /* kalman: x- = x_eq + Ad (x_hat - x_eq) + Bd u_prev, x_eq = (0, 2 pi k, 0, 0) nearest x_hat */
     double up = 2 * PI * floor((double)s->xhat[1] / (2 * PI) + 0.5);
     furuta_real e[NX], prior[NX];
     int i, j;
+    if (c->estimator == FURUTA_EST_EKF) {
+        ekf_update(c, s, p, q, u_prev);
+        memcpy(xhat, s->xhat, sizeof(furuta_real) * NX);
+        return;
+    }
     for (i = 0; i < NX; i++) e[i] = s->xhat[i];
     e[1] = (furuta_real)((double)e[1] - up);
     for (i = 0; i < NX; i++) {
@@ -77,17 +128,17 @@ void furuta_controller_reset(const furuta_controller *c, furuta_controller_state
     s->u_ff = 0;
 }
 
-static void measure(const furuta_controller *c, furuta_controller_state *s, const furuta_real x[NX],
-                    furuta_real y[NX]) {
+static void measure(const furuta_controller *c, furuta_controller_state *s, const furuta_real p[FURUTA_NP],
+                    const furuta_real x[NX], furuta_real y[NX]) {
     int i;
     if (c->encoder_counts <= 0) {
         memcpy(y, x, sizeof(furuta_real) * NX);
         return;
     }
-    if (c->estimator == FURUTA_EST_KALMAN) {
+    if (c->estimator == FURUTA_EST_KALMAN || c->estimator == FURUTA_EST_EKF) {
         furuta_real q[FURUTA_NQ];
         for (i = 0; i < FURUTA_NQ; i++) q[i] = quantise(x[i], c->encoder_counts);
-        if (s->started) furuta_estimator_update(c, s, q, s->u_prev, y);
+        if (s->started) furuta_estimator_update(c, s, p, q, s->u_prev, y);
         else memcpy(y, s->xhat, sizeof(furuta_real) * NX);   /* the first sample: (q0, 0, 0) */
         s->started = 1;
         return;
@@ -165,7 +216,7 @@ static furuta_real swingup(const furuta_controller *c, furuta_controller_state *
 furuta_real furuta_controller_step(const furuta_controller *c, furuta_controller_state *s,
                                    const furuta_real p[FURUTA_NP], const furuta_real x[NX]) {
     furuta_real y[NX], u, lim = p[FURUTA_P_u_max];
-    measure(c, s, x, y);
+    measure(c, s, p, x, y);
     memcpy(s->xhat, y, sizeof y);
     u = c->kind == FURUTA_CTRL_LQR ? lqr(c, y) : swingup(c, s, p, y);
     s->u_ff = c->ff_amplitude != 0 ? c->ff_amplitude * FURUTA_MATH(tanh)(y[2] / c->ff_width) : 0;
