@@ -12,7 +12,7 @@ if(CMAKE_SOURCE_DIR STREQUAL CMAKE_CURRENT_SOURCE_DIR AND NOT CMAKE_BUILD_TYPE A
   set(CMAKE_BUILD_TYPE Release CACHE STRING "Build type: Debug, Release, RelWithDebInfo, MinSizeRel" FORCE)
 endif()
 include(GNUInstallDirs)
-set(FURUTA_SOURCES furuta.c furuta_control.c furuta_integrators.c furuta_model.c furuta_simulate.c furuta_torque.c)
+set(FURUTA_SOURCES furuta.c furuta_board.c furuta_control.c furuta_integrators.c furuta_loop.c furuta_model.c furuta_simulate.c furuta_torque.c)
 set(FURUTA_LIBS m)
 option(FURUTA_WITH_IDAS "Build the IDAS integrator (links SUNDIALS: Debian's libsundials-dev)" ON)
 if(FURUTA_WITH_IDAS)
@@ -44,7 +44,7 @@ target_link_libraries(furuta_sim PRIVATE furuta)
 install(TARGETS furuta furuta_shared furuta_sim EXPORT furuta-targets
         ARCHIVE DESTINATION ${CMAKE_INSTALL_LIBDIR} LIBRARY DESTINATION ${CMAKE_INSTALL_LIBDIR}
         RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR})
-install(FILES furuta.h furuta_control.h furuta_model.h DESTINATION ${CMAKE_INSTALL_INCLUDEDIR}/furuta)
+install(FILES furuta.h furuta_control.h furuta_board.h furuta_model.h DESTINATION ${CMAKE_INSTALL_INCLUDEDIR}/furuta)
 # the package config: find_package(furuta) imports furuta::furuta, furuta::furuta_shared, furuta::furuta_sim
 install(EXPORT furuta-targets NAMESPACE furuta:: FILE furuta-config.cmake
         DESTINATION ${CMAKE_INSTALL_LIBDIR}/cmake/furuta)

@@ -8,7 +8,7 @@ CFLAGS  ?= -O2 -flto -ffat-lto-objects
 # the strict flags apply whatever CFLAGS the caller passes (make CFLAGS=-O3 keeps them)
 STRICT  = -std=c99 -Wall -Wextra -Werror -pedantic -fPIC
 LDLIBS_IDAS = -lsundials_idas -lsundials_nvecserial -lsundials_sunmatrixdense -lsundials_sunlinsoldense
-OBJS    = furuta.o furuta_control.o furuta_idas.o furuta_integrators.o furuta_model.o furuta_simulate.o furuta_torque.o
+OBJS    = furuta.o furuta_board.o furuta_control.o furuta_idas.o furuta_integrators.o furuta_loop.o furuta_model.o furuta_simulate.o furuta_torque.o
 # make WITH_IDAS=0: no SUNDIALS, libm only (furuta_sim offers dopri and rk4). Code that includes
 # furuta.h and links this library must then be compiled with -DFURUTA_HAVE_IDAS=0 too.
 WITH_IDAS ?= 1
@@ -21,7 +21,7 @@ endif
 .PHONY: all clean
 all: libfuruta.a libfuruta.so furuta_sim
 
-%.o: %.c furuta.h furuta_control.h furuta_model.h
+%.o: %.c furuta.h furuta_control.h furuta_board.h furuta_model.h
 	$(CC) $(CFLAGS) $(STRICT) -c $< -o $@
 
 libfuruta.a: $(OBJS)

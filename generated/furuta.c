@@ -6,7 +6,6 @@
 #include "furuta_model.h"
 
 #include <math.h>
-#include <stdio.h>
 #include <string.h>
 
 #define FURUTA_U_MAX 18
@@ -25,97 +24,111 @@ int furuta_param_index(const char *name) {
     return -1;
 }
 
+/* err = a b c (NULL parts skipped), truncated to errlen - 1 characters as snprintf does */
+static void message(char *err, size_t errlen, const char *a, const char *b, const char *c) {
+    const char *parts[3];
+    size_t n = 0;
+    int i;
+    if (!err || !errlen) return;
+    parts[0] = a;
+    parts[1] = b;
+    parts[2] = c;
+    for (i = 0; i < 3; i++)
+        for (; parts[i] && *parts[i] && n + 1 < errlen; parts[i]++) err[n++] = *parts[i];
+    err[n] = '\0';
+}
+
 int furuta_check_params(const furuta_real p[FURUTA_NP], char *err, size_t errlen) {
     int i;
     for (i = 0; i < FURUTA_NP; i++) {
         /* NaN fails every comparison; only u_max may be infinite */
         if (!(p[i] == p[i]) || (i != FURUTA_U_MAX && (p[i] > FURUTA_BIG || p[i] < -FURUTA_BIG))) {
-            if (err && errlen) snprintf(err, errlen, "parameter %s must be finite", furuta_param_names[i]);
+            message(err, errlen, "parameter ", furuta_param_names[i], " must be finite");
             return -1;
         }
     }
     if (!(p[0] > 0)) {
-        if (err && errlen) snprintf(err, errlen, "parameter g must be > 0");
+        message(err, errlen, "parameter g must be > 0", 0, 0);
         return -1;
     }
     if (!(p[1] > 0)) {
-        if (err && errlen) snprintf(err, errlen, "parameter L0 must be > 0");
+        message(err, errlen, "parameter L0 must be > 0", 0, 0);
         return -1;
     }
     if (!(p[2] > 0)) {
-        if (err && errlen) snprintf(err, errlen, "parameter l1 must be > 0");
+        message(err, errlen, "parameter l1 must be > 0", 0, 0);
         return -1;
     }
     if (!(p[3] > 0)) {
-        if (err && errlen) snprintf(err, errlen, "parameter L1 must be > 0");
+        message(err, errlen, "parameter L1 must be > 0", 0, 0);
         return -1;
     }
     if (!(p[4] > 0)) {
-        if (err && errlen) snprintf(err, errlen, "parameter m1 must be > 0");
+        message(err, errlen, "parameter m1 must be > 0", 0, 0);
         return -1;
     }
     if (!(p[5] > 0)) {
-        if (err && errlen) snprintf(err, errlen, "parameter I0 must be > 0");
+        message(err, errlen, "parameter I0 must be > 0", 0, 0);
         return -1;
     }
     if (!(p[6] > 0)) {
-        if (err && errlen) snprintf(err, errlen, "parameter I1 must be > 0");
+        message(err, errlen, "parameter I1 must be > 0", 0, 0);
         return -1;
     }
     if (!(p[7] >= 0)) {
-        if (err && errlen) snprintf(err, errlen, "parameter I1n must be >= 0");
+        message(err, errlen, "parameter I1n must be >= 0", 0, 0);
         return -1;
     }
     if (!(p[8] >= 0)) {
-        if (err && errlen) snprintf(err, errlen, "parameter I1r must be >= 0");
+        message(err, errlen, "parameter I1r must be >= 0", 0, 0);
         return -1;
     }
     if (!(p[9] >= 0)) {
-        if (err && errlen) snprintf(err, errlen, "parameter b0 must be >= 0");
+        message(err, errlen, "parameter b0 must be >= 0", 0, 0);
         return -1;
     }
     if (!(p[10] >= 0)) {
-        if (err && errlen) snprintf(err, errlen, "parameter b1 must be >= 0");
+        message(err, errlen, "parameter b1 must be >= 0", 0, 0);
         return -1;
     }
     if (!(p[11] >= 0)) {
-        if (err && errlen) snprintf(err, errlen, "parameter fc0 must be >= 0");
+        message(err, errlen, "parameter fc0 must be >= 0", 0, 0);
         return -1;
     }
     if (!(p[12] >= 0)) {
-        if (err && errlen) snprintf(err, errlen, "parameter fc1 must be >= 0");
+        message(err, errlen, "parameter fc1 must be >= 0", 0, 0);
         return -1;
     }
     if (!(p[13] > 0)) {
-        if (err && errlen) snprintf(err, errlen, "parameter v_eps must be > 0");
+        message(err, errlen, "parameter v_eps must be > 0", 0, 0);
         return -1;
     }
     if (!(p[14] >= 0)) {
-        if (err && errlen) snprintf(err, errlen, "parameter Rm must be >= 0");
+        message(err, errlen, "parameter Rm must be >= 0", 0, 0);
         return -1;
     }
     if (!(p[15] >= 0)) {
-        if (err && errlen) snprintf(err, errlen, "parameter km must be >= 0");
+        message(err, errlen, "parameter km must be >= 0", 0, 0);
         return -1;
     }
     if (!(p[16] > 0)) {
-        if (err && errlen) snprintf(err, errlen, "parameter Kg must be > 0");
+        message(err, errlen, "parameter Kg must be > 0", 0, 0);
         return -1;
     }
     if (!(p[17] > 0)) {
-        if (err && errlen) snprintf(err, errlen, "parameter eta must be > 0");
+        message(err, errlen, "parameter eta must be > 0", 0, 0);
         return -1;
     }
     if (!(p[18] > 0)) {
-        if (err && errlen) snprintf(err, errlen, "parameter u_max must be > 0");
+        message(err, errlen, "parameter u_max must be > 0", 0, 0);
         return -1;
     }
     if (p[17] > 1) {
-        if (err && errlen) snprintf(err, errlen, "parameter eta must be <= 1");
+        message(err, errlen, "parameter eta must be <= 1", 0, 0);
         return -1;
     }
     if (p[2] > p[3]) {
-        if (err && errlen) snprintf(err, errlen, "parameter l1 exceeds the pendulum length L1");
+        message(err, errlen, "parameter l1 exceeds the pendulum length L1", 0, 0);
         return -1;
     }
     return 0;

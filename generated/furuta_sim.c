@@ -143,17 +143,17 @@ static int run_closed_loop(int kind, double control_dt, long encoder_counts, con
     char err[512];
     long n, k;
     furuta_default_controller(&c, kind);
-    if (control_dt > 0 && control_dt != c.dt && !gain)   /* say so: the gain is not redesigned here */
+    if (control_dt > 0 && (furuta_real)control_dt != c.dt && !gain)   /* say so: the gain is not redesigned here */
         fprintf(stderr, "furuta_sim: note: the default LQR gain was designed for dt = %g s, not the "
                         "--control-dt %g s: pass a gain designed for it with --gain (furutagen control "
-                        "lqr --dt %g)\n", c.dt, control_dt, control_dt);
-    if (control_dt > 0) c.dt = control_dt;
+                        "lqr --dt %g)\n", (double)c.dt, control_dt, control_dt);
+    if (control_dt > 0) c.dt = (furuta_real)control_dt;
     if (gain) memcpy(c.K, gain, sizeof c.K);
     c.encoder_counts = encoder_counts;
-    if (t_final / c.dt > 5e6) return bad("more than 5e6 control samples (t-final / control-dt)", NULL);
+    if (t_final / (double)c.dt > 5e6) return bad("more than 5e6 control samples (t-final / control-dt)", NULL);
     opt->rtol = rtol > 0 ? rtol : opt->method == FURUTA_IDAS ? 1e-11 : 1e-09;
     opt->atol = atol > 0 ? atol : opt->method == FURUTA_IDAS ? 1e-11 : 1e-09;
-    n = furuta_closed_loop_samples(t_final, c.dt);
+    n = furuta_closed_loop_samples(t_final, (double)c.dt);
     x = (furuta_real *)malloc(sizeof(furuta_real) * FURUTA_NX * (size_t)(n + 1));
     u = (furuta_real *)malloc(sizeof(furuta_real) * (size_t)(n + 1));
     if (!x || !u) {
@@ -172,7 +172,7 @@ static int run_closed_loop(int kind, double control_dt, long encoder_counts, con
     }
     if (printf("t,theta0,theta1,dtheta0,dtheta1,u,tau,energy\n") < 0) n = -1;
     for (k = 0; k <= n; k++) {
-        double t = k == n ? t_final : (double)k * c.dt;
+        double t = k == n ? t_final : (double)k * (double)c.dt;
         const furuta_real *xk = x + FURUTA_NX * k;
         furuta_real ua, tau;
         furuta_actuator(xk, u[k], p, &ua, &tau);
@@ -184,7 +184,7 @@ static int run_closed_loop(int kind, double control_dt, long encoder_counts, con
     free(u);
     if (close_output()) return 1;
     fprintf(stderr, "furuta_sim: %s closed loop, %ld samples of %g s, %ld steps\n",
-            kind == FURUTA_CTRL_LQR ? "lqr" : "swingup", n, c.dt, stats.steps);
+            kind == FURUTA_CTRL_LQR ? "lqr" : "swingup", n, (double)c.dt, stats.steps);
     return 0;
 }
 

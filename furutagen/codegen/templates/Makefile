@@ -21,7 +21,7 @@ endif
 .PHONY: all clean
 all: libfuruta.a libfuruta.so furuta_sim
 
-%.o: %.c furuta.h furuta_control.h furuta_model.h
+%.o: %.c furuta.h furuta_control.h furuta_board.h furuta_model.h
 	$(CC) $(CFLAGS) $(STRICT) -c $< -o $@
 
 libfuruta.a: $(OBJS)

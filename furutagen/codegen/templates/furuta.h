@@ -33,9 +33,12 @@ extern "C" {
 typedef float furuta_real;
 /* FURUTA_MATH(cos)(x): the libm function of furuta_real (cosf in single precision) */
 #define FURUTA_MATH(fn) fn##f
+/* FURUTA_LIT(0.5): a literal of furuta_real (0.5f in single precision: no double on a board) */
+#define FURUTA_LIT(x) x##f
 #else
 typedef double furuta_real;
 #define FURUTA_MATH(fn) fn
+#define FURUTA_LIT(x) x
 #endif
 
 /* 1 if the library has the IDAS integrator (SUNDIALS). CMake's FURUTA_WITH_IDAS=OFF builds

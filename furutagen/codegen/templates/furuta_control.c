@@ -1,38 +1,39 @@
 /* @@BANNER@@ */
-/* The LQR balance, the energy swing-up and the sampled closed loop (see furuta_control.h). */
+/* The LQR balance and the energy swing-up (see furuta_control.h). A board file: no heap, no
+   stdio, and in single precision no double (float literals and the f variants of libm); the
+   closed loop with its integrators is furuta_loop.c. */
 #include "furuta_control.h"
 
 #include <math.h>
-#include <stdio.h>
 #include <string.h>
 
 #define NX FURUTA_NX
 @@PARAM_DEFINES@@
 
-static const double PI = 3.14159265358979323846;
+static const furuta_real PI = FURUTA_LIT(3.14159265358979323846);
 
 void furuta_default_controller(furuta_controller *c, int kind) {
-    /* designed by furutagen for the "@@PRESET@@" preset: @@CONTROL_DESIGN@@ */
+    /* designed by furutagen for @@CONTROL_PLANT@@: @@CONTROL_DESIGN@@ */
     static const furuta_real K[NX] = {@@LQR_K@@};
     memset(c, 0, sizeof *c);
     c->kind = kind;
-    c->dt = @@CONTROL_DT@@;
+    c->dt = FURUTA_LIT(@@CONTROL_DT@@);
     memcpy(c->K, K, sizeof K);
 @@SWINGUP_FIELDS@@
     c->encoder_counts = 0;
-    c->cutoff_hz = 50.0;
+    c->cutoff_hz = FURUTA_LIT(50.0);
 }
 
 furuta_real furuta_wrap(furuta_real angle) {
     /* pi - mod(pi - a, 2 pi), with the modulo taken into [0, 2 pi) */
-    double r = fmod(PI - (double)angle, 2 * PI);
+    furuta_real r = FURUTA_MATH(fmod)(PI - angle, 2 * PI);
     if (r < 0) r += 2 * PI;
-    return (furuta_real)(PI - r);
+    return PI - r;
 }
 
 static furuta_real quantise(furuta_real q, long counts) {
-    double step = 2 * PI / (double)counts;
-    return (furuta_real)(floor((double)q / step + 0.5) * step);
+    furuta_real step = 2 * PI / (furuta_real)counts;
+    return FURUTA_MATH(floor)(q / step + FURUTA_LIT(0.5)) * step;
 }
 
 void furuta_controller_reset(const furuta_controller *c, furuta_controller_state *s,
@@ -53,10 +54,10 @@ static void measure(const furuta_controller *c, furuta_controller_state *s, cons
         return;
     }
     {
-        double a = c->dt / (c->dt + 1.0 / (2 * PI * c->cutoff_hz));
+        furuta_real a = c->dt / (c->dt + 1 / (2 * PI * c->cutoff_hz));
         for (i = 0; i < FURUTA_NQ; i++) {
             furuta_real q = quantise(x[i], c->encoder_counts);
-            s->v[i] = (furuta_real)((double)s->v[i] + a * ((double)(q - s->last_q[i]) / c->dt - (double)s->v[i]));
+            s->v[i] = s->v[i] + a * ((q - s->last_q[i]) / c->dt - s->v[i]);
             s->last_q[i] = q;
             y[i] = q;
             y[FURUTA_NQ + i] = s->v[i];
@@ -103,12 +104,12 @@ static furuta_real swingup(const furuta_controller *c, furuta_controller_state *
     furuta_real J1 = p[FURUTA_P_I1] + p[FURUTA_P_m1] * p[FURUTA_P_l1] * p[FURUTA_P_l1];
     furuta_real mgl = p[FURUTA_P_m1] * p[FURUTA_P_g] * p[FURUTA_P_l1];
     furuta_real angle = furuta_wrap(x[1]);
-    furuta_real E = (furuta_real)0.5 * J1 * x[3] * x[3] + mgl * (FURUTA_MATH(cos)(x[1]) - 1);
+    furuta_real E = FURUTA_LIT(0.5) * J1 * x[3] * x[3] + mgl * (FURUTA_MATH(cos)(x[1]) - 1);
     furuta_real accel, u;
-    int near = fabs((double)(E - c->energy_ref)) < (double)c->catch_energy;
-    if (s->mode == FURUTA_MODE_SWING && fabs((double)angle) < (double)c->catch_angle && near)
+    int near = FURUTA_MATH(fabs)(E - c->energy_ref) < c->catch_energy;
+    if (s->mode == FURUTA_MODE_SWING && FURUTA_MATH(fabs)(angle) < c->catch_angle && near)
         s->mode = FURUTA_MODE_CATCH;
-    else if (s->mode == FURUTA_MODE_CATCH && fabs((double)angle) > (double)c->release_angle)
+    else if (s->mode == FURUTA_MODE_CATCH && FURUTA_MATH(fabs)(angle) > c->release_angle)
         s->mode = FURUTA_MODE_SWING;
     if (s->mode == FURUTA_MODE_CATCH) return lqr(c, x);
     accel = c->energy_gain * (c->energy_ref - E) * (-x[3] * FURUTA_MATH(cos)(x[1]))
@@ -124,74 +125,4 @@ furuta_real furuta_controller_step(const furuta_controller *c, furuta_controller
     furuta_real y[NX];
     measure(c, s, x, y);
     return c->kind == FURUTA_CTRL_LQR ? lqr(c, y) : swingup(c, s, p, y);
-}
-
-long furuta_closed_loop_samples(double t_final, double dt) {
-    return (long)ceil(t_final / dt - 1e-9);
-}
-
-int furuta_closed_loop(const furuta_real x0[NX], const furuta_real p[FURUTA_NP], const furuta_controller *c,
-                       double t_final, const furuta_options *opt, furuta_real *out_x, furuta_real *out_u,
-                       int *out_mode, furuta_real x_final[NX], furuta_stats *stats, char *err, size_t errlen) {
-    furuta_controller_state s;
-    furuta_real x[NX], out[NX];
-    long k, n;
-    int rc = 0;
-#if FURUTA_HAVE_IDAS
-    furuta_idas *idas = NULL;
-#endif
-    memset(stats, 0, sizeof *stats);
-    if (!(c->dt > 0) || !(t_final > 0) || !(t_final / c->dt < 1e9)) {
-        if (err && errlen) snprintf(err, errlen, "closed loop: need dt > 0, t_final > 0 and fewer than 1e9 samples");
-        return -1;
-    }
-    n = furuta_closed_loop_samples(t_final, c->dt);
-#if FURUTA_HAVE_IDAS
-    if (opt->method == FURUTA_IDAS && !(idas = furuta_idas_new(opt, err, errlen))) return -1;
-#endif
-    memcpy(x, x0, sizeof x);
-    furuta_controller_reset(c, &s, x0);
-    for (k = 0; k <= n && rc == 0; k++) {
-        double a = (double)k * c->dt, b = (double)(k + 1) * c->dt;
-        furuta_real u = furuta_controller_step(c, &s, p, x), u_applied, tau;
-        furuta_segment seg;
-        if (a > t_final || k == n) a = t_final;
-        if (b > t_final) b = t_final;
-        furuta_actuator(x, u, p, &u_applied, &tau);
-        if (out_x) memcpy(out_x + NX * k, x, sizeof x);
-        if (out_u) out_u[k] = u_applied;
-        if (out_mode) out_mode[k] = s.mode;
-        if (k == n) break;
-        seg.start = a;
-        seg.end = b;
-        seg.offset = (double)u_applied;
-        seg.amp = 0;
-        seg.freq = 0;
-        switch (opt->method) {
-        case FURUTA_DOPRI:
-            rc = furuta_dopri_segment(x, a, b, &seg, p, &b, 1, out, opt, stats, err, errlen);
-            break;
-        case FURUTA_RK4:
-            rc = furuta_rk4_segment(x, a, b, &seg, p, &b, 1, out, opt, stats, err, errlen);
-            break;
-#if FURUTA_HAVE_IDAS
-        case FURUTA_IDAS:
-            rc = furuta_idas_run(idas, x, a, b, &seg, p, &b, 1, out, stats, err, errlen);
-            break;
-#endif
-        default:
-            if (err && errlen) snprintf(err, errlen, "this method is not available in this build");
-            rc = -1;
-        }
-        if (rc == 0 && !(fabs((double)x[0]) < 1e300 && fabs((double)x[1]) < 1e300 && fabs((double)x[2]) < 1e300
-                         && fabs((double)x[3]) < 1e300)) {
-            if (err && errlen) snprintf(err, errlen, "closed loop: the state became non-finite at t = %g s", b);
-            rc = -4;
-        }
-    }
-#if FURUTA_HAVE_IDAS
-    furuta_idas_free(idas);
-#endif
-    if (x_final) memcpy(x_final, x, sizeof x);
-    return rc;
 }

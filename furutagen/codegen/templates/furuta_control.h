@@ -12,6 +12,8 @@
  *   +-swing_limit; caught by the LQR inside |wrap(th1)| < catch_angle with |E - Eref| <
  *   catch_energy, released beyond release_angle (hysteresis).
  * No heap, no globals: the state of a controller lives in furuta_controller_state.
+ * furuta_control.c is a board file (no stdio, no double in single precision); the closed loop
+ * below is furuta_loop.c (host: it runs the integrators).
  */
 #ifndef FURUTA_CONTROL_H
 #define FURUTA_CONTROL_H
@@ -27,12 +29,12 @@ typedef enum { FURUTA_MODE_SWING = 0, FURUTA_MODE_CATCH = 1 } furuta_controller_
 
 typedef struct {
     int kind;                 /* furuta_controller_kind */
-    double dt;                /* sample time, s */
+    furuta_real dt;           /* sample time, s */
     furuta_real K[FURUTA_NX]; /* u = -K x */
     furuta_real energy_gain, swing_limit, centre_gain, centre_damping;
     furuta_real catch_angle, release_angle, catch_energy, accel_limit, energy_ref;
     long encoder_counts;      /* 0: the controller sees the true state */
-    double cutoff_hz;         /* velocity filter cutoff (with encoders) */
+    furuta_real cutoff_hz;    /* velocity filter cutoff (with encoders), Hz */
 } furuta_controller;
 
 typedef struct {
