@@ -20,7 +20,9 @@ The controller protocol (what this layer runs; `furutagen.control` implements it
 - ``describe() -> dict`` — the ``controller`` block of summary.json.
 
 The whole loop can also run inside an engine that registers a ``closed_loop`` provider
-(`furutagen.sim.engines`; the generated C does).
+(`furutagen.sim.engines`; the generated C does). A controller that lives outside the process
+(``steps_outside_engine = True``: a firmware image in QEMU) is stepped from here on any engine,
+which then integrates each sample interval open loop (its ``open_loop`` provider).
 """
 from __future__ import annotations
 
@@ -137,7 +139,7 @@ def closed_loop(plant, controller, x0, t_final: float, engine: str = "idas",
     dt = controller.dt
     if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
         raise InputError(f"--control-dt must be a sample time > 0, got {dt!r}")
-    in_engine = engine not in PYTHON_ENGINES
+    in_engine = engine not in PYTHON_ENGINES and not getattr(controller, "steps_outside_engine", False)
     if in_engine and engine not in engines.names("closed_loop"):
         raise InputError(f"the sampled closed loop runs on the {', '.join(PYTHON_ENGINES)} and "
                          f"{', '.join(engines.names('closed_loop'))} engines, not {engine!r}")
@@ -160,7 +162,7 @@ def closed_loop(plant, controller, x0, t_final: float, engine: str = "idas",
                                  step)
     else:
         X, U, modes, stats = _run_python(plant, controller, encoders, x0, t, engine, method, rtol, atol,
-                                         max_steps, progress)
+                                         max_steps, progress, step)
     wall = time.perf_counter() - start
     if not np.all(np.isfinite(X)):
         raise SolverError(f"{engine}: the closed loop became non-finite")
@@ -174,10 +176,14 @@ def closed_loop(plant, controller, x0, t_final: float, engine: str = "idas",
     return result
 
 
-def _run_python(plant, controller, encoders, x0, t, engine, method, rtol, atol, max_steps, progress):
+def _run_python(plant, controller, encoders, x0, t, engine, method, rtol, atol, max_steps, progress,
+                step=1e-3):
     """The loop in Python: measure, control, hold, integrate one interval, for every sample."""
 
-    runner = python_engine(plant, engine, method, rtol, atol, max_steps)
+    if engine in PYTHON_ENGINES:
+        runner = python_engine(plant, engine, method, rtol, atol, max_steps)
+    else:       # a controller outside the process on an engine of a higher layer (the C)
+        runner = engines.get("open_loop", engine)(plant, rtol, atol, max_steps, method, min(step, controller.dt))
     dt, samples = controller.dt, len(t) - 1
     X = np.empty((samples + 1, 4))
     U = np.empty(samples + 1)

@@ -1,0 +1,252 @@
+"""Processor- and software-in-the-loop runs of a firmware image.
+
+PIL: the image runs in ``qemu-system-arm`` (or, for ``--target host``, as a host process) and is
+spoken to over its stdin/stdout (Arm semihosting under QEMU) in the frames of port_pil.c. Each
+sample the host turns the plant's state into the two encoder counts (the QUBE's: arm
+``c0 = round(theta0 / s)``, pendulum ``c1 = round((pi - theta1) / s)``, ``s = 2 pi / N``), the
+target maps them back, estimates the velocities, computes the command and returns it, and the
+host integrates the plant over the sample with the command held — the sampled loop of
+`furutagen.sim.closed_loop`, whose controller here is the target (`TargetController`).
+
+SIL: the plant runs on the target too (``furuta_board_plant_step``, RK4 in single precision); the
+target streams every sample's state, command and mode.
+
+Cost: the target reads SysTick before and after ``furuta_board_step`` (encoder mapping,
+estimator, controller). Under ``-icount shift=S`` QEMU advances virtual time by 2^S ns per
+instruction, so ticks are proportional to instructions; the ratio is measured on the target at
+start-up from blocks of 1000 and 2000 ``nop`` instructions, and the cost of one clock read is
+subtracted.
+The count is deterministic (the same image gives the same counts), and it is instructions, not
+cycles (QEMU models no pipeline, caches or flash wait states).
+"""
+from __future__ import annotations
+
+import math
+import os
+import select
+import struct
+import subprocess
+import tempfile
+import time
+
+import numpy as np
+
+from furutagen.core.errors import InputError, SolverError, ToolchainError
+
+MAGIC = 0x46555255
+CMD_SAMPLE, CMD_SIL, CMD_STOP = 1, 2, 3
+_HELLO = struct.Struct("<6I")
+_FRAME_OUT = struct.Struct("<i7i")
+_REPLY = struct.Struct("<fiI4f4fi")
+MODES = {0: "swing", 1: "catch"}
+
+
+class TargetProcess:
+    """A running firmware image (QEMU or the host build) and its frames; a context manager that
+    stops it on every exit path (the stop frame, then a wait, then a kill of this process only)."""
+
+    def __init__(self, command: list[str], timeout: float = 30.0):
+        self.command, self.timeout = command, timeout
+        self._err = tempfile.TemporaryFile()
+        try:
+            self.proc = subprocess.Popen(command, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                         stderr=self._err, bufsize=0)
+        except FileNotFoundError:
+            self._err.close()
+            raise ToolchainError(f"{command[0]} is not installed (Debian: apt-get install qemu-system-arm)") from None
+        magic, version, nop1000, nop2000, clock_read, _ = _HELLO.unpack(self._read(_HELLO.size))
+        if magic != MAGIC or version != 1:
+            self.close()
+            raise ToolchainError(f"the firmware answered {magic:#x} v{version}, not furutagen's port_pil v1")
+        self.nop1000, self.nop2000, self.clock_read = nop1000, nop2000, clock_read
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    @property
+    def ticks_per_instruction(self) -> float:
+        return (self.nop2000 - self.nop1000) / 1000.0
+
+    def instructions(self, ticks: int) -> float | None:
+        """Instructions of a measured step (None on the host, which has no counter)."""
+        tpi = self.ticks_per_instruction
+        return None if tpi <= 0 else round((ticks - self.clock_read) / tpi)
+
+    def _read(self, n: int) -> bytes:
+        fd, data, deadline = self.proc.stdout.fileno(), b"", time.monotonic() + self.timeout
+        while len(data) < n:
+            left = deadline - time.monotonic()
+            ready = select.select([fd], [], [], max(left, 0))[0] if left > 0 else []
+            if not ready:
+                raise SolverError(f"the target did not answer within {self.timeout:g} s ({self._stderr()})")
+            chunk = os.read(fd, n - len(data))
+            if not chunk:
+                raise SolverError(f"the target stopped ({self._stderr()})")
+            data += chunk
+        return data
+
+    def _stderr(self) -> str:
+        self._err.seek(0)
+        text = " ".join(self._err.read().decode(errors="replace").split())
+        return text[-300:] or "no message"
+
+    def send(self, cmd: int, *words) -> None:
+        w = list(words) + [0] * (7 - len(words))
+        try:
+            self.proc.stdin.write(_FRAME_OUT.pack(cmd, *w))
+        except (BrokenPipeError, OSError):
+            raise SolverError(f"the target stopped ({self._stderr()})") from None
+
+    def receive(self) -> dict:
+        r = _REPLY.unpack(self._read(_REPLY.size))
+        return {"u": r[0], "mode": r[1], "ticks": r[2], "x_hat": r[3:7], "x": r[7:11], "sample": r[11]}
+
+    def close(self) -> None:
+        if self.proc.poll() is None:
+            try:
+                self.proc.stdin.write(_FRAME_OUT.pack(CMD_STOP, *([0] * 7)))
+                self.proc.stdin.close()
+            except (BrokenPipeError, OSError):
+                pass
+            try:
+                self.proc.wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        self._err.close()
+
+
+def qube_counts(x, counts_per_rev: int) -> tuple[int, int]:
+    """The QUBE's encoder counts of the state x (the inverse of furuta_encoders_qube)."""
+    step = 2 * math.pi / counts_per_rev
+    return int(round(x[0] / step)), int(round((math.pi - x[1]) / step))
+
+
+class TargetController:
+    """The target as a controller of the sampled loop (`furutagen.sim.closed_loop`'s protocol).
+
+    It is a process outside Python, so the loop steps it from Python whatever the engine
+    (``steps_outside_engine``); each call sends the encoder counts of the true state and returns
+    the target's command. ``log`` keeps each sample's mode, estimate and cost.
+    """
+
+    steps_outside_engine = True
+
+    def __init__(self, target: TargetProcess, kind: str, dt: float, counts_per_rev: int, spec: dict,
+                 description: dict):
+        self.target, self.kind, self.dt, self.counts = target, kind, dt, counts_per_rev
+        self.spec, self.description = spec, description
+        self.mode = "swing" if kind == "swingup" else "catch"
+        self.K = spec["K"]
+        self.log: list[dict] = []
+        self._fresh = True
+
+    def reset(self) -> None:
+        self.log, self._fresh = [], True
+
+    def __call__(self, x) -> float:
+        c0, c1 = qube_counts(x, self.counts)
+        if self._fresh:                       # the first sample: the counts the board resets on
+            self.target.send(CMD_SAMPLE, c0, c1)
+            self._fresh = False
+        self.target.send(CMD_SAMPLE, c0, c1)
+        r = self.target.receive()
+        r["counts"] = (c0, c1)
+        self.log.append(r)
+        self.mode = MODES.get(r["mode"], "catch") if self.kind == "swingup" else "catch"
+        return float(r["u"])
+
+    def describe(self) -> dict:
+        out = {"kind": self.kind, "K": list(self.K), "dt": self.dt, **self.description}
+        if self.kind == "swingup":
+            out["settings"] = self.spec["settings"]
+        return out
+
+
+def cost_summary(target: TargetProcess, ticks, clock_hz: float, dt: float, cpi: float = 2.0) -> dict | None:
+    """Instructions per step (mean, worst, ...) and the budget check at ``clock_hz``."""
+    if target.ticks_per_instruction <= 0:
+        return None
+    n = np.array([target.instructions(t) for t in ticks])
+    worst = float(n.max())
+    budget = clock_hz * dt
+    return {"mean": float(n.mean()), "median": float(np.median(n)), "min": float(n.min()), "max": worst,
+            "p99": float(np.percentile(n, 99)), "steps": int(len(n)),
+            "ticks_per_instruction": target.ticks_per_instruction,
+            "clock_read_ticks_subtracted": target.clock_read,
+            "method": ("qemu-system-arm -icount shift=8 (deterministic): SysTick ticks around "
+                       "furuta_board_step (encoder mapping, estimator, controller), minus one clock read, "
+                       "divided by the ticks per instruction measured on the target (blocks of 2000 and 1000 "
+                       "nop instructions: the difference / 1000), rounded to whole instructions"),
+            "budget": {"clock_hz": clock_hz, "sample_time_s": dt, "cycles_per_sample": budget,
+                       "cycles_per_instruction_assumed": cpi, "worst_cycles_estimate": worst * cpi,
+                       "utilisation": worst * cpi / budget,
+                       "fits_with_half_margin": bool(worst * cpi <= 0.5 * budget),
+                       "note": (f"QEMU counts instructions, not cycles; {cpi:g} cycles per instruction "
+                                "is assumed as an upper bound for this code on a Cortex-M (single-cycle "
+                                "FPU multiply-add, 14-cycle divide and square root), to be confirmed "
+                                "with DWT->CYCCNT on the part")}}
+
+
+def run_pil(plant, target: TargetProcess, controller: TargetController, x0, t_final: float,
+            engine: str = "c", rtol=None, atol=None, method=None):
+    """The sampled loop with the target as its controller; a SimulationResult (trajectory and
+    summary as ``simulate --controller``)."""
+    from furutagen.sim.closed_loop import Encoders, closed_loop
+
+    result = closed_loop(plant, controller, x0, t_final, engine=engine, encoders=Encoders(), rtol=rtol,
+                         atol=atol, method=method)
+    result.controller["encoders"] = encoders_block(controller.counts, "on the target")
+    return result
+
+
+def encoders_block(counts_per_rev: int, where: str) -> dict:
+    return {"counts_per_rev": counts_per_rev, "resolution_rad": 2 * math.pi / counts_per_rev,
+            "mapping": "QUBE: theta0 = 2 pi c0 / N, theta1 = pi - 2 pi c1 / N (alpha = 0 hanging, "
+                       "counter-clockwise positive)",
+            "velocity_estimate": f"filtered backward difference of the quantised angles, {where}",
+            "cutoff_hz": 50.0}
+
+
+def run_sil(plant, target: TargetProcess, controller: TargetController, x0, t_final: float,
+            substeps: int = 4):
+    """The plant on the target as well: N + 1 samples streamed back; a SimulationResult."""
+    from furutagen.sim.closed_loop import summarize
+    from furutagen.sim.results import SimulationResult, sample_times, validate_x0
+
+    dt = controller.dt
+    n = math.ceil(t_final / dt - 1e-9)
+    if abs(n * dt - t_final) > 1e-9 * max(1.0, t_final):
+        raise InputError(f"--t-final must be a whole number of samples ({dt:g} s) for the on-target plant")
+    if not 1 <= substeps <= 1000:
+        raise InputError(f"the on-target RK4 substeps must be in [1, 1000], got {substeps}")
+    x0 = validate_x0(x0)
+    bits = [struct.unpack("<i", struct.pack("<f", v))[0] for v in x0]
+    start = time.perf_counter()
+    target.send(CMD_SIL, *bits, n, substeps)
+    log = [target.receive() for _ in range(n + 1)]
+    wall = time.perf_counter() - start
+    controller.log = log
+    t = sample_times(t_final, dt)
+    X = np.array([r["x"] for r in log], dtype=float)
+    U = np.array([r["u"] for r in log], dtype=float)
+    if not np.all(np.isfinite(X)):
+        raise SolverError("the on-target plant became non-finite")
+    modes = [MODES.get(r["mode"], "catch") if controller.kind == "swingup" else "catch" for r in log]
+    tau = plant.torque(U, X[:, 2])
+    energy = np.array(plant.casadi.energy.map(len(t))(X.T, plant.params.vector())).reshape(-1)
+
+    class _NoEncoders:
+        @staticmethod
+        def describe():
+            return encoders_block(controller.counts, "on the target (the plant on the target too)")
+
+    summary = summarize(plant, controller, _NoEncoders, t, X, U, modes)
+    stats = {"samples": n, "rk4_substeps_per_sample": substeps, "integrator": "RK4 on the target, single precision"}
+    result = SimulationResult("sil", plant, tuple(x0), f"controller:{controller.kind}", float(t_final), 0.0, 0.0,
+                              "rk4", t, X, U, tau, energy, stats, wall, [], summary)
+    result.mode = np.array(modes)
+    return result

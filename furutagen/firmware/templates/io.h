@@ -1,0 +1,20 @@
+/* @@BANNER@@ */
+/* io.h - the byte channel to the host of a processor-in-the-loop run and a step counter:
+   io_qemu.c (semihosting and SysTick under QEMU) or io_host.c (stdin/stdout, no counter). */
+#ifndef FIRMWARE_IO_H
+#define FIRMWARE_IO_H
+
+/* 0 on success. */
+int io_init(void);
+/* Exactly n bytes from the host: 0, or -1 when the host has gone. */
+int io_read(void *buf, int n);
+void io_write(const void *buf, int n);
+/* A free-running up-counter (QEMU -icount: SysTick, 24 bits) and its mask; 0 on the host. */
+unsigned long io_clock(void);
+unsigned long io_clock_mask(void);
+/* Counter ticks of blocks of 1000 and 2000 nop instructions (their difference is 1000
+   instructions: it turns ticks into instructions under -icount). */
+void io_calibrate(unsigned long *nop1000, unsigned long *nop2000);
+void io_exit(void);
+
+#endif
