@@ -15,6 +15,7 @@ from furutagen.cli import (  # noqa: F401
                            analysis_commands,
                            codegen_commands,
                            control_commands,
+                           firmware_commands,
                            identify_commands,
                            model_commands,
                            report_commands,

@@ -14,7 +14,7 @@ target streams every sample's state, command and mode.
 Cost: the target reads SysTick before and after ``furuta_board_step`` (encoder mapping,
 estimator, controller). Under ``-icount shift=S`` QEMU advances virtual time by 2^S ns per
 instruction, so ticks are proportional to instructions; the ratio is measured on the target at
-start-up from blocks of 1000 and 2000 ``nop`` instructions, and the cost of one clock read is
+start-up from 1000 and 2000 instructions of a counted loop, and the cost of one clock read is
 subtracted.
 The count is deterministic (the same image gives the same counts), and it is instructions, not
 cycles (QEMU models no pipeline, caches or flash wait states).
@@ -54,11 +54,11 @@ class TargetProcess:
         except FileNotFoundError:
             self._err.close()
             raise ToolchainError(f"{command[0]} is not installed (Debian: apt-get install qemu-system-arm)") from None
-        magic, version, nop1000, nop2000, clock_read, _ = _HELLO.unpack(self._read(_HELLO.size))
+        magic, version, ticks_1000, ticks_2000, clock_read, _ = _HELLO.unpack(self._read(_HELLO.size))
         if magic != MAGIC or version != 1:
             self.close()
             raise ToolchainError(f"the firmware answered {magic:#x} v{version}, not furutagen's port_pil v1")
-        self.nop1000, self.nop2000, self.clock_read = nop1000, nop2000, clock_read
+        self.ticks_1000, self.ticks_2000, self.clock_read = ticks_1000, ticks_2000, clock_read
 
     def __enter__(self):
         return self
@@ -68,7 +68,7 @@ class TargetProcess:
 
     @property
     def ticks_per_instruction(self) -> float:
-        return (self.nop2000 - self.nop1000) / 1000.0
+        return (self.ticks_2000 - self.ticks_1000) / 1000.0
 
     def instructions(self, ticks: int) -> float | None:
         """Instructions of a measured step (None on the host, which has no counter)."""
@@ -179,8 +179,8 @@ def cost_summary(target: TargetProcess, ticks, clock_hz: float, dt: float, cpi: 
             "clock_read_ticks_subtracted": target.clock_read,
             "method": ("qemu-system-arm -icount shift=8 (deterministic): SysTick ticks around "
                        "furuta_board_step (encoder mapping, estimator, controller), minus one clock read, "
-                       "divided by the ticks per instruction measured on the target (blocks of 2000 and 1000 "
-                       "nop instructions: the difference / 1000), rounded to whole instructions"),
+                       "divided by the ticks per instruction measured on the target (2000 and 1000 "
+                       "instructions of a counted loop: the difference / 1000), rounded to whole instructions"),
             "budget": {"clock_hz": clock_hz, "sample_time_s": dt, "cycles_per_sample": budget,
                        "cycles_per_instruction_assumed": cpi, "worst_cycles_estimate": worst * cpi,
                        "utilisation": worst * cpi / budget,

@@ -12,9 +12,9 @@ void io_write(const void *buf, int n);
 /* A free-running up-counter (QEMU -icount: SysTick, 24 bits) and its mask; 0 on the host. */
 unsigned long io_clock(void);
 unsigned long io_clock_mask(void);
-/* Counter ticks of blocks of 1000 and 2000 nop instructions (their difference is 1000
-   instructions: it turns ticks into instructions under -icount). */
-void io_calibrate(unsigned long *nop1000, unsigned long *nop2000);
+/* Counter ticks of 1000 and of 2000 instructions of a counted loop plus the same overhead (their
+   difference is 1000 instructions: it turns ticks into instructions under -icount). */
+void io_calibrate(unsigned long *ticks_1000, unsigned long *ticks_2000);
 void io_exit(void);
 
 #endif

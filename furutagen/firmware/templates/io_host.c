@@ -39,9 +39,9 @@ unsigned long io_clock_mask(void) {
     return 0;
 }
 
-void io_calibrate(unsigned long *nop1000, unsigned long *nop2000) {
-    *nop1000 = 0;
-    *nop2000 = 0;
+void io_calibrate(unsigned long *ticks_1000, unsigned long *ticks_2000) {
+    *ticks_1000 = 0;
+    *ticks_2000 = 0;
 }
 
 void io_exit(void) {

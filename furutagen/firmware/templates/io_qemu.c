@@ -67,16 +67,17 @@ unsigned long io_clock_mask(void) {
     return 0xFFFFFFUL;
 }
 
-void io_calibrate(unsigned long *nop1000, unsigned long *nop2000) {
-    unsigned long a, b, c, d;
-    a = io_clock();
-    __asm__ volatile(".rept 1000\n\tnop\n\t.endr" ::: "memory");
+/* n passes of a two-instruction loop (subs, bne): 2 n instructions plus a constant */
+static unsigned long spin(unsigned long n) {
+    unsigned long a = io_clock(), b;
+    __asm__ volatile("1:\n\tsubs %0, %0, #1\n\tbne 1b" : "+r"(n) : : "cc");
     b = io_clock();
-    c = io_clock();
-    __asm__ volatile(".rept 2000\n\tnop\n\t.endr" ::: "memory");
-    d = io_clock();
-    *nop1000 = (b - a) & 0xFFFFFFUL;
-    *nop2000 = (d - c) & 0xFFFFFFUL;
+    return (b - a) & 0xFFFFFFUL;
+}
+
+void io_calibrate(unsigned long *ticks_1000, unsigned long *ticks_2000) {
+    *ticks_1000 = spin(500);          /* 1000 loop instructions */
+    *ticks_2000 = spin(1000);         /* 2000: the difference is 1000 instructions */
 }
 
 void io_exit(void) {

@@ -4,7 +4,7 @@
  * loop of main.c through io.h in little-endian 32-bit words.
  *
  * target -> host, once, 6 words: magic 0x46555255, version 1, counter ticks of 1000 and of 2000
- *   nops (io_calibrate), ticks of one port_clock() read as main.c makes it, 0
+ *   loop instructions (io_calibrate), ticks of one port_clock() read as main.c makes it, 0
  * host -> target, 8 words:   cmd, w1 .. w7
  *   cmd 1  PIL sample: w1, w2 = the arm and pendulum counts (the first frame: the reset)
  *   cmd 2  SIL run (the plant on the target): w1..w4 = x0 (float bits), w5 = samples N,
@@ -42,16 +42,16 @@ static int read_frame(word w[8]) {
 
 int port_init(void) {
     word hello[6];
-    unsigned long nop1000, nop2000, a, b;
+    unsigned long ticks_1000, ticks_2000, a, b;
     unsigned long (*volatile clock)(void) = port_clock;   /* called as main.c calls it */
     if (sizeof(word) != 4 || io_init() != 0) return -1;
-    io_calibrate(&nop1000, &nop2000);
+    io_calibrate(&ticks_1000, &ticks_2000);
     a = clock();
     b = clock();
     hello[0].u = 0x46555255UL;
     hello[1].u = 1;
-    hello[2].u = (uint32_t)nop1000;
-    hello[3].u = (uint32_t)nop2000;
+    hello[2].u = (uint32_t)ticks_1000;
+    hello[3].u = (uint32_t)ticks_2000;
     hello[4].u = (uint32_t)((b - a) & io_clock_mask());  /* the cost of reading the clock */
     hello[5].u = 0;
     io_write(hello, (int)sizeof hello);

@@ -1,0 +1,61 @@
+"""The firmware job: render, build and measure a project in a folder; run its image in the loop."""
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+from furutagen.core.errors import VerificationError
+from furutagen.firmware import build, pil, project
+from furutagen.firmware.targets import Target
+
+#: Where the in-the-loop runs start by default: hanging, nudged 0.05 rad (at rest exactly hanging
+#: the energy pump has nothing to pump).
+DEFAULT_X0 = (0.0, math.pi - 0.05, 0.0, 0.0)
+
+
+def build_project(folder: Path, plant, spec: dict, target: Target, info: dict, counts_per_rev: int = 2048,
+                  kind: str = "swingup") -> dict:
+    """Write the project into ``folder``, build it, and return SIZE.json's measurements.
+
+    Raises `VerificationError` if a board object references a forbidden symbol (software double,
+    the heap, stdio, files)."""
+    from furutagen.core.files import write_folder
+
+    files = project.project_files(plant, spec, target, info, counts_per_rev, kind)
+    write_folder(folder, files)
+    build.make(folder, target)
+    sizes = build.measure(folder, target)
+    bad = sizes["symbols"]["forbidden"]
+    if bad:
+        raise VerificationError("board objects reference forbidden symbols: "
+                                + "; ".join(f"{o}: {', '.join(s)}" for o, s in bad.items()))
+    return {"target": target.name, "machine": target.machine, "description": target.description,
+            "plant": info, "controller": kind, "counts_per_rev": counts_per_rev, "dt": float(spec["dt"]),
+            **sizes}
+
+
+def image_command(folder: Path, target: Target) -> list[str]:
+    image = Path(folder) / "furuta_fw.elf"
+    return [str(image)] if target.is_host else project.qemu_command(target, image)
+
+
+def run_in_loop(folder: Path, plant, spec: dict, target: Target, counts_per_rev: int = 2048,
+                kind: str = "swingup", x0=DEFAULT_X0, t_final: float = 8.0, engine: str = "c",
+                sil: bool = False, clock_hz: float | None = None, substeps: int = 4):
+    """Run the built image in the loop (PIL: the host integrates the plant on ``engine``; SIL: the
+    plant on the target). Returns (SimulationResult, the instructions-per-step block or None)."""
+    clock_hz = target.clock_hz if clock_hz is None else clock_hz
+    where = "qemu-system-arm -M " + target.machine if not target.is_host else "the host build"
+    with pil.TargetProcess(image_command(folder, target)) as proc:
+        controller = pil.TargetController(proc, kind, float(spec["dt"]), counts_per_rev, spec,
+                                          {"target": target.name, "runs_in": where,
+                                           "loop": "software in the loop (plant on the target)" if sil
+                                           else "processor in the loop (plant on the host)"})
+        if sil:
+            result = pil.run_sil(plant, proc, controller, x0, t_final, substeps)
+        else:
+            result = pil.run_pil(plant, proc, controller, x0, t_final, engine=engine)
+        ticks = [r["ticks"] for r in controller.log]
+        cost = pil.cost_summary(proc, ticks, clock_hz or 1.0, float(spec["dt"])) if not target.is_host else None
+    result.firmware_log = controller.log
+    return result, cost
