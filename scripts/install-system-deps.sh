@@ -1,13 +1,16 @@
 #!/bin/sh
-# Installs the C-side dependencies (gcc, make, cmake, SUNDIALS 6.4 from Debian) when missing.
-# As root it installs it; otherwise it prints the one line to run.
+# Installs the C-side dependencies when missing: gcc, make, cmake, SUNDIALS 6.4 from Debian, and
+# for the firmware (issue 24) the Arm cross compiler, newlib and QEMU's Arm system emulator.
+# As root it installs them; otherwise it prints the one line to run.
+PACKAGES="gcc make cmake libsundials-dev gcc-arm-none-eabi libnewlib-arm-none-eabi qemu-system-arm"
 if dpkg -s libsundials-dev >/dev/null 2>&1 && command -v gcc >/dev/null 2>&1 \
-        && command -v cmake >/dev/null 2>&1; then
+        && command -v cmake >/dev/null 2>&1 && command -v arm-none-eabi-gcc >/dev/null 2>&1 \
+        && dpkg -s libnewlib-arm-none-eabi >/dev/null 2>&1 && command -v qemu-system-arm >/dev/null 2>&1; then
     exit 0
 fi
 if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then
-    echo "installing gcc, make, cmake and libsundials-dev (SUNDIALS) with apt-get ..."
-    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq gcc make cmake libsundials-dev >/dev/null
+    echo "installing $PACKAGES with apt-get ..."
+    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $PACKAGES >/dev/null
 else
-    echo "note: the C tests need SUNDIALS; install it with: sudo apt-get install gcc make cmake libsundials-dev"
+    echo "note: the C and firmware tests need these Debian packages; install them with: sudo apt-get install $PACKAGES"
 fi

@@ -6,12 +6,18 @@ CC      = @@CC@@
 SIZE    = @@SIZE@@
 CPU     = @@CPU_FLAGS@@
 PORT   ?= pil
+# MATH=fw: fw_mathf.c's sinf, cosf, tanhf (the same bits on the target and the host build);
+# MATH=libm: the toolchain's libm
+MATH   ?= fw
 # The board files: strict single precision, freestanding (no heap, no stdio, no double).
 BOARD_FLAGS = -std=c99 -Wall -Wextra -Werror -pedantic -Wdouble-promotion -fsingle-precision-constant -ffreestanding
 APP_FLAGS   = -std=c99 -Wall -Wextra -Werror -pedantic -Wdouble-promotion@@APP_EXTRA@@
 CFLAGS  = $(CPU) -O2 -ffunction-sections -fdata-sections -Iboard -I.
 BOARD_OBJS = board/furuta.o board/furuta_model.o board/furuta_control.o board/furuta_board.o
 APP_OBJS   = main.o port_$(PORT).o @@IO_OBJS@@
+ifeq ($(MATH),fw)
+APP_OBJS  += fw_mathf.o
+endif
 LDFLAGS = $(CPU) @@LDFLAGS@@
 LDLIBS  = @@LDLIBS@@
 
@@ -23,6 +29,9 @@ board/%.o: board/%.c $(wildcard board/*.h)
 
 %.o: %.c port.h io.h $(wildcard board/*.h)
 	$(CC) $(CFLAGS) $(APP_FLAGS) -c $< -o $@
+
+fw_mathf.o: fw_mathf.c
+	$(CC) $(CFLAGS) $(APP_FLAGS) -fno-builtin -c $< -o $@
 
 furuta_fw.elf: $(APP_OBJS) $(BOARD_OBJS) @@LINK_DEPS@@
 	$(CC) $(LDFLAGS) -o $@ $(APP_OBJS) $(BOARD_OBJS) $(LDLIBS)
