@@ -23,7 +23,8 @@ from functools import lru_cache
 from importlib import metadata
 from pathlib import Path
 
-PACKAGE = Path(__file__).resolve().parent
+MODEL_DIR = Path(__file__).resolve().parent        # furutagen/model
+PACKAGE = MODEL_DIR.parent                          # furutagen: every source the generated C depends on
 #: Modules whose source decides the CasADi Functions of a hand-derived plant.
 MODEL_SOURCES = ("symbols.py", "dynamics.py", "derivation.py", "plant.py", "params.py",
                  "casadi_model.py", "modelcache.py")
@@ -53,8 +54,8 @@ def _versions() -> dict:
     return out
 
 
-def _source_bytes(names) -> bytes:
-    return b"".join(n.encode() + b"\0" + (PACKAGE / n).read_bytes() + b"\0" for n in names)
+def _source_bytes(names, root: Path = PACKAGE) -> bytes:
+    return b"".join(n.encode() + b"\0" + (root / n).read_bytes() + b"\0" for n in names)
 
 
 @lru_cache(maxsize=None)
@@ -71,7 +72,7 @@ def _digest(parts: bytes) -> str:
 def model_key() -> str:
     """Hash of the versions and `MODEL_SOURCES` (the folder name under ``models/``)."""
     v = _versions()
-    return _digest(repr(sorted(v.items())).encode() + _source_bytes(MODEL_SOURCES))
+    return _digest(repr(sorted(v.items())).encode() + _source_bytes(MODEL_SOURCES, MODEL_DIR))
 
 
 def c_key() -> str:
