@@ -25,7 +25,7 @@ TARGET_CHOICES = ("cortex-m4f", "cortex-m7", "cortex-m33", "host")
 @click.option("--pil", is_flag=True, help="Run the image in the loop (qemu-system-arm; the host integrates "
               "the plant) and write trajectory.csv, summary.json and the figures.")
 @click.option("--sil", is_flag=True, help="Also run with the plant on the target (software in the loop): sil/.")
-@click.option("--x0", default=None, help="Initial state th0,th1,dth0,dth1 of the runs (default 0,pi-0.05,0,0).")
+@click.option("--x0", default=None, help="Initial state th0,th1,dth0,dth1 of the runs (default: swingup 0,pi-0.05,0,0; lqr 0,0.2,0,0).")
 @click.option("--t-final", default=8.0, show_default=True, type=float, help="Duration of the runs, s.")
 @click.option("--engine", type=click.Choice(["c", "idas", "cvodes", "scipy"]), default="c", show_default=True,
               help="The host's plant integrator in the PIL run (c: the generated dopri, double).")
@@ -63,7 +63,10 @@ def firmware(model, preset, params_file, sets, u_max, target, out_dir, controlle
         raise InputError(f"--control-dt must be a sample time > 0, got {control_dt!r}")
     if not (math.isfinite(t_final) and 0 < t_final <= 600):
         raise InputError(f"--t-final must be in (0, 600] s, got {t_final!r}")
-    state = parse_x0(x0) if x0 is not None else job.DEFAULT_X0
+    if x0 is not None:
+        state = parse_x0(x0)
+    else:
+        state = job.DEFAULT_X0 if controller == "swingup" else job.DEFAULT_X0_LQR
     check_output_dir(out_dir)
     build.tools(tgt)                              # a missing cross compiler fails before any work
     spec = controller_spec(plant, dt=control_dt)  # designed here, rendered by codegen
@@ -90,6 +93,8 @@ def firmware(model, preset, params_file, sets, u_max, target, out_dir, controlle
                 results[name] = (result, cost)
                 c = result.controller
                 caught = "not caught" if c["catch_time"] is None else f"caught at {c['catch_time']:.6g} s"
+                if c["kind"] == "lqr":      # no swing phase: nothing to catch
+                    caught = "balancing"
                 held = ("not held within 2 deg" if c["settled_time"] is None
                         else f"within 2 deg from {c['settled_time']:.6g} s")
                 say(f"  {name.upper()}: {caught}, {held}, peak |u| {c['peak_u']:.3g} {plant.input_unit}")

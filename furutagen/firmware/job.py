@@ -8,9 +8,10 @@ from furutagen.core.errors import VerificationError
 from furutagen.firmware import build, pil, project
 from furutagen.firmware.targets import Target
 
-#: Where the in-the-loop runs start by default: hanging, nudged 0.05 rad (at rest exactly hanging
-#: the energy pump has nothing to pump).
+#: Where the in-the-loop runs start by default: the swing-up hanging, nudged 0.05 rad (at rest
+#: exactly hanging the energy pump has nothing to pump); the LQR balance 0.2 rad from upright.
 DEFAULT_X0 = (0.0, math.pi - 0.05, 0.0, 0.0)
+DEFAULT_X0_LQR = (0.0, 0.2, 0.0, 0.0)
 
 
 def build_project(folder: Path, plant, spec: dict, target: Target, info: dict, counts_per_rev: int = 2048,
