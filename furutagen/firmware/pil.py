@@ -200,7 +200,18 @@ def run_pil(plant, target: TargetProcess, controller: TargetController, x0, t_fi
     result = closed_loop(plant, controller, x0, t_final, engine=engine, encoders=Encoders(), rtol=rtol,
                          atol=atol, method=method)
     result.controller["encoders"] = encoders_block(controller.counts, "on the target")
+    result.controller["estimator"] = estimator_block(result.x, controller.log)
     return result
+
+
+def estimator_block(X, log) -> dict:
+    """summary.json's ``estimator`` block of a run on the target: the target's own estimates
+    (x_hat, single precision) against the true state."""
+    X_hat = np.array([r["x_hat"] for r in log], dtype=float)
+    rms = np.sqrt(np.mean((X_hat - np.asarray(X)) ** 2, axis=0))
+    return {"kind": "diff", "law": "filtered backward difference of the quantised angles, on the target",
+            "cutoff_hz": 50.0, "rms_error": dict(zip(("theta0", "theta1", "dtheta0", "dtheta1"), rms.tolist())),
+            "rms_error_definition": "sqrt(mean((x_hat - x)^2)) over every sample of the run, per state"}
 
 
 def encoders_block(counts_per_rev: int, where: str) -> dict:
@@ -245,6 +256,7 @@ def run_sil(plant, target: TargetProcess, controller: TargetController, x0, t_fi
             return encoders_block(controller.counts, "on the target (the plant on the target too)")
 
     summary = summarize(plant, controller, _NoEncoders, t, X, U, modes)
+    summary["estimator"] = estimator_block(X, log)
     stats = {"samples": n, "rk4_substeps_per_sample": substeps, "integrator": "RK4 on the target, single precision"}
     result = SimulationResult("sil", plant, tuple(x0), f"controller:{controller.kind}", float(t_final), 0.0, 0.0,
                               "rk4", t, X, U, tau, energy, stats, wall, [], summary)

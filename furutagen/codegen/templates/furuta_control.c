@@ -1,7 +1,7 @@
 /* @@BANNER@@ */
-/* The LQR balance and the energy swing-up (see furuta_control.h). A board file: no heap, no
-   stdio, and in single precision no double (float literals and the f variants of libm); the
-   closed loop with its integrators is furuta_loop.c. */
+/* The LQR balance, the energy swing-up and the estimators (see furuta_control.h). A board file:
+   no heap, no stdio, and in single precision no double (float literals and the f variants of
+   libm); the closed loop with its integrators is furuta_loop.c. */
 #include "furuta_control.h"
 
 #include <math.h>
@@ -36,14 +36,46 @@ static furuta_real quantise(furuta_real q, long counts) {
     return FURUTA_MATH(floor)(q / step + FURUTA_LIT(0.5)) * step;
 }
 
+void furuta_estimator_reset(const furuta_controller *c, furuta_controller_state *s,
+                            const furuta_real q0[FURUTA_NQ]) {
+    int i;
+    (void)c;
+    for (i = 0; i < NX; i++) s->xhat[i] = i < FURUTA_NQ ? q0[i] : 0;
+    s->started = 0;
+}
+
+void furuta_estimator_update(const furuta_controller *c, furuta_controller_state *s,
+                             const furuta_real q[FURUTA_NQ], furuta_real u_prev, furuta_real xhat[NX]) {
+    /* x- = x_eq + Ad (x_hat - x_eq) + Bd u_prev, x_eq = (0, 2 pi k, 0, 0) nearest x_hat */
+    furuta_real up = 2 * PI * FURUTA_MATH(floor)(s->xhat[1] / (2 * PI) + FURUTA_LIT(0.5));
+    furuta_real e[NX], prior[NX];
+    int i, j;
+    for (i = 0; i < NX; i++) e[i] = s->xhat[i];
+    e[1] = e[1] - up;
+    for (i = 0; i < NX; i++) {
+        furuta_real acc = c->Bd[i] * u_prev;
+        for (j = 0; j < NX; j++) acc += c->Ad[NX * i + j] * e[j];
+        prior[i] = acc;
+    }
+    prior[1] = prior[1] + up;
+    for (i = 0; i < NX; i++)
+        s->xhat[i] = prior[i] + c->L[FURUTA_NQ * i] * (q[0] - prior[0]) + c->L[FURUTA_NQ * i + 1] * (q[1] - prior[1]);
+    memcpy(xhat, s->xhat, sizeof(furuta_real) * NX);
+}
+
 void furuta_controller_reset(const furuta_controller *c, furuta_controller_state *s,
                              const furuta_real x0[NX]) {
     int i;
+    furuta_real q0[FURUTA_NQ];
     s->mode = c->kind == FURUTA_CTRL_LQR ? FURUTA_MODE_CATCH : FURUTA_MODE_SWING;
     for (i = 0; i < FURUTA_NQ; i++) {
         s->last_q[i] = c->encoder_counts > 0 ? quantise(x0[i], c->encoder_counts) : x0[i];
         s->v[i] = 0;
+        q0[i] = s->last_q[i];
     }
+    furuta_estimator_reset(c, s, q0);
+    s->u_prev = 0;
+    s->u_ff = 0;
 }
 
 static void measure(const furuta_controller *c, furuta_controller_state *s, const furuta_real x[NX],
@@ -51,6 +83,14 @@ static void measure(const furuta_controller *c, furuta_controller_state *s, cons
     int i;
     if (c->encoder_counts <= 0) {
         memcpy(y, x, sizeof(furuta_real) * NX);
+        return;
+    }
+    if (c->estimator == FURUTA_EST_KALMAN) {
+        furuta_real q[FURUTA_NQ];
+        for (i = 0; i < FURUTA_NQ; i++) q[i] = quantise(x[i], c->encoder_counts);
+        if (s->started) furuta_estimator_update(c, s, q, s->u_prev, y);
+        else memcpy(y, s->xhat, sizeof(furuta_real) * NX);   /* the first sample: (q0, 0, 0) */
+        s->started = 1;
         return;
     }
     {
@@ -80,14 +120,14 @@ static furuta_real input_for_arm_acceleration(const furuta_real p[FURUTA_NP], co
                                               furuta_real accel) {
     furuta_real M[4], C[4], G[2], h[2], dd1, tau;
     int i;
+    /* the design model is the smooth plant (Coulomb friction out; its feedforward is separate) */
     furuta_mass(x, p, M);      /* column-major */
     furuta_coriolis(x, p, C);
     furuta_gravity(x, p, G);
     for (i = 0; i < 2; i++) {
         furuta_real v = x[2 + i];
         furuta_real b = i == 0 ? p[FURUTA_P_b0] : p[FURUTA_P_b1];
-        furuta_real fc = i == 0 ? p[FURUTA_P_fc0] : p[FURUTA_P_fc1];
-        h[i] = C[i] * x[2] + C[i + 2] * x[3] + G[i] + b * v + fc * FURUTA_MATH(tanh)(v / p[FURUTA_P_v_eps]);
+        h[i] = C[i] * x[2] + C[i + 2] * x[3] + G[i] + b * v;   /* the smooth model: no Coulomb term */
     }
     dd1 = -(M[1] * accel + h[1]) / M[3];
     tau = M[0] * accel + M[2] * dd1 + h[0];
@@ -105,14 +145,17 @@ static furuta_real swingup(const furuta_controller *c, furuta_controller_state *
     furuta_real mgl = p[FURUTA_P_m1] * p[FURUTA_P_g] * p[FURUTA_P_l1];
     furuta_real angle = furuta_wrap(x[1]);
     furuta_real E = FURUTA_LIT(0.5) * J1 * x[3] * x[3] + mgl * (FURUTA_MATH(cos)(x[1]) - 1);
-    furuta_real accel, u;
+    furuta_real accel, u, w;
     int near = FURUTA_MATH(fabs)(E - c->energy_ref) < c->catch_energy;
     if (s->mode == FURUTA_MODE_SWING && FURUTA_MATH(fabs)(angle) < c->catch_angle && near)
         s->mode = FURUTA_MODE_CATCH;
     else if (s->mode == FURUTA_MODE_CATCH && FURUTA_MATH(fabs)(angle) > c->release_angle)
         s->mode = FURUTA_MODE_SWING;
     if (s->mode == FURUTA_MODE_CATCH) return lqr(c, x);
-    accel = c->energy_gain * (c->energy_ref - E) * (-x[3] * FURUTA_MATH(cos)(x[1]))
+    w = -x[3] * FURUTA_MATH(cos)(x[1]);
+    if (E < -2 * mgl * (1 - c->start_band) && FURUTA_MATH(fabs)(w) < c->start_rate)
+        w = w < 0 ? -c->start_rate : c->start_rate;      /* the kick from the hanging rest */
+    accel = c->energy_gain * (c->energy_ref - E) * w
             - c->centre_gain * furuta_wrap(x[0]) - c->centre_damping * x[2];
     if (accel > c->accel_limit) accel = c->accel_limit;
     if (accel < -c->accel_limit) accel = -c->accel_limit;
@@ -122,7 +165,13 @@ static furuta_real swingup(const furuta_controller *c, furuta_controller_state *
 
 furuta_real furuta_controller_step(const furuta_controller *c, furuta_controller_state *s,
                                    const furuta_real p[FURUTA_NP], const furuta_real x[NX]) {
-    furuta_real y[NX];
+    furuta_real y[NX], u, lim = p[FURUTA_P_u_max];
     measure(c, s, x, y);
-    return c->kind == FURUTA_CTRL_LQR ? lqr(c, y) : swingup(c, s, p, y);
+    memcpy(s->xhat, y, sizeof y);
+    u = c->kind == FURUTA_CTRL_LQR ? lqr(c, y) : swingup(c, s, p, y);
+    s->u_ff = c->ff_amplitude != 0 ? c->ff_amplitude * FURUTA_MATH(tanh)(y[2] / c->ff_width) : 0;
+    u += s->u_ff;
+    /* what the plant will apply (its saturation), for the estimator's next prediction */
+    s->u_prev = u > lim ? lim : u < -lim ? -lim : u;
+    return u;
 }

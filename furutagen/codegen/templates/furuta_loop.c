@@ -17,6 +17,14 @@ long furuta_closed_loop_samples(double t_final, double dt) {
 int furuta_closed_loop(const furuta_real x0[NX], const furuta_real p[FURUTA_NP], const furuta_controller *c,
                        double t_final, const furuta_options *opt, furuta_real *out_x, furuta_real *out_u,
                        int *out_mode, furuta_real x_final[NX], furuta_stats *stats, char *err, size_t errlen) {
+    return furuta_closed_loop_log(x0, p, c, t_final, opt, out_x, out_u, out_mode, NULL, NULL, x_final, stats,
+                                  err, errlen);
+}
+
+int furuta_closed_loop_log(const furuta_real x0[NX], const furuta_real p[FURUTA_NP], const furuta_controller *c,
+                           double t_final, const furuta_options *opt, furuta_real *out_x, furuta_real *out_u,
+                           int *out_mode, furuta_real *out_uff, furuta_real *out_xhat, furuta_real x_final[NX],
+                           furuta_stats *stats, char *err, size_t errlen) {
     furuta_controller_state s;
     furuta_real x[NX], out[NX];
     long k, n;
@@ -45,6 +53,8 @@ int furuta_closed_loop(const furuta_real x0[NX], const furuta_real p[FURUTA_NP],
         if (out_x) memcpy(out_x + NX * k, x, sizeof x);
         if (out_u) out_u[k] = u_applied;
         if (out_mode) out_mode[k] = s.mode;
+        if (out_uff) out_uff[k] = s.u_ff;
+        if (out_xhat) memcpy(out_xhat + NX * k, s.xhat, sizeof x);
         if (k == n) break;
         seg.start = a;
         seg.end = b;
