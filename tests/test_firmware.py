@@ -153,6 +153,70 @@ def test_literals_and_math_follow_the_precision(qube, spec):
     assert "#define FURUTA_LIT(x) x\n" in header and "#define FURUTA_LIT(x) x##f" in header
 
 
+KALMAN_MAIN = r"""
+#include <math.h>
+#include <stdio.h>
+#include "furuta_board.h"
+
+/* The board with the Kalman filter plugged in against furuta_controller_step running the same
+   filter on the same angles (its own estimator path): estimates and commands per sample. */
+int main(void) {
+    const double PI = 3.14159265358979323846, step = 2 * PI / 2048;
+    const furuta_real u_max = furuta_default_params[furuta_param_index("u_max")];
+    furuta_controller ref;
+    furuta_controller_state rs;
+    furuta_board b;
+    furuta_board_kalman k;
+    furuta_encoder enc[FURUTA_NQ];
+    double worst_x = 0, worst_u = 0;
+    int i, n, modes = 0;
+    furuta_default_controller(&ref, FURUTA_CTRL_SWINGUP);
+    ref.encoder_counts = 2048;
+    ref.estimator = FURUTA_EST_KALMAN;
+    for (i = 0; i < 16; i++) ref.Ad[i] = i % 5 == 0 ? 0.95 : 0.002 * (i % 7) + (i == 2 || i == 7 ? 0.002 : 0);
+    for (i = 0; i < 4; i++) ref.Bd[i] = 0.001 * (i + 1);
+    for (i = 0; i < 8; i++) ref.L[i] = i % 3 == 0 ? 0.4 : 0.05 * (i % 4);
+    furuta_encoders_qube(enc, 2048);
+    furuta_board_init(&b, FURUTA_CTRL_SWINGUP, enc, furuta_board_kalman_estimator(&k, &ref));
+    for (n = 0; n <= 2000; n++) {
+        furuta_real x[FURUTA_NX], u_ref, u_b;
+        long counts[FURUTA_NQ];
+        x[0] = 0.8 * sin(n / 90.0);
+        x[1] = PI - 2.9 * sin(n / 400.0) - 0.3 * sin(n / 23.0);
+        x[2] = 0;
+        x[3] = 0;
+        counts[0] = lround(x[0] / step);
+        counts[1] = lround((PI - x[1]) / step);
+        if (n == 0) {
+            furuta_controller_reset(&ref, &rs, x);
+            furuta_board_reset(&b, counts);
+        }
+        u_ref = furuta_controller_step(&ref, &rs, furuta_default_params, x);
+        u_ref = u_ref > u_max ? u_max : u_ref < -u_max ? -u_max : u_ref;
+        u_b = furuta_board_step(&b, counts);
+        for (i = 0; i < FURUTA_NX; i++)
+            if (fabs(b.x_hat[i] - rs.xhat[i]) > worst_x) worst_x = fabs(b.x_hat[i] - rs.xhat[i]);
+        if (fabs(u_b - u_ref) > worst_u) worst_u = fabs(u_b - u_ref);
+        modes += rs.mode != b.state.mode;
+    }
+    printf("%.3g %.3g %d %d\n", worst_x, worst_u, modes, rs.mode);
+    return 0;
+}
+"""
+
+
+@needs_cc
+def test_kalman_filter_plugs_into_the_board(tmp_path, qube, spec):
+    files = codegen.generate(qube, controller=spec)
+    codegen.write(tmp_path, files)
+    (tmp_path / "k.c").write_text(KALMAN_MAIN)
+    sources = [tmp_path / n for n in ("furuta.c", "furuta_model.c", "furuta_control.c", "furuta_board.c", "k.c")]
+    run(["gcc", "-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", "-pedantic", f"-I{tmp_path}", *sources,
+         "-o", tmp_path / "k", "-lm"])
+    worst_x, worst_u, mode_mismatches, _ = run([tmp_path / "k"]).stdout.split()
+    assert float(worst_x) <= 1e-9 and float(worst_u) <= 1e-9 and int(mode_mismatches) == 0
+
+
 # ---------------------------------------------------------------- the project, its sizes
 
 @needs_qemu
@@ -301,3 +365,15 @@ def test_cli_firmware_without_the_cross_compiler_exits_1(tmp_path, monkeypatch):
     res = CliRunner().invoke(main, ["firmware", "--target", "cortex-m4f", "--out", str(out)])
     assert res.exit_code == 1, res.output
     assert "arm-none-eabi-gcc" in res.output and not out.exists()
+
+
+def test_a_target_that_does_not_answer_is_a_clear_failure(tmp_path):
+    from furutagen.core.errors import SolverError, ToolchainError
+    from furutagen.firmware.pil import TargetProcess
+
+    with pytest.raises(SolverError, match="the target stopped"):
+        TargetProcess(["sh", "-c", "echo booting >&2"])
+    with pytest.raises(SolverError, match="did not answer"):
+        TargetProcess(["sleep", "30"], timeout=0.5)
+    with pytest.raises(ToolchainError, match="not installed"):
+        TargetProcess([str(tmp_path / "no-such-emulator")])

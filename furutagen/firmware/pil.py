@@ -54,7 +54,12 @@ class TargetProcess:
         except FileNotFoundError:
             self._err.close()
             raise ToolchainError(f"{command[0]} is not installed (Debian: apt-get install qemu-system-arm)") from None
-        magic, version, ticks_1000, ticks_2000, clock_read, _ = _HELLO.unpack(self._read(_HELLO.size))
+        try:
+            hello = self._read(_HELLO.size)
+        except BaseException:
+            self.close()          # a target that never says hello is stopped, not left running
+            raise
+        magic, version, ticks_1000, ticks_2000, clock_read, _ = _HELLO.unpack(hello)
         if magic != MAGIC or version != 1:
             self.close()
             raise ToolchainError(f"the firmware answered {magic:#x} v{version}, not furutagen's port_pil v1")

@@ -69,6 +69,33 @@ furuta_board_estimator furuta_board_diff_estimator(furuta_board_diff *d) {
     return e;
 }
 
+static void kalman_reset(void *self, const furuta_real q[NQ]) {
+    furuta_board_kalman *k = (furuta_board_kalman *)self;
+    furuta_estimator_reset(k->c, &k->s, q);
+    k->started = 0;
+}
+
+static void kalman_update(void *self, const furuta_real q[NQ], furuta_real u_prev, furuta_real x_hat[NX]) {
+    furuta_board_kalman *k = (furuta_board_kalman *)self;
+    int i;
+    if (k->started) {
+        furuta_estimator_update(k->c, &k->s, q, u_prev, x_hat);
+    } else {
+        for (i = 0; i < NX; i++) x_hat[i] = k->s.xhat[i];
+    }
+    k->started = 1;
+}
+
+furuta_board_estimator furuta_board_kalman_estimator(furuta_board_kalman *k, const furuta_controller *c) {
+    furuta_board_estimator e;
+    k->c = c;
+    k->started = 0;
+    e.self = k;
+    e.reset = kalman_reset;
+    e.update = kalman_update;
+    return e;
+}
+
 void furuta_board_init(furuta_board *b, int kind, const furuta_encoder enc[NQ],
                        furuta_board_estimator estimator) {
     int i;

@@ -66,6 +66,16 @@ typedef struct {
 void furuta_board_diff_init(furuta_board_diff *d, furuta_real dt, furuta_real cutoff_hz);
 furuta_board_estimator furuta_board_diff_estimator(furuta_board_diff *d);
 
+/* The steady-state Kalman filter of furuta_control.h (furuta_estimator_reset/update) as a board
+   estimator: the controller c holds the filter's Ad, Bd and L (furutagen control kalman designs
+   them); the first sample gives (q0, 0, 0), as in furuta_controller_step. */
+typedef struct {
+    const furuta_controller *c;
+    furuta_controller_state s;
+    int started;
+} furuta_board_kalman;
+furuta_board_estimator furuta_board_kalman_estimator(furuta_board_kalman *k, const furuta_controller *c);
+
 typedef struct {
     furuta_encoder enc[FURUTA_NQ];
     furuta_board_estimator estimator;
