@@ -20,6 +20,8 @@ int main(void) {
     }
     port_write_command(0);                      /* fail safe: the motor is off until the loop runs */
     furuta_encoders_qube(enc, FIRMWARE_COUNTS_PER_REV);
+    /* the estimator plugs in here: furuta_board_kalman_estimator(&kalman, &gains) takes the
+       steady-state Kalman filter of furuta_control.h (gains from furutagen control kalman) */
     furuta_board_init(&board, @@KIND@@, enc, furuta_board_diff_estimator(&diff));
     furuta_board_diff_init(&diff, board.controller.dt, board.controller.cutoff_hz);
     if (port_read_encoders(counts) == 0) {
