@@ -36,9 +36,9 @@ TARGET_CHOICES = ("cortex-m4f", "cortex-m7", "cortex-m33", "host")
 @handle_errors
 def firmware(model, preset, params_file, sets, u_max, target, out_dir, controller, control_dt, encoder_counts,
              pil, sil, x0, t_final, engine, clock_mhz, no_plots, quiet):
-    """Build the board files into a bare-metal Cortex-M project.
+    """Build and run a bare-metal Cortex-M firmware.
 
-    Startup code, a linker script for QEMU's MPS2 board, the periodic control loop with the hooks a
+    The board files as a project: startup code, a linker script for QEMU's MPS2 board, the periodic control loop with the hooks a
     port fills in, a Makefile for arm-none-eabi-gcc, SIZE.json (flash and RAM, measured) and a
     README of the port. --pil runs the image in qemu-system-arm with the host as the plant and
     measures the instructions per step (-icount).
