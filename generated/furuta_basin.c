@@ -71,8 +71,8 @@ static int one_run(const furuta_real x0[NX], const furuta_real p[FURUTA_NP], con
                    size_t errlen) {
     furuta_controller_state s;
     furuta_real out[NX];
-    long k, n = furuta_closed_loop_samples(t_final, c->dt);
-    long hold = rules && rules->spin_hold > 0 ? (long)ceil(rules->spin_hold / c->dt - 1e-9) : 1;
+    long k, n = furuta_closed_loop_samples(t_final, (double)c->dt);
+    long hold = rules && rules->spin_hold > 0 ? (long)ceil(rules->spin_hold / (double)c->dt - 1e-9) : 1;
     long spun = 0;
     int rc = 0;
     memcpy(x, x0, sizeof(furuta_real) * NX);
@@ -80,7 +80,7 @@ static int one_run(const furuta_real x0[NX], const furuta_real p[FURUTA_NP], con
     *decision = FURUTA_DECIDED_AT_END;
     *t_stop = t_final;
     for (k = 0; k < n && rc == 0; k++) {
-        double a = (double)k * c->dt, b = (double)(k + 1) * c->dt;
+        double a = (double)k * (double)c->dt, b = (double)(k + 1) * (double)c->dt;
         furuta_real u = furuta_controller_step(c, &s, p, x), u_applied, tau;
         furuta_segment seg;
         if (b > t_final) b = t_final;
@@ -129,7 +129,7 @@ long furuta_basin_runs(long n, const furuta_real *x0, const furuta_real p[FURUTA
                        int *decision, int *rc, furuta_stats *stats, char *err, size_t errlen) {
     long i, failed = 0;
     memset(stats, 0, sizeof *stats);
-    if (n < 0 || !(c->dt > 0) || !(t_final > 0) || !(t_final / c->dt < 1e9)
+    if (n < 0 || !(c->dt > 0) || !(t_final > 0) || !(t_final / (double)c->dt < 1e9)
         || (opt->method != FURUTA_DOPRI && opt->method != FURUTA_RK4)) {
         if (err && errlen)
             snprintf(err, errlen, "basin runs: need n >= 0, dt > 0, t_final > 0, fewer than 1e9 samples "

@@ -12,6 +12,8 @@
  *   +-swing_limit; caught by the LQR inside |wrap(th1)| < catch_angle with |E - Eref| <
  *   catch_energy, released beyond release_angle (hysteresis).
  * No heap, no globals: the state of a controller lives in furuta_controller_state.
+ * furuta_control.c is a board file (no stdio, no double in single precision); the closed loop
+ * below is furuta_loop.c (host: it runs the integrators).
  */
 #ifndef FURUTA_CONTROL_H
 #define FURUTA_CONTROL_H
@@ -29,12 +31,12 @@ typedef enum { FURUTA_EST_DIFF = 0, FURUTA_EST_KALMAN = 1, FURUTA_EST_EKF = 2 } 
 
 typedef struct {
     int kind;                 /* furuta_controller_kind */
-    double dt;                /* sample time, s */
+    furuta_real dt;           /* sample time, s */
     furuta_real K[FURUTA_NX]; /* u = -K x */
     furuta_real energy_gain, swing_limit, centre_gain, centre_damping;
     furuta_real catch_angle, release_angle, catch_energy, accel_limit, energy_ref;
     long encoder_counts;      /* 0: the controller sees the true state */
-    double cutoff_hz;         /* velocity filter cutoff (with encoders, FURUTA_EST_DIFF) */
+    furuta_real cutoff_hz;    /* velocity filter cutoff, Hz (with encoders, FURUTA_EST_DIFF) */
     /* The estimator (furutagen control kalman): FURUTA_EST_KALMAN runs the steady-state filter
        x- = x_eq + Ad (x_hat - x_eq) + Bd u_prev, x_hat = x- + L (q - x-[0..1]), x_eq the upright
        (0, 2 pi k, 0, 0) nearest the estimate; Ad 4x4, L 4x2 row-major. */
@@ -72,7 +74,8 @@ void furuta_controller_reset(const furuta_controller *c, furuta_controller_state
 /* The estimator alone (the same code furuta_controller_step runs): reset from the first
    measured angles q0 (rad), then one update per sample from the measured angles q and the input
    applied over the last interval (the EKF predicts with the parameters p, Coulomb friction
-   zeroed); xhat gets (theta0, theta1, dtheta0, dtheta1). */
+   zeroed; the Kalman filter does not read p, which may then be NULL); xhat gets (theta0,
+   theta1, dtheta0, dtheta1). */
 void furuta_estimator_reset(const furuta_controller *c, furuta_controller_state *s,
                             const furuta_real q0[FURUTA_NQ]);
 void furuta_estimator_update(const furuta_controller *c, furuta_controller_state *s,

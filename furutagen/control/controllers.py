@@ -179,7 +179,7 @@ def controller_spec(plant, dt: float | None = None, q=None, r=None, settings=Non
     `furutagen.codegen.generate(controller=...)`. ``plant_label`` names the plant in the C's comment
     (default: the preset).
 
-    Returns ``{"K": [4], "dt": s, "design": text, "settings": {name: value}}``.
+    Returns ``{"K": [4], "dt": s, "design": text, "plant": text, "settings": {name: value}}``.
     """
     from furutagen.control.lqr import DEFAULT_DT
 
@@ -200,7 +200,7 @@ def controller_spec(plant, dt: float | None = None, q=None, r=None, settings=Non
     if ctrl.feedforward is not None:
         fields.update(ff_amplitude=ctrl.feedforward.amplitude, ff_width=ctrl.feedforward.width)
     return {"K": [float(f"{k:.10g}") for k in ctrl.K], "dt": float(dt),
-            "design": f"{how}; on the smooth plant (Coulomb friction excluded); plant: {label}",
+            "design": f"{how}; on the smooth plant (Coulomb friction excluded)", "plant": label,
             "settings": fields}
 
 

@@ -30,7 +30,9 @@ the quantised angles into the state the controller sees, in place of the filtere
 
 Controllers may expose ``u_ff`` (the friction feedforward in their last output): it is logged.
 The whole loop can also run inside an engine that registers a ``closed_loop`` provider
-(`furutagen.sim.engines`; the generated C does).
+(`furutagen.sim.engines`; the generated C does). A controller that lives outside the process
+(``steps_outside_engine = True``: a firmware image in QEMU) is stepped from here on any engine,
+which then integrates each sample interval open loop (its ``open_loop`` provider).
 """
 from __future__ import annotations
 
@@ -153,7 +155,7 @@ def closed_loop(plant, controller, x0, t_final: float, engine: str = "idas",
     dt = controller.dt
     if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
         raise InputError(f"--control-dt must be a sample time > 0, got {dt!r}")
-    in_engine = engine not in PYTHON_ENGINES
+    in_engine = engine not in PYTHON_ENGINES and not getattr(controller, "steps_outside_engine", False)
     if in_engine and engine not in engines.names("closed_loop"):
         raise InputError(f"the sampled closed loop runs on the {', '.join(PYTHON_ENGINES)} and "
                          f"{', '.join(engines.names('closed_loop'))} engines, not {engine!r}")
@@ -229,9 +231,8 @@ def _run_python(plant, controller, encoders, estimator, x0, t, engine, method, r
 
     if engine in PYTHON_ENGINES:
         runner = python_engine(plant, engine, method, rtol, atol, max_steps)
-    else:
-        runner = engines.get("open_loop", engine)(plant, rtol, atol, max_steps, method,
-                                                  min(step, controller.dt))
+    else:       # a controller outside the process on an engine of a higher layer (the C)
+        runner = engines.get("open_loop", engine)(plant, rtol, atol, max_steps, method, min(step, controller.dt))
     dt, samples = controller.dt, len(t) - 1
     X = np.empty((samples + 1, 4))
     X_hat = np.empty((samples + 1, 4))
