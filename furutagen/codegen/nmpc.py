@@ -4,7 +4,7 @@ Function it is given, plus a small wrapper (``furuta_nmpc.c``) that keeps the wa
 This module renders and compiles; it designs nothing (`furutagen.control.nmpc.build_problem`
 builds the problem and its solver). The C has fixed-size static work arrays (sizes from the
 Function's ``sz_arg/sz_res/sz_iw/sz_w``): nothing is allocated after `furuta_nmpc_reset`, and
-the solver needs only libm. The library exports
+the solver needs only libm. The library exports::
 
     int furuta_nmpc_reset(const double *params, const double *lbx, const double *ubx, double kick_u);
     int furuta_nmpc_step(const double x[4], double *u, double *solve_s, double *cpu_s);

@@ -1,6 +1,6 @@
 """Nonlinear model predictive control: a receding-horizon swing-up and balance, solved every sample.
 
-The problem at each sample (measured state ``x̂``), on the sampled plant:
+The problem at each sample (measured state ``x̂``), on the sampled plant::
 
     min  sum_{i<N} l(x_i, u_i) + w_N l(x_N, 0)
     s.t. x_0 = x̂,   x_{i+1} = Phi(x_i, u_i)   (RK4, ``substeps`` steps over ``dt``, u held),
