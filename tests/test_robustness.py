@@ -71,11 +71,14 @@ COMMANDS = {
     "run": (["--device", "sim", "--controller", "lqr", "--duration", "0.02", "--no-plots", "--quiet"], "folder",
             ["--params"]),
     "rig": (["--pty"], None, ["--params"]),
+    "firmware": (["--target", "host"], "folder", ["--params"]),
+    "control trajopt": (["--u-max", "5", "--knots", "4", "--substeps", "1", "--no-plots", "--quiet"], "folder",
+                        ["--params"]),
 }
 #: the option of a second output ("command.kind" in COMMANDS); else --out
 OUT_OPTION = {"plots": "--plots", "casadi": "--casadi", "figure": "--figure"}
 #: commands too slow to run for real here: only their refusals are drawn
-REFUSALS_ONLY = {"reproduce", "rig"}     # rig serves until it is stopped
+REFUSALS_ONLY = {"reproduce", "rig", "firmware", "control trajopt"}   # rig serves until stopped; the others compile or optimise
 KINDS = ["regular", "fifo", "device", "folder", "under_file", "long_name", "long_path"]
 SUFFIX = {"--params": ".toml", "--urdf": ".urdf", "--torque": ".csv", "--data": ".csv"}
 

@@ -133,7 +133,7 @@ def test_changed_key_inputs_rebuild(fresh_cache, monkeypatch):
     assert modelcache.model_key() != key
     modelcache.casadi_model(make_plant("paper"))
     assert len(calls) == 2
-    monkeypatch.setattr(modelcache, "_source_bytes", lambda names: b"changed source")
+    monkeypatch.setattr(modelcache, "_source_bytes", lambda names, root=None: b"changed source")
     modelcache.casadi_model(make_plant("paper"))
     assert len(calls) == 3
 

@@ -27,10 +27,11 @@ from furutagen.cli.group import main
 
 @main.group()
 def control():
-    """Design controllers (LQR, swing-up, optimal swing-up trajectories).
+    """Design controllers and estimators.
 
-    LQR balance about the upright, the energy swing-up that hands over to it, and trajectory
-    optimisation (trajopt) for the TVLQR tracking of simulate --controller trajectory.
+    LQR balance about the upright, pole placement, the energy swing-up that hands over to it, the
+    Kalman filter (and its LQG pair), and trajectory optimisation (trajopt) for the TVLQR tracking
+    of simulate --controller trajectory.
     """
 
 

@@ -164,6 +164,10 @@ class TargetController:
         self.mode = MODES.get(r["mode"], "catch") if self.kind == "swingup" else "catch"
         return float(r["u"])
 
+    def step(self, t: float, x) -> float:
+        """The protocol of `furutagen.sim.closed_loop`: the target's controller keeps its own clock."""
+        return self(x)
+
     def describe(self) -> dict:
         out = {"kind": self.kind, "K": list(self.K), "dt": self.dt, **self.description}
         if self.kind == "swingup":
