@@ -60,7 +60,7 @@ class ScalarQubeSwingupEnv(gymnasium.Env):
     def __init__(self, preset="qube2"):
         from furutagen.model.plant import preset_plant
 
-        self.ref = gymnasium.make(ENV_ID, preset=preset).unwrapped   # only for its spaces and settings
+        self.ref = gymnasium.make(ENV_ID, preset=preset, model="paper").unwrapped   # only for its spaces and settings
         s = self.ref.setup
         p = s.plant.params
         if p.fc0 or p.fc1 or s.plant.model != "paper" or s.plant.actuator != "dcmotor":
@@ -224,8 +224,8 @@ def main(argv=None) -> dict:
     rng = np.random.default_rng(0)
     actions = rng.uniform(-3, 3, size=(args.steps, 1)).astype(np.float32)
 
-    c_env = gymnasium.make(ENV_ID)
-    ct_env = gymnasium.make(ENV_ID, stepper="ctypes")
+    c_env = gymnasium.make(ENV_ID, model="paper")   # the model the scalar reference writes out
+    ct_env = gymnasium.make(ENV_ID, model="paper", stepper="ctypes")
     py_env = gymnasium.make(REF_ID)
     if c_env.unwrapped.stepper != "cpython":
         print("note: the CPython stepper did not build here; 'c' is the ctypes path", file=sys.stderr)
@@ -248,7 +248,7 @@ def main(argv=None) -> dict:
         ct_ratios.append(ct / py)
 
     n = 1024
-    vec = gymnasium.make_vec(ENV_ID, num_envs=n, vectorization_mode="vector_entry_point")
+    vec = gymnasium.make_vec(ENV_ID, num_envs=n, vectorization_mode="vector_entry_point", model="paper")
     vec.reset(seed=0)
     batch = rng.uniform(-3, 3, size=(100, n, 1)).astype(np.float32)
     vec_rates = []
