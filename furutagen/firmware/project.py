@@ -11,6 +11,7 @@ import json
 from importlib import resources
 from pathlib import Path
 
+from furutagen.codegen import _render   # the one template renderer
 from furutagen.core.errors import InputError
 from furutagen.firmware.targets import Target
 
@@ -45,16 +46,9 @@ def plant_info(plant, params_file=None, sets=()) -> dict:
     return info
 
 
+
 def _template(name: str) -> str:
     return resources.files(__package__).joinpath("templates", name).read_text(encoding="utf-8")
-
-
-def _render(text: str, context: dict) -> str:
-    for key in sorted(context):
-        text = text.replace(f"@@{key}@@", str(context[key]))
-    if "@@" in text:
-        raise RuntimeError(f"unrendered placeholder in template: {text[text.index('@@'):][:40]}")
-    return text
 
 
 def project_files(plant, spec: dict, target: Target, info: dict, counts_per_rev: int = 2048,

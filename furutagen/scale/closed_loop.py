@@ -16,20 +16,28 @@ def controller_task(controller, encoders, estimator=None) -> dict:
             for name, v in ((name, getattr(c, name)) for name, _ in c._fields_)}
 
 
-def run_closed_loop_chunk(task: dict) -> dict:
-    """``task``: model, actuator, controller (dict), t_final, method, rtol, atol, step, max_steps,
-    X0 (k, 4), P (k, 19) — one run per row. Returns final (k, 4), peak_u (k,), catch_time (k,)
-    (NaN when not caught by the swing-up's LQR at the end), rc (k,) the C return codes."""
-    from furutagen.codegen.engine import C_METHODS, _Controller, _Options, _ptr, _Stats, _bind_control, load
-    from furutagen.sim.simulation import sample_times
+def controller_struct(fields: dict):
+    """The C struct furuta_controller back from `controller_task`'s plain data."""
+    from furutagen.codegen.engine import _Controller
 
-    lib = _bind_control(load(task["model"], task["actuator"]))
     c = _Controller()
-    for name, value in task["controller"].items():
+    for name, value in fields.items():
         if isinstance(value, list):
             getattr(c, name)[:] = value
         else:
             setattr(c, name, value)
+    return c
+
+
+def run_closed_loop_chunk(task: dict) -> dict:
+    """``task``: model, actuator, controller (dict), t_final, method, rtol, atol, step, max_steps,
+    X0 (k, 4), P (k, 19) — one run per row. Returns final (k, 4), peak_u (k,), catch_time (k,)
+    (NaN when not caught by the swing-up's LQR at the end), rc (k,) the C return codes."""
+    from furutagen.codegen.engine import C_METHODS, _Options, _ptr, _Stats, _bind_control, load
+    from furutagen.sim.simulation import sample_times
+
+    lib = _bind_control(load(task["model"], task["actuator"]))
+    c = controller_struct(task["controller"])
     opt = _Options(C_METHODS[task["method"]], task["rtol"], task["atol"], task["step"], task["max_steps"])
     X0 = np.ascontiguousarray(task["X0"], dtype=float)
     P = np.ascontiguousarray(task["P"], dtype=float)
@@ -90,16 +98,11 @@ def run_basin_chunk(task: dict) -> dict:
 
     Returns final (k, 4) the state where each run stopped, t_stop (k,), decision (k,) int
     (0 ran to t_final, 1 caught early, 2 fallen early), rc (k,) the C return codes."""
-    from furutagen.codegen.engine import C_METHODS, _Controller, _Options, _ptr, _Stats, load
+    from furutagen.codegen.engine import C_METHODS, _Options, _ptr, _Stats, load
     from furutagen.core.errors import InputError
 
     lib = _bind_basin(load(task["model"], task["actuator"]))
-    c = _Controller()
-    for name, value in task["controller"].items():
-        if isinstance(value, list):
-            getattr(c, name)[:] = value
-        else:
-            setattr(c, name, value)
+    c = controller_struct(task["controller"])
     opt = _Options(C_METHODS[task["method"]], task["rtol"], task["atol"], task["step"], task["max_steps"])
     rules = _BasinRules()
     spec = task.get("rules")
