@@ -250,13 +250,13 @@ class SlowDevice(Device):
 
 
 def test_deadlines_are_absolute_and_an_overrun_skips_to_the_grid():
-    from furutagen.rig.estimators import DiffEstimator
+    from furutagen.sim.closed_loop import FilteredDifference
     from furutagen.rig.loop import Envelope, HeldInput, run_loop, timing_summary
 
     dt = 0.01
     dev = SlowDevice({10: 2.5 * dt, 20: 0.4 * dt})
     with dev:
-        res = run_loop(dev, EncoderMap(), DiffEstimator(dt), dt, 0.3, Envelope(), signal=HeldInput([0, 1], [0, 0], "z"))
+        res = run_loop(dev, EncoderMap(), FilteredDifference(dt), dt, 0.3, Envelope(), signal=HeldInput([0, 1], [0, 0], "z"))
     r = res.record
     wake = np.round(np.array(r.t_host) / dt, 9)
     # on the grid except the sample after the overrun, which starts late (its slot 11 was skipped)

@@ -76,14 +76,50 @@ class CallableController:
                 "dt": self.dt}
 
 
+DEFAULT_CUTOFF_HZ = 50.0           # Hz: the velocity filter's corner (module docstring)
+
+
+class FilteredDifference:
+    """The velocity estimate of a rig: a backward difference through a first-order low-pass filter,
+    ``v_k = v_{k-1} + a ((q_k - q_{k-1}) / dt - v_{k-1})``, ``a = dt / (dt + 1 / (2 pi f_c))``,
+    starting at rest. It follows the estimator protocol (``reset(q0)``, ``update(q, u_prev)``), so
+    the encoder model here and the rig's loop (`furutagen.rig`) estimate the same way."""
+
+    kind = "diff"
+
+    def __init__(self, dt: float, cutoff_hz: float = DEFAULT_CUTOFF_HZ):
+        if not (math.isfinite(cutoff_hz) and cutoff_hz > 0):
+            raise InputError(f"the velocity filter's cutoff must be > 0 Hz, got {cutoff_hz!r}")
+        self.dt, self.cutoff_hz = float(dt), float(cutoff_hz)
+        self.a = self.dt / (self.dt + 1.0 / (2 * math.pi * self.cutoff_hz))
+        self._last = np.zeros(2)
+        self._v = np.zeros(2)
+
+    def reset(self, q0) -> np.ndarray:
+        self._last = np.array(q0, dtype=float)
+        self._v = np.zeros(2)
+        return np.concatenate([self._last, self._v])
+
+    def update(self, q, u_prev=0.0) -> np.ndarray:
+        """The estimate (4,) from the measured angles ``q`` (2,); ``u_prev`` is not used."""
+        q = np.asarray(q, dtype=float)
+        self._v = self._v + self.a * ((q - self._last) / self.dt - self._v)
+        self._last = q
+        return np.concatenate([q, self._v])
+
+    def describe(self) -> dict:
+        return {"kind": self.kind, "dt": self.dt, "cutoff_hz": self.cutoff_hz, "filter_gain": self.a,
+                "velocity_estimate": "filtered backward difference of the measured angles"}
+
+
 @dataclass
 class Encoders:
     """What the controller measures (see the module docstring)."""
 
     counts: int | None = None
-    cutoff_hz: float = 50.0
-    _last: np.ndarray = field(default=None, repr=False)
-    _v: np.ndarray = field(default=None, repr=False)
+    cutoff_hz: float = DEFAULT_CUTOFF_HZ
+    _q0: np.ndarray = field(default=None, repr=False)
+    _filter: FilteredDifference | None = field(default=None, repr=False)
 
     def __post_init__(self):
         if self.counts is not None and (isinstance(self.counts, bool) or not isinstance(self.counts, int)
@@ -102,8 +138,8 @@ class Encoders:
     def reset(self, x0) -> None:
         if self.counts is None:
             return
-        self._last = self._quantise(np.asarray(x0[:2], dtype=float))
-        self._v = np.zeros(2)
+        self._q0 = self._quantise(np.asarray(x0[:2], dtype=float))
+        self._filter = None            # the sample time comes with the first measurement
 
     def _quantise(self, q):
         step = 2 * math.pi / self.counts
@@ -115,13 +151,13 @@ class Encoders:
         return q if self.counts is None else self._quantise(q)
 
     def measure(self, x, dt: float) -> np.ndarray:
+        """The state the controller sees (4,): the true one, or quantised angles and filtered rates."""
         if self.counts is None:
             return np.asarray(x, dtype=float)
-        q = self._quantise(np.asarray(x[:2], dtype=float))
-        a = dt / (dt + 1.0 / (2 * math.pi * self.cutoff_hz))
-        self._v = self._v + a * ((q - self._last) / dt - self._v)
-        self._last = q
-        return np.concatenate([q, self._v])
+        if self._filter is None:
+            self._filter = FilteredDifference(dt, self.cutoff_hz)
+            self._filter.reset(self._q0)
+        return self._filter.update(self._quantise(np.asarray(x[:2], dtype=float)))
 
 
 def captured(x) -> bool:
