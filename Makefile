@@ -10,8 +10,10 @@ BIN     = $(VENV)/bin
 run: install
 	$(BIN)/furutagen reproduce --out results
 
+# one pytest worker per core (pytest-xdist), a test file per worker: the files' module fixtures
+# are built once, and the C cache's builds are atomic renames, so workers can share it
 test: install-test system-deps
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest -n auto --dist loadfile
 
 install: $(VENV)/.installed
 install-test: $(VENV)/.installed-test
