@@ -117,9 +117,10 @@ def test_swingup_catches_and_holds_and_identify_recovers_the_sims_parameters(tmp
     from furutagen.model.plant import preset_plant
 
     true["I1"] = preset_plant("qube2").params.I1
-    # measured: within 0.03 % of the sim's values, at 4.4 (b0), 2.2 (b1) and 1.4 (I1) standard errors;
-    # the Gauss-Newton errors assume independent quantisation noise, which a closed-loop log at rest
-    # (the same count for many samples) does not have, so the bound here is 6 of them
+    # measured (rigid model): within 0.005 % of the sim's values, at 0.5 (b0), 0.03 (b1) and 0.4 (I1)
+    # standard errors (4.4, 2.2, 1.4 on the paper model); the Gauss-Newton errors assume independent
+    # quantisation noise, which a closed-loop log at rest (the same count for many samples) does not
+    # have, so the bound here is 6 of them
     for name, value in true.items():
         err = est["estimates"][name] - value
         assert abs(err) < 0.005 * value, (name, est["estimates"][name], value)
