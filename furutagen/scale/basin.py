@@ -38,14 +38,18 @@ class BasinResult:
     decision: np.ndarray = None   # (n, m) int: 0 ran to t_final, 1 caught early, 2 fallen early
     t_stop: np.ndarray = None     # (n, m) s
     rules: dict | None = None     # `decision_rules` (None: every run to t_final)
+    mirrored: np.ndarray = None   # (n, m) bool: taken from the mirror cell (`mirror_cells`), not run
 
     @property
     def uncertain(self) -> np.ndarray:
-        """(n, m) bool: cells decided early that border a cell of the other label — where an
-        early decision is the most likely to differ from the full-horizon label."""
+        """(n, m) bool: cells decided early or taken from their mirror that border a cell of the
+        other label — where such a shortcut is the most likely to differ from the full-horizon label."""
         if self.decision is None:
             return np.zeros(self.captured.shape, dtype=bool)
-        return (self.decision != 0) & boundary_cells(self.captured)
+        short = self.decision != 0
+        if self.mirrored is not None:
+            short = short | self.mirrored
+        return short & boundary_cells(self.captured)
 
     @property
     def fraction(self) -> float:
@@ -72,10 +76,17 @@ class BasinResult:
         }
 
     def _early_exit_json(self) -> dict | None:
-        if self.rules is None:
+        if self.rules is None and (self.mirrored is None or not self.mirrored.any()):
             return None
         d = self.decision
-        return {
+        mirror = {"mirrored": int(np.sum(self.mirrored)) if self.mirrored is not None else 0,
+                  "mirror_rule": "the closed loop is odd (f(-x, -u) = -f(x, u), u(-x) = -u(x), checked at seeded "
+                                 "states): the cell (-theta1, -dtheta1) takes the label of (theta1, dtheta1) "
+                                 "and the negated final state"}
+        if self.rules is None:
+            return {**mirror, "rule": None, "ran_to_t_final": int(np.sum(d == 0)),
+                    "mean_stop_time_s": float(np.mean(self.t_stop))}
+        return {**mirror,
             "rule": "a run stops at the first sample where it is caught (LQR mode, true state, "
                     "V = e' P e < caught_level, e = (wrap th0, wrap th1, dth0, dth1), or V < far_level "
                     "with time left for V to fall below caught_level at decay_per_sample) or fallen (input "
@@ -175,6 +186,64 @@ def decision_rules(plant, controller) -> dict | None:
     return rules
 
 
+def odd_closed_loop(plant, controller) -> bool:
+    """True when the closed loop is odd, ``(x, u) -> (-x, -u)`` maps runs to runs: then the run
+    from ``-x0`` is the negated run from ``x0`` and the cell (-theta1, -dtheta1) needs no run.
+
+    The plain LQR on the true state is odd by construction (``u = -K e`` clipped at +-u_max, its
+    friction feedforward ``tanh`` too); the swing-up is not (its kick from the hanging rest picks a
+    side). The plant's generated right-hand side and actuator are checked at seeded states:
+    ``f(-x, -u) = -f(x, u)`` and ``act(-x, -u) = -act(x, u)`` to rounding (a model with an offset or
+    a one-sided term fails and every cell is run)."""
+    import ctypes
+
+    from furutagen.codegen.engine import _ptr, load
+
+    if controller.kind != "lqr" or controller.dt is None:
+        return False
+    lib = load(plant.model, plant.actuator)
+    p = np.array(plant.params.vector(), dtype=float)
+    rng = np.random.default_rng(0)
+    top = arm_top_speed(plant)
+    u_max = plant.params.u_max if math.isfinite(plant.params.u_max) else 1.0
+    for _ in range(16):
+        x = np.array([rng.uniform(-math.pi, math.pi), rng.uniform(-math.pi, math.pi),
+                      rng.normal() * (min(top, 100.0) if math.isfinite(top) else 30.0), rng.normal() * 20.0])
+        u = float(rng.uniform(-1.5, 1.5) * u_max)
+        out = []
+        for sign in (1.0, -1.0):
+            xs = np.ascontiguousarray(sign * x)
+            dx, ua, tau = np.zeros(4), ctypes.c_double(), ctypes.c_double()
+            lib.furuta_fd(_ptr(xs), sign * u, _ptr(p), _ptr(dx))
+            lib.furuta_actuator(_ptr(xs), sign * u, _ptr(p), ctypes.byref(ua), ctypes.byref(tau))
+            out.append(np.concatenate([dx, [ua.value, tau.value]]))
+        scale = np.maximum(np.abs(out[0]), 1e-300)
+        if not np.all(np.abs(out[0] + out[1]) <= 1e-12 * scale + 1e-300):
+            return False
+    return True
+
+
+def mirror_cells(theta1: np.ndarray, dtheta1: np.ndarray) -> np.ndarray | None:
+    """(n, m) int: the flat index of each cell's mirror (-theta1 modulo one turn, -dtheta1), or
+    None when the grid is not symmetric so (a part of a turn, or a speed range off zero)."""
+    n, m = len(theta1), len(dtheta1)
+    scale = max(1.0, float(np.max(np.abs(dtheta1))))
+    if not np.all(np.abs(dtheta1 + dtheta1[::-1]) <= 1e-12 * scale):
+        return None
+    i = np.arange(n)
+    # theta1[k] = lo + 2 pi k / n over one turn: -theta1[k] is theta1[(c - k) mod n] for a c, or no cell
+    full_turn = n > 1 and abs((theta1[1] - theta1[0]) * n - 2 * math.pi) < 1e-9
+    if n == 1 or not full_turn:
+        return None
+    gap = np.mod(-theta1[:, None] - theta1[None, :] + math.pi, 2 * math.pi) - math.pi
+    hit = np.abs(gap) < 1e-9
+    if not np.all(hit.sum(axis=1) == 1):
+        return None
+    mi = np.argmax(hit, axis=1)
+    return (mi[:, None] * m + (m - 1 - np.arange(m))[None, :]).astype(np.int64).reshape(n, m) \
+        if np.array_equal(mi[mi], i) else None
+
+
 def boundary_cells(captured: np.ndarray) -> np.ndarray:
     """(n, m) bool: cells with a 4-neighbour of the other label (theta1 periodic, dtheta1 not)."""
     c = np.asarray(captured, dtype=bool)
@@ -192,8 +261,10 @@ def basin(plant, controller, grid: int | tuple = 51, theta1_range=(-math.pi, mat
     """Map where ``controller`` (a furutagen LQR or swing-up controller) catches the pendulum.
 
     ``scheduler``/``chunk`` as in `furutagen.core.executor` (threads by default, or Dask).
-    ``early_exit``: stop each run once `decision_rules` decide it (dopri and rk4; IDAS runs
-    every cell to ``t_final``); False gives the full-horizon labels.
+    ``early_exit``: the shortcuts (dopri and rk4; IDAS runs every cell to ``t_final``): each run
+    stops once `decision_rules` decide it, and when the closed loop is odd (`odd_closed_loop`) on
+    a grid symmetric about the origin (`mirror_cells`) only one cell of each mirror pair is run.
+    False is the brute force: every cell run to ``t_final``, the full-horizon labels.
     """
     from furutagen.codegen.engine import C_METHODS
     from furutagen.core.executor import plan_chunks, run_tasks
@@ -221,19 +292,30 @@ def basin(plant, controller, grid: int | tuple = 51, theta1_range=(-math.pi, mat
     if n > 1 and hi - lo >= 2 * math.pi - 1e-12:   # one full turn: do not count -pi and pi twice
         theta1 = lo + (hi - lo) * np.arange(n) / n
     dtheta1 = np.linspace(vlo, vhi, m) if m > 1 else np.array([0.5 * (vlo + vhi)])
+    if vlo == -vhi:     # exactly symmetric about zero (linspace is so only to rounding)
+        dtheta1 = 0.5 * (dtheta1 - dtheta1[::-1])
     d_rtol, d_atol = default_tolerances("c", method)
     th, dth = np.meshgrid(theta1, dtheta1, indexing="ij")
     X0 = np.column_stack([np.zeros(n * m), th.ravel(), np.zeros(n * m), dth.ravel()])
     samples = math.ceil(t_final / controller.dt)
-    rules = decision_rules(plant, controller) if early_exit and method != "idas" else None
-    # early exit: most runs stop within the first second, so a chunk covers more of them
-    chunks = plan_chunks(n * m, cost_per_run=2e-7 * samples * 4 * (0.3 if rules else 1.0), chunk=chunk)
+    shortcuts = early_exit and method != "idas"
+    rules = decision_rules(plant, controller) if shortcuts else None
+    # the mirror of a cell needs no run when the closed loop is odd: run one cell of each pair
+    mirror = mirror_cells(theta1, dtheta1) if shortcuts else None
+    if mirror is not None and not odd_closed_loop(plant, controller):
+        mirror = None
+    run = np.ones(n * m, dtype=bool) if mirror is None else np.arange(n * m) <= mirror.ravel()
+    todo = np.nonzero(run)[0]
+    # early exit: most runs stop within the first second, so a chunk covers more of them; chunks of
+    # about 0.15 s keep the two threads' last chunks short
+    chunks = plan_chunks(len(todo), cost_per_run=2e-7 * samples * 4 * (0.3 if rules else 1.0), chunk=chunk,
+                         target_s=0.15 if rules else 0.5)
     ctask = controller_task(controller, Encoders())
     base = {"model": plant.model, "actuator": plant.actuator, "controller": ctask, "t_final": float(t_final),
             "method": method, "rtol": d_rtol if rtol is None else float(rtol),
             "atol": d_atol if atol is None else float(atol), "step": min(step, controller.dt),
             "max_steps": max_steps, "P": np.array([plant.params.vector()]), "rules": rules}
-    tasks = [{**base, "X0": X0[a:b]} for a, b in chunks]
+    tasks = [{**base, "X0": X0[todo[a:b]]} for a, b in chunks]
     if scheduler is None:   # build or bind the library once, not once per thread
         from furutagen.codegen.engine import load
 
@@ -244,15 +326,26 @@ def basin(plant, controller, grid: int | tuple = 51, theta1_range=(-math.pi, mat
     parts = run_tasks(run_closed_loop_chunk if method == "idas" else run_basin_chunk, tasks, scheduler, jobs,
                       report)
     wall = time.perf_counter() - start
-    final = np.concatenate([p["final"] for p in parts]).reshape(n, m, 4)
-    failed = (np.concatenate([p["rc"] for p in parts]) != 0).reshape(n, m)
-    if method == "idas":
-        decision = np.zeros((n, m), dtype=np.int32)
-        t_stop = np.full((n, m), float(t_final))
-    else:
-        decision = np.concatenate([p["decision"] for p in parts]).reshape(n, m)
-        t_stop = np.concatenate([p["t_stop"] for p in parts]).reshape(n, m)
+    final = np.zeros((n * m, 4))
+    failed = np.zeros(n * m, dtype=bool)
+    decision = np.zeros(n * m, dtype=np.int32)
+    t_stop = np.full(n * m, float(t_final))
+    final[todo] = np.concatenate([p["final"] for p in parts])
+    failed[todo] = np.concatenate([p["rc"] for p in parts]) != 0
+    if method != "idas":
+        decision[todo] = np.concatenate([p["decision"] for p in parts])
+        t_stop[todo] = np.concatenate([p["t_stop"] for p in parts])
+    mirrored = ~run
+    if mirror is not None:
+        src = mirror.ravel()[mirrored]
+        final[mirrored] = -final[src]
+        failed[mirrored], decision[mirrored], t_stop[mirrored] = failed[src], decision[src], t_stop[src]
+    final, failed, decision, t_stop = (a.reshape(n, m, *a.shape[1:]) for a in (final, failed, decision, t_stop))
     at_end = (np.abs(wrap(final[..., 1])) < CAPTURE_ANGLE) & (np.abs(final[..., 3]) < CAPTURE_RATE)
     cap = ~failed & np.where(decision == 0, at_end, decision == 1)
+    if mirror is not None:   # the label itself, not only the state, is the mirror's (wrap at +-pi)
+        flat = cap.ravel()
+        flat[mirrored] = flat[mirror.ravel()[mirrored]]
+        cap = flat.reshape(n, m)
     return BasinResult(theta1, dtheta1, cap, failed, final, controller.describe(), float(t_final), method,
-                       wall, plant, decision, t_stop, rules)
+                       wall, plant, decision, t_stop, rules, mirrored.reshape(n, m))
