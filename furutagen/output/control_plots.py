@@ -80,9 +80,13 @@ def basin_cylinder(result, title=None):
     if cap.shape[0] > 1 and cap.shape[1] > 1 and 0 < cap.mean() < 1:
         # the plane's boundary (the 0.5 level of the captured map), wrapped onto the cylinder
         from contourpy import contour_generator
+        from mpl_toolkits.mplot3d.art3d import Line3DCollection
 
-        for line in contour_generator(result.theta1, result.dtheta1, cap.T.astype(float)).lines(0.5):
-            ax.plot(np.cos(line[:, 0]), np.sin(line[:, 0]), line[:, 1], color="k", lw=0.6, zorder=5)
+        # one collection for all the pieces (a ragged boundary has hundreds: one plot() each
+        # cost seconds of autoscaling and drawing)
+        lines = contour_generator(result.theta1, result.dtheta1, cap.T.astype(float)).lines(0.5)
+        pieces = [np.column_stack([np.cos(line[:, 0]), np.sin(line[:, 0]), line[:, 1]]) for line in lines]
+        ax.add_collection3d(Line3DCollection(pieces, colors="k", linewidths=0.6, zorder=5))
         handles.append(Line2D([], [], color="k", lw=0.6, label="basin boundary"))
     ax.scatter([1.0], [0.0], [0.0], color="tab:red", marker="*", s=120, depthshade=False, zorder=10)
     handles.append(Line2D([], [], color="tab:red", marker="*", ms=11, ls="none", label=r"upright $\theta_1 = 0$"))
