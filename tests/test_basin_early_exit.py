@@ -10,7 +10,7 @@ from furutagen.cli import main
 from furutagen.control.controllers import make_controller
 from furutagen.sim.closed_loop import CAPTURE_ANGLE, CAPTURE_RATE, wrap
 from furutagen.model.plant import preset_plant
-from furutagen.scale.basin import basin, decision_rules
+from furutagen.scale.basin import basin, decision_rules, mirror_cells, odd_closed_loop
 
 
 def qube(**changes):
@@ -35,8 +35,18 @@ def test_early_exit_labels_equal_the_full_horizon(kind, changes, grid):
         assert np.sum(fast.decision == 2) > 0
     assert np.mean(fast.t_stop) < 0.6 * 5.0
     # ... and the runs they do not decide are the same computation, bit for bit
-    end = fast.decision == 0
+    end = (fast.decision == 0) & ~fast.mirrored
     assert np.array_equal(fast.final[end], full.final[end])
+    # the LQR on the true state is odd: one cell of each mirror pair is run, the other is its
+    # negation (the swing-up's kick picks a side: every cell is run)
+    mirror = mirror_cells(fast.theta1, fast.dtheta1).ravel()
+    if kind == "lqr":
+        assert fast.mirrored.sum() == np.sum(np.arange(mirror.size) > mirror) > 0.4 * differ.size
+        m = fast.mirrored.ravel()
+        assert np.array_equal(fast.final.reshape(-1, 4)[m], -fast.final.reshape(-1, 4)[mirror[m]])
+        assert np.array_equal(fast.captured.ravel()[m], fast.captured.ravel()[mirror[m]])
+    else:
+        assert not fast.mirrored.any()
     # an early "caught" is a captured run, an early "fallen" is not
     assert np.all(full.captured[fast.decision == 1]) and not np.any(full.captured[fast.decision == 2])
 
@@ -85,9 +95,68 @@ def test_basin_cli_reports_the_rule_and_full_horizon_flag(tmp_path):
     fast = json.loads((tmp_path / "a" / "basin.json").read_text())
     ee = fast["early_exit"]
     assert ee["caught_early"] + ee["fallen_early"] + ee["ran_to_t_final"] == 81
+    assert ee["mirrored"] == 40 and "odd" in ee["mirror_rule"]
     assert isinstance(fast["uncertain"], list) and "caught" in ee["rule"]
     r = runner.invoke(main, [*args, "--full-horizon", "--out", str(tmp_path / "b")])
     assert r.exit_code == 0, r.output
     full = json.loads((tmp_path / "b" / "basin.json").read_text())
     assert full["early_exit"] is None and full["uncertain"] == []
     assert full["captured"] == fast["captured"]
+
+
+def test_the_basin_rk4_sample_is_furuta_closed_loop_bit_for_bit():
+    """furuta_basin.c integrates a sample itself (no output bookkeeping): the same bits as the
+    closed loop of furuta_closed_loop, also with a short last sample (t_final off the dt grid)."""
+    from furutagen.codegen.engine import load
+    from furutagen.sim.closed_loop import Encoders
+    from furutagen.scale.closed_loop import controller_task, run_basin_chunk, run_closed_loop_chunk
+
+    plant = qube()
+    ctrl = make_controller(plant, "lqr", 0.002)
+    load(plant.model, plant.actuator)
+    rng = np.random.default_rng(11)
+    X0 = np.column_stack([rng.uniform(-1, 1, 30), rng.uniform(-np.pi, np.pi, 30), rng.normal(size=30),
+                          rng.uniform(-20, 20, 30)])
+    for t_final in (0.6, 0.4567):
+        task = {"model": plant.model, "actuator": plant.actuator, "controller": controller_task(ctrl, Encoders()),
+                "t_final": t_final, "method": "rk4", "rtol": 1e-6, "atol": 1e-8, "step": 7e-4,
+                "max_steps": 500_000, "P": np.array([plant.params.vector()]), "rules": None, "X0": X0}
+        basin_runs, loop_runs = run_basin_chunk(task), run_closed_loop_chunk(task)
+        assert np.all(basin_runs["rc"] == 0) and np.all(loop_runs["rc"] == 0)
+        assert np.array_equal(basin_runs["final"], loop_runs["final"])
+
+
+def test_mirror_cells_only_on_a_grid_symmetric_about_the_origin():
+    n, m = 8, 5
+    th = -math.pi + 2 * math.pi * np.arange(n) / n
+    v = np.linspace(-3.0, 3.0, m)
+    mirror = mirror_cells(th, v)
+    i, j = np.divmod(mirror, m)
+    # an involution onto (-theta1 modulo a turn, -dtheta1)
+    assert np.array_equal(mirror.ravel()[mirror.ravel()], np.arange(n * m))
+    gap = np.mod(th[i] + th[:, None] + math.pi, 2 * math.pi) - math.pi
+    assert np.allclose(gap, 0, atol=1e-12) and np.allclose(v[j], -v[None, :])
+    assert mirror_cells(th, np.linspace(-3.0, 4.0, m)) is None          # speeds off centre
+    assert mirror_cells(np.linspace(-1.0, 1.0, n), v) is None           # part of a turn
+    assert mirror_cells(th + 0.1, v) is None                            # a turn not centred on 0
+
+
+def test_odd_closed_loop_checks_the_plant_and_the_controller(monkeypatch):
+    plant = qube()
+    assert odd_closed_loop(plant, make_controller(plant, "lqr", 0.002))
+    assert not odd_closed_loop(plant, make_controller(plant, "swingup", 0.002))
+    # a right-hand side with a one-sided term is caught by the seeded check
+    import furutagen.codegen.engine as engine
+
+    real = engine.load(plant.model, plant.actuator)
+
+    class OneSided:
+        def furuta_fd(self, x, u, p, dx):
+            real.furuta_fd(x, u, p, dx)
+            dx[3] = dx[3] + 1e-3        # e.g. a constant torque on the pendulum
+
+        def __getattr__(self, name):
+            return getattr(real, name)
+
+    monkeypatch.setattr(engine, "load", lambda model, actuator: OneSided())
+    assert not odd_closed_loop(plant, make_controller(plant, "lqr", 0.002))
