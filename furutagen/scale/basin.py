@@ -111,8 +111,10 @@ def default_speed_range(plant) -> float:
 
 #: The fallen rule's thresholds: the arm above this fraction of its top speed (the speed the
 #: saturated input holds against the arm's damping and the motor's back-EMF) with the input
-#: saturated along its motion, for SPIN_HOLD seconds without a break.
-SPIN_FRACTION = 0.5
+#: saturated along its motion, for SPIN_HOLD seconds without a break. Empirical: on qube2's
+#: full-horizon 101 x 101 LQR map no captured run meets it down to a fraction of 0.3 (at 0.25,
+#: 30 of them would), and at 0.4 none does on the 201 x 201 map either (docs/performance-round3.md).
+SPIN_FRACTION = 0.4
 SPIN_HOLD = 0.1
 #: The caught ellipsoid is this fraction (in V) of the largest one inside the capture box and
 #: the unsaturated region: a margin for the nonlinearity between samples.
