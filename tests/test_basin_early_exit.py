@@ -1,4 +1,5 @@
 """basin's early exit (issue 27): runs stopped once caught or fallen keep the full-horizon labels."""
+import functools
 import json
 import math
 
@@ -18,11 +19,23 @@ def qube(**changes):
     return p.with_params(p.params.replace(**changes)) if changes else p
 
 
+@functools.lru_cache(maxsize=None)
+def full_horizon_lqr_map():
+    """(plant, controller, the 24 x 20 LQR map with every run to 5 s), shared by two tests."""
+    plant = qube()
+    ctrl = make_controller(plant, "lqr", 0.002)
+    return plant, ctrl, basin(plant, ctrl, grid=(24, 20), t_final=5.0, early_exit=False)
+
+
 @pytest.mark.parametrize("kind, changes, grid", [("lqr", {}, (24, 20)), ("swingup", {"u_max": 5.0}, (12, 10))])
+# (the lqr case's map is full_horizon_lqr_map's)
 def test_early_exit_labels_equal_the_full_horizon(kind, changes, grid):
-    plant = qube(**changes)
-    ctrl = make_controller(plant, kind, 0.002)
-    full = basin(plant, ctrl, grid=grid, t_final=5.0, early_exit=False)
+    if kind == "lqr":
+        plant, ctrl, full = full_horizon_lqr_map()
+    else:
+        plant = qube(**changes)
+        ctrl = make_controller(plant, kind, 0.002)
+        full = basin(plant, ctrl, grid=grid, t_final=5.0, early_exit=False)
     fast = basin(plant, ctrl, grid=grid, t_final=5.0)
     assert np.all(full.decision == 0) and full.rules is None
     differ = fast.captured != full.captured
@@ -32,7 +45,9 @@ def test_early_exit_labels_equal_the_full_horizon(kind, changes, grid):
     # the rules decide most runs early (not a speed-up in name only) ...
     assert np.sum(fast.decision == 1) > 0
     if kind == "lqr":
-        assert np.sum(fast.decision == 2) > 0
+        assert np.sum(fast.decision == 2) > 0 and np.sum(fast.decision == 3) > 0
+    else:   # the swing-up saturates by design while it pumps: no saturated rule
+        assert fast.rules["saturated_hold"] == 0 and not np.any(fast.decision == 3)
     assert np.mean(fast.t_stop) < 0.6 * 5.0
     # ... and the runs they do not decide are the same computation, bit for bit
     end = (fast.decision == 0) & ~fast.mirrored
@@ -47,8 +62,8 @@ def test_early_exit_labels_equal_the_full_horizon(kind, changes, grid):
         assert np.array_equal(fast.captured.ravel()[m], fast.captured.ravel()[mirror[m]])
     else:
         assert not fast.mirrored.any()
-    # an early "caught" is a captured run, an early "fallen" is not
-    assert np.all(full.captured[fast.decision == 1]) and not np.any(full.captured[fast.decision == 2])
+    # an early "caught" is a captured run, an early "fallen" or "saturated" is not
+    assert np.all(full.captured[fast.decision == 1]) and not np.any(full.captured[fast.decision >= 2])
 
 
 def test_from_the_far_ellipsoid_every_run_is_captured_in_the_promised_time():
@@ -81,10 +96,36 @@ def test_from_the_far_ellipsoid_every_run_is_captured_in_the_promised_time():
     assert np.all(V < rules["caught_level"])
 
 
+def test_captured_runs_are_never_saturated_for_as_long_as_the_saturated_rule_waits():
+    """The saturated rule's premise, with a margin: on a seeded sample of the LQR map's cells, every
+    run the full horizon captures has its input at +-u_max for at most half of SATURATED_HOLD at a
+    stretch (a saturated catch), and the map's other runs do sit saturated that long."""
+    from furutagen.codegen.engine import run_closed_loop
+    from furutagen.scale.basin import SATURATED_HOLD
+    from furutagen.sim.closed_loop import Encoders
+
+    plant, ctrl, full = full_horizon_lqr_map()
+    rng = np.random.default_rng(3)
+    cells = np.argwhere(full.captured)
+    cells = np.concatenate([cells, np.argwhere(~full.captured)[rng.choice(np.sum(~full.captured), 40, replace=False)]])
+
+    def longest_saturation(i, j):
+        x0 = [0.0, full.theta1[i], 0.0, full.dtheta1[j]]
+        _, U, *_ = run_closed_loop(plant, ctrl, Encoders(), x0, 5.0, "rk4", 1e-6, 1e-8, 500_000, 1e-3)
+        sat = np.concatenate([[0], (np.abs(U[:-1]) >= plant.params.u_max).astype(np.int8), [0]])
+        edges = np.diff(sat)
+        return float(np.max(np.nonzero(edges == -1)[0] - np.nonzero(edges == 1)[0], initial=0)) * ctrl.dt
+
+    streaks = np.array([longest_saturation(i, j) for i, j in cells])
+    captured = full.captured[cells[:, 0], cells[:, 1]]
+    assert captured.sum() > 20 and np.all(streaks[captured] <= 0.5 * SATURATED_HOLD)
+    assert np.sum(streaks[~captured] >= SATURATED_HOLD) > 10
+
+
 def test_no_fallen_rule_without_an_input_limit():
     plant = preset_plant("paper")     # a torque source without u_max: nothing limits the arm's speed
     rules = decision_rules(plant, make_controller(plant, "lqr", 0.002))
-    assert rules["spin_rate"] == 0.0 and rules["caught_level"] > 0
+    assert rules["spin_rate"] == 0.0 and rules["saturated_hold"] == 0.0 and rules["caught_level"] > 0
 
 
 def test_basin_cli_reports_the_rule_and_full_horizon_flag(tmp_path):
@@ -94,7 +135,7 @@ def test_basin_cli_reports_the_rule_and_full_horizon_flag(tmp_path):
     assert r.exit_code == 0, r.output
     fast = json.loads((tmp_path / "a" / "basin.json").read_text())
     ee = fast["early_exit"]
-    assert ee["caught_early"] + ee["fallen_early"] + ee["ran_to_t_final"] == 81
+    assert ee["caught_early"] + ee["fallen_early"] + ee["saturated_early"] + ee["ran_to_t_final"] == 81
     assert ee["mirrored"] == 40 and "odd" in ee["mirror_rule"]
     assert isinstance(fast["uncertain"], list) and "caught" in ee["rule"]
     r = runner.invoke(main, [*args, "--full-horizon", "--out", str(tmp_path / "b")])

@@ -35,7 +35,8 @@ class BasinResult:
     method: str
     wall_time: float
     plant: object
-    decision: np.ndarray = None   # (n, m) int: 0 ran to t_final, 1 caught early, 2 fallen early
+    decision: np.ndarray = None   # (n, m) int: 0 ran to t_final, 1 caught early, 2 fallen early,
+    #                               3 saturated too long (the LQR only)
     t_stop: np.ndarray = None     # (n, m) s
     rules: dict | None = None     # `decision_rules` (None: every run to t_final)
     mirrored: np.ndarray = None   # (n, m) bool: taken from the mirror cell (`mirror_cells`), not run
@@ -90,12 +91,15 @@ class BasinResult:
             "rule": "a run stops at the first sample where it is caught (LQR mode, true state, "
                     "V = e' P e < caught_level, e = (wrap th0, wrap th1, dth0, dth1), or V < far_level "
                     "with time left for V to fall below caught_level at decay_per_sample) or fallen (input "
-                    "saturated along dtheta0 with |dtheta0| > spin_rate for spin_hold s); "
+                    "saturated along dtheta0 with |dtheta0| > spin_rate for spin_hold s) or, for the LQR, "
+                    "saturated (|u| = u_max, either sign) at every sample for saturated_hold s; "
                     "'uncertain' lists the early-decided cells on the boundary of the map",
             "caught_level": self.rules["caught_level"], "far_level": self.rules["far_level"],
             "decay_per_sample": self.rules["decay"], "P": self.rules["P"],
             "spin_rate": self.rules["spin_rate"], "spin_hold": self.rules["spin_hold"],
+            "saturated_hold": self.rules.get("saturated_hold", 0.0),
             "caught_early": int(np.sum(d == 1)), "fallen_early": int(np.sum(d == 2)),
+            "saturated_early": int(np.sum(d == 3)),
             "ran_to_t_final": int(np.sum(d == 0)),
             "mean_stop_time_s": float(np.mean(self.t_stop)),
         }
@@ -116,6 +120,11 @@ def default_speed_range(plant) -> float:
 #: 30 of them would), and at 0.4 none does on the 201 x 201 map either (docs/performance-round3.md).
 SPIN_FRACTION = 0.4
 SPIN_HOLD = 0.1
+#: The saturated rule (the plain LQR only): the input at +-u_max at every sample for this long, s.
+#: Empirical: on qube2's full-horizon 101 x 101 and 201 x 201 LQR maps no captured run is saturated
+#: for longer than 0.466 s at a stretch (a saturated catch), so this is more than twice that; the
+#: runs it stops chatter at the bottom (the LQR's sign flips as wrap(theta1) crosses +-pi) or spin.
+SATURATED_HOLD = 1.0
 #: The caught ellipsoid is this fraction (in V) of the largest one inside the capture box and
 #: the unsaturated region: a margin for the nonlinearity between samples.
 CAUGHT_MARGIN = 0.25
@@ -151,6 +160,8 @@ def decision_rules(plant, controller) -> dict | None:
     ``|K e| <= u_max`` and |th1| <= FAR_ANGLE (and half the swing-up's release angle).
     fallen: the input saturated along the arm's motion while ``|dth0|`` exceeds SPIN_FRACTION of
     the arm's top speed (`arm_top_speed`), for SPIN_HOLD s without a break (the runaway spin).
+    saturated (the plain LQR with a finite u_max only): ``|u| = u_max`` at every sample for
+    SATURATED_HOLD s (the LQR far outside its linear region: chattering at the bottom, or spinning).
     """
     from scipy.linalg import solve_discrete_lyapunov
 
@@ -167,7 +178,10 @@ def decision_rules(plant, controller) -> dict | None:
     radius = float(np.max(np.abs(np.linalg.eigvals(Acl))))
     top = arm_top_speed(plant)
     rules = {"P": np.eye(4).tolist(), "caught_level": 0.0, "far_level": 0.0, "decay": 1.0,
-             "spin_rate": SPIN_FRACTION * top if math.isfinite(top) else 0.0, "spin_hold": SPIN_HOLD}
+             "spin_rate": SPIN_FRACTION * top if math.isfinite(top) else 0.0, "spin_hold": SPIN_HOLD,
+             # the swing-up saturates by design while it pumps energy in: the LQR only
+             "saturated_hold": SATURATED_HOLD if controller.kind == "lqr" and math.isfinite(plant.params.u_max)
+             else 0.0}
     if not radius < 1:      # the LQR does not stabilise the linearization: no caught rule
         return rules
     s = 0.5 * (radius + 1.0)

@@ -73,7 +73,8 @@ class _BasinRules(ctypes.Structure):
     """Mirror of furuta_basin_rules in furuta_basin.h (double precision build)."""
 
     _fields_ = [("enabled", ctypes.c_int), ("P", ctypes.c_double * 16), ("caught_level", ctypes.c_double),
-                ("far_level", ctypes.c_double), ("decay", ctypes.c_double), ("spin_rate", ctypes.c_double), ("spin_hold", ctypes.c_double)]
+                ("far_level", ctypes.c_double), ("decay", ctypes.c_double), ("spin_rate", ctypes.c_double), ("spin_hold", ctypes.c_double),
+                ("saturated_hold", ctypes.c_double)]
 
 
 def _bind_basin(lib):
@@ -94,10 +95,10 @@ def _bind_basin(lib):
 def run_basin_chunk(task: dict) -> dict:
     """``task``: model, actuator, controller (dict), t_final, method (dopri|rk4), rtol, atol, step,
     max_steps, X0 (k, 4), P (19,) one parameter vector, rules (dict: P (4, 4), caught_level,
-    far_level, decay, spin_rate, spin_hold; None: every run to t_final) — one C call for the whole chunk.
+    far_level, decay, spin_rate, spin_hold, saturated_hold; None: every run to t_final) — one C call for the whole chunk.
 
     Returns final (k, 4) the state where each run stopped, t_stop (k,), decision (k,) int
-    (0 ran to t_final, 1 caught early, 2 fallen early), rc (k,) the C return codes."""
+    (0 ran to t_final, 1 caught early, 2 fallen early, 3 saturated too long), rc (k,) the C return codes."""
     from furutagen.codegen.engine import C_METHODS, _Options, _ptr, _Stats, load
     from furutagen.core.errors import InputError
 
@@ -114,6 +115,7 @@ def run_basin_chunk(task: dict) -> dict:
         rules.decay = float(spec["decay"])
         rules.spin_rate = float(spec["spin_rate"])
         rules.spin_hold = float(spec["spin_hold"])
+        rules.saturated_hold = float(spec.get("saturated_hold", 0.0))
     X0 = np.ascontiguousarray(task["X0"], dtype=float)
     p = np.ascontiguousarray(np.ravel(task["P"]), dtype=float)
     k = len(X0)

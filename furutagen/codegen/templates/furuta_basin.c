@@ -104,7 +104,8 @@ static int one_run(const furuta_real x0[NX], const furuta_real p[FURUTA_NP], con
     furuta_real out[NX];
     long k, n = furuta_closed_loop_samples(t_final, (double)c->dt);
     long hold = rules && rules->spin_hold > 0 ? (long)ceil(rules->spin_hold / (double)c->dt - 1e-9) : 1;
-    long spun = 0;
+    long held = rules && rules->saturated_hold > 0 ? (long)ceil(rules->saturated_hold / (double)c->dt - 1e-9) : 0;
+    long spun = 0, saturated = 0;
     int rc = 0;
     memcpy(x, x0, sizeof(furuta_real) * NX);
     furuta_controller_reset(c, &s, x0);
@@ -129,6 +130,12 @@ static int one_run(const furuta_real x0[NX], const furuta_real p[FURUTA_NP], con
             spun = spinning(rules, p, u_applied, x) ? spun + 1 : 0;
             if (spun >= hold) {
                 *decision = FURUTA_DECIDED_FALLEN;
+                *t_stop = a;
+                return 0;
+            }
+            saturated = fabs((double)u_applied) >= (double)p[FURUTA_P_u_max] ? saturated + 1 : 0;
+            if (held > 0 && saturated >= held) {
+                *decision = FURUTA_DECIDED_SATURATED;
                 *t_stop = a;
                 return 0;
             }
