@@ -15,7 +15,10 @@
  *             before t_final;
  *   fallen  - the applied input has been saturated (|u| = u_max) in the direction the arm turns
  *             while |dth0| > spin_rate for spin_hold seconds without a break: the runaway spin,
- *             in which the motor keeps the arm turning and flings the pendulum out.
+ *             in which the motor keeps the arm turning and flings the pendulum out;
+ *   saturated - the applied input has been saturated (|u| = u_max, either sign) at every sample
+ *             for saturated_hold seconds: the LQR far outside its linear region, e.g. chattering
+ *             at the bottom (the caller sets it only for a controller that is the LQR throughout).
  * A run neither rule decides goes to t_final (as furuta_closed_loop). The rules are a
  * speed-up only where they agree with the full-horizon labels; furutagen tests that they do.
  * No heap, no globals.
@@ -33,7 +36,8 @@ extern "C" {
 typedef enum {
     FURUTA_DECIDED_AT_END = 0,   /* ran to t_final */
     FURUTA_DECIDED_CAUGHT = 1,   /* stopped early: caught and settling */
-    FURUTA_DECIDED_FALLEN = 2    /* stopped early: fallen into the runaway spin */
+    FURUTA_DECIDED_FALLEN = 2,   /* stopped early: fallen into the runaway spin */
+    FURUTA_DECIDED_SATURATED = 3 /* stopped early: the input saturated for saturated_hold s */
 } furuta_basin_decision;
 
 typedef struct {
@@ -44,6 +48,7 @@ typedef struct {
     furuta_real decay;              /* in (0, 1): V(t_k+1) <= decay V(t_k) inside far_level */
     furuta_real spin_rate;          /* rad/s; <= 0: the fallen rule is off */
     double spin_hold;               /* s */
+    double saturated_hold;          /* s; <= 0: the saturated rule is off */
 } furuta_basin_rules;
 
 /* n runs from x0 (n x 4, row-major) with the parameters p (one vector for all runs). Per run:
