@@ -54,7 +54,7 @@ def agreement(grid):
             "differ_not_uncertain": int((differ & ~fast.uncertain).sum()),
             "mirrored": int(fast.mirrored.sum()), "run": int((~fast.mirrored).sum()),
             "caught_early": int((d == 1).sum()), "fallen_early": int((d == 2).sum()),
-            "ran_to_t_final": int((d == 0).sum()), "mean_stop_time_s": float(fast.t_stop.mean()),
+            "saturated_early": int((d == 3).sum()), "ran_to_t_final": int((d == 0).sum()), "mean_stop_time_s": float(fast.t_stop.mean()),
             "full_horizon": out["full_horizon"], "shortcuts": out["shortcuts"],
             "c_wall_ratio": out["full_horizon"]["c_wall_s"] / out["shortcuts"]["c_wall_s"],
             "cpu_ratio": out["full_horizon"]["cpu_s"] / out["shortcuts"]["cpu_s"],

@@ -35,7 +35,7 @@ w = time.perf_counter() - t0; c = time.process_time() - c0
 print(w, c, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, float(r.x[:, -1].sum()))
 """
 C_ONLY = SETUP + """
-from furutagen.sim.batch import run_batch_chunk
+from furutagen.codegen.engine import run_batch_chunk   # (moved there from sim.batch)
 from furutagen.model.plant import as_plant
 from furutagen.sim.simulation import resolve_input, default_tolerances
 from furutagen.sim.torque import parse_torque

@@ -252,7 +252,8 @@ def control_swingup(model, preset, params_file, sets, convention, u_max, fmt):
 @click.option("--method", type=click.Choice(["rk4", "dopri", "idas"]), default="rk4", show_default=True,
               help="Generated-C integrator of each sample interval (rk4 at 1 ms).")
 @click.option("--full-horizon", is_flag=True,
-              help="Run every cell to --t-final (no early exit once a run is caught or fallen).")
+              help="Run every cell to --t-final: the brute force (no early exit once a run is decided, "
+                   "no mirror pairs).")
 @scale_options
 @click.option("--out", "out_dir", default="basin", show_default=True, type=click.Path(file_okay=False),
               help="Output folder: basin.json, basin_plane.png, basin_cylinder.png.")

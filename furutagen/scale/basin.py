@@ -6,9 +6,13 @@ it is *captured* when at ``t_final`` the pendulum is within 2° of the upright a
 than 0.5 rad/s (`furutagen.sim.closed_loop.captured`). theta1 is periodic, so the grid covers one
 turn [-pi, pi) and the figures show the plane and the cylinder.
 
-The runs are calls of the C library's ``furuta_closed_loop`` through ctypes from a thread pool
-(ctypes releases the GIL; the C keeps no global state), RK4 at 1 ms by default: a captured flag
-needs no tight tolerance, and the result does not depend on the number of threads.
+The runs are chunks of cells, one C call each (``furuta_basin_runs``, the loop of
+``furuta_closed_loop``), from a thread pool (ctypes releases the GIL; the C keeps no global
+state), RK4 at 1 ms by default: a captured flag needs no tight tolerance, and the result does not
+depend on the number of threads. Two shortcuts (``early_exit=True``, the default): a run stops
+once `decision_rules` decide it, and on a grid symmetric about the origin the odd closed loop of
+the LQR (`odd_closed_loop`) needs only one cell of each mirror pair (`mirror_cells`). Cells that
+border the other label and were decided by a shortcut are listed as ``uncertain``.
 """
 from __future__ import annotations
 
