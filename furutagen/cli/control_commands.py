@@ -295,10 +295,18 @@ def basin(model, preset, params_file, sets, convention, controller, grid, theta1
     from furutagen.core.executor import parse_scheduler
 
     parse_scheduler(scheduler)  # a malformed address fails before any work
+    if not no_plots:    # matplotlib's import (about 0.5 s) overlaps the C runs instead of following them
+        import importlib
+        import threading
+
+        preload = threading.Thread(target=importlib.import_module, args=("furutagen.output.control_plots",),
+                                   daemon=True)
+        preload.start()
     result = run_basin(plant, ctrl, grid, th_range, v_range, t_final, method, jobs=jobs, progress=progress,
                        scheduler=scheduler, chunk=chunk, early_exit=not full_horizon)
     files = {"basin.json": json.dumps(result.to_json(conv), indent=2) + "\n"}
     if not no_plots:
+        preload.join()
         from furutagen.output import control_plots as cplots
         from furutagen.output.plots import png
 
