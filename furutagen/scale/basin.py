@@ -97,7 +97,7 @@ class BasinResult:
                     "with time left for V to fall below caught_level at decay_per_sample) or fallen (input "
                     "saturated along dtheta0 with |dtheta0| > spin_rate for spin_hold s) or, for the LQR, "
                     "saturated (|u| = u_max, either sign) at every sample for saturated_hold s; "
-                    "'uncertain' lists the early-decided cells on the boundary of the map",
+                    "'uncertain' lists the cells decided early or mirrored that border the other label",
             "caught_level": self.rules["caught_level"], "far_level": self.rules["far_level"],
             "decay_per_sample": self.rules["decay"], "P": self.rules["P"],
             "spin_rate": self.rules["spin_rate"], "spin_hold": self.rules["spin_hold"],
