@@ -252,7 +252,8 @@ def control_swingup(model, preset, params_file, sets, convention, u_max, fmt):
 @click.option("--method", type=click.Choice(["rk4", "dopri", "idas"]), default="rk4", show_default=True,
               help="Generated-C integrator of each sample interval (rk4 at 1 ms).")
 @click.option("--full-horizon", is_flag=True,
-              help="Run every cell to --t-final (no early exit once a run is caught or fallen).")
+              help="Run every cell to --t-final: the brute force (no early exit once a run is decided, "
+                   "no mirror pairs).")
 @scale_options
 @click.option("--out", "out_dir", default="basin", show_default=True, type=click.Path(file_okay=False),
               help="Output folder: basin.json, basin_plane.png, basin_cylinder.png.")
@@ -294,10 +295,18 @@ def basin(model, preset, params_file, sets, convention, controller, grid, theta1
     from furutagen.core.executor import parse_scheduler
 
     parse_scheduler(scheduler)  # a malformed address fails before any work
+    if not no_plots:    # matplotlib's import (about 0.5 s) overlaps the C runs instead of following them
+        import importlib
+        import threading
+
+        preload = threading.Thread(target=importlib.import_module, args=("furutagen.output.control_plots",),
+                                   daemon=True)
+        preload.start()
     result = run_basin(plant, ctrl, grid, th_range, v_range, t_final, method, jobs=jobs, progress=progress,
                        scheduler=scheduler, chunk=chunk, early_exit=not full_horizon)
     files = {"basin.json": json.dumps(result.to_json(conv), indent=2) + "\n"}
     if not no_plots:
+        preload.join()
         from furutagen.output import control_plots as cplots
         from furutagen.output.plots import png
 
