@@ -48,7 +48,7 @@ def timed_identify(base, log, free, jit=True):
 
 
 def make_log():
-    base = preset_plant("qube2")
+    base = preset_plant("qube2", "paper")      # the baseline's equations (qube2 defaults to rigid)
     p = base.params
     true = base.with_params(p.replace(I0=p.I0 * 0.8, I1=p.I1 * 1.3, b1=2e-4, fc0=4e-4))
     t, u = signal("multisine", 2.0, 8.0, 1000.0)

@@ -48,16 +48,19 @@ def test_simulate_figures_have_fixed_layouts_with_everything_on_the_canvas():
         assert (w, h) == tuple(round(v * plots.DPI) for v in fig.get_size_inches())
 
 
-def test_identify_compiled_and_interpreted_agree_within_standard_errors():
+def test_identify_gauss_newton_and_ipopt_agree_within_standard_errors():
+    """The compiled Gauss-Newton (the default) and the interpreted IPOPT path solve the same
+    problem: the same estimates to far below their standard errors, the same covariance."""
     from furutagen.identify.excite import signal
-    from furutagen.identify.fit import _jit_options, identify
+    from furutagen.identify.fit import identify
+    from furutagen.identify.shooting import compiler
     from furutagen.identify.log import Log
     from furutagen.model.plant import preset_plant
     from furutagen.sim.simulation import simulate
     from furutagen.sim.torque import held
 
-    if not _jit_options():
-        pytest.skip("no C compiler: identify interprets the RK4 step")
+    if compiler() is None:
+        pytest.skip("no C compiler: identify uses IPOPT only")
     base = preset_plant("qube2")
     true = base.with_params(base.params.replace(I1=base.params.I1 * 1.2, b1=2e-4))
     t, u = signal("multisine", 2.0, 2.0, 500.0)
@@ -66,8 +69,8 @@ def test_identify_compiled_and_interpreted_agree_within_standard_errors():
     q = 2 * math.pi / 2048
     log = Log("synthetic", r.t, np.round(r.x[:, :2] / q) * q, u)
     fast = identify(base, log, ["I1", "b1"], encoder_counts=2048)
-    slow = identify(base, log, ["I1", "b1"], encoder_counts=2048, jit=False)
-    assert fast.converged and slow.converged
+    slow = identify(base, log, ["I1", "b1"], encoder_counts=2048, solver="ipopt", jit=False)
+    assert fast.converged and slow.converged and (fast.solver, slow.solver) == ("Gauss-Newton", "IPOPT")
     for name in fast.free:
         assert abs(fast.estimates[name] - slow.estimates[name]) < 1e-3 * slow.std_errors[name]
         assert fast.std_errors[name] == pytest.approx(slow.std_errors[name], rel=1e-6)

@@ -7,17 +7,16 @@ place, so a failed or concurrent build never leaves a broken library behind.
 from __future__ import annotations
 
 import ctypes
-import hashlib
 import os
 import shutil
 import subprocess
-import tempfile
 from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
 
 from furutagen.core.errors import FurutaError, InputError, SolverError, ToolchainError
+from furutagen.model.modelcache import cached_build  # noqa: F401 (lives below identify; nmpc, cbuild use it from here)
 from furutagen.sim import engines
 
 EKF_SUBSTEPS = 4    # furutagen.codegen.EKF_SUBSTEPS (imported lazily there: codegen imports sympy-free but heavy)
@@ -42,28 +41,6 @@ class _Stats(ctypes.Structure):
 class _Options(ctypes.Structure):
     _fields_ = [("method", ctypes.c_int), ("rtol", ctypes.c_double), ("atol", ctypes.c_double),
                 ("dt", ctypes.c_double), ("max_steps", ctypes.c_long)]
-
-
-def cached_build(key: str, target: str, build) -> Path:
-    """``$FURUTAGEN_CACHE/<hash of key>/target``, made once: ``build(folder)`` writes ``target``
-    into a fresh folder that is renamed into place, so a failed or concurrent build never leaves
-    a broken one behind (the loser of a race uses the winner's)."""
-    from furutagen.model.modelcache import cache_root
-
-    final = cache_root() / hashlib.sha256(key.encode()).hexdigest()[:16]
-    if (final / target).exists():
-        return final / target
-    cache_root().mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=".build-", dir=cache_root()))
-    try:
-        build(tmp)
-        try:
-            os.replace(tmp, final)
-        except OSError:  # another process won the race: use its build
-            pass
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
-    return final / target
 
 
 def build_library(files: dict[str, str], target: str = "libfuruta.so") -> Path:

@@ -58,6 +58,8 @@ class Fit:
     #: with ``encoder_counts``: {"noise_rad", "rms_rad" (the larger angle's), "ratio", "limit",
     #: "poor"}; else None (the noise is not known, the fit is not judged)
     quality: dict | None = None
+    #: the solver that produced the estimates ("Gauss-Newton" or "IPOPT")
+    solver: str = "Gauss-Newton"
 
     @property
     def poor(self) -> bool:
@@ -69,7 +71,7 @@ class Fit:
                 "converged": self.converged, "status": self.status, "iterations": self.iterations,
                 "wall_time_s": self.wall_time_s, "initial_state": self.initial_state,
                 "sigma_rad": self.sigma, "samples": self.samples, "notes": self.notes,
-                "quality": self.quality}
+                "quality": self.quality, "solver": self.solver}
 
     def poor_fit_message(self) -> str:
         q = self.quality
@@ -162,25 +164,41 @@ def check_time_step(plant, log) -> None:
 
 
 def _velocity_guess(t, theta):
-    """Velocities at the samples from central differences of the logged angles."""
-    return np.gradient(theta, t, axis=0)
+    """Velocities at the samples (n, 2): Savitzky-Golay derivatives of the logged angles (over
+    `sanity.WINDOW_S`), central differences when the log is too short for the window. Raw
+    differences of quantised angles are noisy (one count over one sample is about 3 rad/s at
+    1 kHz and 2048 counts), and the first iterations then mostly close gaps that noise opened."""
+    from furutagen.identify.sanity import _derivatives
+
+    cols = [_derivatives(t, theta[:, i])[0] for i in range(theta.shape[1])]
+    if any(c is None for c in cols):
+        return np.gradient(theta, t, axis=0)
+    return np.column_stack(cols)
+
+
+#: The solvers of `identify`: Gauss–Newton on the condensed problem (the default; needs a C
+#: compiler, else IPOPT is used) and IPOPT with its Gauss–Newton Hessian.
+SOLVERS = ("gauss-newton", "ipopt")
 
 
 def identify(plant, log, free: list[str], encoder_counts: int | None = None, node_every: int = 50,
              max_iter: int = 200, max_time: float = DEFAULT_MAX_TIME, check_signs: bool = True,
-             jit: bool = True) -> Fit:
+             jit: bool = True, solver: str = "gauss-newton") -> Fit:
     """Fit ``free`` parameters of ``plant`` to ``log`` (see the module docstring).
 
     ``check_signs`` first checks the log's pendulum zero and directions against the model
     (`furutagen.identify.sanity.check_log`, an `InputError` naming the fix); ``max_time`` bounds
-    IPOPT's wall time (s; a `SolverError` when reached). ``jit``: compile the RK4 step with the C
-    compiler (`_jit_options`; interpreted when there is none or False).
+    the solver's wall time (s; a `SolverError` when reached). ``solver``: ``"gauss-newton"``
+    (`furutagen.identify.shooting`: the step and its sensitivities in generated C; IPOPT when
+    there is no C compiler, or when it does not converge) or ``"ipopt"``. ``jit``: IPOPT's RK4
+    step compiled with CasADi's JIT (`_jit_options`; interpreted when there is no compiler or
+    False). Both solvers solve the same problem and agree to their tolerances.
     """
-    import casadi as ca
-
     if isinstance(max_time, bool) or not isinstance(max_time, (int, float)) or not (
             math.isfinite(max_time) and max_time > 0):
         raise InputError(f"--max-time must be a positive number of seconds, got {max_time!r}")
+    if solver not in SOLVERS:
+        raise InputError(f"solver must be one of {', '.join(SOLVERS)}, got {solver!r}")
     if check_signs:
         from furutagen.identify.sanity import check_log
 
@@ -196,13 +214,132 @@ def identify(plant, log, free: list[str], encoder_counts: int | None = None, nod
     base = plant.params
     idx = [PARAM_NAMES.index(n) for n in free]
     scale = np.array([getattr(base, n) if getattr(base, n) != 0 else ZERO_SCALE.get(n, 1.0) for n in free])
-    step = _rk4_step(plant, jit)
     n = len(log.t)
-    h = np.diff(log.t)
     nodes = list(range(0, n - 1, node_every)) + [n - 1]
     N = len(nodes) - 1
     sigma = (2 * math.pi / encoder_counts) / math.sqrt(12) if encoder_counts else 1.0
+    lb_z = np.where([n in ("b0", "b1", "fc0", "fc1", "I1n", "I1r") for n in free], 0.0, 1e-6 / np.maximum(scale, 1e-300))
+    ub_z = np.inf * np.ones(len(free))
+    if "eta" in free:
+        ub_z[free.index("eta")] = 1.0 / scale[free.index("eta")]
+    vel = _velocity_guess(log.t, log.theta)
+    X0 = np.vstack([log.theta[nodes].T, vel[nodes].T])          # (4, N + 1)
+    notes = []
+    from furutagen.identify import shooting
 
+    if solver == "gauss-newton" and shooting.compiler() is None:
+        solver = "ipopt"
+        notes.append("no C compiler: solved by IPOPT instead of the compiled Gauss-Newton")
+
+    def flat(Z, F, z_now):
+        """Raise when the fit is flat along a direction that moves the parameters."""
+        evals, evecs = np.linalg.eigh(0.5 * (F + F.T))
+        null = [Z @ evecs[:, k] for k in range(len(evals)) if evals[k] <= 1e-10 * evals.max()]
+        null_params = [v[:len(free)] for v in null if np.linalg.norm(v[:len(free)]) > 1e-3 * np.linalg.norm(v)]
+        if null_params:
+            # directions in relative (log) changes of the parameters: d log p = d z / z
+            raise SolverError(_not_identifiable(plant, free, z_now * scale, [v / z_now for v in null_params]))
+
+    deadline = start + float(max_time)
+    result = None
+    if solver == "gauss-newton":
+        result = _solve_gauss_newton(plant, log, free, idx, scale, nodes, sigma, lb_z, ub_z, X0, max_iter,
+                                     deadline, flat, max_time)
+        if not result["converged"]:
+            notes.append(f"Gauss-Newton stopped ({result['status']}) after {result['iterations']} iterations; "
+                         "solved by IPOPT instead")
+            result = None
+    if result is None:
+        result = _solve_ipopt(plant, log, free, idx, scale, nodes, sigma, lb_z, ub_z, X0, max_iter,
+                              max(deadline - time.perf_counter(), 1e-3), jit, max_time)
+    ws, rv, Z, F = result["w"], result["r"], result["Z"], result["F"]
+    status, converged = result["status"], result["converged"]
+    # (a free set the log cannot see is named here, converged or not: a solver may wander along
+    # the flat direction without converging, and the reason is then the useful message)
+    flat(Z, F, ws[:len(free)])
+    if not converged:
+        raise SolverError(f"the fit did not converge: {result['solver']} {status} after "
+                          f"{result['iterations']} iterations")
+    m = len(rv)
+    dof = max(1, m - len(free) - 4)
+    s2 = float(rv @ rv) / dof
+    scale_s2 = 1.0 if encoder_counts else s2        # known quantisation noise, else estimated
+    params_fitted = ws[:len(free)] * scale
+    Zp = Z[:len(free)]                               # the null space's parameter rows
+    Cz = Zp @ np.linalg.solve(F, Zp.T) * scale_s2
+    C = Cz * np.outer(scale, scale)
+    se = np.sqrt(np.maximum(np.diag(C), 0.0))
+    corr = C / np.outer(np.maximum(se, 1e-300), np.maximum(se, 1e-300))
+    values = dict(zip(free, params_fitted.tolist()))
+    fitted = base.replace(**values)
+    Xsol = ws[len(free):].reshape(N + 1, 4)
+    res = rv.reshape(-1) * sigma
+    rms = {"theta0": float(np.sqrt(np.mean(res[0::2] ** 2))), "theta1": float(np.sqrt(np.mean(res[1::2] ** 2)))}
+    if encoder_counts:
+        notes.append(f"weights from the encoder resolution: sigma = (2 pi / {encoder_counts}) / sqrt(12) = "
+                     f"{sigma:.3g} rad; residual variance ratio {s2:.3g} (1 means the residuals are the "
+                     "quantisation alone)")
+    else:
+        notes.append(f"unit weights; sigma estimated from the residuals: {math.sqrt(s2):.3g} rad "
+                     "(give --encoder-counts N to judge the fit against the encoder noise)")
+    quality = None
+    if encoder_counts:
+        worst = max(rms.values())
+        quality = {"noise_rad": sigma, "rms_rad": worst, "ratio": worst / sigma,
+                   "limit": POOR_FIT_RATIO, "poor": bool(worst > POOR_FIT_RATIO * sigma)}
+    return Fit(free, values, dict(zip(free, se.tolist())), corr.tolist(), rms, converged, status,
+               result["iterations"], time.perf_counter() - start, Xsol[0].tolist(),
+               float(sigma if encoder_counts else math.sqrt(s2)), fitted, plant.with_params(fitted), n,
+               notes, quality, result["solver"])
+
+
+def _time_out(max_time, solver, iterations):
+    return SolverError(f"the fit did not finish within --max-time {max_time:g} s ({solver} stopped "
+                       f"after {iterations} iterations): check the log's convention "
+                       "and the fixed parameters, or allow more time")
+
+
+def _solve_gauss_newton(plant, log, free, idx, scale, nodes, sigma, lb_z, ub_z, X0, max_iter, deadline,
+                        flat, max_time) -> dict:
+    """`furutagen.identify.shooting.gauss_newton` on the fit's problem. The null space of the
+    continuity constraints is the condensing map's range ``[(0, I); M_0; ...; M_N]``; its
+    orthonormal basis ``Q`` (from ``Zc = Q R``) and ``F = Q^T J^T J Q = (Jc R^-1)^T (Jc R^-1)``
+    are what the covariance needs (as IPOPT's path gets them from ``A``)."""
+    from furutagen.identify import shooting
+
+    problem = shooting.Problem(shooting.library(plant), plant.params.vector(), idx, scale, log.t, log.theta,
+                               log.u, nodes, sigma)
+    nf = len(free)
+
+    def basis(Jc, M):
+        Zc = np.vstack([np.hstack([np.zeros((nf, 4)), np.eye(nf)]), M.reshape(-1, 4 + nf)])
+        Q, R = np.linalg.qr(Zc)
+        JQ = np.linalg.solve(R.T, Jc.T).T
+        return Q, JQ.T @ JQ
+
+    def singular(Jc, M, z):
+        flat(*basis(Jc, M), z)
+
+    out = shooting.gauss_newton(problem, np.ones(nf), X0.T, lb_z, ub_z, max_iter, deadline, singular)
+    if out.status == "time limit":
+        raise _time_out(max_time, "Gauss-Newton", out.iterations)
+    if not out.converged:
+        return {"converged": False, "status": out.status, "iterations": out.iterations}
+    z = np.clip(out.z, lb_z, ub_z)
+    Q, F = basis(out.Jc, out.M)
+    return {"w": np.concatenate([z, out.X.ravel()]), "r": out.r, "Z": Q, "F": F, "status": out.status,
+            "converged": out.converged, "iterations": out.iterations, "solver": "Gauss-Newton"}
+
+
+def _solve_ipopt(plant, log, free, idx, scale, nodes, sigma, lb_z, ub_z, X0, max_iter, max_time_left, jit,
+                 max_time) -> dict:
+    """IPOPT on the multiple-shooting NLP built in CasADi (exact derivatives through the graph)."""
+    import casadi as ca
+
+    base = plant.params
+    step = _rk4_step(plant, jit)
+    h = np.diff(log.t)
+    N = len(nodes) - 1
     z = ca.MX.sym("z", len(free))
     X = ca.MX.sym("X", 4, N + 1)
     p_list = [ca.MX(v) for v in base.vector()]
@@ -222,17 +359,12 @@ def identify(plant, log, free: list[str], encoder_counts: int | None = None, nod
     r = ca.vertcat(*residuals) / sigma
     g = ca.vertcat(*gaps)
     w = ca.vertcat(z, ca.vec(X))
-    lb_z = np.where([n in ("b0", "b1", "fc0", "fc1", "I1n", "I1r") for n in free], 0.0, 1e-6 / np.maximum(scale, 1e-300))
     lbw = np.concatenate([lb_z, -np.inf * np.ones(4 * (N + 1))])
-    ubw = np.inf * np.ones(len(lbw))
-    if "eta" in free:
-        ubw[free.index("eta")] = 1.0 / scale[free.index("eta")]
-    vel = _velocity_guess(log.t, log.theta)
-    X0 = np.vstack([log.theta[nodes].T, vel[nodes].T])
+    ubw = np.concatenate([ub_z, np.inf * np.ones(4 * (N + 1))])
     w0 = np.concatenate([np.ones(len(free)), X0.T.ravel()])
     nlp = {"x": w, "f": 0.5 * ca.sumsqr(r), "g": g}
     opts = {"ipopt": {"print_level": 0, "max_iter": max_iter, "tol": 1e-10, "acceptable_tol": 1e-8,
-                      "sb": "yes", "max_wall_time": float(max_time)}, "print_time": False}
+                      "sb": "yes", "max_wall_time": float(max_time_left)}, "print_time": False}
     # Gauss-Newton Hessian J^T J of the least squares (the residuals' and the continuity
     # constraints' second derivatives dropped): first derivatives only, so each IPOPT iteration
     # is cheap; it is exact at a zero-residual fit and quadratic near small-residual ones.
@@ -248,16 +380,10 @@ def identify(plant, log, free: list[str], encoder_counts: int | None = None, nod
         raise SolverError(f"IPOPT failed: {str(exc).splitlines()[-1]}") from None
     stats = solver.stats()
     status = stats.get("return_status", "unknown")
-    converged = bool(stats.get("success", False))
     if status == "Maximum_WallTime_Exceeded":
-        raise SolverError(f"the fit did not finish within --max-time {max_time:g} s (IPOPT stopped "
-                          f"after {stats.get('iter_count')} iterations): check the log's convention "
-                          "and the fixed parameters, or allow more time")
+        raise _time_out(max_time, "IPOPT", stats.get("iter_count"))
     # IPOPT may end a hair outside a bound (its bound_relax_factor): keep the bounds exactly
     ws = np.clip(np.array(sol["x"]).ravel(), lbw, ubw)
-    # (a free set the log cannot see is named below, converged or not: IPOPT may wander along
-    # the flat direction without converging, and the reason is then the useful message)
-    # Gauss-Newton covariance of the equality-constrained least squares
     J = ca.Function("J", [w], [Jr])(ws).sparse()          # scipy CSC: (residuals, unknowns)
     A = np.array(ca.Function("A", [w], [ca.jacobian(g, w)])(ws))
     rv = np.array(ca.Function("r", [w], [r])(ws)).ravel()
@@ -265,54 +391,14 @@ def identify(plant, log, free: list[str], encoder_counts: int | None = None, nod
             and np.all(np.isfinite(rv))):
         raise SolverError(f"the fit diverged: IPOPT {status} ended at non-finite residuals or derivatives "
                           f"(the model integrated over the log {log.path!r} blew up)")
-    JtJ = (J.T @ J).toarray()
-    m, nw = J.shape
-    dof = max(1, m - len(free) - 4)
-    s2 = float(rv @ rv) / dof
-    scale_s2 = 1.0 if encoder_counts else s2        # known quantisation noise, else estimated
     # an orthonormal basis of A's null space from a QR factorisation of A^T: the continuity
     # constraints have full row rank (each gap holds -I on its node's state), so the last
     # columns of Q span it (an SVD gives the same space at many times the cost)
     Q, _ = np.linalg.qr(A.T, mode="complete")
     Z = Q[:, A.shape[0]:]
-    F = Z.T @ JtJ @ Z
-    evals, evecs = np.linalg.eigh(0.5 * (F + F.T))
-    params_fitted = ws[:len(free)] * scale
-    null = [Z @ evecs[:, k] for k in range(len(evals)) if evals[k] <= 1e-10 * evals.max()]
-    null_params = [v[:len(free)] for v in null if np.linalg.norm(v[:len(free)]) > 1e-3 * np.linalg.norm(v)]
-    if null_params:
-        # directions in relative (log) changes of the parameters: d log p = d z / z
-        z_sol = ws[:len(free)]
-        raise SolverError(_not_identifiable(plant, free, params_fitted, [v / z_sol for v in null_params]))
-    if not converged:
-        raise SolverError(f"the fit did not converge: IPOPT {status} after {stats.get('iter_count')} iterations")
-    Cw = Z @ np.linalg.solve(F, Z.T) * scale_s2
-    Cz = Cw[:len(free), :len(free)]
-    C = Cz * np.outer(scale, scale)
-    se = np.sqrt(np.maximum(np.diag(C), 0.0))
-    corr = C / np.outer(np.maximum(se, 1e-300), np.maximum(se, 1e-300))
-    values = dict(zip(free, params_fitted.tolist()))
-    fitted = base.replace(**values)
-    Xsol = ws[len(free):].reshape(N + 1, 4)
-    res = rv.reshape(-1) * sigma
-    rms = {"theta0": float(np.sqrt(np.mean(res[0::2] ** 2))), "theta1": float(np.sqrt(np.mean(res[1::2] ** 2)))}
-    notes = []
-    if encoder_counts:
-        notes.append(f"weights from the encoder resolution: sigma = (2 pi / {encoder_counts}) / sqrt(12) = "
-                     f"{sigma:.3g} rad; residual variance ratio {s2:.3g} (1 means the residuals are the "
-                     "quantisation alone)")
-    else:
-        notes.append(f"unit weights; sigma estimated from the residuals: {math.sqrt(s2):.3g} rad "
-                     "(give --encoder-counts N to judge the fit against the encoder noise)")
-    quality = None
-    if encoder_counts:
-        worst = max(rms.values())
-        quality = {"noise_rad": sigma, "rms_rad": worst, "ratio": worst / sigma,
-                   "limit": POOR_FIT_RATIO, "poor": bool(worst > POOR_FIT_RATIO * sigma)}
-    return Fit(free, values, dict(zip(free, se.tolist())), corr.tolist(), rms, converged, status,
-               int(stats.get("iter_count", 0)), time.perf_counter() - start, Xsol[0].tolist(),
-               float(sigma if encoder_counts else math.sqrt(s2)), fitted, plant.with_params(fitted), n,
-               notes, quality)
+    F = Z.T @ (J.T @ J).toarray() @ Z
+    return {"w": ws, "r": rv, "Z": Z, "F": F, "status": status, "converged": bool(stats.get("success", False)),
+            "iterations": int(stats.get("iter_count", 0)), "solver": "IPOPT"}
 
 
 def free_run(fit: Fit, log):

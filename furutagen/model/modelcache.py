@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import shutil
 import tempfile
 from functools import lru_cache
 from importlib import metadata
@@ -40,6 +41,27 @@ def _say(message: str) -> None:
 def cache_root() -> Path:
     """``$FURUTAGEN_CACHE`` or ``~/.cache/furutagen`` (shared with the C build cache)."""
     return Path(os.environ.get("FURUTAGEN_CACHE", Path.home() / ".cache" / "furutagen"))
+
+
+def cached_build(key: str, target: str, build) -> Path:
+    """``$FURUTAGEN_CACHE/<hash of key>/target``, made once: ``build(folder)`` writes ``target``
+    into a fresh folder that is renamed into place, so a failed or concurrent build never leaves
+    a broken one behind (the loser of a race uses the winner's). Here, below every user of a
+    compiled library (codegen, identify), so that each may cache its builds by content."""
+    final = cache_root() / hashlib.sha256(key.encode()).hexdigest()[:16]
+    if (final / target).exists():
+        return final / target
+    cache_root().mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=".build-", dir=cache_root()))
+    try:
+        build(tmp)
+        try:
+            os.replace(tmp, final)
+        except OSError:  # another process won the race: use its build
+            pass
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return final / target
 
 
 def _versions() -> dict:

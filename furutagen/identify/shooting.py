@@ -1,0 +1,278 @@
+"""The multiple-shooting least squares of `furutagen.identify.fit` solved by Gauss–Newton.
+
+The problem is the one `fit` hands IPOPT: unknowns ``w = (z, X_0 .. X_N)`` (scaled free
+parameters, node states), weighted angle residuals ``r(w)`` at every sample, continuity gaps
+``g_j = F_j(X_j, z) - X_{j+1} = 0`` (``F_j`` the RK4 steps of segment ``j``). Each iteration
+linearizes both, ``min |r + J dw|^2`` subject to ``g + A dw = 0``, and *condenses* it: the
+linearized gaps give every node's step from the first node's and the parameters',
+``dX_{j+1} = g_j + S_j (dX_j, dz)`` with ``S_j`` the segment's sensitivity, so the step is a
+small dense least squares in ``d = (dX_0, dz)`` (4 + free unknowns, one row per residual). Its
+bounds are the parameters' (`scipy.optimize.lsq_linear`). A backtracking line search on the
+l1 merit ``|r|^2 / 2 + mu |g|_1`` accepts the step (Nocedal & Wright, Numerical Optimization,
+2nd ed., sections 15.4 and 18.3).
+
+The trajectory and its sensitivities ``S = d x / d(X_j, z)`` come from one C call over all
+segments (``shoot.c`` around CasADi's generated code of the RK4 step and its Jacobians),
+compiled once per model structure into the content-hash build cache and loaded with ctypes.
+"""
+from __future__ import annotations
+
+import ctypes
+import os
+import shutil
+import subprocess
+import time
+from dataclasses import dataclass
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+
+from furutagen.core.errors import SolverError, ToolchainError
+from furutagen.model.params import PARAM_NAMES
+
+#: Flags of the step library's build (part of its cache key).
+CFLAGS = ("-std=c99", "-O2", "-fPIC", "-fvisibility=hidden", "-shared")
+#: Converged when the Gauss-Newton step moves no scaled parameter by more than this (relative
+#: 1e-9 for a parameter at its base value), no node state by more than 10 times it, and every
+#: gap is below it: the rounding floor of the condensed solve is about 1e-10 at 8000 samples.
+STEP_TOL = 1e-9
+#: Armijo constant of the line search; the smallest step length tried.
+ARMIJO, MIN_ALPHA = 1e-4, 2.0 ** -30
+DRIVER = Path(__file__).with_name("shoot.c")
+
+
+def compiler() -> str | None:
+    """The C compiler (``$CC`` or gcc), or None when there is none."""
+    cc = os.environ.get("CC", "gcc")
+    return cc if shutil.which(cc) else None
+
+
+def step_function(plant):
+    """The RK4 step with its Jacobians, an SX Function ``(x[4], u, p[np], h) -> (x+, A, B)``
+    (``A = dx+/dx`` 4x4, ``B = dx+/dp`` 4 x np, dense): the same step as `fit._rk4_step`."""
+    import casadi as ca
+
+    cm = plant.casadi
+    x, u, p, h = ca.SX.sym("x", 4), ca.SX.sym("u"), ca.SX.sym("p", len(PARAM_NAMES)), ca.SX.sym("h")
+    k1 = cm.fd(x, u, p)
+    k2 = cm.fd(x + h / 2 * k1, u, p)
+    k3 = cm.fd(x + h / 2 * k2, u, p)
+    k4 = cm.fd(x + h * k3, u, p)
+    xn = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return ca.Function("furuta_rk4_sens", [x, u, p, h],
+                       [xn, ca.densify(ca.jacobian(xn, x)), ca.densify(ca.jacobian(xn, p))])
+
+
+def source(plant) -> str:
+    """The C source of the step library: CasADi's code of `step_function` and ``shoot.c``."""
+    import casadi as ca
+
+    cg = ca.CodeGenerator("furuta_shoot.c", {"with_header": False, "verbose": False})
+    cg.add(step_function(plant))
+    return cg.dump() + "\n" + DRIVER.read_text()
+
+
+@lru_cache(maxsize=None)
+def _load(path: str):
+    lib = ctypes.CDLL(path)
+    d, i = ctypes.POINTER(ctypes.c_double), ctypes.POINTER(ctypes.c_int)
+    lib.furuta_shoot.argtypes = [ctypes.c_int] * 4 + [d, d, d, d, i, d, d, d]
+    lib.furuta_shoot.restype = ctypes.c_int
+    return lib
+
+
+def library(plant):
+    """The compiled step library of ``plant``'s model structure (built on first use, then from
+    the cache: the key is the C source itself, which holds the model's graph, plus the CasADi
+    version, the compiler and its flags)."""
+    import casadi as ca
+
+    from furutagen.model.modelcache import cached_build
+
+    cc = compiler()
+    if cc is None:
+        raise ToolchainError("the Gauss-Newton fit needs a C compiler (gcc)")
+    text = source(plant)
+
+    def build(folder: Path) -> None:
+        src = folder / "furuta_shoot.c"
+        src.write_text(text)
+        proc = subprocess.run([cc, *CFLAGS, "-o", str(folder / "libfuruta_shoot.so"), str(src), "-lm"],
+                              capture_output=True, text=True)
+        if proc.returncode != 0:
+            raise ToolchainError(f"building the identification step failed:\n{proc.stderr.strip()[-2000:]}")
+
+    key = "\0".join(("identify-shoot", ca.__version__, cc, " ".join(CFLAGS), text))
+    return _load(str(cached_build(key, "libfuruta_shoot.so", build)))
+
+
+def _ptr(a: np.ndarray, ctype=ctypes.c_double):
+    return a.ctypes.data_as(ctypes.POINTER(ctype))
+
+
+class Problem:
+    """The multiple-shooting problem of one log (see the module docstring).
+
+    Parameters
+    ----------
+    lib : the step library (`library`)
+    p : (np,) the plant's parameter vector (the free entries are overwritten by ``z * scale``)
+    idx : (nf,) indices of the free parameters in `PARAM_NAMES`
+    scale : (nf,) parameter = z * scale
+    t, theta, u : (n,), (n, 2), (n,) the log
+    nodes : (N + 1,) sample indices of the shooting nodes (0 first, n - 1 last)
+    sigma : the residuals' weight 1 / sigma
+    """
+
+    def __init__(self, lib, p, idx, scale, t, theta, u, nodes, sigma):
+        self.lib, self.p, self.idx, self.scale = lib, np.array(p, float), np.asarray(idx, np.intc), scale
+        self.theta, self.sigma, self.nodes = theta, sigma, np.asarray(nodes)
+        self.nf, self.N = len(idx), len(nodes) - 1
+        lengths = np.diff(self.nodes)
+        self.L = int(lengths.max())
+        # inputs and steps per segment, padded with h = 0 (an identity step) to the longest
+        h = np.diff(t)
+        steps = self.nodes[:-1, None] + np.arange(self.L)[None, :]      # (N, L) sample of each step
+        real = np.arange(self.L)[None, :] < lengths[:, None]
+        self.U = np.ascontiguousarray(np.where(real, u[np.minimum(steps, len(u) - 1)], 0.0))
+        self.H = np.ascontiguousarray(np.where(real, h[np.minimum(steps, len(h) - 1)], 0.0))
+        # the samples strictly inside segments are predicted by integration: (segment, step)
+        inner = real & (np.arange(self.L)[None, :] < lengths[:, None] - 1)
+        self.inner_seg, self.inner_step = np.nonzero(inner)
+        self.inner_sample = steps[inner] + 1
+
+    def evaluate(self, z, X, sensitivities=True):
+        """Residuals (2n,) in sample order (theta0, theta1 of each sample), gaps (N, 4), and the
+        segments' states and sensitivities after each step ((N, L, 4), (N, L, 4, 4 + nf) or None).
+        """
+        p = self.p.copy()
+        p[self.idx] = z * self.scale
+        m = 4 + self.nf
+        xs = np.empty((self.N, self.L, 4))
+        S = np.empty((self.N, self.L, 4, m)) if sensitivities else None
+        X = np.ascontiguousarray(X, float)
+        status = self.lib.furuta_shoot(self.N, self.L, len(p), self.nf, _ptr(X), _ptr(self.U), _ptr(self.H),
+                                       _ptr(p), _ptr(self.idx, ctypes.c_int), _ptr(np.ascontiguousarray(self.scale)),
+                                       _ptr(xs), _ptr(S) if S is not None else None)
+        if status != 0:
+            raise SolverError(f"the identification step library failed (status {status})")
+        pred = np.empty_like(self.theta)
+        pred[self.nodes] = X[:, :2]
+        pred[self.inner_sample] = xs[self.inner_seg, self.inner_step, :2]
+        r = ((pred - self.theta) / self.sigma).ravel()
+        gaps = xs[:, -1, :] - X[1:]
+        return r, gaps, xs, S
+
+    def condense(self, gaps, S):
+        """The linearized problem in ``d = (dX_0, dz)``: residual offset (2n,) and Jacobian
+        (2n, 4 + nf) of ``r + J dw`` along the steps that close the linearized gaps, and the map
+        of ``d`` to the node steps: ``dX_j = c[j] + M[j] d`` ((N + 1, 4), (N + 1, 4, 4 + nf))."""
+        m = 4 + self.nf
+        c = np.zeros((self.N + 1, 4))
+        M = np.zeros((self.N + 1, 4, m))
+        M[0, :, :4] = np.eye(4)
+        Mt = np.zeros((self.N + 1, m, m))            # (dX_j, dz) = (c_j, 0) + Mt_j d
+        Mt[:, 4:, 4:] = np.eye(self.nf)
+        Mt[0, :4] = M[0]
+        end = S[:, -1]
+        for j in range(self.N):
+            c[j + 1] = gaps[j] + end[j, :, :4] @ c[j]
+            M[j + 1] = end[j] @ Mt[j]
+            Mt[j + 1, :4] = M[j + 1]
+        n2 = self.theta.size
+        off = np.empty((n2 // 2, 2))
+        J = np.empty((n2 // 2, 2, m))
+        off[self.nodes] = c[:, :2]
+        J[self.nodes] = M[:, :2]
+        Si = S[self.inner_seg, self.inner_step, :2]                     # (k, 2, m)
+        off[self.inner_sample] = np.einsum("kab,kb->ka", Si[:, :, :4], c[self.inner_seg])
+        J[self.inner_sample] = np.einsum("kab,kbc->kac", Si, Mt[self.inner_seg])
+        return off.ravel() / self.sigma, J.reshape(n2, m) / self.sigma, c, M
+
+
+@dataclass
+class Result:
+    """The end of `gauss_newton`: the unknowns, the residuals there, and the condensed Jacobian
+    and node map there (`Problem.condense`)."""
+
+    z: np.ndarray          # (nf,) scaled parameters
+    X: np.ndarray          # (N + 1, 4) node states
+    r: np.ndarray          # (2n,) weighted residuals
+    Jc: np.ndarray         # (2n, 4 + nf)
+    M: np.ndarray          # (N + 1, 4, 4 + nf)
+    converged: bool
+    status: str
+    iterations: int
+
+
+def gauss_newton(problem: Problem, z0, X0, lb, ub, max_iter: int, deadline: float, singular) -> Result:
+    """Solve ``problem`` from ``(z0, X0)`` within the bounds ``lb <= z <= ub``.
+
+    ``singular(Jc, M, z)`` is called with the condensed Jacobian, the node map and the
+    parameters at every iterate; it raises when the free set cannot be seen (so that a flat
+    problem stops at once). Past ``deadline`` (`time.perf_counter`) it stops with the status
+    ``"time limit"``.
+    """
+    from scipy.optimize import lsq_linear
+
+    z, X = np.array(z0, float), np.array(X0, float)
+    r, gaps, _, S = problem.evaluate(z, X)
+    mu, status, converged = 0.0, "maximum iterations reached", False
+    off = Jc = M = None
+    it = 0
+    while True:
+        if not (np.all(np.isfinite(r)) and np.all(np.isfinite(gaps)) and np.all(np.isfinite(S))):
+            status = "non-finite residuals or sensitivities"
+            break
+        off, Jc, c, M = problem.condense(gaps, S)
+        singular(Jc, M, z)
+        if converged or it >= max_iter:
+            break
+        if time.perf_counter() > deadline:
+            status = "time limit"
+            break
+        it += 1
+        # the condensed least squares min |r + off + Jc d| through its QR factors; the bounds
+        # on dz are enforced only when the free step crosses one
+        Q, R = np.linalg.qr(Jc)
+        rhs = -(Q.T @ (r + off))
+        d = np.linalg.lstsq(R, rhs, rcond=None)[0]
+        if np.any(z + d[4:] < lb) or np.any(z + d[4:] > ub):
+            lo = np.concatenate([-np.inf * np.ones(4), lb - z])
+            hi = np.concatenate([np.inf * np.ones(4), ub - z])
+            d = lsq_linear(R, rhs, bounds=(lo, hi), method="bvls", tol=1e-14).x
+            d[4:] = np.clip(d[4:], lb - z, ub - z)
+        dX = c + M @ d
+        dz = d[4:]
+        if (np.max(np.abs(dz), initial=0.0) <= STEP_TOL and np.max(np.abs(dX)) <= 10 * STEP_TOL
+                and np.max(np.abs(gaps)) <= STEP_TOL):
+            # at the solution to rounding (the merit can no longer tell): take the step and stop
+            z, X = z + dz, X + dX
+            r, gaps, _, S = problem.evaluate(z, X)
+            status, converged = "converged", True
+            continue
+        # l1 merit: the penalty mu keeps the step a descent direction (N & W eq. 18.36)
+        s = off + Jc @ d                                # linearized change of r along the step
+        g1 = float(np.abs(gaps).sum())
+        slope_f = float(r @ s)
+        if g1 > 0:
+            mu = max(mu, (slope_f + 0.5 * float(s @ s)) / (0.5 * g1))
+        phi0 = 0.5 * float(r @ r) + mu * g1
+        slope = slope_f - mu * g1
+        alpha = 1.0
+        while alpha >= MIN_ALPHA:
+            zt, Xt = z + alpha * dz, X + alpha * dX
+            rt, gt, _, St = problem.evaluate(zt, Xt)
+            phi = 0.5 * float(rt @ rt) + mu * float(np.abs(gt).sum())
+            if np.isfinite(phi) and phi <= phi0 + ARMIJO * alpha * min(slope, 0.0):
+                break
+            alpha /= 2
+        if os.environ.get("FURUTAGEN_GN_DEBUG"):
+            print(f"it {it} alpha {alpha:.3g} |dz| {np.max(np.abs(dz)):.3e} |dX| {np.max(np.abs(dX)):.3e} "
+                  f"pred {-(slope_f + 0.5 * float(s @ s)):.3e} f {0.5 * float(rt @ rt):.12g} gap {np.max(np.abs(gt)):.3e}")
+        if alpha < MIN_ALPHA:
+            status = "line search failed"
+            break
+        z, X, r, gaps, S = zt, Xt, rt, gt, St
+    return Result(z, X, r, Jc, M, converged, status, it)
