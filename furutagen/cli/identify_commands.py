@@ -45,7 +45,8 @@ def identify(model, preset, params_file, sets, convention, data_file, free_text,
              node_every, pendulum_zero, max_time, fmt, out, figure, quiet):
     """Fit parameters to a rig's log.
 
-    CasADi + IPOPT, multiple shooting over the log, standard errors from the Gauss-Newton covariance; a free set
+    Multiple shooting over the log solved by Gauss-Newton (the RK4 step and its sensitivities in
+    generated C; IPOPT without a C compiler), standard errors from the Gauss-Newton covariance; a free set
     the log cannot determine exits 1 naming the combinations it does determine. The log is first
     checked against the model's signs (pendulum zero, directions: exit 2 naming the option that
     fixes it). With --encoder-counts, a residual over 10x the encoder noise is a poor fit: the
@@ -76,7 +77,7 @@ def identify(model, preset, params_file, sets, convention, data_file, free_text,
     else:
         from furutagen.model.params import UNITS
 
-        lines = [f"fit of {', '.join(free)} to {data_file} ({log.n} samples), {fit.iterations} IPOPT "
+        lines = [f"fit of {', '.join(free)} to {data_file} ({log.n} samples), {fit.iterations} {fit.solver} "
                  f"iterations, {fit.wall_time_s:.2f} s, {fit.status}"]
         for k in free:
             base = getattr(plant.params, k)

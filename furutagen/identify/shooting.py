@@ -172,22 +172,25 @@ class Problem:
         c = np.zeros((self.N + 1, 4))
         M = np.zeros((self.N + 1, 4, m))
         M[0, :, :4] = np.eye(4)
-        Mt = np.zeros((self.N + 1, m, m))            # (dX_j, dz) = (c_j, 0) + Mt_j d
-        Mt[:, 4:, 4:] = np.eye(self.nf)
-        Mt[0, :4] = M[0]
         end = S[:, -1]
-        for j in range(self.N):
-            c[j + 1] = gaps[j] + end[j, :, :4] @ c[j]
-            M[j + 1] = end[j] @ Mt[j]
-            Mt[j + 1, :4] = M[j + 1]
+        Ex, Ez = end[:, :, :4], end[:, :, 4:]
+        for j in range(self.N):                      # dX_{j+1} = g_j + Ex_j dX_j + Ez_j dz
+            np.matmul(Ex[j], c[j], out=c[j + 1])
+            c[j + 1] += gaps[j]
+            np.matmul(Ex[j], M[j], out=M[j + 1])
+            M[j + 1, :, 4:] += Ez[j]
+        Mt = np.zeros((self.N, m, m))                # (dX_j, dz) = (c_j, 0) + Mt_j d
+        Mt[:, :4] = M[:-1]
+        Mt[:, 4:, 4:] = np.eye(self.nf)
         n2 = self.theta.size
         off = np.empty((n2 // 2, 2))
         J = np.empty((n2 // 2, 2, m))
         off[self.nodes] = c[:, :2]
         J[self.nodes] = M[:, :2]
-        Si = S[self.inner_seg, self.inner_step, :2]                     # (k, 2, m)
-        off[self.inner_sample] = np.einsum("kab,kb->ka", Si[:, :, :4], c[self.inner_seg])
-        J[self.inner_sample] = np.einsum("kab,kbc->kac", Si, Mt[self.inner_seg])
+        Sa = S[:, :, :2]                                               # (N, L, 2, m): the angles
+        inner = (self.inner_seg, self.inner_step)
+        off[self.inner_sample] = np.matmul(Sa[:, :, :, :4], c[:-1, None, :, None])[inner][..., 0]
+        J[self.inner_sample] = np.matmul(Sa, Mt[:, None])[inner]
         return off.ravel() / self.sigma, J.reshape(n2, m) / self.sigma, c, M
 
 
