@@ -2,10 +2,13 @@
 
 The same synthetic log (the QUBE-Servo 2 with changed I0, I1, b1, fc0; an 8 s multisine at
 1 kHz; angles quantised to 2048 counts), the same four free parameters plus the initial state,
-the same model discretization (RK4 per sample, input held). The baseline is what a competent
+the same model discretization (RK4 per sample, input held), the paper model (the baseline's
+equations; qube2's default is the rigid one). The baseline is what a competent
 user writes: the paper model's right-hand side as plain scalar Python (math.sin/cos, the 2x2
 solve by hand), an RK4 loop over the samples, ``scipy.optimize.least_squares`` (trf, finite
-differences). Reported: wall time and the final cost 1/2 sum((log - model) / sigma)^2 of each.
+differences). Reported: wall and CPU time of each (interleaved pairs), the final cost
+1/2 sum((log - model) / sigma)^2, the estimates' agreement; furutagen's first fit of the process,
+a cold fit (the step library compiled into an empty cache), the IPOPT solver, six parameters.
 
     python bench/identify_bench.py [--pairs 3] [--json bench/identify_results.json]
 """
@@ -34,17 +37,23 @@ FREE6 = ("I0", "I1", "b0", "b1", "fc0", "km")
 
 
 def cpu_now():
-    """CPU seconds of this process and its finished children (the JIT's compiler runs)."""
+    """CPU seconds of this process and its finished children (the compiler's runs)."""
     import resource
 
     ch = resource.getrusage(resource.RUSAGE_CHILDREN)
     return time.process_time() + ch.ru_utime + ch.ru_stime
 
 
-def timed_identify(base, log, free, jit=True):
-    c0 = cpu_now()
-    fit = identify(base, log, list(free), encoder_counts=COUNTS, jit=jit)
-    return fit, cpu_now() - c0
+def timed_identify(base, log, free, **kw):
+    """The whole `identify` call (its log checks included): (fit, wall s, CPU s)."""
+    w0, c0 = time.perf_counter(), cpu_now()
+    fit = identify(base, log, list(free), encoder_counts=COUNTS, **kw)
+    return fit, time.perf_counter() - w0, cpu_now() - c0
+
+
+def cost_of(fit, log):
+    """1/2 sum((log - model) / sigma)^2 from the fit's rms residuals."""
+    return 0.5 * log.n * (fit.rms_residual["theta0"] ** 2 + fit.rms_residual["theta1"] ** 2) / SIGMA ** 2
 
 
 def make_log():
@@ -117,6 +126,9 @@ def single_shooting(base, log, x_init):
 
 
 def main():
+    import os
+    import tempfile
+
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--json", help="write the results here")
     ap.add_argument("--pairs", type=int, default=3, help="interleaved pairs (furutagen, scipy), default 3")
@@ -124,36 +136,54 @@ def main():
     base, true, log = make_log()
     vel = np.gradient(log.theta, log.t, axis=0)[0]
     x_init = np.array([*log.theta[0], *vel])
+    # the first fit of the process (loads the model's CasADi graph), then a cold one: the step
+    # library compiled into an empty cache (gcc's CPU counted)
+    first, first_wall, first_cpu = timed_identify(base, log, FREE)
+    root = os.environ.get("FURUTAGEN_CACHE")
+    with tempfile.TemporaryDirectory(prefix="furutagen-bench-cache-") as tmp:
+        os.environ["FURUTAGEN_CACHE"] = tmp
+        try:
+            cold, cold_wall, cold_cpu = timed_identify(base, log, FREE)
+        finally:
+            if root is None:
+                del os.environ["FURUTAGEN_CACHE"]
+            else:
+                os.environ["FURUTAGEN_CACHE"] = root
     pairs = []
-    import os
-
     for _ in range(args.pairs):          # A B A B: both see the same machine load
         load = os.getloadavg()[0]
-        fit, cpu = timed_identify(base, log, FREE)
-        interp, cpu_interp = timed_identify(base, log, FREE, jit=False)
+        fit, wall, cpu = timed_identify(base, log, FREE)
         ss = single_shooting(base, log, x_init)
-        pairs.append({"furutagen_s": fit.wall_time_s, "furutagen_cpu_s": cpu,
-                      "furutagen_interpreted_s": interp.wall_time_s, "furutagen_interpreted_cpu_s": cpu_interp,
-                      "scipy_s": ss["wall_time_s"], "scipy_cpu_s": ss["cpu_s"],
-                      "ratio": ss["wall_time_s"] / fit.wall_time_s, "cpu_ratio": ss["cpu_s"] / cpu,
-                      "load": load})
+        pairs.append({"furutagen_s": wall, "furutagen_cpu_s": cpu, "scipy_s": ss["wall_time_s"],
+                      "scipy_cpu_s": ss["cpu_s"], "ratio": ss["wall_time_s"] / wall,
+                      "cpu_ratio": ss["cpu_s"] / cpu, "load": load})
         print(json.dumps(pairs[-1]), flush=True)
-    six, six_cpu = timed_identify(base, log, FREE6)
-    ms_cost = 0.5 * log.n * (fit.rms_residual["theta0"] ** 2 + fit.rms_residual["theta1"] ** 2) / SIGMA ** 2
+    ipopt, ipopt_wall, ipopt_cpu = timed_identify(base, log, FREE, solver="ipopt")   # the previous solver
+    six, six_wall, six_cpu = timed_identify(base, log, FREE6)
     ratios = [p["ratio"] for p in pairs]
     truth = {n: getattr(true.params, n) for n in FREE}
-    res = {"log": "qube2, 8 s multisine at 1 kHz, 2048 counts", "free": list(FREE), "truth": truth,
-           "furutagen_multiple_shooting": {"wall_time_s": fit.wall_time_s, "cost": ms_cost,
+    agreement = {n: {"relative": abs(fit.estimates[n] / ss["estimates"][n] - 1),
+                     "std_errors": abs(fit.estimates[n] - ss["estimates"][n]) / fit.std_errors[n]} for n in FREE}
+    res = {"log": "qube2 (paper model), 8 s multisine at 1 kHz, 2048 counts", "free": list(FREE), "truth": truth,
+           "furutagen_multiple_shooting": {"solver": fit.solver, "wall_time_s": pairs[-1]["furutagen_s"],
+                                           "cpu_s": pairs[-1]["furutagen_cpu_s"], "cost": cost_of(fit, log),
                                            "iterations": fit.iterations, "estimates": fit.estimates,
                                            "std_errors": fit.std_errors},
+           "first_fit_of_the_process": {"wall_time_s": first_wall, "cpu_s": first_cpu},
+           "cold_fit_compiling": {"wall_time_s": cold_wall, "cpu_s": cold_cpu,
+                                  "same_estimates": cold.estimates == fit.estimates},
+           "furutagen_ipopt": {"wall_time_s": ipopt_wall, "cpu_s": ipopt_cpu, "cost": cost_of(ipopt, log),
+                               "iterations": ipopt.iterations, "estimates": ipopt.estimates},
            "scipy_least_squares_single_shooting": ss,
+           "estimates_vs_scipy": agreement,
            "pairs": pairs,
            "speedup": {"median": float(np.median(ratios)), "min": min(ratios), "max": max(ratios)},
            "cpu_speedup_median": float(np.median([p["cpu_ratio"] for p in pairs])),
-           "six_parameters": {"free": list(FREE6), "wall_time_s": six.wall_time_s, "cpu_s": six_cpu,
+           "six_parameters": {"free": list(FREE6), "wall_time_s": six_wall, "cpu_s": six_cpu,
                               "iterations": six.iterations, "estimates": six.estimates,
                               "std_errors": six.std_errors,
-                              "truth": {n: getattr(true.params, n) for n in FREE6}}}
+                              "truth": {n: getattr(true.params, n) for n in FREE6}},
+           "load_average_end": os.getloadavg()[0]}
     print(json.dumps(res, indent=2))
     if args.json:
         with open(args.json, "w") as fh:
