@@ -3,8 +3,10 @@
 ``log``
     reading and checking a log (``t,theta0,theta1,u``)
 ``fit``
-    multiple shooting in CasADi solved by IPOPT; Gauss–Newton covariance; the
+    the multiple-shooting fit (Gauss–Newton, or IPOPT); Gauss–Newton covariance; the
     combinations that can be seen when a free set cannot
+``shooting``
+    the condensed Gauss–Newton, with the RK4 step and its sensitivities in generated C
 ``excite``
     chirp, multisine and PRBS inputs that keep the pendulum near hanging
 

@@ -1,9 +1,11 @@
-"""Parameters of a rig from its log: multiple shooting in CasADi, solved by its bundled IPOPT.
+"""Parameters of a rig from its log: multiple shooting, solved by Gauss–Newton (or IPOPT).
 
 The unknowns are the free parameters (scaled by their base values) and the state at shooting
 nodes every ``node_every`` samples; between nodes the model is integrated sample by sample by
-classic RK4 with the logged input held over each sample (zero-order hold), all inside the CasADi
-graph, so IPOPT gets exact derivatives. The cost is the weighted sum of squared angle residuals
+classic RK4 with the logged input held over each sample (zero-order hold), with exact
+derivatives: the step's Jacobians in generated C for the Gauss–Newton of
+`furutagen.identify.shooting` (the default), or the step inside a CasADi graph for its bundled
+IPOPT (``solver="ipopt"``, and without a C compiler). The cost is the weighted sum of squared angle residuals
 (weights ``1/sigma``: with ``encoder_counts`` the quantisation's ``sigma = (2 pi / N) / sqrt(12)``,
 else 1 and sigma is estimated from the residuals); continuity at the nodes is a constraint.
 
