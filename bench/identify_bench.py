@@ -180,8 +180,8 @@ def main():
            "speedup": {"median": float(np.median(ratios)), "min": min(ratios), "max": max(ratios)},
            "cpu_speedup_median": float(np.median([p["cpu_ratio"] for p in pairs])),
            "six_parameters": {"free": list(FREE6), "wall_time_s": six_wall, "cpu_s": six_cpu,
-                              "iterations": six.iterations, "estimates": six.estimates,
-                              "std_errors": six.std_errors,
+                              "iterations": six.iterations, "cost": cost_of(six, log),
+                              "estimates": six.estimates, "std_errors": six.std_errors,
                               "truth": {n: getattr(true.params, n) for n in FREE6}},
            "load_average_end": os.getloadavg()[0]}
     print(json.dumps(res, indent=2))
