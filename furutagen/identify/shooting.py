@@ -33,10 +33,12 @@ from furutagen.model.params import PARAM_NAMES
 
 #: Flags of the step library's build (part of its cache key).
 CFLAGS = ("-std=c99", "-O2", "-fPIC", "-fvisibility=hidden", "-shared")
-#: Converged when the Gauss-Newton step moves no scaled parameter by more than this (relative
-#: 1e-9 for a parameter at its base value), no node state by more than 10 times it, and every
-#: gap is below it: the rounding floor of the condensed solve is about 1e-10 at 8000 samples.
-STEP_TOL = 1e-9
+#: Converged when the Gauss-Newton step moves no scaled parameter by more than STEP_TOL
+#: (relative 1e-9 for a parameter at its base value), no node state by more than NODE_TOL (rad,
+#: rad/s: far below an encoder count, and the states converge only linearly when the residuals
+#: are not small), and every gap is below STEP_TOL. The rounding floor of the condensed solve is
+#: about 1e-10 at 8000 samples.
+STEP_TOL, NODE_TOL = 1e-9, 1e-6
 #: Armijo constant of the line search; the smallest step length tried.
 ARMIJO, MIN_ALPHA = 1e-4, 2.0 ** -30
 DRIVER = Path(__file__).with_name("shoot.c")
@@ -248,7 +250,7 @@ def gauss_newton(problem: Problem, z0, X0, lb, ub, max_iter: int, deadline: floa
             d[4:] = np.clip(d[4:], lb - z, ub - z)
         dX = c + M @ d
         dz = d[4:]
-        if (np.max(np.abs(dz), initial=0.0) <= STEP_TOL and np.max(np.abs(dX)) <= 10 * STEP_TOL
+        if (np.max(np.abs(dz), initial=0.0) <= STEP_TOL and np.max(np.abs(dX)) <= NODE_TOL
                 and np.max(np.abs(gaps)) <= STEP_TOL):
             # at the solution to rounding (the merit can no longer tell): take the step and stop
             z, X = z + dz, X + dX
