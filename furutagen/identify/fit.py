@@ -305,7 +305,7 @@ def _solve_gauss_newton(plant, log, free, idx, scale, nodes, sigma, lb_z, ub_z, 
                         flat, max_time) -> dict:
     """`furutagen.identify.shooting.gauss_newton` on the fit's problem. The null space of the
     continuity constraints is the condensing map's range ``[(0, I); M_0; ...; M_N]``; its
-    orthonormal basis ``Q`` (from ``Zc = Q R``) and ``F = Q^T J^T J Q = (Jc R^-1)^T (Jc R^-1)``
+    orthonormal basis ``Q`` (from ``Zc = Q R``) and ``F = Q^T J^T J Q = R^-T Jc^T Jc R^-1``
     are what the covariance needs (as IPOPT's path gets them from ``A``)."""
     from furutagen.identify import shooting
 
@@ -316,8 +316,9 @@ def _solve_gauss_newton(plant, log, free, idx, scale, nodes, sigma, lb_z, ub_z, 
     def basis(Jc, M):
         Zc = np.vstack([np.hstack([np.zeros((nf, 4)), np.eye(nf)]), M.reshape(-1, 4 + nf)])
         Q, R = np.linalg.qr(Zc)
-        JQ = np.linalg.solve(R.T, Jc.T).T
-        return Q, JQ.T @ JQ
+        # Q^T J^T J Q = R^-T (Jc^T Jc) R^-1: the Gram matrix of the condensed Jacobian
+        left = np.linalg.solve(R.T, Jc.T @ Jc)
+        return Q, np.linalg.solve(R.T, left.T)
 
     def singular(Jc, M, z):
         flat(*basis(Jc, M), z)

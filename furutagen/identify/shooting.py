@@ -196,6 +196,28 @@ class Problem:
         return off.ravel() / self.sigma, J.reshape(n2, m) / self.sigma, c, M
 
 
+def _step(G, b, lo_z, hi_z, lsq_linear):
+    """The minimizer ``d`` of ``|r + J d|^2`` given ``G = J^T J`` and ``b = J^T r``, with
+    ``lo_z <= d[4:] <= hi_z``: unbounded when the free minimizer keeps to the bounds, else
+    `scipy.optimize.lsq_linear` on the equivalent square system ``R d ~ rhs``
+    (``R^T R = G``, ``R^T rhs = -b``; an eigen-decomposition, so that a flat ``G`` is no error)."""
+    D = np.sqrt(np.diag(G))
+    D[D == 0] = 1.0
+    w, V = np.linalg.eigh(G / np.outer(D, D))
+    keep = w > w.max() * 1e-15
+    R = np.sqrt(w[keep])[:, None] * V[:, keep].T                     # in y = D d
+    rhs = -(V[:, keep].T @ (b / D)) / np.sqrt(w[keep])
+    d = np.linalg.lstsq(R, rhs, rcond=None)[0] / D
+    if np.all(d[4:] >= lo_z) and np.all(d[4:] <= hi_z):
+        return d
+    lo = np.concatenate([-np.inf * np.ones(4), lo_z]) * D
+    hi = np.concatenate([np.inf * np.ones(4), hi_z]) * D
+    y = lsq_linear(R, rhs, bounds=(lo, hi), method="bvls", tol=1e-14).x
+    d = y / D
+    d[4:] = np.clip(d[4:], lo_z, hi_z)
+    return d
+
+
 @dataclass
 class Result:
     """The end of `gauss_newton`: the unknowns, the residuals there, and the condensed Jacobian
@@ -238,16 +260,11 @@ def gauss_newton(problem: Problem, z0, X0, lb, ub, max_iter: int, deadline: floa
             status = "time limit"
             break
         it += 1
-        # the condensed least squares min |r + off + Jc d| through its QR factors; the bounds
-        # on dz are enforced only when the free step crosses one
-        Q, R = np.linalg.qr(Jc)
-        rhs = -(Q.T @ (r + off))
-        d = np.linalg.lstsq(R, rhs, rcond=None)[0]
-        if np.any(z + d[4:] < lb) or np.any(z + d[4:] > ub):
-            lo = np.concatenate([-np.inf * np.ones(4), lb - z])
-            hi = np.concatenate([np.inf * np.ones(4), ub - z])
-            d = lsq_linear(R, rhs, bounds=(lo, hi), method="bvls", tol=1e-14).x
-            d[4:] = np.clip(d[4:], lb - z, ub - z)
+        # the condensed least squares min |r + off + Jc d| from its normal equations, columns
+        # scaled to unit norm (a tall QR costs 10-100x more through a threaded BLAS on a loaded
+        # machine; a rounding error in the step only slows the iteration, whose fixed point
+        # Jc^T (r + off) = 0 is evaluated directly)
+        d = _step(Jc.T @ Jc, Jc.T @ (r + off), lb - z, ub - z, lsq_linear)
         dX = c + M @ d
         dz = d[4:]
         if (np.max(np.abs(dz), initial=0.0) <= STEP_TOL and np.max(np.abs(dX)) <= NODE_TOL
