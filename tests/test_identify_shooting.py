@@ -100,3 +100,16 @@ def test_without_a_compiler_ipopt_fits_and_says_so(monkeypatch):
     assert fit.estimates["b1"] == pytest.approx(PLANT.params.b1, rel=0.05)      # (RK4 at 2 ms vs the log)
     if gn is not None:                                      # the same discrete problem, solved twice
         assert gn.solver == "Gauss-Newton" and abs(gn.estimates["b1"] - fit.estimates["b1"]) < 1e-3 * fit.std_errors["b1"]
+
+
+def test_savgol_is_scipys_without_importing_it():
+    from scipy.signal import savgol_filter
+
+    from furutagen.identify.sanity import savgol
+
+    rng = np.random.default_rng(27)
+    for n in (5, 7, 51):
+        y = np.cumsum(rng.normal(size=200))
+        for deriv in (1, 2):
+            ours, theirs = savgol(y, n, 3, deriv, 1e-3), savgol_filter(y, n, 3, deriv=deriv, delta=1e-3)
+            assert np.max(np.abs(ours - theirs)) < 1e-12 * np.max(np.abs(theirs)), (n, deriv)

@@ -37,18 +37,37 @@ RELATIVE = 0.2
 WINDOW_S = 0.05
 
 
+def savgol(y, n: int, order: int, deriv: int, delta: float) -> np.ndarray:
+    """Savitzky-Golay derivative of ``y`` (N,): the ``deriv``-th derivative of the polynomial of
+    ``order`` fitted to the ``n`` (odd) samples around each one, spaced ``delta``; the first and
+    last ``n // 2`` samples from the fit to the first and last ``n`` samples. The same numbers as
+    ``scipy.signal.savgol_filter(y, n, order, deriv=deriv, delta=delta)`` (its ``interp`` mode,
+    tested), without importing scipy.signal: that import alone costs about 1 s of CPU, three
+    times a whole fit."""
+    from numpy.polynomial import polynomial as P
+
+    half = n // 2
+    x = np.arange(-half, half + 1, dtype=float)
+    fit = np.linalg.pinv(np.vander(x, order + 1, increasing=True))    # samples -> coefficients
+    scale = math.factorial(deriv) / delta ** deriv
+    out = np.empty(len(y))
+    out[half:len(y) - half] = np.correlate(y, fit[deriv] * scale, mode="valid")
+    for window, at, xs in ((y[:n], slice(0, half), x[:half]), (y[len(y) - n:], slice(len(y) - half, None),
+                                                                x[half + 1:])):
+        out[at] = P.polyval(xs, P.polyder(fit @ window, deriv)) / delta ** deriv
+    return out
+
+
 def _derivatives(t, y):
     """First and second derivatives of ``y`` (N,) on the mean sample time (Savitzky-Golay)."""
-    from scipy.signal import savgol_filter
-
     h = float(np.median(np.diff(t)))
     n = max(7, int(round(WINDOW_S / h)))
     n = min(n, len(y) - 1)
     n -= 1 - n % 2                                  # odd
     if n < 5:
         return None, None
-    dy = savgol_filter(y, n, 3, deriv=1, delta=h)
-    ddy = savgol_filter(y, n, 3, deriv=2, delta=h)
+    dy = savgol(y, n, 3, deriv=1, delta=h)
+    ddy = savgol(y, n, 3, deriv=2, delta=h)
     return dy, ddy
 
 

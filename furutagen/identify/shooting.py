@@ -196,7 +196,7 @@ class Problem:
         return off.ravel() / self.sigma, J.reshape(n2, m) / self.sigma, c, M
 
 
-def _step(G, b, lo_z, hi_z, lsq_linear):
+def _step(G, b, lo_z, hi_z):
     """The minimizer ``d`` of ``|r + J d|^2`` given ``G = J^T J`` and ``b = J^T r``, with
     ``lo_z <= d[4:] <= hi_z``: unbounded when the free minimizer keeps to the bounds, else
     `scipy.optimize.lsq_linear` on the equivalent square system ``R d ~ rhs``
@@ -210,6 +210,8 @@ def _step(G, b, lo_z, hi_z, lsq_linear):
     d = np.linalg.lstsq(R, rhs, rcond=None)[0] / D
     if np.all(d[4:] >= lo_z) and np.all(d[4:] <= hi_z):
         return d
+    from scipy.optimize import lsq_linear      # (only here: importing scipy.optimize costs 0.5 s)
+
     lo = np.concatenate([-np.inf * np.ones(4), lo_z]) * D
     hi = np.concatenate([np.inf * np.ones(4), hi_z]) * D
     y = lsq_linear(R, rhs, bounds=(lo, hi), method="bvls", tol=1e-14).x
@@ -241,8 +243,6 @@ def gauss_newton(problem: Problem, z0, X0, lb, ub, max_iter: int, deadline: floa
     problem stops at once). Past ``deadline`` (`time.perf_counter`) it stops with the status
     ``"time limit"``.
     """
-    from scipy.optimize import lsq_linear
-
     z, X = np.array(z0, float), np.array(X0, float)
     r, gaps, _, S = problem.evaluate(z, X)
     mu, status, converged = 0.0, "maximum iterations reached", False
@@ -264,7 +264,7 @@ def gauss_newton(problem: Problem, z0, X0, lb, ub, max_iter: int, deadline: floa
         # scaled to unit norm (a tall QR costs 10-100x more through a threaded BLAS on a loaded
         # machine; a rounding error in the step only slows the iteration, whose fixed point
         # Jc^T (r + off) = 0 is evaluated directly)
-        d = _step(Jc.T @ Jc, Jc.T @ (r + off), lb - z, ub - z, lsq_linear)
+        d = _step(Jc.T @ Jc, Jc.T @ (r + off), lb - z, ub - z)
         dX = c + M @ d
         dz = d[4:]
         if (np.max(np.abs(dz), initial=0.0) <= STEP_TOL and np.max(np.abs(dX)) <= NODE_TOL
