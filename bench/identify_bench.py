@@ -21,8 +21,8 @@ import time
 
 import numpy as np
 
-from furutagen.identify.fit import identify
 from furutagen.identify.excite import signal
+from furutagen.identify.fit import identify
 from furutagen.identify.log import Log
 from furutagen.model.plant import preset_plant
 from furutagen.sim.simulation import simulate
@@ -138,7 +138,7 @@ def main():
     x_init = np.array([*log.theta[0], *vel])
     # the first fit of the process (loads the model's CasADi graph), then a cold one: the step
     # library compiled into an empty cache (gcc's CPU counted)
-    first, first_wall, first_cpu = timed_identify(base, log, FREE)
+    _, first_wall, first_cpu = timed_identify(base, log, FREE)
     root = os.environ.get("FURUTAGEN_CACHE")
     with tempfile.TemporaryDirectory(prefix="furutagen-bench-cache-") as tmp:
         os.environ["FURUTAGEN_CACHE"] = tmp

@@ -53,8 +53,8 @@ def test_identify_gauss_newton_and_ipopt_agree_within_standard_errors():
     problem: the same estimates to far below their standard errors, the same covariance."""
     from furutagen.identify.excite import signal
     from furutagen.identify.fit import identify
-    from furutagen.identify.shooting import compiler
     from furutagen.identify.log import Log
+    from furutagen.identify.shooting import compiler
     from furutagen.model.plant import preset_plant
     from furutagen.sim.simulation import simulate
     from furutagen.sim.torque import held

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from furutagen.core.errors import FurutaError, InputError, SolverError, ToolchainError
-from furutagen.model.modelcache import cached_build  # noqa: F401 (lives below identify; nmpc, cbuild use it from here)
+from furutagen.model.modelcache import cached_build
 from furutagen.sim import engines
 
 EKF_SUBSTEPS = 4    # furutagen.codegen.EKF_SUBSTEPS (imported lazily there: codegen imports sympy-free but heavy)
@@ -41,6 +41,10 @@ class _Stats(ctypes.Structure):
 class _Options(ctypes.Structure):
     _fields_ = [("method", ctypes.c_int), ("rtol", ctypes.c_double), ("atol", ctypes.c_double),
                 ("dt", ctypes.c_double), ("max_steps", ctypes.c_long)]
+
+
+# cached_build lives in model.modelcache, below identify, which caches its builds too; nmpc and
+# cbuild import it from here
 
 
 def build_library(files: dict[str, str], target: str = "libfuruta.so") -> Path:

@@ -210,7 +210,9 @@ def _step(G, b, lo_z, hi_z):
     d = np.linalg.lstsq(R, rhs, rcond=None)[0] / D
     if np.all(d[4:] >= lo_z) and np.all(d[4:] <= hi_z):
         return d
-    from scipy.optimize import lsq_linear      # (only here: importing scipy.optimize costs 0.5 s)
+    from scipy.optimize import (
+        lsq_linear,  # (only here: importing scipy.optimize costs 0.5 s)
+    )
 
     lo = np.concatenate([-np.inf * np.ones(4), lo_z]) * D
     hi = np.concatenate([np.inf * np.ones(4), hi_z]) * D
@@ -290,9 +292,6 @@ def gauss_newton(problem: Problem, z0, X0, lb, ub, max_iter: int, deadline: floa
             if np.isfinite(phi) and phi <= phi0 + ARMIJO * alpha * min(slope, 0.0):
                 break
             alpha /= 2
-        if os.environ.get("FURUTAGEN_GN_DEBUG"):
-            print(f"it {it} alpha {alpha:.3g} |dz| {np.max(np.abs(dz)):.3e} |dX| {np.max(np.abs(dX)):.3e} "
-                  f"pred {-(slope_f + 0.5 * float(s @ s)):.3e} f {0.5 * float(rt @ rt):.12g} gap {np.max(np.abs(gt)):.3e}")
         if alpha < MIN_ALPHA:
             status = "line search failed"
             break
