@@ -17,7 +17,11 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import time
+
+# one BLAS thread for both sides: a threaded BLAS on a shared 2-core machine only adds noise
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import numpy as np
 
@@ -126,7 +130,6 @@ def single_shooting(base, log, x_init):
 
 
 def main():
-    import os
     import tempfile
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
