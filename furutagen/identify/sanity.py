@@ -42,8 +42,8 @@ def savgol(y, n: int, order: int, deriv: int, delta: float) -> np.ndarray:
     ``order`` fitted to the ``n`` (odd) samples around each one, spaced ``delta``; the first and
     last ``n // 2`` samples from the fit to the first and last ``n`` samples. The same numbers as
     ``scipy.signal.savgol_filter(y, n, order, deriv=deriv, delta=delta)`` (its ``interp`` mode,
-    tested), without importing scipy.signal: that import alone costs about 1 s of CPU, three
-    times a whole fit."""
+    tested), without importing scipy.signal: that import alone costs about 1 s of CPU, more
+    than a whole fit."""
     from numpy.polynomial import polynomial as P
 
     half = n // 2
