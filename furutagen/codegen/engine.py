@@ -7,17 +7,16 @@ place, so a failed or concurrent build never leaves a broken library behind.
 from __future__ import annotations
 
 import ctypes
-import hashlib
 import os
 import shutil
 import subprocess
-import tempfile
 from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
 
 from furutagen.core.errors import FurutaError, InputError, SolverError, ToolchainError
+from furutagen.model.modelcache import cached_build
 from furutagen.sim import engines
 
 EKF_SUBSTEPS = 4    # furutagen.codegen.EKF_SUBSTEPS (imported lazily there: codegen imports sympy-free but heavy)
@@ -44,26 +43,8 @@ class _Options(ctypes.Structure):
                 ("dt", ctypes.c_double), ("max_steps", ctypes.c_long)]
 
 
-def cached_build(key: str, target: str, build) -> Path:
-    """``$FURUTAGEN_CACHE/<hash of key>/target``, made once: ``build(folder)`` writes ``target``
-    into a fresh folder that is renamed into place, so a failed or concurrent build never leaves
-    a broken one behind (the loser of a race uses the winner's)."""
-    from furutagen.model.modelcache import cache_root
-
-    final = cache_root() / hashlib.sha256(key.encode()).hexdigest()[:16]
-    if (final / target).exists():
-        return final / target
-    cache_root().mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=".build-", dir=cache_root()))
-    try:
-        build(tmp)
-        try:
-            os.replace(tmp, final)
-        except OSError:  # another process won the race: use its build
-            pass
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
-    return final / target
+# cached_build lives in model.modelcache, below identify, which caches its builds too; nmpc and
+# cbuild import it from here
 
 
 def build_library(files: dict[str, str], target: str = "libfuruta.so") -> Path:
