@@ -316,3 +316,24 @@ def test_cpython_and_ctypes_steppers_agree(env_id, rng):
             assert env.step(act)[4]["voltage"] == 1.0
         with pytest.raises(ValueError, match="NaN"):
             env.step(np.array([np.nan], dtype=np.float32))
+
+
+@pytest.mark.parametrize("stepper", ["cpython", "ctypes"])
+def test_returned_arrays_never_change_across_row_blocks(stepper, rng):
+    """Both steppers hand out views of rows allocated 1024 at a time: over 2,100 steps (three
+    blocks) every observation and info state keeps its value, and no two share memory."""
+    try:
+        env = gymnasium.make("furutagen/QubeSwingup-v0", stepper=stepper, arm_limit=None)
+    except RuntimeError:
+        pytest.skip("the CPython stepper does not build here (no Python headers)")
+    env.reset(seed=3)
+    kept = []
+    for act in _actions(rng, 2100, 3.0):
+        obs, _, term, trunc, info = env.step(act)
+        kept.append((obs, obs.copy(), info["state"], info["state"].copy()))
+        if term or trunc:
+            env.reset()
+    assert all(np.array_equal(o, oc) and np.array_equal(s, sc) for o, oc, s, sc in kept)
+    assert not any(np.shares_memory(a[0], b[0]) or np.shares_memory(a[2], b[2]) for a, b in zip(kept, kept[1:]))
+    del env   # the stepper keeps the context and the arrays it points into alive
+    assert all(np.array_equal(o, oc) for o, oc, _, _ in kept)

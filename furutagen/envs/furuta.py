@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import ctypes
-import functools
 import math
 
 import gymnasium
@@ -92,9 +91,11 @@ class FurutaEnv(gymnasium.Env):
                 raise RuntimeError("the CPython stepper cannot be built here (no Python.h?): use stepper='ctypes'")
         self.stepper = "cpython" if ext is not None else "ctypes"
         if ext is not None:
-            # the step is the C function bound to this environment's context (furuta_env_py.c does
-            # what FurutaEnv.step below does): one call from the wrappers into C per step
-            self.step = functools.partial(ext.step, self._ctx_ptr)
+            # the step is a C method bound to this environment's context (furuta_env_py.c does what
+            # FurutaEnv.step below does): one call from the wrappers into C per step, no Python
+            # frame in between; the stepper holds the context and the arrays it points into
+            self._stepper = ext.Stepper(self._ctx_ptr, (self._ctx, self.state, self._aux, s.p))
+            self.step = self._stepper.step
         self._run = s.lib.furuta_env_run
         self._python_reward = kind is None   # a task whose reward furuta_env.c does not know
         self._max_steps = s.max_steps
