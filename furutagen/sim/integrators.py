@@ -13,26 +13,45 @@ from furutagen.sim.results import DEFAULT_MAX_STEPS, SCIPY_METHODS  # noqa: F401
 
 
 class _CasadiEngine:
-    """IDAS (implicit, index-1 DAE) or CVODES (explicit ODE) through ``casadi.integrator``."""
+    """IDAS (implicit, index-1 DAE) or CVODES (explicit ODE) through ``casadi.integrator``.
+
+    A call with one output at the interval's end (the sampled closed loop: one call per sample)
+    reuses one integrator per interval length, built on first use (`_one_interval`); any other
+    call builds the integrator of its own output grid.
+    """
+
+    #: integrators kept for reuse, one per interval length (a closed loop needs a handful)
+    REUSED = 8
 
     def __init__(self, plant, plugin: str, rtol: float, atol: float, max_steps: int):
         import casadi as ca
 
         cm = plant.casadi
         self.ca, self.plugin = ca, plugin
-        t, w = ca.SX.sym("t"), ca.SX.sym("w", 3)                 # w = (offset, amp, freq)
-        u = w[0] + w[1] * ca.sin(2 * math.pi * w[2] * t)
+        # w = (offset, amp, freq, shift): the input at the integrator's time t is the segment's at
+        # t + shift, so that one integrator starting at 0 serves every interval of one length
+        t, w = ca.SX.sym("t"), ca.SX.sym("w", 4)
+        u = w[0] + w[1] * ca.sin(2 * math.pi * w[2] * (t + w[3]))
         x, n = cm.x, cm.dynamics.n
         p_all = ca.vertcat(cm.p, w)
         E = cm.expressions
         accel = ca.substitute(E["accel"], cm.u, u)
         if plugin == "idas":
             a = ca.SX.sym("a", n)
-            alg = ca.mtimes(E["M"], a) + ca.mtimes(E["C"], x[n:]) + E["G"] + E["friction"] - E["B"] * E["tau"]
-            self.dae = {"x": x, "z": a, "p": p_all, "t": t, "ode": ca.vertcat(x[n:], a),
-                        "alg": ca.substitute(alg, cm.u, u)}
+            alg = ca.substitute(ca.mtimes(E["M"], a) + ca.mtimes(E["C"], x[n:]) + E["G"] + E["friction"]
+                                - E["B"] * E["tau"], cm.u, u)
+            self.dae = {"x": x, "z": a, "p": p_all, "t": t, "ode": ca.vertcat(x[n:], a), "alg": alg}
+            # The reused integrator's state is y = x - t xdot0 (xdot0 = (v, a) at the interval's
+            # start, a parameter): IDAS needs consistent initial derivatives, an option fixed when
+            # the integrator is built, and y's is 0 whatever the start. x - y is linear in t, which
+            # BDF integrates exactly, so the steps are those of x (the weights differ by t xdot0).
+            y, xdot0 = ca.SX.sym("y", 2 * n), ca.SX.sym("xdot0", 2 * n)
+            x_of_y = y + t * xdot0
+            self._dae0 = {"x": y, "z": a, "p": ca.vertcat(p_all, xdot0), "t": t,
+                          "ode": ca.substitute(ca.vertcat(x[n:], a), x, x_of_y) - xdot0,
+                          "alg": ca.substitute(alg, x, x_of_y)}
         else:
-            self.dae = {"x": x, "p": p_all, "t": t, "ode": ca.vertcat(x[n:], accel)}
+            self.dae = self._dae0 = {"x": x, "p": p_all, "t": t, "ode": ca.vertcat(x[n:], accel)}
         self.accel = ca.Function("accel", [x, p_all, t], [accel])
         self.p = list(plant.params.vector())
         self.opts = {"abstol": atol, "reltol": rtol, "max_num_steps": max_steps}
@@ -41,11 +60,20 @@ class _CasadiEngine:
             # give IDAS the exact consistent values instead of asking IDACalcIC to search for
             # them (its line search fails on valid states, e.g. far from theta0 = 0).
             self.opts.update(suppress_algebraic=True, calc_ic=False)
+            self._opts0 = {**self.opts, "init_xdot": [0.0] * (2 * n)}
+        else:
+            self._opts0 = self.opts
+        self._reused: dict[float, object] = {}
+        self._sink = None
 
-    def integrate(self, x, a, b, seg, times):
+    def integrate(self, x, a, b, seg, times, reuse: bool = True):
+        """(X (m, 4) at ``times``, x at b, solver counts); ``reuse=False`` builds the integrator
+        for this call even for one output at b (what every call did before; tests compare)."""
+        if reuse and len(times) == 1 and times[0] == b:
+            return self._one_interval(np.asarray(x, dtype=float), a, b, seg)
         ca = self.ca
         grid = list(times) if len(times) and times[-1] == b else list(times) + [b]
-        p = self.p + [seg.offset, seg.amp, seg.freq]
+        p = self.p + [seg.offset, seg.amp, seg.freq, 0.0]
         opts = self.opts
         args = {"x0": x, "p": p}
         if self.plugin == "idas":
@@ -54,30 +82,66 @@ class _CasadiEngine:
             n = len(accel)
             opts = {**opts, "init_xdot": [*x[n:], *accel]}   # consistent: xdot = (v, a)
         F = ca.integrator("F", self.plugin, self.dae, a, grid, opts)
+        X, stats = self._call(F, args, a, b)
+        return X[: len(times)], X[-1], stats
+
+    def _one_interval(self, x, a, b, seg):
+        """x at b only, on the reused integrator of length b - a (time shifted by a)."""
+        # the sample times k dt give b - a a dozen values a few ulps apart: one length for them
+        # all (the end time moves by < 1e-15 s, the state by far less than the tolerances)
+        h = float(f"{b - a:.12g}")
+        F = self._reused.get(h)
+        if F is None:
+            if len(self._reused) >= self.REUSED:
+                self._reused.pop(next(iter(self._reused)))
+            opts = self._opts0
+            if self.plugin == "idas":
+                # y's initial derivative is 0, so IDAS would start with a step of 1e-3 h, which
+                # fails its error test repeatedly at these tolerances; 1e-6 h gives the accuracy
+                # and about the step count of the path with x's own derivative (tests compare)
+                opts = {**opts, "step0": 1e-6 * h}
+            F = self._reused[h] = self.ca.integrator("F", self.plugin, self._dae0, 0.0, [h], opts)
+        p = self.p + [seg.offset, seg.amp, seg.freq, a]
+        if self.plugin != "idas":
+            X, stats = self._call(F, {"x0": x, "p": p}, a, b)
+            return X, X[-1], stats
+        accel = np.array(self.accel(x, p, 0.0)).ravel()
+        xdot0 = np.concatenate([x[len(accel):], accel])
+        Y, stats = self._call(F, {"x0": x, "z0": accel, "p": p + list(xdot0)}, a, b)
+        X = Y + h * xdot0
+        return X, X[-1], stats
+
+    def _call(self, F, args, a, b):
+        """F(**args) -> (the states at F's output times (m, 4), the solver's counts)."""
         # SUNDIALS prints its own diagnostics to file descriptor 2 from C; catch them in a
-        # temporary file during the call, so that a failure is one line that carries them.
+        # temporary file during the call (one per engine, emptied before each call), so that a
+        # failure is one line that carries them.
         import os
         import sys
         import tempfile
 
         failure, said = None, ""
-        with tempfile.TemporaryFile() as sink:
-            try:
-                sys.stderr.flush()
-                saved = os.dup(2)
-                os.dup2(sink.fileno(), 2)
-            except (OSError, ValueError):  # no usable fd 2: nothing to catch
-                saved = None
-            try:
-                out = F(**args)
-            except RuntimeError as exc:
-                failure = exc
-            finally:
-                if saved is not None:
-                    os.dup2(saved, 2)
-                    os.close(saved)
-            sink.seek(0)
-            said = sink.read().decode("utf-8", "replace")
+        if self._sink is None:
+            self._sink = tempfile.TemporaryFile()   # noqa: SIM115 (kept for the engine's life)
+        sink = self._sink
+        sink.seek(0)
+        sink.truncate()
+        try:
+            sys.stderr.flush()
+            saved = os.dup(2)
+            os.dup2(sink.fileno(), 2)
+        except (OSError, ValueError):  # no usable fd 2: nothing to catch
+            saved = None
+        try:
+            out = F(**args)
+        except RuntimeError as exc:
+            failure = exc
+        finally:
+            if saved is not None:
+                os.dup2(saved, 2)
+                os.close(saved)
+        sink.seek(0)
+        said = sink.read().decode("utf-8", "replace")
         if failure is not None:
             from furutagen.core.signals import interrupt_from
 
@@ -90,12 +154,11 @@ class _CasadiEngine:
                               f"{_solver_reason(str(failure), said)}") from None
         if said:  # a successful run's diagnostics are shown as SUNDIALS printed them
             sys.stderr.write(said)
-        X = np.array(out["xf"]).T
         st = F.stats()
         stats = {"steps": st.get("nsteps", 0), "rhs_evals": st.get("nfevals", 0),
                  "jacobian_evals": st.get("nlinsetups", 0),
                  "error_test_failures": st.get("netfails", 0)}
-        return X[: len(times)], X[-1], stats
+        return np.array(out["xf"]).T, stats
 
 
 def _solver_reason(text: str, said: str = "") -> str:
