@@ -424,11 +424,11 @@ def test_angle_axes_are_in_multiples_of_pi_with_reference_lines():
     t = np.linspace(0, 1, 50)
     ax = plots.state(t, np.pi + 0.8 * np.sin(6 * t), "theta1", "run").axes[0]
     labels = [tick.get_text() for tick in ax.get_yticklabels()]
-    assert r"$\pi$" in labels and r"$\pi/2$" in labels and "0" in labels
+    assert "π" in labels and "π/2" in labels and "0" in labels
     assert {0.0, round(np.pi, 12)} <= _hlines(ax)
     ax = plots.state(t, 25 * t, "theta0", "run").axes[0]
     labels = [tick.get_text() for tick in ax.get_yticklabels()]
-    assert r"$8\pi$" in labels and len(labels) <= 9 and 0.0 in _hlines(ax)
+    assert "8π" in labels and len(labels) <= 9 and 0.0 in _hlines(ax)
 
 
 def test_simulate_figures_name_the_preset_and_model_run_and_control_png_shows_the_pendulum():
@@ -443,7 +443,7 @@ def test_simulate_figures_name_the_preset_and_model_run_and_control_png_shows_th
     t = np.linspace(0, 1, 11)
     fig = plots.closed_loop(t, np.zeros(11), ["swing"] * 11, np.zeros(11), 0.02, 10.0, "V",
                             theta1=np.full(11, np.pi), swing_limit=5.0)
-    assert len(fig.axes) == 4 and "theta_1" in fig.axes[0].get_ylabel()
+    assert len(fig.axes) == 4 and "θ₁" in fig.axes[0].get_ylabel()
     legend = [x.get_text() for x in fig.axes[1].get_legend().get_texts()]
     assert any("±10 V" in x for x in legend) and any("swing limit ±5 V" in x for x in legend)
 

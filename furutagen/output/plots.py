@@ -8,11 +8,15 @@ from __future__ import annotations
 import numpy as np
 from matplotlib.figure import Figure
 
+#: Symbol, unit and words of each state. The run figures (`state`, `closed_loop`, `motor_input`,
+#: `torque`, `poses`) write their symbols in Unicode (θ₁, π, τ, uₘₐₓ) rather than mathtext:
+#: mathtext's parser costs about 0.2 s to build in each process and milliseconds per label per
+#: figure (its cache is per renderer), a fifth of what `simulate`'s figures cost.
 STATE_LABELS = {
-    "theta0": (r"$\theta_0$", "rad", "arm angle"),
-    "theta1": (r"$\theta_1$", "rad", "pendulum angle"),
-    "dtheta0": (r"$\dot\theta_0$", "rad/s", "arm angular velocity"),
-    "dtheta1": (r"$\dot\theta_1$", "rad/s", "pendulum angular velocity"),
+    "theta0": ("θ₀", "rad", "arm angle"),
+    "theta1": ("θ₁", "rad", "pendulum angle"),
+    "dtheta0": ("dθ₀/dt", "rad/s", "arm angular velocity"),
+    "dtheta1": ("dθ₁/dt", "rad/s", "pendulum angular velocity"),
 }
 STATE_INDEX = {"theta0": 0, "theta1": 1, "dtheta0": 2, "dtheta1": 3}
 
@@ -23,17 +27,18 @@ ANGLES = ("theta0", "theta1")
 
 
 def pi_label(value: float, step: float) -> str:
-    """``value`` (a multiple of ``step``, itself pi/2 times a power of 2) as a multiple of pi."""
+    """``value`` (a multiple of ``step``, itself pi/2 times a power of 2) as a multiple of pi
+    ("0", "π/2", "−3π/2", "8π": plain text, see `STATE_LABELS`)."""
     from fractions import Fraction
 
     frac = Fraction(round(value / step) * Fraction(step / np.pi).limit_denominator(8)).limit_denominator(8)
     if frac == 0:
         return "0"
     num, den = frac.numerator, frac.denominator
-    sign = "-" if num < 0 else ""
+    sign = "\N{MINUS SIGN}" if num < 0 else ""   # as matplotlib writes negative tick labels
     num = abs(num)
     head = "" if num == 1 else str(num)
-    return rf"${sign}{head}\pi$" if den == 1 else rf"${sign}{head}\pi/{den}$"
+    return f"{sign}{head}π" if den == 1 else f"{sign}{head}π/{den}"
 
 
 def pi_ticks(ax, lo: float, hi: float, axis: str = "y") -> float:
@@ -58,7 +63,7 @@ def angle_axis(ax, values, name: str) -> None:
     """An angle axis (``name`` in `ANGLES`) in multiples of pi with its reference lines: 0 and
     pi for the pendulum (upright, hanging), 0 for the arm."""
     lo, hi = float(np.nanmin(values)), float(np.nanmax(values))
-    refs = ([(0.0, "upright (0)", "tab:green", ":"), (np.pi, r"hanging ($\pi$)", "0.5", "--")]
+    refs = ([(0.0, "upright (0)", "tab:green", ":"), (np.pi, "hanging (π)", "0.5", "--")]
             if name == "theta1" else [(0.0, "zero (0)", "0.5", "--")])
     for value, label, colour, style in refs:
         ax.axhline(value, color=colour, lw=0.9, ls=style, zorder=0, label=label)
@@ -79,7 +84,10 @@ def png(fig, tight: bool = True) -> bytes:
     import io
 
     buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=DPI, bbox_inches="tight" if tight else None)
+    # zlib level 3 instead of PIL's default 6: encoding takes about half the time, the files are
+    # about 8 % larger
+    fig.savefig(buf, format="png", dpi=DPI, bbox_inches="tight" if tight else None,
+                pil_kwargs={"compress_level": 3})
     return buf.getvalue()
 
 
@@ -111,8 +119,8 @@ def _axes(ax, figsize=(7, 3.6), projection=None, margins=None):
 def torque(t, tau, ax=None, title="Motor torque (paper Fig. 7)"):
     """Torque profile: t (N,) s, tau (N,) N m."""
     fig, ax = _axes(ax, margins=TIME_MARGINS)
-    ax.step(t, tau, where="post", color="tab:green", label=r"$\tau$")
-    ax.set(xlabel="time t [s]", ylabel=r"torque $\tau$ [N m]", title=title)
+    ax.step(t, tau, where="post", color="tab:green", label="τ")
+    ax.set(xlabel="time t [s]", ylabel="torque τ [N m]", title=title)
     ax.grid(alpha=0.3)
     ax.legend(loc="upper right")
     return fig
@@ -124,10 +132,10 @@ def motor_input(t, u, tau, title="Motor voltage and the torque it gives on the a
     _margins(fig, *TIME_MARGINS)
     fig.subplots_adjust(hspace=0.12)
     ax_u, ax_t = fig.subplots(2, 1, sharex=True)
-    ax_u.step(t, u, where="post", color="tab:purple", label="applied voltage $u$ (after saturation)")
-    ax_u.set(ylabel="voltage $u$ [V]", title=title)
-    ax_t.plot(t, tau, color="tab:green", label=r"motor torque $\tau$ (with back-EMF)")
-    ax_t.set(xlabel="time t [s]", ylabel=r"torque $\tau$ [N m]")
+    ax_u.step(t, u, where="post", color="tab:purple", label="applied voltage u (after saturation)")
+    ax_u.set(ylabel="voltage u [V]", title=title)
+    ax_t.plot(t, tau, color="tab:green", label="motor torque τ (with back-EMF)")
+    ax_t.set(xlabel="time t [s]", ylabel="torque τ [N m]")
     for ax in (ax_u, ax_t):
         ax.grid(alpha=0.3)
         ax.legend(loc="upper right", fontsize=8)
@@ -153,30 +161,30 @@ def closed_loop(t, u, mode, energy, energy_ref, u_max, unit, title="Closed loop:
         wrapped = np.angle(np.exp(1j * np.asarray(theta1, dtype=float)))
         shown = wrapped.copy()
         shown[1:][np.abs(np.diff(wrapped)) > np.pi] = np.nan     # no vertical line across the wrap
-        ax_a.plot(t, shown, color="tab:red", lw=1.0, label=r"pendulum $\theta_1$ (wrapped to $(-\pi, \pi]$)")
+        ax_a.plot(t, shown, color="tab:red", lw=1.0, label="pendulum θ₁ (wrapped to (\N{MINUS SIGN}π, π])")
         angle_axis(ax_a, wrapped, "theta1")
-        ax_a.set(ylabel=r"$\theta_1$ [rad]", title=title)
+        ax_a.set(ylabel="θ₁ [rad]", title=title)
         axes = axes[1:]
     ax_u, ax_m, ax_e = axes
-    ax_u.step(t, u, where="post", color="tab:purple", label=f"applied input $u$ [{unit}]")
+    ax_u.step(t, u, where="post", color="tab:purple", label=f"applied input u [{unit}]")
     if np.isfinite(u_max):
         for sign in (1, -1):
             ax_u.axhline(sign * u_max, color="0.5", ls="--", lw=0.8,
-                         label=rf"limit $\pm u_{{\max}}$ = ±{u_max:g} {unit}" if sign > 0 else None)
+                         label=f"limit ±uₘₐₓ = ±{u_max:g} {unit}" if sign > 0 else None)
     if swing_limit is not None and (not np.isfinite(u_max) or swing_limit < u_max):
         for sign in (1, -1):
             ax_u.axhline(sign * swing_limit, color="tab:orange", ls=":", lw=0.9,
                          label=f"swing limit ±{swing_limit:g} {unit} (while pumping)" if sign > 0 else None)
-    ax_u.set(ylabel=f"input $u$ [{unit}]")
+    ax_u.set(ylabel=f"input u [{unit}]")
     if theta1 is None:
         ax_u.set_title(title)
     catch = np.array([m == "catch" for m in mode], dtype=float)
     ax_m.step(t, catch, where="post", color="tab:red", label="mode (0 swing, 1 catch: LQR)")
     ax_m.set(ylabel="mode", yticks=[0, 1], yticklabels=["swing", "catch"], ylim=(-0.2, 1.2))
-    ax_e.plot(t, energy, color="tab:blue", label="pendulum energy $E$")
+    ax_e.plot(t, energy, color="tab:blue", label="pendulum energy E")
     ax_e.axhline(energy_ref, color="tab:green", ls="--", lw=0.9, label="energy reference")
     ax_e.axhline(0.0, color="0.3", ls=":", lw=0.9, label="upright at rest (0 J)")
-    ax_e.set(xlabel="time t [s]", ylabel="energy $E$ [J]")
+    ax_e.set(xlabel="time t [s]", ylabel="energy E [J]")
     for ax in fig.axes:
         ax.grid(alpha=0.3)
         ax.legend(loc="upper right", fontsize=7)
