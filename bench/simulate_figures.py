@@ -6,7 +6,8 @@
    drawn once) and the obvious alternative, every figure cropped tight (a measuring pass over
    every artist before the render: what they did before), interleaved, medians.
 2. Whole process (warm caches), by /usr/bin/time: `simulate --preset qube2 --controller swingup
-   --engine c` with figures and with --no-plots; wall and user+sys CPU, with the load average.
+   --engine c` with figures and with --no-plots, and on the default engine (idas, the loop in
+   Python, one integration per sample) with figures; wall and user+sys CPU, with the load average.
 """
 import argparse
 import os
@@ -58,10 +59,12 @@ def main():
     cmd = [sys.executable, "-m", "furutagen.cli", "simulate", "--preset", "qube2", "--controller", "swingup",
            "--engine", "c", "--quiet"]
     whole([*cmd, "--out", f"{tmp}/w"])
-    rows = {"figures": [], "no-plots": []}
+    idas = [c for c in cmd if c not in ("--engine", "c")]
+    rows = {"figures": [], "no-plots": [], "idas engine, figures": []}
     for i in range(a.runs):
         rows["figures"].append(whole([*cmd, "--out", f"{tmp}/f{i}"]))
         rows["no-plots"].append(whole([*cmd, "--no-plots", "--out", f"{tmp}/n{i}"]))
+        rows["idas engine, figures"].append(whole([*idas, "--out", f"{tmp}/i{i}"]))
     for name, rs in rows.items():
         print(f"whole process, {name}: median wall {statistics.median(r[0] for r in rs):.2f} s, "
               f"CPU {statistics.median(r[1] for r in rs):.2f} s, load {statistics.median(r[2] for r in rs):.1f}")
