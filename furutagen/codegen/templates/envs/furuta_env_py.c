@@ -59,7 +59,7 @@ typedef struct {
     int row;
 } Stepper;
 
-#define ROWS 1024
+#define ROWS 1024   /* as furutagen.envs.furuta.ROWS, the ctypes path's blocks */
 
 /* A new 1-d view of n values of `type` at `data` inside `block` (which it keeps alive). */
 static PyObject *row_view(PyArrayObject *block, int type, npy_intp n, void *data) {
