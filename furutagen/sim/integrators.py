@@ -44,7 +44,8 @@ class _CasadiEngine:
             # The reused integrator's state is y = x - t xdot0 (xdot0 = (v, a) at the interval's
             # start, a parameter): IDAS needs consistent initial derivatives, an option fixed when
             # the integrator is built, and y's is 0 whatever the start. x - y is linear in t, which
-            # BDF integrates exactly, so the steps are those of x (the weights differ by t xdot0).
+            # BDF integrates exactly: y is solved as x would be, apart from the error weights
+            # (|y| instead of |x|, a difference of t xdot0) and the first step (`_one_interval`).
             y, xdot0 = ca.SX.sym("y", 2 * n), ca.SX.sym("xdot0", 2 * n)
             x_of_y = y + t * xdot0
             self._dae0 = {"x": y, "z": a, "p": ca.vertcat(p_all, xdot0), "t": t,
