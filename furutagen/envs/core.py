@@ -85,8 +85,8 @@ def library(model: str, actuator: str):
 
 @lru_cache(maxsize=None)
 def stepper(model: str, actuator: str):
-    """The CPython extension whose ``step(context_address, action)`` is the single environment's
-    step (``furuta_env_py.c``), or None if it cannot be built here (no Python headers): the
+    """The CPython extension whose ``Stepper(context_address, keep).step(action)`` is the single
+    environment's step (``furuta_env_py.c``), or None if it cannot be built here (no Python headers): the
     environment then steps through ctypes (`library`), the same C and the same results."""
     from furutagen.core.errors import ToolchainError
     from furutagen.codegen.cbuild import cached_extension
