@@ -193,16 +193,26 @@ class _Controller(ctypes.Structure):
                 ("estimator", ctypes.c_int), ("Ad", ctypes.c_double * 16), ("Bd", ctypes.c_double * 4),
                 ("L", ctypes.c_double * 8), ("ff_amplitude", ctypes.c_double), ("ff_width", ctypes.c_double),
                 ("start_rate", ctypes.c_double), ("start_band", ctypes.c_double),
-                ("Qd", ctypes.c_double * 16), ("Rq", ctypes.c_double * 2)]
+                ("Qd", ctypes.c_double * 16), ("Rq", ctypes.c_double * 2),
+                # FURUTA_CTRL_EXTERNAL (the generated NMPC): addresses of its hooks, this process only
+                ("external_reset", ctypes.c_void_p), ("external_step", ctypes.c_void_p),
+                ("external_ctx", ctypes.c_void_p)]
 
 
-def c_controller(controller, encoders, estimator=None) -> _Controller:
+def c_controller(controller, encoders, estimator=None, samples=None) -> _Controller:
     """The C struct of a furutagen LQR or swing-up controller (same settings, same semantics),
-    with its friction feedforward and, for ``estimator.kind == "kalman"``, the filter's matrices."""
+    with its friction feedforward and, for ``estimator.kind == "kalman"``, the filter's matrices.
+    A controller with ``external_hooks(samples)`` (the generated NMPC) becomes kind 2: the C loop
+    calls its C through those addresses (valid in this process only)."""
     kind = {"lqr": 0, "lqg": 0, "swingup": 1}.get(controller.kind)
+    hooks = getattr(controller, "external_hooks", None)
+    if hooks is not None and samples is not None:
+        kind = 2
     if kind is None:
         raise InputError(f"the c engine runs the generated lqr and swingup controllers, not {controller.kind!r}")
-    c = _Controller(kind, float(controller.dt), (ctypes.c_double * 4)(*controller.K))
+    c = _Controller(kind, float(controller.dt), (ctypes.c_double * 4)(*getattr(controller, "K", (0.0,) * 4)))
+    if kind == 2:
+        c.external_reset, c.external_step, c.external_ctx = hooks(samples)
     if kind == 1:
         s = controller.settings
         for name in ("energy_gain", "swing_limit", "centre_gain", "centre_damping", "catch_angle",
@@ -254,9 +264,9 @@ def run_closed_loop(plant, controller, encoders, x0, t_final, method, rtol, atol
     the same controller, estimator and semantics (registered as the ``c`` closed-loop provider).
     Returns ``(X, U, modes, stats, extra)`` with ``extra`` = {"u_ff": (N,), "estimate": (N, 4)}."""
     lib = _bind_control(load(plant.model, plant.actuator))
-    c = c_controller(controller, encoders, estimator)
-    opt = _Options(C_METHODS[method], rtol, atol, min(step, controller.dt), max_steps)
     n = int(lib.furuta_closed_loop_samples(float(t_final), float(controller.dt))) + 1
+    c = c_controller(controller, encoders, estimator, samples=n)
+    opt = _Options(C_METHODS[method], rtol, atol, min(step, controller.dt), max_steps)
     X, U, xf, uff, xhat = np.zeros((n, 4)), np.zeros(n), np.zeros(4), np.zeros(n), np.zeros((n, 4))
     modes = (ctypes.c_int * n)()
     st, err = _Stats(), ctypes.create_string_buffer(512)
@@ -264,10 +274,13 @@ def run_closed_loop(plant, controller, encoders, x0, t_final, method, rtol, atol
     rc = lib.furuta_closed_loop_log(_ptr(x0a), _ptr(p), ctypes.byref(c), float(t_final), ctypes.byref(opt),
                                     _ptr(X), _ptr(U), modes, _ptr(uff), _ptr(xhat), _ptr(xf), ctypes.byref(st),
                                     err, len(err))
+    if c.kind == 2:
+        controller.collect_log()
     if rc != 0:
         raise SolverError(f"c engine closed loop: {err.value.decode(errors='replace')}")
     names = {0: "swing", 1: "catch"}
-    mode = [names[m] for m in modes] if controller.kind == "swingup" else ["catch"] * n
+    mode = ([names[m] for m in modes] if controller.kind == "swingup"
+            else [controller.mode] * n if c.kind == 2 else ["catch"] * n)
     stats = {"steps": st.steps, "rhs_evals": st.rhs_evals, "jacobian_evals": st.jac_evals,
              "error_test_failures": st.rejected}
     return X, U, mode, stats, {"u_ff": uff, "estimate": xhat}
