@@ -155,6 +155,7 @@ void furuta_controller_reset(const furuta_controller *c, furuta_controller_state
     furuta_estimator_reset(c, s, q0);
     s->u_prev = 0;
     s->u_ff = 0;
+    if (c->kind == FURUTA_CTRL_EXTERNAL && c->external_reset) c->external_reset(c->external_ctx);
 }
 
 static void measure(const furuta_controller *c, furuta_controller_state *s, const furuta_real p[FURUTA_NP],
@@ -247,7 +248,10 @@ furuta_real furuta_controller_step(const furuta_controller *c, furuta_controller
     furuta_real y[NX], u, lim = p[FURUTA_P_u_max];
     measure(c, s, p, x, y);
     memcpy(s->xhat, y, sizeof y);
-    u = c->kind == FURUTA_CTRL_LQR ? lqr(c, y) : swingup(c, s, p, y);
+    if (c->kind == FURUTA_CTRL_EXTERNAL)   /* no step function: a NaN the loop reports */
+        u = c->external_step ? c->external_step(c->external_ctx, y) : (furuta_real)NAN;
+    else
+        u = c->kind == FURUTA_CTRL_LQR ? lqr(c, y) : swingup(c, s, p, y);
     s->u_ff = c->ff_amplitude != 0 ? c->ff_amplitude * FURUTA_MATH(tanh)(y[2] / c->ff_width) : 0;
     u += s->u_ff;
     /* what the plant will apply (its saturation) less the feedforward, which cancels the Coulomb

@@ -24,7 +24,9 @@
 extern "C" {
 #endif
 
-typedef enum { FURUTA_CTRL_LQR = 0, FURUTA_CTRL_SWINGUP = 1 } furuta_controller_kind;
+/* FURUTA_CTRL_EXTERNAL: a controller compiled elsewhere (the generated NMPC, furuta_nmpc.c), called
+   through the function pointers at the end of furuta_controller. */
+typedef enum { FURUTA_CTRL_LQR = 0, FURUTA_CTRL_SWINGUP = 1, FURUTA_CTRL_EXTERNAL = 2 } furuta_controller_kind;
 typedef enum { FURUTA_MODE_SWING = 0, FURUTA_MODE_CATCH = 1 } furuta_controller_mode;
 /* What the controller's state estimate comes from (with encoder_counts > 0). */
 typedef enum { FURUTA_EST_DIFF = 0, FURUTA_EST_KALMAN = 1, FURUTA_EST_EKF = 2 } furuta_estimator_kind;
@@ -51,6 +53,12 @@ typedef struct {
     /* FURUTA_EST_EKF: the extended filter on the smooth plant (furuta_ekf_predict with fc0 = fc1 =
        0), process covariance Qd (4x4 row-major) and the angles' measurement variances Rq. */
     furuta_real Qd[FURUTA_NX * FURUTA_NX], Rq[FURUTA_NQ];
+    /* FURUTA_CTRL_EXTERNAL: external_reset(external_ctx) at furuta_controller_reset, then
+       u = external_step(external_ctx, x_measured) each sample (after the measurement and the
+       estimator, before the feedforward); a non-finite u is the controller's failure. */
+    int (*external_reset)(void *ctx);
+    furuta_real (*external_step)(void *ctx, const furuta_real x[FURUTA_NX]);
+    void *external_ctx;
 } furuta_controller;
 
 typedef struct {

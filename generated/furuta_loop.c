@@ -49,6 +49,11 @@ int furuta_closed_loop_log(const furuta_real x0[NX], const furuta_real p[FURUTA_
         furuta_segment seg;
         if (a > t_final || k == n) a = t_final;
         if (b > t_final) b = t_final;
+        if (!(fabs((double)u) < 1e300)) {   /* NaN or infinite: the controller failed */
+            if (err && errlen) snprintf(err, errlen, "closed loop: the controller returned a non-finite input at t = %g s", a);
+            rc = -5;
+            break;
+        }
         furuta_actuator(x, u, p, &u_applied, &tau);
         if (out_x) memcpy(out_x + NX * k, x, sizeof x);
         if (out_u) out_u[k] = u_applied;

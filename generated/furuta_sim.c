@@ -7,6 +7,18 @@
 #include "furuta.h"
 #include "furuta_control.h"
 
+/* FURUTA_WITH_NMPC=1 (make furuta_sim_nmpc, with the files of furutagen codegen --nmpc): the
+   generated NMPC as --controller nmpc */
+#ifndef FURUTA_WITH_NMPC
+#define FURUTA_WITH_NMPC 0
+#endif
+#if FURUTA_WITH_NMPC
+#if FURUTA_SINGLE_PRECISION
+#error "the generated NMPC is double precision: build furuta_sim_nmpc from a double-precision codegen"
+#endif
+#include "furuta_nmpc.h"
+#endif
+
 #include <errno.h>
 #include <math.h>
 #include <stdio.h>
@@ -31,7 +43,7 @@ static const char *USAGE =
     "                  [--method " METHODS "] [--rtol R] [--atol A] [--dt S] [--max-steps N]\n"
     "                  [--max-points N]\n"
     "                  [--set NAME=VALUE]... [--repeat N]\n"
-    "                  [--controller lqr|swingup [--control-dt S] [--u-max U] [--encoder-counts N]\n"
+    "                  [--controller lqr|swingup|nmpc [--control-dt S] [--u-max U] [--encoder-counts N]\n"
     "                   [--gain K0,K1,K2,K3]]\n"
     "  state x = (theta0, theta1, dtheta0, dtheta1) in rad, rad/s; theta1 = 0 upright, pi hanging\n"
     "  input u (torque): torque on the arm [N m]; tau = sat(u)\n"
@@ -47,7 +59,11 @@ static const char *USAGE =
     "  --controller closes the loop (furuta_control.h): sampled every --control-dt (default 0.002 s)\n"
     "            with zero-order hold, the input clipped at u_max; the rows are the sample times.\n"
     "            The LQR gain is furutagen's design for the paper preset at dt = 0.002 s\n"
-    "            (--gain overrides it); --encoder-counts quantises the measured angles.\n";
+    "            (--gain overrides it); --encoder-counts quantises the measured angles.\n"
+    "  --controller nmpc: the generated NMPC (furuta_nmpc.h), in the furuta_sim_nmpc build only; its\n"
+    "            sample time, horizon, bounds and design plant are those it was generated for (--set\n"
+    "            changes the simulated plant, not the design); the solve time and SQP iterations per\n"
+    "            sample are summarised on stderr.\n";
 
 /* Bounds of the flags, those of `furutagen simulate` (furutagen/sim/results.py). */
 #define MAX_T_FINAL 1e6
@@ -142,6 +158,15 @@ static int parse_four(const char *value, double bound, furuta_real out[FURUTA_NX
     return 0;
 }
 
+#if FURUTA_WITH_NMPC
+static void free_log(furuta_nmpc_log *log) {
+    free(log->wall_s);
+    free(log->cpu_s);
+    free(log->iterations);
+    free(log->status);
+}
+#endif
+
 /* The closed loop: rows at the sample times, each with the input applied from that time on. */
 static int run_closed_loop(int kind, double control_dt, long encoder_counts, const furuta_real *gain,
                            const furuta_real x0[FURUTA_NX], const furuta_real p[FURUTA_NP], double t_final,
@@ -151,7 +176,28 @@ static int run_closed_loop(int kind, double control_dt, long encoder_counts, con
     furuta_real *x, *u, xf[FURUTA_NX];
     char err[512];
     long n, k;
-    furuta_default_controller(&c, kind);
+#if FURUTA_WITH_NMPC
+    furuta_nmpc_log log;
+    memset(&log, 0, sizeof log);
+#endif
+    furuta_default_controller(&c, kind == FURUTA_CTRL_EXTERNAL ? FURUTA_CTRL_LQR : kind);
+#if FURUTA_WITH_NMPC
+    if (kind == FURUTA_CTRL_EXTERNAL) {
+        if (gain) return bad("--gain is the LQR's: the NMPC has none", NULL);
+        if (control_dt > 0 && control_dt != furuta_nmpc_dt) {
+            char why[160];
+            snprintf(why, sizeof why, "this NMPC was generated for a sample time of %g s: leave --control-dt out "
+                     "or give %g", furuta_nmpc_dt, furuta_nmpc_dt);
+            return bad(why, NULL);
+        }
+        c.kind = FURUTA_CTRL_EXTERNAL;
+        c.dt = (furuta_real)furuta_nmpc_dt;
+        c.external_reset = furuta_nmpc_external_reset;
+        c.external_step = furuta_nmpc_external_step;
+        c.external_ctx = &log;
+        control_dt = -1;
+    }
+#endif
     if (control_dt > 0 && (furuta_real)control_dt != c.dt && !gain)   /* say so: the gain is not redesigned here */
         fprintf(stderr, "furuta_sim: note: the default LQR gain was designed for dt = %g s, not the "
                         "--control-dt %g s: pass a gain designed for it with --gain (furutagen control "
@@ -171,9 +217,32 @@ static int run_closed_loop(int kind, double control_dt, long encoder_counts, con
     }
     x = (furuta_real *)malloc(sizeof(furuta_real) * FURUTA_NX * (size_t)(n + 1));
     u = (furuta_real *)malloc(sizeof(furuta_real) * (size_t)(n + 1));
+#if FURUTA_WITH_NMPC
+    if (kind == FURUTA_CTRL_EXTERNAL) {   /* the log, allocated before the loop: nothing inside it */
+        log.capacity = n + 1;
+        log.wall_s = (double *)malloc(sizeof(double) * (size_t)(n + 1));
+        log.cpu_s = (double *)malloc(sizeof(double) * (size_t)(n + 1));
+        log.iterations = (int *)malloc(sizeof(int) * (size_t)(n + 1));
+        log.status = (int *)malloc(sizeof(int) * (size_t)(n + 1));
+        if (x && u && log.wall_s && log.cpu_s && log.iterations && log.status && furuta_nmpc_reset_default()) {
+            fprintf(stderr, "furuta_sim: the NMPC solver's memory could not be checked out\n");
+            free_log(&log);
+            free(x);
+            free(u);
+            return 1;
+        }
+        if (!log.wall_s || !log.cpu_s || !log.iterations || !log.status) {
+            free(x);
+            x = NULL;
+        }
+    }
+#endif
     if (!x || !u) {
         free(x);
         free(u);
+#if FURUTA_WITH_NMPC
+        free_log(&log);
+#endif
         fprintf(stderr, "furuta_sim: out of memory\n");
         return 1;
     }
@@ -183,6 +252,9 @@ static int run_closed_loop(int kind, double control_dt, long encoder_counts, con
         fputc('\n', stderr);
         free(x);
         free(u);
+#if FURUTA_WITH_NMPC
+        free_log(&log);
+#endif
         return 1;
     }
     if (printf("t,theta0,theta1,dtheta0,dtheta1,u,tau,energy\n") < 0) n = -1;
@@ -197,9 +269,19 @@ static int run_closed_loop(int kind, double control_dt, long encoder_counts, con
     }
     free(x);
     free(u);
-    if (close_output()) return 1;
+    if (close_output()) {
+#if FURUTA_WITH_NMPC
+        free_log(&log);
+#endif
+        return 1;
+    }
     fprintf(stderr, "furuta_sim: %s closed loop, %ld samples of %g s, %ld steps\n",
-            kind == FURUTA_CTRL_LQR ? "lqr" : "swingup", n, (double)c.dt, stats.steps);
+            kind == FURUTA_CTRL_LQR ? "lqr" : kind == FURUTA_CTRL_SWINGUP ? "swingup" : "nmpc", n, (double)c.dt,
+            stats.steps);
+#if FURUTA_WITH_NMPC
+    if (kind == FURUTA_CTRL_EXTERNAL) furuta_nmpc_report(&log, stderr);
+    free_log(&log);
+#endif
     return 0;
 }
 
@@ -245,7 +327,12 @@ int main(int argc, char **argv) {
         } else if (!strcmp(flag, "--controller")) {
             if (!strcmp(value, "lqr")) controller = FURUTA_CTRL_LQR;
             else if (!strcmp(value, "swingup")) controller = FURUTA_CTRL_SWINGUP;
-            else return bad("--controller must be lqr or swingup", value);
+            else if (!strcmp(value, "nmpc")) {
+                if (!FURUTA_WITH_NMPC)
+                    return bad("--controller nmpc needs the NMPC build: furutagen codegen --nmpc, then make "
+                               "furuta_sim_nmpc", NULL);
+                controller = FURUTA_CTRL_EXTERNAL;
+            } else return bad("--controller must be lqr, swingup or nmpc", value);
         } else if (!strcmp(flag, "--control-dt")) {
             if (parse_double(value, &control_dt) || !(control_dt > 0 && control_dt <= 1))
                 return bad("--control-dt must be a sample time in (0, 1] s", value);
@@ -312,7 +399,7 @@ int main(int argc, char **argv) {
     if (u_max > 0) p[furuta_param_index("u_max")] = (furuta_real)u_max;
     if (furuta_check_params(p, err, sizeof err)) return bad(err, NULL);
     if (controller < 0 && (control_dt > 0 || u_max > 0 || encoder_counts || gain_given))
-        return bad("--control-dt, --u-max, --encoder-counts and --gain need --controller lqr|swingup", NULL);
+        return bad("--control-dt, --u-max, --encoder-counts and --gain need --controller lqr|swingup|nmpc", NULL);
     if (controller >= 0) {
         if (input_given) return bad("give --controller or an open-loop input, not both", NULL);
         return run_closed_loop(controller, control_dt, encoder_counts, gain_given ? gain : NULL, x0, p, t_final,

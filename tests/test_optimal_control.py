@@ -223,34 +223,11 @@ def test_nmpc_registered_by_name():
 
 
 @pytest.mark.needs_cc
-def test_nmpc_generated_c_matches_python():
-    """The generated-C solver (CasADi codegen of the same sqpmethod/qrqp Function) gives the same
-    closed loop as the Python NMPC, to 1e-6 rad, on a swing-up's first second."""
-    from furutagen.codegen.nmpc import CNMPCController, generate_nmpc
+def test_nmpc_generated_c_has_no_malloc_and_no_ipopt():
+    """The generated solver's C (the closed-loop agreement with Python is tests/test_nmpc_c.py)."""
+    from furutagen.codegen.nmpc import generate_nmpc
 
-    plant = qube()
-    problem = build_problem(plant, SMALL)
-    files = generate_nmpc(problem)
+    files = generate_nmpc(build_problem(qube(), SMALL))
     assert "malloc(" not in files["furuta_nmpc.c"] and "malloc(" not in files["furuta_nmpc_solver.c"]
     assert "ipopt" not in files["furuta_nmpc_solver.c"].lower()
-    runs = {}
-    for name, ctrl in (("python", NMPCController(problem)), ("c", CNMPCController(problem))):
-        runs[name] = simulate(plant, x0=(0, math.pi, 0, 0), controller=ctrl, t_final=1.0, engine="c")
-    assert np.max(np.abs(runs["python"].x[:, :2] - runs["c"].x[:, :2])) < 1e-6
-    assert np.max(np.abs(runs["python"].u - runs["c"].u)) < 1e-6
-    assert np.max(np.abs(runs["c"].u)) > 1.0
-    c = runs["c"].controller
-    assert len(c["solve_cpu_time_s"]["per_sample"]) == len(runs["c"].t)
-
-
-@pytest.mark.needs_cc
-def test_simulate_nmpc_on_the_c_engine(tmp_path):
-    """--engine c runs the generated-C NMPC (the build of the test above, cached) on the C plant."""
-    r = CliRunner().invoke(main, ["simulate", *QUBE, "--u-max", "5", "--controller", "nmpc", "--nmpc-horizon", "8",
-                                  "--nmpc-max-iter", "3", "--t-final", "0.5", "--engine", "c", "--no-plots",
-                                  "--out", str(tmp_path / "c")])
-    assert r.exit_code == 0, r.output
-    c = json.loads((tmp_path / "c" / "summary.json").read_text())["controller"]
-    assert c["backend"].startswith("generated C") and c["iterations"] is None
-    assert len(c["solve_cpu_time_s"]["per_sample"]) == 51
-    assert "solve time median" in r.output
+    assert files["furuta_nmpc_solver.c"].count("furuta_nmpc_solver_iterations = (int)iter_count;") == 1

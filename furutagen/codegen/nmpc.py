@@ -71,8 +71,10 @@ def generate_nmpc(problem) -> dict[str, str]:
                "sz_arg": int(solver.sz_arg()), "sz_res": int(solver.sz_res()),
                "sz_iw": max(1, int(solver.sz_iw())), "sz_w": max(1, int(solver.sz_w())),
                "dt": _c_number(s.dt, False), "params": _numbers(problem.params), "lbx": _numbers(problem.lbx),
-               "ubx": _numbers(problem.ubx), "kick": _c_number(s.kick * problem.u_max, False)}
+               "ubx": _numbers(problem.ubx), "kick": _c_number(s.kick * problem.u_max, False),
+               "max_iter": s.max_iter}
     files["furuta_nmpc.c"] = _render(_template("furuta_nmpc.c"), context)
+    files["furuta_nmpc.h"] = _template("furuta_nmpc.h")
     return files
 
 
@@ -209,3 +211,38 @@ def generate_program(problem, files: dict[str, str]) -> dict[str, str]:
     out = dict(files)
     out.update(generate_nmpc(problem))
     return dict(sorted(out.items()))
+
+
+def build_program(problem, plant) -> Path:
+    """``furuta_sim_nmpc`` (and the plain ``furuta_sim`` next to it) for ``problem`` (designed on a plant of ``plant``'s model and actuator),
+    its plant defaults those of ``plant``; built with the generated Makefile (cached by content).
+
+    The objects the two sources share with the cached builds of `furutagen.codegen.engine.load`
+    (the same plant) and `build_nmpc` (the same problem) are copied in first, so make compiles
+    only what differs."""
+    import shutil
+    import subprocess
+
+    from furutagen.codegen import generate
+    from furutagen.codegen.engine import cached_build, load
+    from furutagen.core.errors import ToolchainError
+
+    files = generate_program(problem, generate(plant))
+    seeds = [build_nmpc(problem).parent, Path(load(plant.model, plant.actuator)._name).parent]
+
+    def make(folder: Path) -> None:
+        for name, text in files.items():
+            Path(folder, name).write_text(text)
+        for seed in seeds:          # an object is reused only next to a byte-identical source
+            for obj in seed.glob("*.o"):
+                src = seed / (obj.stem + ".c")
+                if src.is_file() and files.get(src.name) == src.read_text():
+                    shutil.copy2(obj, Path(folder, obj.name))
+                    Path(folder, obj.name).touch()
+        proc = subprocess.run(["make", "-s", "-C", str(folder), "furuta_sim_nmpc", "furuta_sim", "CFLAGS=-O2"],
+                              capture_output=True, text=True, timeout=3600)
+        if proc.returncode != 0:
+            raise ToolchainError(f"building furuta_sim_nmpc failed:\n{proc.stderr.strip()[-2000:]}")
+
+    key = "nmpc-program furuta_sim_nmpc furuta_sim\0" + "".join(f"{k}\0{v}\0" for k, v in sorted(files.items()))
+    return cached_build(key, "furuta_sim_nmpc", make)

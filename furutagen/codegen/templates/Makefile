@@ -33,5 +33,17 @@ libfuruta.so: $(OBJS)
 furuta_sim: furuta_sim.o libfuruta.a
 	$(CC) $(CFLAGS) -o $@ furuta_sim.o libfuruta.a $(LDLIBS_IDAS) -lm
 
+# make furuta_sim_nmpc: furuta_sim with --controller nmpc, from the NMPC's files that
+# furutagen codegen --nmpc adds (furuta_nmpc.[ch], CasADi's furuta_nmpc_solver.[ch])
+furuta_nmpc_solver.o: furuta_nmpc_solver.c furuta_nmpc_solver.h
+	$(CC) $(CFLAGS) -std=c99 -fPIC -c $< -o $@
+
+furuta_nmpc.o: furuta_nmpc.c furuta_nmpc.h furuta_nmpc_solver.h
+	$(CC) $(CFLAGS) $(STRICT) -c $< -o $@
+
+furuta_sim_nmpc: furuta_sim.c furuta_nmpc.o furuta_nmpc_solver.o libfuruta.a
+	$(CC) $(CFLAGS) $(STRICT) -DFURUTA_WITH_NMPC=1 -o $@ furuta_sim.c furuta_nmpc.o furuta_nmpc_solver.o \
+	    libfuruta.a $(LDLIBS_IDAS) -lm
+
 clean:
-	rm -f *.o libfuruta.a libfuruta.so furuta_sim
+	rm -f *.o libfuruta.a libfuruta.so furuta_sim furuta_sim_nmpc

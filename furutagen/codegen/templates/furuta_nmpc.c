@@ -9,10 +9,13 @@
  * logs into a furuta_nmpc_log the caller owns). The warm start is static: one run at a time. */
 #define _POSIX_C_SOURCE 199309L
 #include <math.h>
+#include <stdio.h>
+#include <stdlib.h>
 #include <string.h>
 #include <time.h>
 
 #include "@@solver@@.h"
+#include "furuta_nmpc.h"
 
 #define NX 4
 #define N_STAGES @@horizon@@
@@ -27,19 +30,12 @@ extern int @@solver@@_iterations;
 /* What the design of this build was (furutagen.control.nmpc.build_problem): the sample time, s,
    the plant's parameters (clip off), the bounds of w and the first sample's input guess. */
 const double furuta_nmpc_dt = @@dt@@;
+const int furuta_nmpc_horizon = N_STAGES;
+const int furuta_nmpc_max_iter = @@max_iter@@;
 static const double default_params[NP] = {@@params@@};
 static const double default_lbx[NW] = {@@lbx@@};
 static const double default_ubx[NW] = {@@ubx@@};
 static const double default_kick = @@kick@@;
-
-/* Per-sample log of a run (the caller's arrays, any may be NULL; count counts the samples). */
-typedef struct {
-  double *wall_s;     /* solve time, CLOCK_MONOTONIC */
-  double *cpu_s;      /* CPU time of the thread over the solve */
-  int *iterations;    /* SQP iterations */
-  int *status;        /* the solver's return code (0: ok) */
-  long capacity, count;
-} furuta_nmpc_log;
 
 static const casadi_real zero_g[NG] = { 0 };
 static casadi_real lbx[NW], ubx[NW], kick_u;
@@ -152,4 +148,32 @@ double furuta_nmpc_external_step(void *ctx, const double *x) {
   if (log) log->count++;
   /* a solver that failed with no finite input: NaN, which the loop reports as the controller's failure */
   return rc != 0 && !(fabs(u) < 1e300) ? NAN : u;
+}
+
+static int by_value(const void *a, const void *b) {
+  double x = *(const double *)a, y = *(const double *)b;
+  return x < y ? -1 : x > y;
+}
+
+/* One line on `out`: the solve times (CPU of the thread and wall, median and max, ms) and the SQP
+ * iterations of a run's log. Sorts the log's time arrays in place (call it last). */
+void furuta_nmpc_report(furuta_nmpc_log *log, FILE *out) {
+  long n = log->count < log->capacity ? log->count : log->capacity, k, failures = 0;
+  int it_max = 0;
+  double it_sum = 0;
+  if (n <= 0 || !log->wall_s || !log->cpu_s) return;
+  for (k = 0; k < n; ++k) {
+    if (log->iterations) {
+      it_sum += log->iterations[k];
+      if (log->iterations[k] > it_max) it_max = log->iterations[k];
+    }
+    if (log->status && log->status[k] != 0) failures++;
+  }
+  qsort(log->cpu_s, (size_t)n, sizeof(double), by_value);
+  qsort(log->wall_s, (size_t)n, sizeof(double), by_value);
+  fprintf(out, "furuta_sim: nmpc N = %d stages (%g s), at most %d SQP iterations: solve CPU time median %.3g ms, "
+          "max %.3g ms; wall median %.3g ms, max %.3g ms; SQP iterations mean %.3g, max %d; %ld solver failures\n",
+          N_STAGES, N_STAGES * furuta_nmpc_dt, furuta_nmpc_max_iter, 1e3 * log->cpu_s[(n - 1) / 2],
+          1e3 * log->cpu_s[n - 1], 1e3 * log->wall_s[(n - 1) / 2], 1e3 * log->wall_s[n - 1], it_sum / (double)n,
+          it_max, failures);
 }
