@@ -116,3 +116,20 @@ def test_external_controller_without_a_step_is_a_clear_failure():
     rc = lib.furuta_closed_loop(_ptr(x0), _ptr(p), ctypes.byref(c), 0.1, ctypes.byref(_Options(1, 1e-9, 1e-9, 1e-3, 10000)),
                                 None, None, None, _ptr(xf), ctypes.byref(st), err, len(err))
     assert rc == -5 and "controller returned a non-finite input at t = 0 s" in err.value.decode()
+
+
+@pytest.mark.slow
+def test_codegen_nmpc_adds_the_solver_and_refuses_what_it_cannot(tmp_path):
+    out = tmp_path / "gen"
+    r = CliRunner().invoke(main, ["codegen", "--preset", "qube2", "--set", "u_max=5", "--nmpc", "--out", str(out)])
+    assert r.exit_code == 0, r.output
+    assert "make -C" in r.output and "furuta_sim_nmpc" in r.output
+    text = (out / "furuta_nmpc.c").read_text()
+    assert "#define N_STAGES 20" in text and "furuta_nmpc_dt = 0.01;" in text
+    assert (out / "furuta_nmpc_solver.c").is_file() and "furuta_sim_nmpc:" in (out / "Makefile").read_text()
+    for extra in (["--float"], ["--prefix", "qube"], ["--check"]):
+        r = CliRunner().invoke(main, ["codegen", "--preset", "qube2", "--nmpc", "--out", str(tmp_path / "x"), *extra])
+        assert r.exit_code == 2 and "--nmpc adds double-precision C" in r.output
+    r = CliRunner().invoke(main, ["codegen", "--preset", "qube2", "--set", "u_max=inf", "--nmpc", "--out",
+                                  str(tmp_path / "y")])
+    assert r.exit_code == 2 and "finite input limit" in r.output

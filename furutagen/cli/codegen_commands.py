@@ -22,10 +22,13 @@ from furutagen.cli.group import main
 @click.option("--force", is_flag=True,
               help="Replace the generated files of another model (or preset, parameters, precision, "
                    "prefix) in --out; without it such a folder is refused.")
+@click.option("--nmpc", is_flag=True,
+              help="Add the generated NMPC (default settings, the plant's u_max): make furuta_sim_nmpc "
+                   "builds furuta_sim with --controller nmpc.")
 @convention_option
 @design_options
 @handle_errors
-def codegen(model, preset, params_file, sets, out_dir, single, check, prefix, casadi_dir, force, convention,
+def codegen(model, preset, params_file, sets, out_dir, single, check, prefix, casadi_dir, force, nmpc, convention,
             q_text, r_value, gain_text, poles_text, friction_comp, swingup_sets):
     """Emit C code and its build files.
 
@@ -39,6 +42,9 @@ def codegen(model, preset, params_file, sets, out_dir, single, check, prefix, ca
     from furutagen.core.errors import InputError
 
     cg.check_prefix(prefix)
+    if nmpc and (single or prefix != cg.DEFAULT_PREFIX or check):
+        raise InputError("--nmpc adds double-precision C with the furuta prefix: not with --float, --prefix "
+                         "or --check")
     plant = resolve_plant(model, preset, params_file, sets)
     conv = get_convention(convention)
     # the default controller is designed here and rendered by codegen (which never designs)
@@ -57,10 +63,16 @@ def codegen(model, preset, params_file, sets, out_dir, single, check, prefix, ca
     if casadi_dir is not None:
         check_output_dir(casadi_dir)
     files = cg.generate(plant, single, prefix, spec)
+    if nmpc:    # designed here (codegen renders the problem it is given)
+        from furutagen.codegen.nmpc import generate_program
+        from furutagen.control.nmpc import build_problem
+
+        files = generate_program(build_problem(plant), files)
     if not force:
         _refuse_another_model(out_dir, files["MANIFEST.json"])
     paths = write_folder(out_dir, files)
-    click.echo(f"wrote {len(paths)} files to {out_dir}; build with: make -C {out_dir}", err=True)
+    click.echo(f"wrote {len(paths)} files to {out_dir}; build with: make -C {out_dir}"
+               + (f" (and make -C {out_dir} furuta_sim_nmpc)" if nmpc else ""), err=True)
     if casadi_dir is not None:
         from furutagen.interop.control import save_casadi
 
