@@ -55,7 +55,7 @@ typedef struct {
     furuta_real Qd[FURUTA_NX * FURUTA_NX], Rq[FURUTA_NQ];
     /* FURUTA_CTRL_EXTERNAL: external_reset(external_ctx) at furuta_controller_reset, then
        u = external_step(external_ctx, x_measured) each sample (after the measurement and the
-       estimator, before the feedforward); a non-finite u is the controller's failure. */
+       estimator, before the feedforward); a NaN u is the controller's failure. */
     int (*external_reset)(void *ctx);
     furuta_real (*external_step)(void *ctx, const furuta_real x[FURUTA_NX]);
     void *external_ctx;

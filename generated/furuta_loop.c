@@ -49,8 +49,8 @@ int furuta_closed_loop_log(const furuta_real x0[NX], const furuta_real p[FURUTA_
         furuta_segment seg;
         if (a > t_final || k == n) a = t_final;
         if (b > t_final) b = t_final;
-        if (!(fabs((double)u) < 1e300)) {   /* NaN or infinite: the controller failed */
-            if (err && errlen) snprintf(err, errlen, "closed loop: the controller returned a non-finite input at t = %g s", a);
+        if (u != u) {   /* NaN: the controller failed (an infinite input is saturated, as in Python) */
+            if (err && errlen) snprintf(err, errlen, "closed loop: the controller returned NaN at t = %g s", a);
             rc = -5;
             break;
         }

@@ -115,7 +115,7 @@ def test_external_controller_without_a_step_is_a_clear_failure():
     x0, p, xf = np.array(X0), np.array(plant.params.vector(), dtype=float), np.zeros(4)
     rc = lib.furuta_closed_loop(_ptr(x0), _ptr(p), ctypes.byref(c), 0.1, ctypes.byref(_Options(1, 1e-9, 1e-9, 1e-3, 10000)),
                                 None, None, None, _ptr(xf), ctypes.byref(st), err, len(err))
-    assert rc == -5 and "controller returned a non-finite input at t = 0 s" in err.value.decode()
+    assert rc == -5 and "the controller returned NaN at t = 0 s" in err.value.decode()
 
 
 @pytest.mark.slow
