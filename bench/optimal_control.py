@@ -42,7 +42,7 @@ from furutagen.codegen.nmpc import CNMPCController
 from furutagen.control.controllers import make_controller
 from furutagen.control.nmpc import NMPCController, NMPCSettings, build_problem
 from furutagen.control.swingup import default_settings
-from furutagen.control.trajopt import optimise, time_within
+from furutagen.control.trajopt import guess_from_run, optimise, time_within
 from furutagen.control.tvlqr import trajectory_controller
 from furutagen.model.conventions import wrap
 from furutagen.model.plant import preset_plant
@@ -157,16 +157,29 @@ def held_out_part(settings) -> dict:
     return out
 
 
-def track_case(pl, x0, u_max, headroom=0.8):
-    """A minimum-time trajectory for the case (first guess T = 1.5 s, then 2.5 s) and its TVLQR."""
-    last = None
-    for t_guess in (1.5, 2.5):
-        try:
-            traj = optimise(pl, headroom * u_max, x0=x0, knots=40, substeps=8, t_guess=t_guess, replay=False)
-            return traj, trajectory_controller(pl, traj), None
-        except Exception as exc:       # IPOPT failed from this guess: the next, or no trajectory
-            last = str(exc)
-    return None, None, last
+def track_case(pl, x0, u_max, headroom=0.8, settings=None):
+    """A minimum-time trajectory for the case and its TVLQR. First guesses: trajopt's own (the
+    straight line, then the energy swing-up's run); if IPOPT fails from both, a run of the NMPC
+    limited to ``headroom * u_max`` (generated C), resampled at the knots up to its time within 2 deg.
+    Returns (trajectory, controller, None) or (None, None, the reasons)."""
+    knots, lim = 40, headroom * u_max
+    try:
+        traj = optimise(pl, lim, x0=x0, knots=knots, substeps=8, replay=False)
+        return traj, trajectory_controller(pl, traj), None
+    except Exception as exc:       # IPOPT failed from trajopt's guesses: try the NMPC's run
+        why = str(exc)
+    low = pl.with_params(pl.params.replace(u_max=lim))
+    r = run(low, CNMPCController(build_problem(low, settings or NMPCSettings())), x0=x0, t_final=8.0)
+    if r.controller["settled_time"] is None:
+        return None, None, why + "; the NMPC's run at the trajectory's limit does not settle either"
+    guess = guess_from_run(r.t, r.x, r.u, knots, lim, r.controller["settled_time"])
+    try:
+        traj = optimise(pl, lim, x0=x0, knots=knots, substeps=8, replay=False, initial_guess=guess,
+                        guess_from_swingup=False)
+    except Exception as exc:
+        return None, None, why + f"; from the NMPC's run: {exc}"
+    traj.guess = "NMPC run"
+    return traj, trajectory_controller(pl, traj), None
 
 
 def damped_part(settings, offsets=(0.0, 0.01, -0.05, 0.3)) -> dict:
@@ -209,10 +222,12 @@ def tvlqr_held_out_part(deadline: float) -> dict:
                     row.update(held=False, no_trajectory=why)
                 else:
                     r = run(pl, ctrl, x0=x0, t_final=8.0)
-                    row.update(metrics(pl, r), held=held(r.controller), T=traj.t_final)
+                    row.update(metrics(pl, r), held=held(r.controller), T=traj.t_final,
+                               guess=getattr(traj, "guess", "trajopt's own"))
                 cases.append(row)
                 print(f"  {u_max:g} V, b0 {b0:g}, b1 {b1:g}, offset {off:g}: "
-                      + (f"no trajectory" if ctrl is None else f"T = {traj.t_final:.3f} s, held {row['held']}"), flush=True)
+                      + ("no trajectory" if ctrl is None else f"T = {traj.t_final:.3f} s ({row['guess']}), held {row['held']}"),
+                      flush=True)
         out[f"{u_max:g} V"] = {"held": sum(c["held"] for c in cases), "covered": len(cases),
                                "cases": len(HELD_OUT_DAMPINGS) * len(HELD_OUT_OFFSETS),
                                "no_trajectory": sum(1 for c in cases if c.get("no_trajectory")), "per_case": cases}

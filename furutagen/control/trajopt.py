@@ -171,7 +171,8 @@ def _check(u_max, arm_limit, t_final, knots, substeps, x0, plant):
 def optimise(plant, u_max: float, x0=(0.0, math.pi, 0.0, 0.0), t_final: float | None = None,
              knots: int = DEFAULT_KNOTS, substeps: int = DEFAULT_SUBSTEPS, arm_limit: float = math.inf,
              effort_weight: float = DEFAULT_EFFORT_WEIGHT, t_guess: float = 1.5, max_iter: int = 3000,
-             max_time: float = 20.0, replay: bool = True, guess_from_swingup: bool = True) -> Trajectory:
+             max_time: float = 20.0, replay: bool = True, guess_from_swingup: bool = True,
+             initial_guess=None) -> Trajectory:
     """Optimise a trajectory from ``x0`` to the upright at rest (see the module docstring).
 
     Parameters
@@ -186,6 +187,8 @@ def optimise(plant, u_max: float, x0=(0.0, math.pi, 0.0, 0.0), t_final: float | 
     replay : also compute `replay_error` (adaptive integration of the held input)
     guess_from_swingup : when the straight-line initial guess fails, start again from a run of the
         energy swing-up (`furutagen.control.swingup`) limited to ``u_max``
+    initial_guess : ``(x (4, N+1), u (N,), T)`` in place of the straight line (`guess_from_run`
+        makes one from a closed-loop run, e.g. an NMPC's)
 
     Raises
     ------
@@ -197,7 +200,8 @@ def optimise(plant, u_max: float, x0=(0.0, math.pi, 0.0, 0.0), t_final: float | 
     _check(u_max, arm_limit, t_final, knots, substeps, x0, plant)
     min_time = t_final is None
     p = optimisation_params(plant)
-    guesses = [("straight line", _line_guess(x0, knots, t_guess if min_time else float(t_final)))]
+    guesses = [("straight line", _line_guess(x0, knots, t_guess if min_time else float(t_final)))
+               if initial_guess is None else ("given", initial_guess)]
     if guess_from_swingup:
         guesses.append(("energy swing-up", None))      # made only if the line fails (a simulation)
     failures = []
@@ -259,12 +263,19 @@ def _swingup_guess(plant, u_max, x0, knots, T):
     settled = r.controller["settled_time"]
     if settled is None:
         return None
-    T = settled if T is None else T
+    return guess_from_run(r.t, r.x, r.u, knots, u_max, settled if T is None else T)
+
+
+def guess_from_run(t, x, u, knots, u_max, T):
+    """A closed-loop run (rows ``t`` (K,), ``x`` (K, 4), held ``u`` (K,)) resampled at the ``knots + 1``
+    knots of ``[0, T]`` as a first guess ``(x (4, N+1), u (N,), T)``: the last pendulum angle rounded
+    to its upright, the input clipped to ``u_max``."""
+    t, x, u = np.asarray(t, dtype=float), np.asarray(x, dtype=float), np.asarray(u, dtype=float)
     tk = np.linspace(0.0, T, knots + 1)
-    guess_x = np.array([np.interp(tk, r.t, r.x[:, i]) for i in range(4)])
+    guess_x = np.array([np.interp(tk, t, x[:, i]) for i in range(4)])
     guess_x[1, -1] = 2 * math.pi * round(guess_x[1, -1] / (2 * math.pi))
-    idx = np.minimum(np.searchsorted(r.t, tk[:-1], side="right") - 1, len(r.u) - 1)
-    return guess_x, np.clip(r.u[idx], -u_max, u_max), T
+    idx = np.minimum(np.searchsorted(t, tk[:-1], side="right") - 1, len(u) - 1)
+    return guess_x, np.clip(u[idx], -u_max, u_max), T
 
 
 def _two_stages(plant, p, x0, knots, substeps, u_max, arm_limit, min_time, t_final, effort_weight, max_time,
