@@ -23,9 +23,9 @@ Parts:
 - ``damped``: the energy law's known failure, b1 = 2e-4 at 5 V (offsets 0, 0.01, -0.05, 0.3), for
   all three controllers.
 - ``tvlqr-held-out``: trajectory + TVLQR on the held-out cases: one minimum-time optimisation per
-  case (its plant and start, at 0.8 u_max, 40 knots x 8 RK4 steps, first guess T = 1.5 s then
-  2.5 s), tracked on the plant limited to u_max; stops starting new cases after --deadline s and
-  says how many it covered.
+  case (its plant and start, at 0.8 u_max, 40 knots x 8 RK4 steps; first guesses trajopt's own,
+  then a run of the NMPC at 0.8 u_max), tracked on the plant limited to u_max (--voltages); stops
+  starting new cases after --deadline s and says how many it covered.
 """
 from __future__ import annotations
 
@@ -204,11 +204,11 @@ def damped_part(settings, offsets=(0.0, 0.01, -0.05, 0.3)) -> dict:
     return out
 
 
-def tvlqr_held_out_part(deadline: float) -> dict:
+def tvlqr_held_out_part(deadline: float, voltages=(5.0, 4.0)) -> dict:
     """Trajectory + TVLQR on the held-out cases, one optimisation per case, until ``deadline`` s."""
     start = time.perf_counter()
     out = {}
-    for u_max in (5.0, 4.0):
+    for u_max in voltages:
         cases = []
         for b0, b1 in HELD_OUT_DAMPINGS:
             pl = qube(u_max, b0=b0, b1=b1)
@@ -243,6 +243,7 @@ def main():
     ap.add_argument("--nmpc-horizon", type=int, default=NMPCSettings.horizon)
     ap.add_argument("--nmpc-max-iter", type=int, default=NMPCSettings.max_iter)
     ap.add_argument("--deadline", type=float, default=3600.0, help="tvlqr-held-out: no new case after this, s")
+    ap.add_argument("--voltages", default="5,4", help="tvlqr-held-out: the input limits, V (comma-separated)")
     ap.add_argument("--out", default=str(Path(__file__).with_name("optimal_control.json")))
     args = ap.parse_args()
     parts = [p.strip() for p in args.parts.split(",") if p.strip()]
@@ -255,7 +256,8 @@ def main():
     out["plant"] = qube().describe()
     for part, fn in (("nominal", lambda: nominal_part(settings)), ("held-out", lambda: held_out_part(settings)),
                      ("damped", lambda: damped_part(settings)),
-                     ("tvlqr-held-out", lambda: tvlqr_held_out_part(args.deadline))):
+                     ("tvlqr-held-out", lambda: tvlqr_held_out_part(
+                         args.deadline, [float(v) for v in args.voltages.split(",")]))):
         if part in parts:
             out[part] = fn()
             path.write_text(json.dumps(out, indent=2) + "\n")     # each part as soon as it is done
