@@ -111,11 +111,15 @@ def _single_precision_casadi(c_text: str) -> str:
     return "\n".join(lines)
 
 
-def _template(name: str) -> str:
+def template_text(name: str) -> str:
+    """The text of the packaged template ``name`` (``codegen/templates/NAME``)."""
     return resources.files(__package__).joinpath("templates", name).read_text(encoding="utf-8")
 
 
-def _render(text: str, context: dict) -> str:
+def render_template(text: str, context: dict) -> str:
+    """``text`` with every ``@@KEY@@`` replaced by ``str(context[KEY])``; a placeholder left over is a bug.
+
+    The one template renderer: the FMU, the firmware and the environments render with it too."""
     for key in sorted(context):
         text = text.replace(f"@@{key}@@", str(context[key]))
     if "@@" in text:
@@ -123,7 +127,8 @@ def _render(text: str, context: dict) -> str:
     return text
 
 
-def _c_number(x: float, single: bool) -> str:
+def c_number(x: float, single: bool) -> str:
+    """``x`` as a C literal: its shortest repr, ``f`` suffix when ``single``, infinities as HUGE_VAL(F)."""
     if math.isinf(x):
         return ("-" if x < 0 else "") + ("HUGE_VALF" if single else "HUGE_VAL")
     text = repr(float(x))
@@ -245,7 +250,7 @@ def _wrapper_source(plant, work: dict, single: bool) -> str:
              + ", ".join(f'"{n}"' for n in PARAM_NAMES) + "};",
              f"/* preset {plant.preset!r} */",
              "const furuta_real furuta_default_params[FURUTA_NP] = {"
-             + ", ".join(_c_number(v, single) for v in params.vector()) + "};", "",
+             + ", ".join(c_number(v, single) for v in params.vector()) + "};", "",
              "int furuta_param_index(const char *name) {", "    int i;",
              "    for (i = 0; i < FURUTA_NP; i++)",
              "        if (strcmp(name, furuta_param_names[i]) == 0) return i;",
@@ -366,7 +371,7 @@ def generate(plant=None, single: bool = False, prefix: str = DEFAULT_PREFIX,
     }
     context.update(_controller_context(controller, single, preset))
     for name in names:
-        files[name] = _render(_template(name), context)
+        files[name] = render_template(template_text(name), context)
     files = {rename(name, prefix): rename(text, prefix) for name, text in files.items()}
     manifest = {
         "generator": f"furutagen {__version__}", "casadi": ca.__version__, "sympy": sympy.__version__,
@@ -398,15 +403,15 @@ def _controller_context(controller: dict | None, single: bool, preset: str) -> d
     says so."""
     plant_words = f'the "{preset}" preset'
     if controller is None:
-        return {"LQR_K": ", ".join(_c_number(0.0, single) for _ in range(4)), "CONTROL_DT": repr(0.002),
+        return {"LQR_K": ", ".join(c_number(0.0, single) for _ in range(4)), "CONTROL_DT": repr(0.002),
                 "CONTROL_PLANT": plant_words,
                 "CONTROL_DESIGN": "none: no controller was given to codegen, so the default gain is "
                                   "zero (furutagen codegen renders the preset's design)",
                 "SWINGUP_FIELDS": ""}
     K = [float(k) for k in controller["K"]]
-    fields = "\n".join(f"    c->{name} = {_c_number(float(value), single)};"
+    fields = "\n".join(f"    c->{name} = {c_number(float(value), single)};"
                        for name, value in controller["settings"].items())
-    return {"LQR_K": ", ".join(_c_number(k, single) for k in K), "CONTROL_DT": repr(float(controller["dt"])),
+    return {"LQR_K": ", ".join(c_number(k, single) for k in K), "CONTROL_DT": repr(float(controller["dt"])),
             "CONTROL_PLANT": str(controller.get("plant") or plant_words),
             "CONTROL_DESIGN": str(controller["design"]), "SWINGUP_FIELDS": fields}
 

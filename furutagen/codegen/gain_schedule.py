@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from furutagen.codegen import _render, _template, check_prefix
+from furutagen.codegen import render_template, template_text, check_prefix
 
 
 def _num(v: float) -> str:
@@ -31,5 +31,5 @@ def render_gain_schedule(schedule, prefix: str = "furuta_tvlqr", unit: str = "V"
                "dt": _num(schedule.dt), "unit": unit, "K": rows(K), "x_nom": rows(x_nom),
                "u_nom": ",\n".join("  " + _num(v) for v in u_nom),
                "K_final": ", ".join(_num(v) for v in np.asarray(schedule.K_final, dtype=float))}
-    return {f"{prefix}.h": _render(_template("furuta_tvlqr.h"), context),
-            f"{prefix}.c": _render(_template("furuta_tvlqr.c"), context)}
+    return {f"{prefix}.h": render_template(template_text("furuta_tvlqr.h"), context),
+            f"{prefix}.c": render_template(template_text("furuta_tvlqr.c"), context)}

@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from furutagen.codegen import _c_number, _render, _template
+from furutagen.codegen import c_number, render_template, template_text
 from furutagen.core.errors import SolverError
 
 SOLVER = "furuta_nmpc_solver"
@@ -50,7 +50,7 @@ def _expose_iterations(c_text: str) -> str:
 
 
 def _numbers(values) -> str:
-    return ", ".join(_c_number(float(v), False) for v in values)
+    return ", ".join(c_number(float(v), False) for v in values)
 
 
 def generate_nmpc(problem) -> dict[str, str]:
@@ -70,11 +70,11 @@ def generate_nmpc(problem) -> dict[str, str]:
     context = {"solver": SOLVER, "horizon": s.horizon, "n_params": len(problem.params),
                "sz_arg": int(solver.sz_arg()), "sz_res": int(solver.sz_res()),
                "sz_iw": max(1, int(solver.sz_iw())), "sz_w": max(1, int(solver.sz_w())),
-               "dt": _c_number(s.dt, False), "params": _numbers(problem.params), "lbx": _numbers(problem.lbx),
-               "ubx": _numbers(problem.ubx), "kick": _c_number(s.kick * problem.u_max, False),
+               "dt": c_number(s.dt, False), "params": _numbers(problem.params), "lbx": _numbers(problem.lbx),
+               "ubx": _numbers(problem.ubx), "kick": c_number(s.kick * problem.u_max, False),
                "max_iter": s.max_iter}
-    files["furuta_nmpc.c"] = _render(_template("furuta_nmpc.c"), context)
-    files["furuta_nmpc.h"] = _template("furuta_nmpc.h")
+    files["furuta_nmpc.c"] = render_template(template_text("furuta_nmpc.c"), context)
+    files["furuta_nmpc.h"] = template_text("furuta_nmpc.h")
     return files
 
 

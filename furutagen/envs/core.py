@@ -62,7 +62,7 @@ def _sources(model: str, actuator: str) -> dict[str, str]:
     files = codegen.generate(canonical_plant(model, actuator))
     for name in ENV_FILES:
         text = resources.files("furutagen.codegen").joinpath("templates", "envs", name).read_text(encoding="utf-8")
-        files[name] = codegen._render(text, {"BANNER": codegen.BANNER})
+        files[name] = codegen.render_template(text, {"BANNER": codegen.BANNER})
     return files
 
 

@@ -11,7 +11,7 @@ import json
 from importlib import resources
 from pathlib import Path
 
-from furutagen.codegen import _render   # the one template renderer
+from furutagen.codegen import render_template   # the one template renderer
 from furutagen.core.errors import InputError
 from furutagen.firmware.targets import Target
 
@@ -99,7 +99,7 @@ def project_files(plant, spec: dict, target: Target, info: dict, counts_per_rev:
                         "FLASH_NAME": target.flash[2], "RAM_ORIGIN": f"0x{target.ram[0]:08X}",
                         "RAM_LENGTH": f"{target.ram[1] // 1024}K", "RAM_NAME": target.ram[2]})
     for name in APP_TEMPLATES + (ARM_TEMPLATES if arm else HOST_TEMPLATES):
-        files[name] = _render(_template(name), context)
+        files[name] = render_template(_template(name), context)
     files["firmware.json"] = json.dumps({"target": target.name, "machine": target.machine, "plant": info,
                                          "controller": kind, "counts_per_rev": counts_per_rev,
                                          "dt": dt, "K": spec["K"], "design": spec["design"],

@@ -228,11 +228,11 @@ def controller_spec(plant, kind: str, dt: float | None = None, **design_options)
 
 
 def _wrapper_source(plant, x0, kind, method, dt, rtol, atol, controller=None) -> str:
-    from furutagen.codegen import BANNER, _c_number, _render
+    from furutagen.codegen import BANNER, c_number, render_template
 
     text = resources.files("furutagen.codegen").joinpath("templates", "fmu", WRAPPER).read_text(encoding="utf-8")
     ctrl_kind = {"lqr": "FURUTA_CTRL_LQR", "swingup": "FURUTA_CTRL_SWINGUP"}.get((controller or {}).get("kind"), "0")
-    return _render(text, {
+    return render_template(text, {
         "CONTROLLER": int(controller is not None), "CONTROLLER_KIND": ctrl_kind,
         "CONTROLLER_DOC": _controller_doc(controller),
         "BANNER": BANNER, "INPUT_UNIT": plant.input_unit,
@@ -240,8 +240,8 @@ def _wrapper_source(plant, x0, kind, method, dt, rtol, atol, controller=None) ->
         "METHOD": 2 if method == "rk4" else 1,
         "METHOD_DOC": (f"classic RK4 substeps of at most {dt!r} s (furuta_rk4_step)" if method == "rk4"
                        else f"adaptive Dormand-Prince 5(4) (furuta_dopri_segment), rtol {rtol!r}, atol {atol!r}"),
-        "DT": _c_number(dt, False), "RTOL": _c_number(rtol, False), "ATOL": _c_number(atol, False),
-        "X0": ", ".join(_c_number(v, False) for v in x0),
+        "DT": c_number(dt, False), "RTOL": c_number(rtol, False), "ATOL": c_number(atol, False),
+        "X0": ", ".join(c_number(v, False) for v in x0),
     })
 
 
