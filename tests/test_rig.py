@@ -114,6 +114,9 @@ def test_swingup_catches_and_holds_and_identify_recovers_the_sims_parameters(tmp
     assert fit.exit_code == 0, fit.output
     est = json.loads(fit.output)
     assert est["converged"]
+    # the log holds the pendulum upright: its open-loop sensitivities explode over 8 s, so the
+    # condensed Gauss-Newton hands the fit to IPOPT (which Gauss-Newton once wrongly called flat)
+    assert est["solver"] == "IPOPT" and any("open-loop sensitivities" in n for n in est["notes"]), est
     from furutagen.model.plant import preset_plant
 
     true["I1"] = preset_plant("qube2").params.I1

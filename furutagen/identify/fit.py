@@ -321,9 +321,22 @@ def _solve_gauss_newton(plant, log, free, idx, scale, nodes, sigma, lb_z, ub_z, 
         return Q, np.linalg.solve(R.T, left.T)
 
     def singular(Jc, M, z):
-        flat(*basis(Jc, M), z)
+        # The condensed basis carries the node map M, which grows like the open-loop dynamics
+        # over the whole log: on a log whose plant is unstable (a pendulum held upright by a
+        # controller) it reaches 1e10 and more, and its Gram matrix is too ill-conditioned to
+        # tell a flat direction from a stiff one. There, and whenever it looks flat, IPOPT's
+        # path (the sparse constraint Jacobian, well conditioned) solves the fit and decides.
+        if not np.max(np.abs(M)) < CONDENSED_LIMIT:
+            raise _Condensing(f"the log's open-loop sensitivities reach {np.max(np.abs(M)):.1e}")
+        try:
+            flat(*basis(Jc, M), z)
+        except SolverError:
+            raise _Condensing("the condensed problem looks flat") from None
 
-    out = shooting.gauss_newton(problem, np.ones(nf), X0.T, lb_z, ub_z, max_iter, deadline, singular)
+    try:
+        out = shooting.gauss_newton(problem, np.ones(nf), X0.T, lb_z, ub_z, max_iter, deadline, singular)
+    except _Condensing as why:
+        return {"converged": False, "status": str(why), "iterations": 0}
     if out.status == "time limit":
         raise _time_out(max_time, "Gauss-Newton", out.iterations)
     if not out.converged:
@@ -332,6 +345,13 @@ def _solve_gauss_newton(plant, log, free, idx, scale, nodes, sigma, lb_z, ub_z, 
     Q, F = basis(out.Jc, out.M)
     return {"w": np.concatenate([z, out.X.ravel()]), "r": out.r, "Z": Q, "F": F, "status": out.status,
             "converged": out.converged, "iterations": out.iterations, "solver": "Gauss-Newton"}
+
+
+CONDENSED_LIMIT = 1e8      # past this node-map entry the condensed Gram matrix is not trusted
+
+
+class _Condensing(Exception):
+    """Gauss-Newton's condensed problem cannot decide this log (the fit falls back to IPOPT)."""
 
 
 def _solve_ipopt(plant, log, free, idx, scale, nodes, sigma, lb_z, ub_z, X0, max_iter, max_time_left, jit,
