@@ -119,13 +119,10 @@ def _jit_options() -> dict:
 def _rk4_step(plant, jit: bool = True):
     import casadi as ca
 
-    cm = plant.casadi
-    x, u, p, h = ca.SX.sym("x", 4), ca.SX.sym("u"), ca.SX.sym("p", len(PARAM_NAMES)), ca.SX.sym("h")
-    k1 = cm.fd(x, u, p)
-    k2 = cm.fd(x + h / 2 * k1, u, p)
-    k3 = cm.fd(x + h / 2 * k2, u, p)
-    k4 = cm.fd(x + h * k3, u, p)
-    out = [x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)]
+    from furutagen.identify.shooting import rk4_step_graph
+
+    x, u, p, h, xn = rk4_step_graph(plant)
+    out = [xn]
     if jit and _jit_options():
         try:
             return ca.Function("rk4", [x, u, p, h], out, _jit_options())

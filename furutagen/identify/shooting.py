@@ -50,9 +50,9 @@ def compiler() -> str | None:
     return cc if shutil.which(cc) else None
 
 
-def step_function(plant):
-    """The RK4 step with its Jacobians, an SX Function ``(x[4], u, p[np], h) -> (x+, A, B)``
-    (``A = dx+/dx`` 4x4, ``B = dx+/dp`` 4 x np, dense): the same step as `fit._rk4_step`."""
+def rk4_step_graph(plant):
+    """One classical RK4 step of the plant as CasADi SX: ``(x[4], u, p[np], h, x+)``, the
+    symbols and the step. The IPOPT path (`fit`) and the compiled step here share it."""
     import casadi as ca
 
     cm = plant.casadi
@@ -61,7 +61,15 @@ def step_function(plant):
     k2 = cm.fd(x + h / 2 * k1, u, p)
     k3 = cm.fd(x + h / 2 * k2, u, p)
     k4 = cm.fd(x + h * k3, u, p)
-    xn = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return x, u, p, h, x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+
+
+def step_function(plant):
+    """The RK4 step with its Jacobians, an SX Function ``(x[4], u, p[np], h) -> (x+, A, B)``
+    (``A = dx+/dx`` 4x4, ``B = dx+/dp`` 4 x np, dense)."""
+    import casadi as ca
+
+    x, u, p, h, xn = rk4_step_graph(plant)
     return ca.Function("furuta_rk4_sens", [x, u, p, h],
                        [xn, ca.densify(ca.jacobian(xn, x)), ca.densify(ca.jacobian(xn, p))])
 
