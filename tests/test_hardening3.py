@@ -476,7 +476,7 @@ def test_basin_plane_has_its_pi_tick_at_the_right_edge():
                              controller={"kind": "lqr"}, t_final=1.0)
     ax = basin_plane(result).axes[0]
     assert ax.get_xlim()[1] == pytest.approx(np.pi)
-    assert ax.get_xticks()[-1] == pytest.approx(np.pi) and ax.get_xticklabels()[-1].get_text() == r"$\pi$"
+    assert ax.get_xticks()[-1] == pytest.approx(np.pi) and ax.get_xticklabels()[-1].get_text() == "π"
 
 
 # ---- 5. the corrected README descriptions (docs/hardening-notes.md) hold ------------------------

@@ -5,22 +5,7 @@ import numpy as np
 from matplotlib.figure import Figure
 from matplotlib.patches import Patch
 
-
-def _pi_ticks(ax, lo, hi):
-    """x ticks at multiples of pi/2 over [lo, hi] (the ends included to round-off)."""
-    ticks = np.arange(np.ceil(lo / (np.pi / 2) - 1e-9), np.floor(hi / (np.pi / 2) + 1e-9) + 1) * np.pi / 2
-    ax.set_xticks(ticks)
-    ax.set_xticklabels([_pi_label(t) for t in ticks])
-
-
-def _pi_label(t):
-    k = int(round(t / (np.pi / 2)))
-    if k == 0:
-        return "0"
-    if k % 2 == 0:
-        n = k // 2
-        return r"$\pi$" if n == 1 else r"$-\pi$" if n == -1 else rf"${n}\pi$"
-    return rf"${'-' if k < 0 else ''}{abs(k)}\pi/2$" if abs(k) != 1 else (r"$\pi/2$" if k > 0 else r"$-\pi/2$")
+from furutagen.output.plots import pi_ticks
 
 
 def basin_plane(result, title=None):
@@ -44,9 +29,9 @@ def basin_plane(result, title=None):
     ax.plot([0], [0], marker="*", color="tab:red", ms=12, ls="none")
     if periodic:
         ax.set_xlim(th_img[0], th_img[-1])
-        _pi_ticks(ax, th_img[0], th_img[-1])
+        pi_ticks(ax, th_img[0], th_img[-1], axis="x")
     else:
-        _pi_ticks(ax, extent[0], extent[1])
+        pi_ticks(ax, extent[0], extent[1], axis="x")
     handles = [Patch(color=(0.2, 0.6, 0.3), label=f"captured ({100 * result.fraction:.1f} %)"),
                Patch(color=(0.88, 0.88, 0.88), label="not captured"),
                ax.lines[-1]]
@@ -56,8 +41,8 @@ def basin_plane(result, title=None):
 
         handles.append(Line2D([], [], color="k", lw=1.0, label="basin boundary"))
     ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8)
-    ax.set(xlabel=r"initial pendulum angle $\theta_1$ [rad] (0 upright)",
-           ylabel=r"initial pendulum rate $\dot\theta_1$ [rad/s]",
+    ax.set(xlabel="initial pendulum angle θ₁ [rad] (0 upright)",
+           ylabel="initial pendulum rate dθ₁/dt [rad/s]",
            title=title or f"Basin of attraction of the {result.controller['kind']} controller "
                           f"(t = {result.t_final:g} s)")
     return fig
@@ -89,10 +74,10 @@ def basin_cylinder(result, title=None):
         ax.add_collection3d(Line3DCollection(pieces, colors="k", linewidths=0.6, zorder=5))
         handles.append(Line2D([], [], color="k", lw=0.6, label="basin boundary"))
     ax.scatter([1.0], [0.0], [0.0], color="tab:red", marker="*", s=120, depthshade=False, zorder=10)
-    handles.append(Line2D([], [], color="tab:red", marker="*", ms=11, ls="none", label=r"upright $\theta_1 = 0$"))
+    handles.append(Line2D([], [], color="tab:red", marker="*", ms=11, ls="none", label="upright θ₁ = 0"))
     ax.legend(handles=handles, loc="upper left", fontsize=8)
-    ax.set(xlabel=r"$\cos\theta_1$", ylabel=r"$\sin\theta_1$", zlabel=r"$\dot\theta_1$ [rad/s]",
-           title=title or r"Basin on the cylinder $S^1 \times R$")
+    ax.set(xlabel="cos θ₁", ylabel="sin θ₁", zlabel="dθ₁/dt [rad/s]",
+           title=title or "Basin on the cylinder S¹ × R")
     return fig
 
 
