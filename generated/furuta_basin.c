@@ -64,55 +64,6 @@ static int spinning(const furuta_basin_rules *r, const furuta_real p[FURUTA_NP],
            && (double)u_applied * (double)x[2] > 0;
 }
 
-/* One controller sample [a, b] of RK4 with the input u held: the same arithmetic as
-   furuta_rk4_segment with a constant segment and the one output at b (the same steps of length
-   h = (b - a) / ceil((b - a) / dt), the same stages in the same order, the last stage's f(x) reused as
-   the next step's first), so the state is the same bit for bit; without the output bookkeeping,
-   the interpolation and the per-call argument checks (furuta_basin_runs checks the options once). */
-static int rk4_sample(furuta_real x[NX], double a, double b, furuta_real u, const furuta_real p[FURUTA_NP],
-                      const furuta_options *opt, furuta_stats *stats, char *err, size_t errlen) {
-    furuta_real fa[NX], fb[NX], k2[NX], k3[NX], k4[NX], y[NX];
-    furuta_real *f0 = fa, *f1 = fb, *swap;
-    double need, h;
-    long k, n;
-    int i;
-    if (furuta_segment_too_short(a, b)) return 0;
-    need = ceil((b - a) / opt->dt - 1e-9);
-    if (!(need <= (double)opt->max_steps)) {
-        if (err && errlen) snprintf(err, errlen, "rk4: more than %ld steps between t = %g and %g s (dt = %g s)",
-                                    opt->max_steps, a, b, opt->dt);
-        return -2;
-    }
-    n = need < 1 ? 1 : (long)need;
-    h = (b - a) / (double)n;
-    furuta_fd(x, u, p, f0);
-    stats->rhs_evals++;
-    for (k = 0; k < n; k++) {
-        for (i = 0; i < NX; i++) y[i] = x[i] + (furuta_real)(h / 2) * f0[i];
-        furuta_fd(y, u, p, k2);
-        for (i = 0; i < NX; i++) y[i] = x[i] + (furuta_real)(h / 2) * k2[i];
-        furuta_fd(y, u, p, k3);
-        for (i = 0; i < NX; i++) y[i] = x[i] + (furuta_real)h * k3[i];
-        furuta_fd(y, u, p, k4);
-        for (i = 0; i < NX; i++) x[i] += (furuta_real)(h / 6) * (f0[i] + 2 * k2[i] + 2 * k3[i] + k4[i]);
-        stats->rhs_evals += 3;
-        stats->steps++;
-        if (!furuta_finite_state(x)) {
-            double t1 = k + 1 == n ? b : a + (double)(k + 1) * h;
-            if (err && errlen) snprintf(err, errlen, "rk4: the state became non-finite at t = %.17g s", t1);
-            return -4;
-        }
-        if (k + 1 < n) {
-            furuta_fd(x, u, p, f1);
-            stats->rhs_evals++;
-            swap = f0;
-            f0 = f1;
-            f1 = swap;
-        }
-    }
-    return 0;
-}
-
 /* One run; the loop of furuta_closed_loop with the rules checked at every sample. */
 static int one_run(const furuta_real x0[NX], const furuta_real p[FURUTA_NP], const furuta_controller *c,
                    double t_final, const furuta_options *opt, const furuta_basin_rules *rules,
@@ -129,10 +80,6 @@ static int one_run(const furuta_real x0[NX], const furuta_real p[FURUTA_NP], con
     furuta_controller_reset(c, &s, x0);
     *decision = FURUTA_DECIDED_AT_END;
     *t_stop = t_final;
-    if (opt->method == FURUTA_RK4 && !furuta_finite_state(x)) {   /* (furuta_rk4_segment's start check) */
-        if (err && errlen) snprintf(err, errlen, "rk4: the state is not finite at t = 0 s");
-        return -4;
-    }
     for (k = 0; k < n && rc == 0; k++) {
         double a = (double)k * (double)c->dt, b = (double)(k + 1) * (double)c->dt;
         furuta_real u = furuta_controller_step(c, &s, p, x), u_applied, tau;
@@ -168,7 +115,7 @@ static int one_run(const furuta_real x0[NX], const furuta_real p[FURUTA_NP], con
             rc = furuta_dopri_segment(x, a, b, &seg, p, &b, 1, out, opt, stats, err, errlen);
             break;
         case FURUTA_RK4:
-            rc = rk4_sample(x, a, b, (furuta_real)seg.offset, p, opt, stats, err, errlen);
+            rc = furuta_rk4_segment(x, a, b, &seg, p, &b, 1, out, opt, stats, err, errlen);
             break;
         default:
             if (err && errlen) snprintf(err, errlen, "the basin runs use the dopri or rk4 integrator");
@@ -194,11 +141,6 @@ long furuta_basin_runs(long n, const furuta_real *x0, const furuta_real p[FURUTA
         if (err && errlen)
             snprintf(err, errlen, "basin runs: need n >= 0, dt > 0, t_final > 0, fewer than 1e9 samples "
                                   "and the dopri or rk4 integrator");
-        return -1;
-    }
-    /* what furuta_rk4_segment checks at every call, checked once here for rk4_sample */
-    if (opt->method == FURUTA_RK4 && !(opt->dt > 0 && isfinite(opt->dt) && opt->max_steps >= 1)) {
-        if (err && errlen) snprintf(err, errlen, "rk4: dt must be a finite step > 0 and max_steps >= 1");
         return -1;
     }
     for (i = 0; i < n; i++) {

@@ -146,8 +146,8 @@ def test_basin_cli_reports_the_rule_and_full_horizon_flag(tmp_path):
 
 
 def test_the_basin_rk4_sample_is_furuta_closed_loop_bit_for_bit():
-    """furuta_basin.c integrates a sample itself (no output bookkeeping): the same bits as the
-    closed loop of furuta_closed_loop, also with a short last sample (t_final off the dt grid)."""
+    """The basin's runs integrate their samples as furuta_closed_loop does: the same bits, also
+    with a short last sample (t_final off the dt grid)."""
     from furutagen.codegen.engine import load
     from furutagen.sim.closed_loop import Encoders
     from furutagen.scale.closed_loop import controller_task, run_basin_chunk, run_closed_loop_chunk
