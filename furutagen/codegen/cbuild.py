@@ -69,7 +69,7 @@ def _run(cmd: list[str]) -> None:
 
 def cached_shared(files: dict[str, str], wrapper: str, target: str) -> Path:
     """`compile_shared` into the content-hash build cache, built once per content."""
-    from furutagen.codegen.engine import cached_build
+    from furutagen.model.modelcache import cached_build
 
     key = "".join(f"{k}\0{v}\0" for k, v in sorted(files.items())) + " ".join(CFLAGS + LDFLAGS)
     return cached_build(f"{target}\0{key}", target, lambda folder: compile_shared(files, wrapper, folder / target))
@@ -97,7 +97,7 @@ def cached_extension(files: dict[str, str], sources, module: str):
 
     import numpy as np
 
-    from furutagen.codegen.engine import cached_build
+    from furutagen.model.modelcache import cached_build
 
     includes = python_includes()
     if includes is None:

@@ -43,8 +43,6 @@ class _Options(ctypes.Structure):
                 ("dt", ctypes.c_double), ("max_steps", ctypes.c_long)]
 
 
-# cached_build lives in model.modelcache, below identify, which caches its builds too; nmpc and
-# cbuild import it from here
 
 
 def build_library(files: dict[str, str], target: str = "libfuruta.so") -> Path:

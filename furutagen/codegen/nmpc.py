@@ -83,7 +83,7 @@ def build_nmpc(problem) -> Path:
     import subprocess
 
     from furutagen.codegen.cbuild import compiler
-    from furutagen.codegen.engine import cached_build
+    from furutagen.model.modelcache import cached_build
     from furutagen.core.errors import ToolchainError
 
     files = generate_nmpc(problem)
@@ -224,7 +224,8 @@ def build_program(problem, plant) -> Path:
     import subprocess
 
     from furutagen.codegen import generate
-    from furutagen.codegen.engine import cached_build, load
+    from furutagen.codegen.engine import load
+    from furutagen.model.modelcache import cached_build
     from furutagen.core.errors import ToolchainError
 
     files = generate_program(problem, generate(plant))
