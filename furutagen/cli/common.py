@@ -79,6 +79,18 @@ def handle_errors(fn):
     return wrapper
 
 
+def start_figures(enabled: bool = True):
+    """A `furutagen.output.figure_pool.FigurePool` for the running command's figures, started
+    now (its drawer imports matplotlib while the command computes), or None when it draws none.
+    click closes it with the command's context: on every exit path, errors and interrupts included.
+    """
+    if not enabled:
+        return None
+    from furutagen.output.figure_pool import FigurePool
+
+    return click.get_current_context().with_resource(FigurePool())
+
+
 def _preset_help() -> str:
     from furutagen.model.params import PRESET_INFO  # light: no sympy, no CasADi
 

@@ -18,6 +18,7 @@ from furutagen.cli.common import (
     parse_x0,
     resolve_plant,
     scale_options,
+    start_figures,
     u_max_option,
     urdf_option,
     with_u_max,
@@ -268,6 +269,9 @@ def basin(model, preset, params_file, sets, convention, controller, grid, theta1
 
     On the cylinder S1 x R, from closed-loop runs on the generated C.
     """
+    # the figures' drawer imports matplotlib during the C runs (one core of it), then draws the
+    # two figures side by side
+    figures = start_figures(not no_plots)
     sets = with_u_max(sets, u_max)
     plant = resolve_plant(model, preset, params_file, sets, quiet=quiet)
     conv = get_convention(convention)
@@ -295,23 +299,19 @@ def basin(model, preset, params_file, sets, convention, controller, grid, theta1
     from furutagen.core.executor import parse_scheduler
 
     parse_scheduler(scheduler)  # a malformed address fails before any work
-    if not no_plots:    # matplotlib's import (about 0.5 s) overlaps the C runs instead of following them
-        import importlib
-        import threading
-
-        preload = threading.Thread(target=importlib.import_module, args=("furutagen.output.control_plots",),
-                                   daemon=True)
-        preload.start()
     result = run_basin(plant, ctrl, grid, th_range, v_range, t_final, method, jobs=jobs, progress=progress,
                        scheduler=scheduler, chunk=chunk, early_exit=not full_horizon)
     files = {"basin.json": json.dumps(result.to_json(conv), indent=2) + "\n"}
-    if not no_plots:
-        preload.join()
-        from furutagen.output import control_plots as cplots
-        from furutagen.output.plots import png
+    if figures is not None:
+        import dataclasses
 
-        files["basin_plane.png"] = png(cplots.basin_plane(result))
-        files["basin_cylinder.png"] = png(cplots.basin_cylinder(result))
+        from furutagen.output.figure_pool import FigureJob
+
+        shown = dataclasses.replace(result, plant=None)    # what the figures draw: no CasADi objects
+        files.update(figures.render([
+            FigureJob("basin_plane.png", "furutagen.output.control_plots:basin_plane", (shown,), tight=True),
+            FigureJob("basin_cylinder.png", "furutagen.output.control_plots:basin_cylinder", (shown,), tight=True,
+                      weight=2.0)]))
     paths = write_folder(out_dir, files)
     # the result line prints even with --quiet (which silences progress and warnings)
     click.echo(f"{result.captured.size} runs ({method}) in {result.wall_time:.2f} s: "

@@ -14,6 +14,7 @@ from furutagen.cli.common import (
     model_options,
     parse_x0,
     resolve_plant,
+    start_figures,
     u_max_option,
     urdf_option,
     with_u_max,
@@ -99,6 +100,8 @@ def simulate(model, preset, params_file, sets, urdf_file, convention, x0, torque
     trajectory.csv has t,theta0,theta1,dtheta0,dtheta1,u,tau,energy: u the applied input after
     saturation (N m or V), tau the actuator's torque on the arm (N m).
     """
+    # the figures' drawer imports matplotlib while the run computes; stopped when the command ends
+    figures = start_figures(not no_plots)
     sets = with_u_max(sets, u_max)
     plant = resolve_plant(model, preset, params_file, sets, urdf_file, quiet)
     conv = get_convention(convention)
@@ -172,7 +175,8 @@ def simulate(model, preset, params_file, sets, urdf_file, convention, x0, torque
         if not quiet:
             click.echo(f"comparing with {what} ...", err=True)
         others.append(sim_files.comparison_run(what, result))
-    files = sim_files.render(result, others, plots_on=not no_plots, animate=animate, convention=conv)
+    files = sim_files.render(result, others, plots_on=not no_plots, animate=animate, convention=conv,
+                             pool=figures)
     paths = sim_files.write(out_dir, files)
     # the result lines print even with --quiet, which silences progress, notes and warnings only
     fs = conv.states_out(result.final_state)

@@ -8,18 +8,7 @@ from __future__ import annotations
 import numpy as np
 from matplotlib.figure import Figure
 
-#: Symbol, unit and words of each state. The run figures (`state`, `closed_loop`, `motor_input`,
-#: `torque`, `poses`) write their symbols in Unicode (θ₁, π, τ, uₘₐₓ) rather than mathtext:
-#: mathtext's parser costs about 0.2 s to build in each process and milliseconds per label per
-#: figure (its cache is per renderer), a fifth of what `simulate`'s figures cost.
-STATE_LABELS = {
-    "theta0": ("θ₀", "rad", "arm angle"),
-    "theta1": ("θ₁", "rad", "pendulum angle"),
-    "dtheta0": ("dθ₀/dt", "rad/s", "arm angular velocity"),
-    "dtheta1": ("dθ₁/dt", "rad/s", "pendulum angular velocity"),
-}
-STATE_INDEX = {"theta0": 0, "theta1": 1, "dtheta0": 2, "dtheta1": 3}
-
+from furutagen.output.labels import STATE_INDEX, STATE_LABELS  # noqa: F401 - the figures name them so
 
 #: Resolution of every figure file, dots per inch.
 DPI = 110
@@ -104,6 +93,10 @@ def _margins(fig, left, bottom, right, top):
 #: Margins (left, bottom, right, top), inches, of the one-axes time plots: room for the tick
 #: labels, the axis labels and the title, so they render once (``png(fig, tight=False)``).
 TIME_MARGINS = (0.95, 0.6, 0.25, 0.45)
+#: Where the fixed-layout figures put their titles (axes fraction): given, matplotlib does not
+#: measure every tick label first to lift the title over x-axis decorations on top of the axes,
+#: which these figures do not have (about a tenth of each figure's draw).
+TITLE_Y = 1.0
 
 
 def _axes(ax, figsize=(7, 3.6), projection=None, margins=None):
@@ -120,7 +113,8 @@ def torque(t, tau, ax=None, title="Motor torque (paper Fig. 7)"):
     """Torque profile: t (N,) s, tau (N,) N m."""
     fig, ax = _axes(ax, margins=TIME_MARGINS)
     ax.step(t, tau, where="post", color="tab:green", label="τ")
-    ax.set(xlabel="time t [s]", ylabel="torque τ [N m]", title=title)
+    ax.set(xlabel="time t [s]", ylabel="torque τ [N m]")
+    ax.set_title(title, y=TITLE_Y)
     ax.grid(alpha=0.3)
     ax.legend(loc="upper right")
     return fig
@@ -133,7 +127,8 @@ def motor_input(t, u, tau, title="Motor voltage and the torque it gives on the a
     fig.subplots_adjust(hspace=0.12)
     ax_u, ax_t = fig.subplots(2, 1, sharex=True)
     ax_u.step(t, u, where="post", color="tab:purple", label="applied voltage u (after saturation)")
-    ax_u.set(ylabel="voltage u [V]", title=title)
+    ax_u.set(ylabel="voltage u [V]")
+    ax_u.set_title(title, y=TITLE_Y)
     ax_t.plot(t, tau, color="tab:green", label="motor torque τ (with back-EMF)")
     ax_t.set(xlabel="time t [s]", ylabel="torque τ [N m]")
     for ax in (ax_u, ax_t):
@@ -163,7 +158,8 @@ def closed_loop(t, u, mode, energy, energy_ref, u_max, unit, title="Closed loop:
         shown[1:][np.abs(np.diff(wrapped)) > np.pi] = np.nan     # no vertical line across the wrap
         ax_a.plot(t, shown, color="tab:red", lw=1.0, label="pendulum θ₁ (wrapped to (\N{MINUS SIGN}π, π])")
         angle_axis(ax_a, wrapped, "theta1")
-        ax_a.set(ylabel="θ₁ [rad]", title=title)
+        ax_a.set(ylabel="θ₁ [rad]")
+        ax_a.set_title(title, y=TITLE_Y)
         axes = axes[1:]
     ax_u, ax_m, ax_e = axes
     ax_u.step(t, u, where="post", color="tab:purple", label=f"applied input u [{unit}]")
@@ -177,7 +173,7 @@ def closed_loop(t, u, mode, energy, energy_ref, u_max, unit, title="Closed loop:
                          label=f"swing limit ±{swing_limit:g} {unit} (while pumping)" if sign > 0 else None)
     ax_u.set(ylabel=f"input u [{unit}]")
     if theta1 is None:
-        ax_u.set_title(title)
+        ax_u.set_title(title, y=TITLE_Y)
     catch = np.array([m == "catch" for m in mode], dtype=float)
     ax_m.step(t, catch, where="post", color="tab:red", label="mode (0 swing, 1 catch: LQR)")
     ax_m.set(ylabel="mode", yticks=[0, 1], yticklabels=["swing", "catch"], ylim=(-0.2, 1.2))
@@ -198,7 +194,8 @@ def state(t, values, name, label, ax=None, title=None):
     ax.plot(t, values, label=label)
     if name in ANGLES:
         angle_axis(ax, values, name)
-    ax.set(xlabel="time t [s]", ylabel=f"{sym} [{unit}]", title=title or f"{what.capitalize()}")
+    ax.set(xlabel="time t [s]", ylabel=f"{sym} [{unit}]")
+    ax.set_title(title or what.capitalize(), y=TITLE_Y)
     ax.grid(alpha=0.3)
     ax.legend(loc="best", fontsize="small")
     return fig
@@ -288,7 +285,7 @@ def _draw_pose_2d(ax, q, L0, L1, t=None):
     ax.plot(*pts[2], "o", color="tab:red", ms=3)
     ax.set(xlim=(-r, r), ylim=(-r, r), aspect="equal", xticks=[], yticks=[])
     if t is not None:
-        ax.set_title(f"t = {t:g} s", fontsize=10)
+        ax.set_title(f"t = {t:g} s", fontsize=10, y=TITLE_Y)
 
 
 def poses(times, states, L0, L1, title="Pose of arm and pendulum (paper Fig. 5)"):

@@ -11,6 +11,7 @@ import numpy as np
 
 from furutagen.core.errors import InputError
 from furutagen.core.files import write_folder
+from furutagen.output.labels import STATE_INDEX, STATE_LABELS
 from furutagen.sim.simulation import SimulationResult, compare, simulate
 
 #: The paper's Figure 5 snapshot times, s.
@@ -58,11 +59,13 @@ def _label(r: SimulationResult) -> str:
 
 
 def render(result: SimulationResult, others: list[SimulationResult], plots_on: bool = True,
-           animate: bool = False, convention=None) -> dict[str, bytes]:
+           animate: bool = False, convention=None, pool=None) -> dict[str, bytes]:
     """File name -> content for everything `write` puts in the output folder.
 
     ``convention`` (a `furutagen.model.conventions.Convention`) maps the states of the CSV and JSON
-    files; the figures stay in furutagen's convention (their axes say so).
+    files; the figures stay in furutagen's convention (their axes say so). ``pool`` (a
+    `furutagen.output.figure_pool.FigurePool`, started when the command started) draws the figures
+    in its processes; without one they are drawn here.
     """
     import json
 
@@ -76,57 +79,67 @@ def render(result: SimulationResult, others: list[SimulationResult], plots_on: b
                                                 "comparisons": comparisons}, indent=2) + "\n").encode()
     if not plots_on:
         return files
-    from furutagen.output import plots
+    from furutagen.output.figure_pool import draw_all
 
+    jobs = figure_jobs(result, others)
+    files.update(pool.render(jobs) if pool is not None else draw_all(jobs))
+    if animate:
+        import tempfile
+
+        from furutagen.output import plots
+
+        with tempfile.TemporaryDirectory() as tmp:
+            gif = Path(tmp) / "motion.gif"
+            plots.animation(result.t, result.x, result.params.L0, result.params.L1, gif)
+            files["motion.gif"] = gif.read_bytes()
+    return files
+
+
+def figure_jobs(result: SimulationResult, others: list[SimulationResult]) -> list:
+    """The figures of a run (and of its comparisons) as `FigureJob`s, in file order.
+
+    The run figures have fixed layouts (`plots.TIME_MARGINS`): each renders once, uncropped.
+    """
+    from furutagen.output.figure_pool import FigureJob
+
+    jobs = []
     t = result.t
     if result.controller is not None:
         from furutagen.control.swingup import pendulum_energy
 
-        ref = (result.controller.get("settings") or {}).get("energy_ref", 0.0)
-        # the figures of a run have fixed layouts (`plots.TIME_MARGINS`): each renders once
-        swing = (result.controller.get("settings") or {}).get("swing_limit")
-        files["control.png"] = plots.png(plots.closed_loop(
+        settings = result.controller.get("settings") or {}
+        jobs.append(FigureJob("control.png", "closed_loop", (
             t, result.u, result.mode, pendulum_energy(result.params, result.x[:, 1], result.x[:, 3]),
-            ref, result.params.u_max, result.plant.input_unit,
+            settings.get("energy_ref", 0.0), result.params.u_max, result.plant.input_unit), dict(
             title=f"Closed loop ({result.controller['kind']}, sampled every {result.controller['dt']:g} s; "
-                  f"{_label(result)})", theta1=result.x[:, 1], swing_limit=swing),
-            tight=False)
+                  f"{_label(result)})", theta1=result.x[:, 1], swing_limit=settings.get("swing_limit")),
+            weight=3.0))
     # the paper's figure numbers only where the run is the paper's kind (open loop, torque input)
     paper_like = result.controller is None and result.plant.actuator == "torque"
     if result.plant.actuator == "dcmotor":
-        files["input.png"] = plots.png(plots.motor_input(t, result.u, result.tau), tight=False)
+        jobs.append(FigureJob("input.png", "motor_input", (t, result.u, result.tau), weight=2.0))
     else:
-        files["torque.png"] = plots.png(plots.torque(
-            t, result.tau, title="Motor torque" + (" (paper Fig. 7)" if paper_like else "")), tight=False)
-    figure_numbers = {"theta1": 12, "theta0": 13, "dtheta1": 14, "dtheta0": 15}
-    for name, fig_no in figure_numbers.items():
-        i = plots.STATE_INDEX[name]
-        what = plots.STATE_LABELS[name][2].capitalize()
-        files[f"{name}.png"] = plots.png(plots.state(
-            t, result.x[:, i], name, _label(result), title=f"{what} (paper Fig. {fig_no})" if paper_like else what),
-            tight=False)
+        jobs.append(FigureJob("torque.png", "torque", (t, result.tau), dict(
+            title="Motor torque" + (" (paper Fig. 7)" if paper_like else ""))))
+    for name, fig_no in {"theta1": 12, "theta0": 13, "dtheta1": 14, "dtheta0": 15}.items():
+        what = STATE_LABELS[name][2].capitalize()
+        jobs.append(FigureJob(f"{name}.png", "state", (t, result.x[:, STATE_INDEX[name]], name, _label(result)),
+                              dict(title=f"{what} (paper Fig. {fig_no})" if paper_like else what)))
     p = result.params
     snap = snapshot_times(result.t_final)
     states = np.array([np.interp(snap, t, result.x[:, i]) for i in range(4)]).T
-    files["poses.png"] = plots.png(plots.poses(snap, states, p.L0, p.L1), tight=False)
+    jobs.append(FigureJob("poses.png", "poses", (snap, states, p.L0, p.L1), weight=1.5))
     for other in others:
         tag = other.model + ("_pinocchio" if other.engine == "pinocchio" else f"_{other.engine}")
         for name, fig_no in {"theta1": 16, "theta0": 17, "dtheta1": 18, "dtheta0": 19}.items():
-            i = plots.STATE_INDEX[name]
-            files[f"compare_{tag}_{name}.png"] = plots.png(plots.overlay(
-                t, [(_label(result), result.x[:, i]), (_label(other), other.x[:, i])], name,
-                title=f"{plots.STATE_LABELS[name][2].capitalize()}: comparison (paper Fig. {fig_no})"))
-        files[f"compare_{tag}_errors.png"] = plots.png(plots.errors(
-            t, {n: result.x[:, plots.STATE_INDEX[n]] - other.x[:, plots.STATE_INDEX[n]] for n in STATES},
-            title=f"{_label(result)} minus {_label(other)}"))
-    if animate:
-        import tempfile
-
-        with tempfile.TemporaryDirectory() as tmp:
-            gif = Path(tmp) / "motion.gif"
-            plots.animation(t, result.x, p.L0, p.L1, gif)
-            files["motion.gif"] = gif.read_bytes()
-    return files
+            i = STATE_INDEX[name]
+            jobs.append(FigureJob(f"compare_{tag}_{name}.png", "overlay", (
+                t, [(_label(result), result.x[:, i]), (_label(other), other.x[:, i])], name), dict(
+                title=f"{STATE_LABELS[name][2].capitalize()}: comparison (paper Fig. {fig_no})"), tight=True))
+        jobs.append(FigureJob(f"compare_{tag}_errors.png", "errors", (
+            t, {n: result.x[:, STATE_INDEX[n]] - other.x[:, STATE_INDEX[n]] for n in STATES}), dict(
+            title=f"{_label(result)} minus {_label(other)}"), tight=True))
+    return jobs
 
 
 def snapshot_times(t_final: float) -> list[float]:

@@ -1,0 +1,155 @@
+"""The figures' drawer processes (furutagen.output.figure_pool, issue 27.4): the same bytes as
+drawing in the command's process, errors that surface with their real traceback, and no process
+left behind on any exit path (rendered, never asked, a lost drawer, an interrupt)."""
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from furutagen.cli import main
+from furutagen.output import figure_pool
+from furutagen.output.figure_pool import FigureJob, FigurePool
+
+ROOT = Path(__file__).resolve().parents[1]
+
+pytestmark = pytest.mark.skipif(sys.platform != "linux", reason="the drawer processes fork (Linux only)")
+
+
+def _jobs():
+    t = np.linspace(0.0, 2.0, 401)
+    return [FigureJob("theta1.png", "state", (t, np.cos(3 * t), "theta1", "a run"), dict(title="Pendulum angle")),
+            FigureJob("dtheta0.png", "state", (t, np.sin(t), "dtheta0", "a run")),
+            FigureJob("input.png", "motor_input", (t, np.sign(np.sin(5 * t)), 0.01 * np.sin(5 * t)), weight=2.0),
+            FigureJob("poses.png", "poses", (np.linspace(0, 2, 6), np.zeros((6, 4)), 0.085, 0.129), weight=1.5)]
+
+
+def _children(pid: int) -> set[int]:
+    """The live (not zombie) processes whose parent is ``pid``."""
+    found = set()
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                stat = (entry / "stat").read_text()
+            except OSError:
+                continue
+            fields = stat.rsplit(")", 1)[1].split()
+            if int(fields[1]) == pid and fields[0] != "Z":
+                found.add(int(entry.name))
+    return found
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"
+
+
+def test_the_pool_draws_the_same_bytes_as_this_process():
+    jobs = _jobs()
+    with FigurePool(parts=2) as pool:
+        assert pool.enabled
+        drawn = pool.render(jobs)
+    assert pool.note is None
+    here = figure_pool.draw_all(jobs)
+    assert list(drawn) == [j.name for j in jobs]           # in the jobs' order
+    assert drawn == here
+    assert all(v.startswith(b"\x89PNG") for v in drawn.values())
+    assert _children(os.getpid()) == set()
+
+
+def test_one_process_draws_here_without_forking():
+    with FigurePool(parts=1) as pool:
+        assert not pool.enabled
+        assert _children(os.getpid()) == set()
+        drawn = pool.render(_jobs()[:1])
+    assert list(drawn) == ["theta1.png"]
+
+
+def test_a_drawing_error_is_raised_here_with_its_own_type():
+    """A figure that fails in a drawer is drawn again here, where it raises for real."""
+    bad = FigureJob("bad.png", "state", (np.zeros(3),))       # missing arguments
+    with FigurePool(parts=2) as pool, pytest.raises(TypeError):
+        pool.render([_jobs()[0], bad])
+    assert "TypeError" in pool.note
+    assert _children(os.getpid()) == set()
+
+
+def test_only_furutagen_figure_modules_can_be_named():
+    with pytest.raises(ValueError, match="furutagen.output.plots"):
+        figure_pool.draw(FigureJob("x.png", "os:getcwd"))
+
+
+def test_a_lost_drawer_falls_back_to_this_process():
+    jobs = _jobs()[:2]
+    with FigurePool(parts=2) as pool:
+        os.kill(pool._proc.pid, signal.SIGKILL)
+        pool._proc.join()
+        drawn = pool.render(jobs)
+    assert "lost" in pool.note
+    assert drawn == figure_pool.draw_all(jobs)
+
+
+def test_leaving_without_figures_stops_the_drawer_at_once():
+    """An error before the figures: the drawer (maybe still importing matplotlib) is stopped and
+    reaped when the command leaves, without waiting for it."""
+    t0 = time.perf_counter()
+    with FigurePool(parts=2) as pool:
+        pid = pool._proc.pid
+        assert _alive(pid)
+    assert time.perf_counter() - t0 < 5
+    assert not _alive(pid)
+    assert _children(os.getpid()) == set()
+
+
+def test_simulate_writes_the_same_figures_with_and_without_the_pool(tmp_path, monkeypatch):
+    args = ["simulate", "--preset", "qube2", "--controller", "lqr", "--x0", "0,0.1,0,0", "--t-final", "0.5",
+            "--quiet"]
+    out = {}
+    for n in ("1", "2"):
+        monkeypatch.setenv("FURUTAGEN_FIGURE_PROCESSES", n)
+        res = CliRunner().invoke(main, [*args, "--out", str(tmp_path / n)])
+        assert res.exit_code == 0, res.output
+        out[n] = {p.name: p.read_bytes() for p in (tmp_path / n).iterdir() if p.suffix == ".png"}
+    assert set(out["1"]) == {"control.png", "input.png", "theta0.png", "theta1.png", "dtheta0.png",
+                             "dtheta1.png", "poses.png"}
+    assert out["1"] == out["2"]
+    assert _children(os.getpid()) == set()
+
+
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
+def test_an_interrupted_simulate_leaves_no_drawer(tmp_path, signum):
+    """The drawer is forked when the command starts; an interrupt during the run stops it too."""
+    env = dict(os.environ, PYTHONPATH=str(ROOT), MPLBACKEND="Agg", FURUTAGEN_FIGURE_PROCESSES="2")
+    proc = subprocess.Popen([sys.executable, "-m", "furutagen.cli", "simulate", "--engine", "idas",
+                             "--t-final", "5000", "--out", str(tmp_path / "run")], cwd=tmp_path, env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        line = proc.stderr.readline()
+        while line and "solver steps" not in line:
+            line = proc.stderr.readline()
+        assert "solver steps" in line, line
+        drawers = _children(proc.pid)
+        assert drawers, "no drawer process was started"
+        proc.send_signal(signum)
+        rest = proc.communicate(timeout=120)[1]
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(timeout=60)
+    assert proc.returncode == 128 + signum, rest
+    assert [x for x in rest.splitlines() if x.strip()] == [f"Error: interrupted by {signal.Signals(signum).name}"]
+    deadline = time.time() + 10
+    while any(_alive(p) for p in drawers) and time.time() < deadline:
+        time.sleep(0.05)
+    assert not any(_alive(p) for p in drawers)
+    assert not (tmp_path / "run").exists()
