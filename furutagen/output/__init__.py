@@ -5,6 +5,8 @@
 ``control_plots``   figures of the closed loop, the basin, Monte Carlo
 ``identify_plots``  the log against the fitted model
 ``sim_files``       the files of ``furutagen simulate`` (CSV, summary.json, comparison, figures)
+``figure_pool``     a command's figures drawn in processes forked when it starts
+``labels``          the states' symbols, units and words (no matplotlib)
 ``report``          ``furutagen reproduce``: every step of the paper with figures and tables
 
 May import: every layer below the command line.
