@@ -242,7 +242,7 @@ def test_phase_plane_ticks_in_pi_and_legend_outside(locked):
     fig = plots.phase_plane(locked)
     ax = fig.axes[0]
     labels = [t.get_text() for t in ax.get_xticklabels()]
-    assert any(r"\pi" in s for s in labels) and "0" in labels
+    assert any("π" in s for s in labels) and "0" in labels
     r = _draw(fig)
     leg = ax.get_legend().get_window_extent(r)
     box = ax.get_window_extent(r)

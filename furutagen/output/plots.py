@@ -356,18 +356,6 @@ def _wrapped_curves(trajectories, lo, hi):
     return np.split(xy, ends[:-1] + np.searchsorted(cuts + 1, ends[:-1]))
 
 
-def _pi_label(k: int) -> str:
-    return {0: "0", 1: r"$\pi$", -1: r"$-\pi$"}.get(k, rf"${k}\pi$")
-
-
-def _pi_ticks(ax, lo, hi, most=13):
-    """x ticks at the multiples of pi in [lo, hi] (every second one, ... if there are many)."""
-    ks = np.arange(np.ceil(lo / np.pi - 1e-9), np.floor(hi / np.pi + 1e-9) + 1).astype(int)
-    step = max(1, -(-len(ks) // most))
-    ks = [k for k in ks if k % step == 0]
-    ax.set_xticks([k * np.pi for k in ks], [_pi_label(k) for k in ks])
-
-
 def potential(portrait, ax=None, title="Potential energy of the pendulum (paper Fig. 20)"):
     """U(theta1) over the portrait's range with its critical points marked."""
     # fixed margins (inches: left, bottom, right, top) around axes of 5.8 x 2.9 in; the bottom
@@ -385,7 +373,7 @@ def potential(portrait, ax=None, title="Potential energy of the pendulum (paper 
             ms=8, label=r"maxima (even $k\pi$): unstable")
     ax.plot([c["theta1"] for c in minima], [c["energy"] for c in minima], "o", color="tab:green",
             ms=7, label=r"minima (odd $k\pi$): stable")
-    _pi_ticks(ax, lo, hi)
+    pi_ticks(ax, lo, hi, axis="x")
     ax.set(xlabel=r"pendulum angle $\theta_1$ [rad]", ylabel="potential energy [J]", title=title)
     ax.grid(alpha=0.3)
     # below the axes: the curve fills the whole box and a legend inside would hide critical points
@@ -433,7 +421,7 @@ def phase_plane(portrait, ax=None, title=None):
     mode = "arm locked" if portrait.arm_locked else f"arm free, p0 = {portrait.p0:g} N m s"
     ax.set(xlabel=r"pendulum angle $\theta_1$ [rad]", ylabel=r"$\dot\theta_1$ [rad/s]",
            title=title or f"Pendulum phase space (paper Fig. 21), {mode}", xlim=(lo, hi), ylim=(-vmax, vmax))
-    _pi_ticks(ax, lo, hi)
+    pi_ticks(ax, lo, hi, axis="x")
     # outside the axes: the levels fill the whole box, any place inside covers curves
     ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize="x-small")
     return fig
