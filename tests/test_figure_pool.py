@@ -46,6 +46,15 @@ def _children(pid: int) -> set[int]:
     return found
 
 
+@pytest.fixture
+def no_new_children():
+    """After the test, no process of this one that was not there before it (other tests' Dask
+    clusters leave multiprocessing's resource tracker behind: that one is not ours)."""
+    before = _children(os.getpid())
+    yield
+    assert _children(os.getpid()) <= before
+
+
 def _alive(pid: int) -> bool:
     try:
         state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
@@ -54,7 +63,7 @@ def _alive(pid: int) -> bool:
     return state != "Z"
 
 
-def test_the_pool_draws_the_same_bytes_as_this_process():
+def test_the_pool_draws_the_same_bytes_as_this_process(no_new_children):
     jobs = _jobs()
     with FigurePool(parts=2) as pool:
         assert pool.enabled
@@ -64,24 +73,21 @@ def test_the_pool_draws_the_same_bytes_as_this_process():
     assert list(drawn) == [j.name for j in jobs]           # in the jobs' order
     assert drawn == here
     assert all(v.startswith(b"\x89PNG") for v in drawn.values())
-    assert _children(os.getpid()) == set()
 
 
-def test_one_process_draws_here_without_forking():
+def test_one_process_draws_here_without_forking(no_new_children):
     with FigurePool(parts=1) as pool:
-        assert not pool.enabled
-        assert _children(os.getpid()) == set()
+        assert not pool.enabled and pool._proc is None
         drawn = pool.render(_jobs()[:1])
     assert list(drawn) == ["theta1.png"]
 
 
-def test_a_drawing_error_is_raised_here_with_its_own_type():
+def test_a_drawing_error_is_raised_here_with_its_own_type(no_new_children):
     """A figure that fails in a drawer is drawn again here, where it raises for real."""
     bad = FigureJob("bad.png", "state", (np.zeros(3),))       # missing arguments
     with FigurePool(parts=2) as pool, pytest.raises(TypeError):
         pool.render([_jobs()[0], bad])
     assert "TypeError" in pool.note
-    assert _children(os.getpid()) == set()
 
 
 def test_only_furutagen_figure_modules_can_be_named():
@@ -89,7 +95,7 @@ def test_only_furutagen_figure_modules_can_be_named():
         figure_pool.draw(FigureJob("x.png", "os:getcwd"))
 
 
-def test_a_lost_drawer_falls_back_to_this_process():
+def test_a_lost_drawer_falls_back_to_this_process(no_new_children):
     jobs = _jobs()[:2]
     with FigurePool(parts=2) as pool:
         os.kill(pool._proc.pid, signal.SIGKILL)
@@ -99,7 +105,7 @@ def test_a_lost_drawer_falls_back_to_this_process():
     assert drawn == figure_pool.draw_all(jobs)
 
 
-def test_leaving_without_figures_stops_the_drawer_at_once():
+def test_leaving_without_figures_stops_the_drawer_at_once(no_new_children):
     """An error before the figures: the drawer (maybe still importing matplotlib) is stopped and
     reaped when the command leaves, without waiting for it."""
     t0 = time.perf_counter()
@@ -108,10 +114,9 @@ def test_leaving_without_figures_stops_the_drawer_at_once():
         assert _alive(pid)
     assert time.perf_counter() - t0 < 5
     assert not _alive(pid)
-    assert _children(os.getpid()) == set()
 
 
-def test_simulate_writes_the_same_figures_with_and_without_the_pool(tmp_path, monkeypatch):
+def test_simulate_writes_the_same_figures_with_and_without_the_pool(tmp_path, monkeypatch, no_new_children):
     args = ["simulate", "--preset", "qube2", "--controller", "lqr", "--x0", "0,0.1,0,0", "--t-final", "0.5",
             "--quiet"]
     out = {}
@@ -123,7 +128,6 @@ def test_simulate_writes_the_same_figures_with_and_without_the_pool(tmp_path, mo
     assert set(out["1"]) == {"control.png", "input.png", "theta0.png", "theta1.png", "dtheta0.png",
                              "dtheta1.png", "poses.png"}
     assert out["1"] == out["2"]
-    assert _children(os.getpid()) == set()
 
 
 @pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])

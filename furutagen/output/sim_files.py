@@ -96,7 +96,7 @@ def render(result: SimulationResult, others: list[SimulationResult], plots_on: b
 
 
 def figure_jobs(result: SimulationResult, others: list[SimulationResult]) -> list:
-    """The figures of a run (and of its comparisons) as `FigureJob`s, in file order.
+    """The figures of a run (and of its comparisons) as `FigureJob` objects, in file order.
 
     The run figures have fixed layouts (`plots.TIME_MARGINS`): each renders once, uncropped.
     """
