@@ -24,6 +24,7 @@ from furutagen.cli.common import (
     with_u_max,
 )
 from furutagen.cli.group import main
+from furutagen.cli.optimal import OPTIMAL_KINDS, build_optimal_controller, check_optimal_options, optimal_options
 
 
 @main.group()
@@ -320,8 +321,12 @@ def basin(model, preset, params_file, sets, convention, controller, grid, theta1
 
 @main.command()
 @model_options
-@click.option("--controller", type=click.Choice(["lqr", "swingup"]), default="lqr", show_default=True,
-              help="The controller, designed once for the nominal plant.")
+@click.option("--controller", type=click.Choice(["lqr", "swingup", "trajectory", "nmpc"]), default="lqr",
+              show_default=True,
+              help="The controller, designed once for the nominal plant: trajectory tracks --trajectory "
+                   "(TVLQR, then LQR), nmpc is the generated-C NMPC; these two run one run after another "
+                   "(or with --scheduler in worker processes).")
+@optimal_options
 @click.option("--vary", "varies", multiple=True, required=True, metavar="NAME=KIND:A:B",
               help="A plant parameter's distribution: normal:MEAN:STD, uniform:LO:HI or "
                    "lognormal:MEDIAN:SIGMA (repeatable).")
@@ -329,7 +334,8 @@ def basin(model, preset, params_file, sets, convention, controller, grid, theta1
 @click.option("--seed", type=click.IntRange(0, 2**32 - 1), default=0, show_default=True,
               help="Seed of the draws.")
 @click.option("--x0", default=None, help="Initial state (rad, rad/s; pi allowed). Default: 0,0.1,0,0 for "
-              "lqr, hanging with a 0.05 rad offset for swingup.")
+              "lqr, hanging with a 0.05 rad offset for swingup, the trajectory's start for trajectory, "
+              "hanging at rest for nmpc.")
 @click.option("--t-final", default=8.0, show_default=True, type=float, help="Length of each run, s.")
 @closed_loop_options
 @scale_options
@@ -340,9 +346,9 @@ def basin(model, preset, params_file, sets, convention, controller, grid, theta1
 @convention_option
 @design_options
 @handle_errors
-def montecarlo(model, preset, params_file, sets, controller, varies, runs, seed, x0, t_final, control_dt,
-               u_max, jobs, scheduler, chunk, out_dir, no_plots, quiet, convention, q_text, r_value, gain_text,
-               poles_text, friction_comp, swingup_sets):
+def montecarlo(model, preset, params_file, sets, controller, trajectory_file, nmpc_horizon, nmpc_max_iter, varies,
+               runs, seed, x0, t_final, control_dt, u_max, jobs, scheduler, chunk, out_dir, no_plots, quiet,
+               convention, q_text, r_value, gain_text, poles_text, friction_comp, swingup_sets):
     """Robustness under parameter uncertainty.
 
     Closed-loop Monte Carlo: success rate with a 95 % confidence interval, catch time and peak input, on threads or Dask.
@@ -357,17 +363,29 @@ def montecarlo(model, preset, params_file, sets, controller, varies, runs, seed,
     from furutagen.control.lqr import DEFAULT_DT
     from furutagen.core.files import check_output_dir, write_folder
     from furutagen.scale.montecarlo import montecarlo as run_mc
-    from furutagen.scale.montecarlo import parse_vary
+    from furutagen.scale.montecarlo import check_sequential, parse_vary
     from furutagen.core.executor import Progress, parse_scheduler
 
     vary = parse_vary(varies)
+    designed = any(v is not None for v in (q_text, r_value, gain_text, poles_text, friction_comp)) or swingup_sets
+    check_optimal_options(controller, trajectory_file, nmpc_horizon, nmpc_max_iter, designed)
     parse_scheduler(scheduler)
+    if controller in OPTIMAL_KINDS:
+        check_sequential(controller, scheduler, jobs)      # before the NMPC's C is built
     state = parse_x0(x0) if x0 is not None else (
-        (0.0, 0.1, 0.0, 0.0) if controller == "lqr" else (0.0, math.pi - 0.05, 0.0, 0.0))
+        (0.0, 0.1, 0.0, 0.0) if controller == "lqr" else (0.0, math.pi - 0.05, 0.0, 0.0)
+        if controller == "swingup" else (0.0, math.pi, 0.0, 0.0))
     check_output_dir(out_dir)
-    ctrl = build_controller(plant, controller, DEFAULT_DT if control_dt is None else control_dt,
-                            get_convention(convention), params_file, q_text, r_value, gain_text, poles_text,
-                            friction_comp, swingup_sets)
+    if controller in OPTIMAL_KINDS:
+        # the NMPC runs as generated C: the plant of every run is the generated C too
+        ctrl = build_optimal_controller(plant, controller, "c", control_dt, trajectory_file, nmpc_horizon,
+                                        nmpc_max_iter, quiet)
+        if controller == "trajectory" and x0 is None:
+            state = tuple(float(v) for v in ctrl.schedule.x_nom[0])
+    else:
+        ctrl = build_controller(plant, controller, DEFAULT_DT if control_dt is None else control_dt,
+                                get_convention(convention), params_file, q_text, r_value, gain_text, poles_text,
+                                friction_comp, swingup_sets)
     progress = Progress(runs, not quiet and sys.stderr.isatty(), lambda m, nl: click.echo(m, nl=nl, err=True))
     result = run_mc(plant, ctrl, vary, runs, state, t_final, seed, scheduler=scheduler, jobs=jobs,
                     chunk=chunk, progress=progress)

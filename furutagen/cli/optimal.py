@@ -4,6 +4,33 @@ from __future__ import annotations
 import json
 import math
 
+import click
+
+#: the kinds built here (the others come from `furutagen.cli.common.build_controller`)
+OPTIMAL_KINDS = ("trajectory", "nmpc")
+
+
+def optimal_options(fn):
+    """--trajectory, --nmpc-horizon and --nmpc-max-iter (simulate, montecarlo)."""
+    fn = click.option("--nmpc-max-iter", type=int, default=None,
+                      help="NMPC SQP iterations per sample [default: 3].")(fn)
+    fn = click.option("--nmpc-horizon", type=int, default=None, help="NMPC stages N [default: 20].")(fn)
+    return click.option("--trajectory", "trajectory_file", default=None, type=click.Path(dir_okay=False),
+                        help="trajectory.json of control trajopt, tracked by --controller trajectory.")(fn)
+
+
+def check_optimal_options(controller, trajectory_file, nmpc_horizon, nmpc_max_iter, designed) -> None:
+    """The options of `optimal_options` against --controller, and ``designed`` (any design option given)."""
+    from furutagen.core.errors import InputError
+
+    if (trajectory_file is not None) != (controller == "trajectory"):
+        raise InputError("--controller trajectory needs --trajectory FILE (and --trajectory needs it)")
+    if controller != "nmpc" and (nmpc_horizon is not None or nmpc_max_iter is not None):
+        raise InputError("--nmpc-horizon and --nmpc-max-iter need --controller nmpc")
+    if controller in OPTIMAL_KINDS and designed:
+        raise InputError(f"the design options (--q, --r, --gain, --poles, --friction-comp, --swingup) do not "
+                         f"apply to --controller {controller}")
+
 
 def load_trajectory(path, plant):
     """A trajectory.json, checked against the plant it is run on (same parameters but u_max)."""
@@ -34,8 +61,6 @@ def load_trajectory(path, plant):
 
 def build_optimal_controller(plant, kind, engine, control_dt, trajectory_file, horizon, max_iter, quiet):
     """The ``trajectory`` (TVLQR of --trajectory) or ``nmpc`` (Python, or generated C on --engine c)."""
-    import click
-
     if kind == "trajectory":
         from furutagen.control.tvlqr import trajectory_controller
 

@@ -20,6 +20,7 @@ from furutagen.cli.common import (
     with_u_max,
 )
 from furutagen.cli.group import main
+from furutagen.cli.optimal import check_optimal_options, optimal_options
 
 
 @main.command()
@@ -67,10 +68,7 @@ from furutagen.cli.group import main
                    "needs --encoder-counts), tracking of --trajectory (TVLQR, then LQR) or NMPC (with "
                    "--engine c the generated-C solver). Sampled, zero-order hold; the CSV rows are the "
                    "sample times.")
-@click.option("--trajectory", "trajectory_file", default=None, type=click.Path(dir_okay=False),
-              help="trajectory.json of control trajopt, tracked by --controller trajectory.")
-@click.option("--nmpc-horizon", type=int, default=None, help="NMPC stages N [default: 20].")
-@click.option("--nmpc-max-iter", type=int, default=None, help="NMPC SQP iterations per sample [default: 3].")
+@optimal_options
 @click.option("--control-dt", type=float, default=None,
               help="Controller sample time, s (default 0.002).")
 @click.option("--encoder-counts", type=int, default=None,
@@ -116,13 +114,7 @@ def simulate(model, preset, params_file, sets, urdf_file, convention, x0, torque
 
     check_points(1001 if points is None else points, max_points)
     designed = any(v is not None for v in (q_text, r_value, gain_text, poles_text, friction_comp)) or swingup_sets
-    if (trajectory_file is not None) != (controller == "trajectory"):
-        raise InputError("--controller trajectory needs --trajectory FILE (and --trajectory needs it)")
-    if controller != "nmpc" and (nmpc_horizon is not None or nmpc_max_iter is not None):
-        raise InputError("--nmpc-horizon and --nmpc-max-iter need --controller nmpc")
-    if controller in ("trajectory", "nmpc") and designed:
-        raise InputError(f"the design options (--q, --r, --gain, --poles, --friction-comp, --swingup) do not "
-                         f"apply to --controller {controller}")
+    check_optimal_options(controller, trajectory_file, nmpc_horizon, nmpc_max_iter, designed)
     if controller is None:
         # --encoder-counts alone is the open-loop encoder log (DIR/encoder_log.csv)
         if control_dt is not None or estimator is not None or designed:
