@@ -10,11 +10,16 @@ generator). Every controller is designed once on the nominal plant; a run is hel
 captured (`furutagen.sim.closed_loop.captured`: within 2 deg and 0.5 rad/s of the upright), the
 criterion of ``montecarlo``.
 
-- energy swing-up: `furutagen.scale.montecarlo.montecarlo` itself (the C closed loop in chunks);
+Every study is `furutagen.scale.montecarlo.montecarlo` itself (``furutagen montecarlo
+--controller swingup|trajectory|nmpc``), with the generated C's dopri (simulate's default with a
+controller) rather than montecarlo's default rk4:
+
+- energy swing-up: the C closed loop in chunks;
 - minimum-time trajectory at 4 V (1 V of headroom for the feedback) + TVLQR: the sampled loop in
-  Python with each interval integrated by the generated C (the gain schedule has no C loop hook);
+  Python with each interval integrated by the generated C (the gain schedule has no C loop hook),
+  one run after another;
 - NMPC (N = 20, 0.2 s, <= 3 SQP iterations, 100 Hz): the generated-C NMPC inside the generated C
-  closed loop.
+  closed loop, one run after another.
 
 Writes bench/optimal_robustness.json: held counts, fractions with 95 % Wilson intervals, the
 failed draws' factors, and the wall time of each study.
@@ -39,8 +44,6 @@ from furutagen.control.tvlqr import trajectory_controller
 from furutagen.model.params import PARAM_NAMES
 from furutagen.model.plant import preset_plant
 from furutagen.scale.montecarlo import draw, montecarlo, wilson
-from furutagen.sim.closed_loop import captured
-from furutagen.sim.simulation import simulate
 
 X0 = (0.0, math.pi, 0.0, 0.0)
 T_FINAL = 8.0
@@ -57,20 +60,14 @@ def swingup(plant):
     return make_controller(plant, "swingup", 0.002, settings=replace(s, swing_limit=min(s.swing_limit, plant.params.u_max)))
 
 
-def study(plant, ctrl, P) -> dict:
-    """Each drawn parameter row run from X0 with ``ctrl`` on the generated C (loop in C when the
-    controller has one, else stepped from Python)."""
-    held = np.zeros(len(P), dtype=bool)
-    idx = [PARAM_NAMES.index(n) for n in VARIED]
-    t0 = time.perf_counter()
-    for i, row in enumerate(P):
-        drawn = plant.with_params(plant.params.replace(**{n: float(row[k]) for n, k in zip(VARIED, idx)}))
-        try:
-            r = simulate(drawn, x0=X0, controller=ctrl, t_final=T_FINAL, engine="c")
-            held[i] = captured(r.x[-1])
-        except Exception as exc:        # a failed run counts as not held, with its reason printed
-            print(f"  draw {i}: {exc}", flush=True)
-    return {"held_mask": held, "wall_s": time.perf_counter() - t0}
+def study(plant, ctrl, vary, P, runs, seed) -> dict:
+    """The montecarlo study of ``ctrl`` (its draws checked to be ``P``)."""
+    mc = montecarlo(plant, ctrl, vary, runs, X0, T_FINAL, seed, method="dopri")
+    assert np.array_equal(mc.params, P)
+    for i, reason in enumerate(mc.failure):
+        if reason:          # a failed run counts as not held, with its reason printed
+            print(f"  draw {i}: {reason}", flush=True)
+    return {"held_mask": mc.success, "wall_s": mc.wall_time}
 
 
 def main():
@@ -109,16 +106,17 @@ def main():
         t0 = time.perf_counter()
         traj = optimise(plant, 4.0, knots=60, substeps=10, replay=False)
         opt_s = time.perf_counter() - t0
-        r = study(plant, trajectory_controller(plant, traj), P)
+        r = study(plant, trajectory_controller(plant, traj), vary, P, args.runs, args.seed)
         record("min-time trajectory (4 V) + TVLQR", r["held_mask"], r["wall_s"],
                {"trajectory_T": traj.t_final, "optimise_s": opt_s,
-                "how": "sampled loop in Python, intervals integrated by the generated C"})
+                "how": "furutagen.scale.montecarlo: sampled loop in Python, intervals integrated by the generated C"})
     if "nmpc" not in args.skip:
         settings = NMPCSettings()
         ctrl = CNMPCController(build_problem(plant, settings))
-        r = study(plant, ctrl, P)
+        r = study(plant, ctrl, vary, P, args.runs, args.seed)
         record("NMPC (generated C)", r["held_mask"], r["wall_s"],
-               {"settings": settings.to_json(), "how": "generated-C NMPC inside the generated C closed loop"})
+               {"settings": settings.to_json(),
+                "how": "furutagen.scale.montecarlo: generated-C NMPC inside the generated C closed loop"})
     Path(args.out).write_text(json.dumps(out, indent=2) + "\n")
     print(f"wrote {args.out}")
 
