@@ -92,7 +92,7 @@ def montecarlo_figure(result):
     if len(ct):
         ax_c.hist(ct, bins=30, color="tab:green", label=f"caught runs ({len(ct)})")
     else:
-        ax_c.text(0.5, 0.5, "no catch times\n(LQR only, or none caught)", ha="center", va="center",
+        ax_c.text(0.5, 0.5, "no catch times\n(none for LQR and NMPC, or none caught)", ha="center", va="center",
                   transform=ax_c.transAxes)
         ax_c.plot([], [], color="tab:green", label="caught runs (0)")
     ax_c.set(xlabel="catch time [s]", ylabel="runs",

@@ -95,7 +95,7 @@ def wilson(successes: int, n: int, z: float = 1.959963984540054) -> tuple[float,
 class MonteCarloResult:
     params: np.ndarray          # (R, 19) drawn
     success: np.ndarray         # (R,) bool
-    catch_time: np.ndarray      # (R,) s, NaN when not caught (or LQR)
+    catch_time: np.ndarray      # (R,) s, handover to the LQR; NaN when none (not caught, LQR, NMPC)
     peak_u: np.ndarray          # (R,) in the input's unit, NaN on failure
     final: np.ndarray           # (R, 4)
     failure: list               # (R,) reason or None
