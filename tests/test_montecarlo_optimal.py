@@ -145,6 +145,18 @@ def test_bad_combinations_exit_2(tmp_path, extra, message):
     assert not out.exists()
 
 
+def test_python_nmpc_is_not_sent_to_workers():
+    """Only the generated-C NMPC has a recipe a worker can rebuild; the Python one is refused, not swapped."""
+    from furutagen.control.nmpc import NMPCController, NMPCSettings, build_problem
+    from furutagen.core.errors import InputError
+    from furutagen.scale.montecarlo import montecarlo
+
+    ctrl = NMPCController(build_problem(nominal(), NMPCSettings(horizon=NMPC_N)))
+    with pytest.raises(InputError, match="Python/CasADi NMPC runs in this process only"):
+        montecarlo(nominal(), ctrl, {"m1": ("uniform", 0.02, 0.03)}, 2, (0.0, math.pi, 0.0, 0.0), 0.1,
+                   scheduler="local:1")
+
+
 def test_trajectory_of_other_parameters_is_refused(trajectory_file, tmp_path):
     r = invoke(["montecarlo", *STUDY, "--set", "m1=0.03", "--controller", "trajectory", "--trajectory",
                 str(trajectory_file), "--out", str(tmp_path / "mc")])

@@ -210,6 +210,9 @@ def _run_sequential(plant, controller, P, ok, x0, t_final, method, rtol, atol, s
         if plant.hand_model:
             plant = plant.replace(dynamics=DeferredDynamics(plant.model))
         if controller.kind == "nmpc":
+            if not hasattr(controller, "external_hooks"):
+                raise InputError("the Python/CasADi NMPC runs in this process only; on Dask workers the NMPC "
+                                 "is the generated C (furutagen.codegen.nmpc.CNMPCController)")
             recipe = {"nmpc": plant, "settings": controller.problem.settings}
     tasks = [{"plant": plant, "controller": recipe, "x0": tuple(x0), "t_final": float(t_final), "method": method,
               "rtol": rtol, "atol": atol, "step": float(step), "P": P[a:b], "ok": ok[a:b]}
