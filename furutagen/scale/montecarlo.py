@@ -230,8 +230,9 @@ def _run_sequential(plant, controller, P, ok, x0, t_final, method, rtol, atol, s
             "median": float(np.median(its)), "max": int(np.max(its)),
             "at_cap_fraction": float(np.mean(its >= controller.problem.settings.max_iter))}
         described["solver_failures"] = int(sum(p["solver_failures"] for p in parts))
-    described["runs_on"] = ("one run after another in this process" if sched is None
-                            else "Dask worker processes, one NMPC at a time per process")
+    described["runs_on"] = ("one run after another in this process" if sched is None else
+                            "Dask worker processes" + (", one NMPC at a time per process" if controller.kind == "nmpc"
+                                                       else ""))
     return described, parts, wall
 
 
