@@ -7,6 +7,8 @@ Python, the plant in the generated C; for the NMPC both solver and plant in the 
 Small studies (3 runs, 1 s, horizon 8) keep each test to seconds."""
 import json
 import math
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -176,13 +178,17 @@ def test_jobs_1_is_the_same_study(tmp_path):
 
 @pytest.mark.slow
 def test_local_cluster_equals_this_process(trajectory_file, tmp_path):
-    """On Dask worker processes (the NMPC rebuilt there from its recipe) the study is the same, bit for bit."""
+    """On Dask worker processes (the NMPC rebuilt there from its recipe) the study is the same, bit for bit.
+
+    The cluster runs in a child process: a LocalCluster leaves multiprocessing's resource tracker
+    running in the process that started it, which tests/test_figure_pool.py counts as a leak."""
     pytest.importorskip("distributed")
     for kind, extra in (("nmpc", ["--nmpc-horizon", str(NMPC_N)]), ("trajectory", ["--trajectory", str(trajectory_file)])):
         args = ["montecarlo", *STUDY, "--runs", "2", "--controller", kind, *extra]
         assert invoke([*args, "--out", str(tmp_path / f"{kind}-a")]).exit_code == 0
-        r = invoke([*args, "--scheduler", "local:1", "--out", str(tmp_path / f"{kind}-b")])
-        assert r.exit_code == 0, r.output
+        proc = subprocess.run([sys.executable, "-m", "furutagen.cli", *args, "--scheduler", "local:1", "--out",
+                               str(tmp_path / f"{kind}-b")], capture_output=True, text=True, timeout=300)
+        assert proc.returncode == 0, proc.stderr
         a, _ = runs_of(tmp_path / f"{kind}-a")
         b, sb = runs_of(tmp_path / f"{kind}-b")
         assert sb["controller"]["runs_on"].startswith("Dask worker processes")
