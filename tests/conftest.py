@@ -19,6 +19,40 @@ def time_limit():
     signal.signal(signal.SIGALRM, old)
 
 
+def start_cli(args, cwd, **env):
+    """``python -m furutagen.cli ARGS`` in ``cwd`` on this tree, stdout and stderr piped (text)."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    full = dict(os.environ, PYTHONPATH=str(root), MPLBACKEND="Agg", **env)
+    return subprocess.Popen([sys.executable, "-m", "furutagen.cli", *map(str, args)], cwd=cwd, env=full,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def interrupt_inside_the_solver(args, cwd, signum, on_signal=None, **env):
+    """Run the CLI and send ``signum`` once it is inside the solver: the run announces its
+    estimated work ("solver steps" on stderr) just before it starts. ``on_signal(proc)`` is called
+    just before the signal. Returns (exit code, the rest of stderr)."""
+    proc = start_cli(args, cwd, **env)
+    try:
+        line = proc.stderr.readline()
+        while line and "solver steps" not in line:
+            line = proc.stderr.readline()
+        assert "solver steps" in line, line
+        if on_signal is not None:
+            on_signal(proc)
+        proc.send_signal(signum)
+        rest = proc.communicate(timeout=120)[1]
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(timeout=60)
+    return proc.returncode, rest
+
+
 @pytest.fixture
 def rng():
     """Seeded generator: tests never use an unseeded RNG."""

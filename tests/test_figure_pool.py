@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import os
 import signal
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -13,12 +12,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 from click.testing import CliRunner
+from conftest import interrupt_inside_the_solver
 
 from furutagen.cli import main
 from furutagen.output import figure_pool
 from furutagen.output.figure_pool import FigureJob, FigurePool
-
-ROOT = Path(__file__).resolve().parents[1]
 
 pytestmark = pytest.mark.skipif(sys.platform != "linux", reason="the drawer processes fork (Linux only)")
 
@@ -133,24 +131,16 @@ def test_simulate_writes_the_same_figures_with_and_without_the_pool(tmp_path, mo
 @pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
 def test_an_interrupted_simulate_leaves_no_drawer(tmp_path, signum):
     """The drawer is forked when the command starts; an interrupt during the run stops it too."""
-    env = dict(os.environ, PYTHONPATH=str(ROOT), MPLBACKEND="Agg", FURUTAGEN_FIGURE_PROCESSES="2")
-    proc = subprocess.Popen([sys.executable, "-m", "furutagen.cli", "simulate", "--engine", "idas",
-                             "--t-final", "5000", "--out", str(tmp_path / "run")], cwd=tmp_path, env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    try:
-        line = proc.stderr.readline()
-        while line and "solver steps" not in line:
-            line = proc.stderr.readline()
-        assert "solver steps" in line, line
-        drawers = _children(proc.pid)
-        assert drawers, "no drawer process was started"
-        proc.send_signal(signum)
-        rest = proc.communicate(timeout=120)[1]
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait(timeout=60)
-    assert proc.returncode == 128 + signum, rest
+    drawers = set()
+
+    def record(proc):
+        drawers.update(_children(proc.pid))
+
+    code, rest = interrupt_inside_the_solver(["simulate", "--engine", "idas", "--t-final", "5000", "--out",
+                                              tmp_path / "run"], tmp_path, signum, record,
+                                             FURUTAGEN_FIGURE_PROCESSES="2")
+    assert drawers, "no drawer process was started"
+    assert code == 128 + signum, rest
     assert [x for x in rest.splitlines() if x.strip()] == [f"Error: interrupted by {signal.Signals(signum).name}"]
     deadline = time.time() + 10
     while any(_alive(p) for p in drawers) and time.time() < deadline:

@@ -21,13 +21,13 @@ import os
 import signal
 import stat
 import subprocess
-import sys
 import tempfile
 from pathlib import Path
 
 import numpy as np
 import pytest
 from click.testing import CliRunner
+from conftest import interrupt_inside_the_solver, start_cli
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -396,39 +396,20 @@ def test_furuta_sim_budgets_and_input_kinds(tmp_path):
 
 # --- 5. interrupts ---------------------------------------------------------------------------
 
-def _start(args, cwd):
-    env = dict(os.environ, PYTHONPATH=str(ROOT), MPLBACKEND="Agg")
-    return subprocess.Popen([sys.executable, "-m", "furutagen.cli", *map(str, args)], cwd=cwd, env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-
-
 @pytest.mark.slow
 @pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
 @pytest.mark.parametrize("engine", ["idas", "scipy"])
 def test_interrupt_exits_128_plus_the_signal_and_leaves_nothing(tmp_path, signum, engine):
     """SIGINT -> 130, SIGTERM -> 143, one line; the folder as it was, no temporary file, twice."""
     out = tmp_path / "run"
-    first = _start(["simulate", "--no-plots", "--quiet", "--engine", "scipy", "--t-final", "0.05",
-                    "--points", "3", "--out", out], tmp_path)
+    first = start_cli(["simulate", "--no-plots", "--quiet", "--engine", "scipy", "--t-final", "0.05",
+                       "--points", "3", "--out", out], tmp_path)
     assert first.wait(timeout=120) == 0, first.stderr.read()
     before = snapshot(tmp_path)
     for attempt in range(2):                   # the same after a rerun
-        # long enough to be inside the solver when the signal comes; the run says its estimated
-        # work on stderr (the budget's announcement) just before it starts
-        proc = _start(["simulate", "--no-plots", "--engine", engine, "--t-final", "5000",
-                       "--out", out], tmp_path)
-        try:
-            line = proc.stderr.readline()
-            while line and "solver steps" not in line:
-                line = proc.stderr.readline()
-            assert "solver steps" in line, line
-            proc.send_signal(signum)
-            rest = proc.communicate(timeout=120)[1]
-        finally:
-            if proc.poll() is None:
-                proc.kill()
-                proc.wait(timeout=60)
-        assert proc.returncode == 128 + signum, rest
+        code, rest = interrupt_inside_the_solver(["simulate", "--no-plots", "--engine", engine, "--t-final", "5000",
+                                                  "--out", out], tmp_path, signum)
+        assert code == 128 + signum, rest
         lines = [x for x in rest.splitlines() if x.strip()]
         assert lines == [f"Error: interrupted by {signal.Signals(signum).name}"], rest
         assert snapshot(tmp_path) == before, attempt   # no new file, no staging folder
