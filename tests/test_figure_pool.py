@@ -88,6 +88,21 @@ def test_a_drawing_error_is_raised_here_with_its_own_type(no_new_children):
     assert "TypeError" in pool.note
 
 
+def test_a_job_that_does_not_pickle_is_drawn_here(no_new_children):
+    """An argument the drawers cannot receive (an object of a local class here; a CasADi Function
+    in real life) costs the parallel drawing, not the figures."""
+    class Local(np.ndarray):
+        pass
+
+    t = np.linspace(0.0, 1.0, 11)
+    jobs = [FigureJob("theta1.png", "state", (t, t, "theta1", "a run"), {"title": "T"}),
+            FigureJob("theta0.png", "state", (t.view(Local), t, "theta0", "b"), {"title": "T"})]
+    with FigurePool(parts=2) as pool:
+        drawn = pool.render(jobs)
+    assert "could not be sent" in pool.note
+    assert drawn == figure_pool.draw_all(jobs)
+
+
 def test_only_furutagen_figure_modules_can_be_named():
     with pytest.raises(ValueError, match="furutagen.output.plots"):
         figure_pool.draw(FigureJob("x.png", "os:getcwd"))

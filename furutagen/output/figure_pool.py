@@ -218,6 +218,8 @@ class FigurePool:
                 status, payload = self._conn.recv()
             except (EOFError, OSError) as exc:
                 status, payload = "error", f"the drawing process was lost ({exc})"
+            except Exception as exc:    # noqa: BLE001 - a job that does not pickle: drawn here
+                status, payload = "error", f"the figures could not be sent ({type(exc).__name__}: {exc})"
             finally:
                 self.close()
             if status == "ok":
