@@ -176,3 +176,18 @@ def test_to_statespace_gives_a_python_control_system():
     assert isinstance(sys_, control.StateSpace)
     assert np.allclose(np.sort_complex(sys_.poles()), np.sort_complex(eq.eigenvalues))
     assert sys_.noutputs == 2 and sys_.ninputs == 1
+
+
+def test_symbolic_A_B_repeat_with_period_two_in_k():
+    """symbolic_AB derives each parity of k once: exactly the derivation at k itself."""
+    import sympy as sp
+
+    from furutagen.analysis.linearization import _symbolic_AB, symbolic_AB
+    from furutagen.model.plant import preset_plant
+
+    plant = preset_plant("qube2")          # rigid model, DC motor, friction slopes
+    for k in (2, -1, 3):
+        A, B = symbolic_AB(plant, k)
+        A_k, B_k = _symbolic_AB.__wrapped__(plant.dynamics, plant.actuator, k)
+        assert (A - A_k).applyfunc(sp.simplify) == sp.zeros(4, 4), k
+        assert (B - B_k).applyfunc(sp.simplify) == sp.zeros(4, 1), k

@@ -28,8 +28,12 @@ def symbolic_AB(plant, k: int):
 
     The input is the actuator's (N m or V); friction enters through its slope at v = 0
     (``b + fc / v_eps``); the saturation does not (it is the identity for ``|u| < u_max``).
+
+    The dynamics are 2 pi-periodic in theta1 and sympy evaluates sin and cos at multiples of pi
+    exactly, so k and k + 2 give the same matrices: each parity is derived once (the derivation
+    with its simplification takes about a second).
     """
-    return _symbolic_AB(plant.dynamics, plant.actuator, int(k))
+    return _symbolic_AB(plant.dynamics, plant.actuator, int(k) % 2)
 
 
 @lru_cache(maxsize=None)
