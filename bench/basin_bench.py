@@ -1,6 +1,6 @@
 """Issue 27, target 1: `basin` with its shortcuts against the full-horizon brute force, one command.
 
-    python bench/basin_bench.py [--grid 201] [--agreement-grid 101] [--pairs 1] [--json FILE]
+    python bench/basin_bench.py [--grid 201] [--agreement-grid 101] [--pairs 1] [--singles 0] [--json FILE]
 
 1. In this process (library API), the agreement grid (qube2, its default model and LQR, 5 s, RK4
    at 1 ms): the map with every cell run to t_final (``early_exit=False``, the brute force) and with
@@ -11,7 +11,13 @@
    the labels of the two compared cell by cell, and the 1-minute load average before each run
    (the machine is shared: on a loaded machine the CPU time is the steadier number).
 
-The JSON goes to stdout (and to FILE with --json). About 1 minute on two idle cores.
+3. With ``--singles N``: N more whole-process runs with the shortcuts, each beside one with the
+   figures drawn in the command's own process (``FURUTAGEN_FIGURE_PROCESSES=1``) instead of by the
+   drawer processes (`furutagen.output.figure_pool`): how many of the N stay under the target.
+
+The processes run with their bytecode cached (PYTHONDONTWRITEBYTECODE unset, as an installed
+package has it). The JSON goes to stdout (and to FILE with --json). About 1 minute on two idle
+cores, plus about 10 s per single.
 """
 import argparse
 import datetime
@@ -61,9 +67,10 @@ def agreement(grid):
             "load_after": os.getloadavg()[0]}
 
 
-def whole_process(args):
+def whole_process(args, **extra_env):
     load = os.getloadavg()[0]
-    env = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    env = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""), **extra_env}
+    env.pop("PYTHONDONTWRITEBYTECODE", None)
     proc = subprocess.run(["/usr/bin/time", "-f", "TIME %e %U %S", *args], capture_output=True, text=True,
                           check=False, env=env)
     if proc.returncode != 0:
@@ -90,6 +97,8 @@ def main():
     ap.add_argument("--pairs", type=int, default=1)
     ap.add_argument("--grid", type=int, default=201)
     ap.add_argument("--agreement-grid", type=int, default=101)
+    ap.add_argument("--singles", type=int, default=0,
+                    help="whole-process runs with the shortcuts, drawer processes against in-process figures")
     ap.add_argument("--json", help="also write the results here")
     a = ap.parse_args()
     res = {"date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
@@ -132,6 +141,19 @@ def main():
         "load_at_start": res["load_at_start"],
         "note": "the wall target is about an idle two-core machine: compare load_at_start and the runs' "
                 "load_before with the core count"}
+    singles = []
+    for i in range(a.singles):
+        pooled = whole_process([*cmd, "--grid", str(a.grid), "--out", f"{tmp}/p{i}"])
+        here = whole_process([*cmd, "--grid", str(a.grid), "--out", f"{tmp}/h{i}"], FURUTAGEN_FIGURE_PROCESSES="1")
+        singles.append({"drawer_processes": pooled, "in_process": here})
+        print(json.dumps(singles[-1]), file=sys.stderr, flush=True)
+    if singles:
+        walls = [s_["drawer_processes"]["wall_s"] for s_ in singles]
+        here = [s_["in_process"]["wall_s"] for s_ in singles]
+        res["singles"] = {"runs": singles, "drawer_processes_wall_s": {"median": statistics.median(walls),
+                                                                       "min": min(walls), "max": max(walls)},
+                          "in_process_wall_s": {"median": statistics.median(here), "min": min(here), "max": max(here)},
+                          "under_target": f"{sum(w <= TARGET_WALL_S for w in walls)} of {len(walls)}"}
     text = json.dumps(res, indent=2)
     print(text)
     if a.json:
