@@ -196,12 +196,15 @@ class FigurePool:
         self.close()
         return False
 
-    def close(self):
-        """Stop the drawer (at once: it may still be importing matplotlib) and reap it."""
+    def close(self, finished: bool = False):
+        """Reap the drawer: ``finished`` (it has replied) lets it exit by itself for a moment;
+        otherwise it is stopped at once (it may still be importing matplotlib)."""
         if self._proc is None:
             return
         proc, self._proc = self._proc, None
         self._conn.close()
+        if finished:
+            proc.join(timeout=2.0)
         if proc.is_alive():
             proc.terminate()
         proc.join()
@@ -213,6 +216,7 @@ class FigurePool:
             self.close()
             return {}
         if self._proc is not None:
+            status = None
             try:
                 self._conn.send(jobs)
                 status, payload = self._conn.recv()
@@ -221,7 +225,7 @@ class FigurePool:
             except Exception as exc:    # noqa: BLE001 - a job that does not pickle: drawn here
                 status, payload = "error", f"the figures could not be sent ({type(exc).__name__}: {exc})"
             finally:
-                self.close()
+                self.close(finished=status == "ok")
             if status == "ok":
                 return {job.name: payload[job.name] for job in jobs}
             self.note = payload
