@@ -162,3 +162,27 @@ def test_an_interrupted_simulate_leaves_no_drawer(tmp_path, signum):
         time.sleep(0.05)
     assert not any(_alive(p) for p in drawers)
     assert not (tmp_path / "run").exists()
+
+
+def test_no_signal_reaches_a_drawer_before_its_own_handlers(tmp_path):
+    """A command that raises on SIGTERM (the CLI does) starts and at once leaves a pool, many
+    times: the drawer, killed right after the fork, must never run the command's handler (whose
+    exception would unwind the forked copy of the command's stack: a clone running on)."""
+    import subprocess
+
+    script = tmp_path / "cycle.py"
+    script.write_text(
+        "import os, signal, sys\n"
+        "from furutagen.output.figure_pool import FigurePool\n"
+        "class Terminated(BaseException): pass\n"
+        "def handler(signum, frame): raise Terminated()\n"
+        "signal.signal(signal.SIGTERM, handler)\n"
+        "for i in range(int(sys.argv[1])):\n"
+        "    FigurePool(parts=2).__enter__().close()\n"
+        "print('end', os.getpid(), flush=True)\n")
+    root = Path(__file__).resolve().parents[1]
+    proc = subprocess.run([sys.executable, str(script), "150"], capture_output=True, text=True, timeout=300,
+                          env=dict(os.environ, PYTHONPATH=str(root)))
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert proc.stdout.count("end") == 1, proc.stdout          # one process ended the loop: no clone
+    assert "Terminated" not in proc.stderr, proc.stderr[-2000:]

@@ -74,11 +74,19 @@ def processes() -> int:
     return max(1, min(4, len(os.sched_getaffinity(0))))
 
 
+#: Blocked in the command while it forks the drawer, unblocked in the drawer once it has its own
+#: handlers (`_drawer_signals`): a signal in between would otherwise run the command's handler in
+#: the new process, which raises, and the exception would unwind the forked copy of the command's
+#: stack before multiprocessing's bootstrap has it (a clone of the command, running on).
+_FORK_SIGNALS = {signal.SIGINT, signal.SIGTERM}
+
+
 def _drawer_signals():
     # the command answers SIGINT/SIGTERM and then stops this process; a drawer must neither
     # print a KeyboardInterrupt traceback nor run the command's SIGTERM handler
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, _FORK_SIGNALS)
 
 
 def _draw_shared(jobs, counter) -> dict[str, bytes]:
@@ -174,8 +182,11 @@ class FigurePool:
     the command starts and left when it ends, whatever the exit; `render` once."""
 
     def __init__(self, enabled: bool = True, parts: int | None = None):
+        import threading
+
         self.parts = processes() if parts is None else parts
-        self.enabled = enabled and self.parts > 1
+        # a forked drawer sets its signal handlers, which Python allows on the main thread only
+        self.enabled = enabled and self.parts > 1 and threading.current_thread() is threading.main_thread()
         self._proc = None
         self._conn = None
         self.note = None            # why the figures were drawn in the command's process, if they were
@@ -188,7 +199,11 @@ class FigurePool:
             self._conn, child = ctx.Pipe()
             self._proc = ctx.Process(target=_first_drawer, args=(child, self._conn, self.parts),
                                      name="furutagen-figures")
-            self._proc.start()
+            previous = signal.pthread_sigmask(signal.SIG_BLOCK, _FORK_SIGNALS)
+            try:
+                self._proc.start()
+            finally:
+                signal.pthread_sigmask(signal.SIG_SETMASK, previous)   # a signal held meanwhile arrives now
             child.close()
         return self
 
@@ -206,7 +221,7 @@ class FigurePool:
         if finished:
             proc.join(timeout=2.0)
         if proc.is_alive():
-            proc.terminate()
+            proc.kill()        # it holds nothing to clean up; SIGKILL cannot be caught on the way
         proc.join()
 
     def render(self, jobs) -> dict[str, bytes]:
