@@ -190,19 +190,23 @@ def emit(text: str, out: str | None, quiet: bool = False):
         click.echo(f"wrote {out}", err=True)
 
 
-def parse_x0(text, convention=None):
-    """th0,th1,dth0,dth1 (numbers or pi expressions) in ``convention`` -> furutagen's state."""
+def parse_x0(text, convention=None, what="--x0"):
+    """th0,th1,dth0,dth1 (numbers or pi expressions) in ``convention`` -> furutagen's state;
+    ``what`` is the option's name in the messages (--x0, --from, --sim-x0)."""
     from furutagen.core.errors import InputError
     from furutagen.model.params import parse_number
     from furutagen.sim.simulation import validate_x0
 
     parts = [p for p in text.replace(" ", "").split(",")]
     if len(parts) != 4 or not all(parts):
-        raise InputError(f"--x0 expects four numbers th0,th1,dth0,dth1, got {text!r}")
-    values = validate_x0([parse_number(p, "--x0") for p in parts])
+        raise InputError(f"{what} expects four numbers th0,th1,dth0,dth1, got {text!r}")
+    try:
+        values = validate_x0([parse_number(p, what) for p in parts])
+    except InputError as exc:       # validate_x0 speaks of x0; say which option it was
+        raise InputError(f"{what}: {exc}") from None
     for name, v in zip(("th0", "th1"), values[:2]):
         if abs(v) > 2 * math.pi + 1e-9:     # 0,180,0,0: degrees typed for radians
-            click.echo(f"warning: --x0 {name} = {v:g} rad is more than a turn: degrees by mistake? "
+            click.echo(f"warning: {what} {name} = {v:g} rad is more than a turn: degrees by mistake? "
                        f"furutagen's angles are radians (hanging is pi: --x0 0,pi,0,0)", err=True)
     return tuple(convention.states_in(values).tolist()) if convention is not None else values
 
@@ -279,9 +283,14 @@ def design_kwargs(plant, convention, params_file=None, q_text=None, r_value=None
                   poles_text=None, friction_comp=None, swingup_sets=()) -> dict:
     """The design options as keyword arguments of `furutagen.control.make_controller` and
     `furutagen.control.controller_spec` (the gain converted from ``convention`` to furutagen's)."""
+    from furutagen.core.errors import InputError
+
     gain = None
     if gain_text is not None:
-        gain = [float(v) for v in convention.gain_in(parse_numbers(gain_text, "--gain", 4))]
+        typed = parse_numbers(gain_text, "--gain", 4)
+        if not all(math.isfinite(v) for v in typed):
+            raise InputError(f"--gain expects four finite numbers, got {gain_text!r}")
+        gain = [float(v) for v in convention.gain_in(typed)]
     return {"q": parse_numbers(q_text, "--q", 4) if q_text is not None else None, "r": r_value,
             "gain": gain, "poles": parse_poles(poles_text) if poles_text is not None else None,
             "friction_comp": friction_comp, "settings": swingup_settings(plant, params_file, swingup_sets)}

@@ -459,7 +459,9 @@ def control_trajopt(model, preset, params_file, sets, u_max, arm_limit, t_final,
     from furutagen.control import trajopt
     from furutagen.core.files import check_output_dir, write_folder
 
-    x0 = parse_x0(x_from)
+    x0 = parse_x0(x_from, what="--from")
+    if c_tables and not (math.isfinite(control_dt) and control_dt > 0):   # before the solve, not after it
+        raise InputError(f"--control-dt must be a sample time > 0, got {control_dt!r}")
     check_output_dir(out_dir)
     if not quiet:
         click.echo(f"optimising ({'minimum effort, T = %g s' % t_final if t_final else 'minimum time'}) ...",

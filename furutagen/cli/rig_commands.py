@@ -53,13 +53,16 @@ def sim_options(prefix: str):
     return deco
 
 
-def _sim_options(plant, conv, mapping, x0_text, delay, latency, noise, seed, speed):
+def _sim_options(plant, conv, mapping, x0_text, delay, latency, noise, seed, speed, option_prefix="--sim-"):
+    """``option_prefix``: how the command spells the options in its messages (run's --sim-x0,
+    rig's --x0)."""
     from furutagen.rig.devices import SimOptions
 
-    x0 = parse_x0(x0_text, conv) if x0_text is not None else (0.0, math.pi, 0.0, 0.0)
+    x0 = (parse_x0(x0_text, conv, what=f"{option_prefix}x0") if x0_text is not None
+          else (0.0, math.pi, 0.0, 0.0))
     return SimOptions(x0=tuple(x0), counts_per_rev=tuple(mapping.counts_per_rev), signs=tuple(mapping.signs),
                       zeros=tuple(mapping.zeros), delay=delay, latency=latency, noise=noise, seed=seed,
-                      speed=speed)
+                      speed=speed, option_prefix=option_prefix)
 
 
 def _speed(text, device_kind):
@@ -217,6 +220,8 @@ def run(model, preset, params_file, sets, convention, device_spec, controller, g
         raise InputError("--gain applies to --controller lqr")
     if not (math.isfinite(control_dt) and 1e-5 <= control_dt <= 1.0):
         raise InputError(f"--control-dt must lie in [1e-5, 1] s, got {control_dt!r}")
+    if not (math.isfinite(reply_timeout) and 0 < reply_timeout <= 10):
+        raise InputError(f"--reply-timeout must lie in (0, 10] s, got {reply_timeout!r}")
     if kind != "sim" and (sim_sets or sim_x0 or sim_delay or sim_latency or sim_noise):
         raise InputError("the --sim-* options apply to --device sim")
     signal = _read_input(input_file) if input_file is not None else None
@@ -390,7 +395,7 @@ def rig(model, preset, params_file, sets, convention, pty, sim_x0, sim_delay, si
     conv = get_convention(convention)
     mapping = _mapping(conv, counts_per_rev, encoder_sign, zero)
     options = _sim_options(plant, conv, mapping, sim_x0, sim_delay, sim_latency, sim_noise, sim_seed,
-                           _speed(str(speed), "rig"))
+                           _speed(str(speed), "rig"), option_prefix="--")
     options.check()
 
     def announce(path):

@@ -49,7 +49,18 @@ def parse_scheduler(text: str | None):
         if not 1 <= workers <= 256:
             raise InputError(f"--scheduler local:N needs 1 <= N <= 256, got {workers}")
         return ("local", workers)
-    if text.startswith(("tcp://", "tls://", "inproc://")) and len(text) > 6:
+    if text.startswith(("tcp://", "tls://")):
+        from urllib.parse import urlsplit
+
+        parts = urlsplit(text)
+        try:
+            port = parts.port
+        except ValueError:          # not a number, or beyond 65535
+            port = None
+        if not parts.hostname or port is None or port < 1 or parts.path not in ("", "/"):
+            raise InputError(f"--scheduler {text!r}: expected tcp://HOST:PORT with PORT in 1-65535")
+        return ("address", text)
+    if text.startswith("inproc://") and len(text) > 9:
         return ("address", text)
     raise InputError(f"--scheduler expects tcp://HOST:PORT or local[:N], got {text!r}")
 
@@ -104,6 +115,7 @@ def _run_dask(fn, tasks, todo, sched, retries, arrived, timeout, results):
                                    host="127.0.0.1", dashboard_address=None, silence_logs=40)
             client = Client(cluster, timeout=timeout)
         else:
+            _check_scheduler(sched[1], timeout)
             client = Client(sched[1], timeout=timeout)
     except (OSError, TimeoutError) as exc:
         if cluster is not None:
@@ -128,6 +140,35 @@ def _run_dask(fn, tasks, todo, sched, retries, arrived, timeout, results):
         client.close()
         if cluster is not None:
             cluster.close()
+
+
+def _check_scheduler(address: str, timeout: float) -> None:
+    """Connect to ``address`` and exchange distributed's handshake within ``timeout`` s.
+
+    ``distributed.Client`` bounds the TCP connect but not the handshake that follows it: a port
+    where something else listens (a web server) made it wait forever, and a service that answers
+    with other bytes made it read them as a frame length (a MemoryError for exabytes). This
+    probe bounds both and says what it found; a `SolverError` (exit 1) either way."""
+    import asyncio
+
+    from distributed.comm import connect
+
+    async def handshake():
+        # connect() gives up on the TCP connect itself after `timeout` (an OSError saying so);
+        # the outer bound, a little later, catches a handshake that never comes
+        comm = await asyncio.wait_for(connect(address, timeout=timeout), 1.5 * timeout + 1.0)
+        await comm.close()
+
+    try:
+        asyncio.run(handshake())
+    except TimeoutError:
+        raise SolverError(f"cannot reach the Dask scheduler {address}: something listens there but sent "
+                          f"no Dask handshake within {1.5 * timeout + 1.0:g} s") from None
+    except OSError as exc:
+        raise SolverError(f"cannot reach the Dask scheduler {address}: {exc}") from None
+    except Exception as exc:        # garbage for a handshake: MemoryError, msgpack's errors, ...
+        raise SolverError(f"{address} is not a Dask scheduler: its reply is not distributed's "
+                          f"handshake ({type(exc).__name__})") from None
 
 
 def throughput_note(runs: int, wall: float) -> str:

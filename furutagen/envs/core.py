@@ -319,6 +319,9 @@ class Setup:
         self.arm_limit = math.inf if arm is None else _positive("arm_limit", arm, "rad")
         if not (isinstance(task.arm_penalty, (int, float)) and math.isfinite(task.arm_penalty)):
             raise InputError(f"arm_penalty must be a finite number, got {task.arm_penalty!r}")
+        w = task.effort_weight
+        if isinstance(w, bool) or not (isinstance(w, (int, float)) and math.isfinite(w) and w >= 0):
+            raise InputError(f"effort_weight must be a finite number >= 0, got {w!r}")
         if convention not in CONVENTIONS:
             raise InputError(f"convention must be one of {', '.join(CONVENTIONS)}, got {convention!r}")
         self.convention = convention

@@ -84,9 +84,11 @@ class Fit:
 
 
 def parse_free(text: str, plant) -> list[str]:
-    names = [n.strip() for n in text.split(",") if n.strip()]
-    if not names:
+    names = [n.strip() for n in text.split(",")]
+    if not any(names):
         raise InputError("--free needs at least one parameter name, e.g. --free I1,b1")
+    if not all(names):
+        raise InputError(f"--free has an empty name in {text!r}: NAME,NAME,... e.g. --free I1,b1")
     for n in names:
         if n not in PARAM_NAMES:
             raise InputError(f"--free: unknown parameter {n!r}; fittable: {', '.join(FITTABLE)}")

@@ -119,7 +119,7 @@ def read_log(path: str | Path, convention=None, pendulum_zero: str = "upright") 
     if len(bad):
         line = rows[bad[0] + 2][0]
         raise InputError(f"log {where} line {line}: times must be strictly increasing (repeated or "
-                         f"decreasing t = {t[bad[0] + 1]!r})")
+                         f"decreasing t = {float(t[bad[0] + 1]):.10g} s)")
     if len(t) < MIN_SAMPLES:
         raise InputError(f"log {where} has {len(t)} samples: too short to fit (at least {MIN_SAMPLES})")
     theta = data[:, 1:3]

@@ -161,12 +161,14 @@ class SimOptions:
     seed: int = 1
     speed: float | None = None               # None: as fast as possible; else RealClock(speed)
     extra: dict = field(default_factory=dict)
+    #: how the options are spelled on the command line: run's --sim-delay, rig's --delay
+    option_prefix: str = "--sim-"
 
     def check(self):
         for name in ("delay", "latency", "noise"):
             v = getattr(self, name)
             if not (math.isfinite(v) and 0 <= v <= 10):
-                raise InputError(f"--sim-{name} must lie in [0, 10], got {v!r}")
+                raise InputError(f"{self.option_prefix}{name} must lie in [0, 10], got {v!r}")
 
 
 class SimDevice(Device):

@@ -52,6 +52,9 @@ from furutagen.sim.torque import Segment
 CAPTURE_ANGLE = math.radians(2.0)   # the basin's "captured": |wrap(theta1)| < 2 deg
 CAPTURE_RATE = 0.5                  # and |dtheta1| < 0.5 rad/s
 DEFAULT_CONTROL_DT = 0.002          # s: 500 Hz, a rate every Furuta rig's microcontroller holds
+#: A closed loop whose state leaves |x| <= this (rad, rad/s; the bound validate_x0 puts on a
+#: sensible state) has diverged: a run goes on only to spend millions of solver steps on it.
+DIVERGED = 1e6
 
 
 PYTHON_ENGINES = ("idas", "cvodes", "scipy", "pinocchio")
@@ -226,6 +229,9 @@ def closed_loop(plant, controller, x0, t_final: float, engine: str = "idas",
     wall = time.perf_counter() - start
     if not np.all(np.isfinite(X)):
         raise SolverError(f"{engine}: the closed loop became non-finite")
+    far = np.nonzero(np.max(np.abs(X), axis=1) > DIVERGED)[0]
+    if len(far):
+        raise diverged(controller, x0, t[far[0]], X[far[0]])
     tau = plant.torque(U, X[:, 2])
     energy = np.array(plant.casadi.energy.map(len(t))(X.T, plant.params.vector())).reshape(-1)
     stats["samples"] = len(t) - 1
@@ -301,9 +307,23 @@ def _run_python(plant, controller, encoders, estimator, x0, t, engine, method, r
         _, state, st = runner.integrate(state, a, b, Segment(a, b, U[k]), np.array([b]))
         for key, v in st.items():
             stats[key] = stats.get(key, 0) + int(v)
+        if not np.all(np.abs(state) <= DIVERGED):     # also a nan
+            raise diverged(controller, x0, b, state)
+        if stats.get("steps", 0) > max_steps:         # --max-steps bounds the whole run
+            raise SolverError(f"{engine}: the closed loop took more than --max-steps {max_steps} solver "
+                              f"steps by t = {b:.6g} s (of {t[-1]:.6g} s)")
         if progress and k % 200 == 0:
             progress(b / t[-1])
     return X, U, modes, stats, {"u_ff": U_ff, "estimate": X_hat}
+
+
+def diverged(controller, x0, t, state) -> SolverError:
+    """The error of a closed loop whose state left ``|x| <= DIVERGED`` at time ``t``."""
+    shown = ", ".join(f"{v:.3g}" for v in np.asarray(state, dtype=float))
+    start = ", ".join(f"{v:.4g}" for v in x0)
+    return SolverError(f"the closed loop diverged: the state reached ({shown}) at t = {t:.4g} s, beyond "
+                       f"{DIVERGED:g} rad, rad/s; the {controller.kind} controller is far outside the "
+                       f"range it holds from x0 = ({start})")
 
 
 def summarize(plant, controller, encoders, t, X, U, modes) -> dict:
