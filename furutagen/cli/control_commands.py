@@ -47,7 +47,7 @@ def _floats(text, what, n=None):
     return [parse_number(p, what) for p in parts]
 
 
-@control.command("lqr")
+@control.command("lqr", short_help="LQR gain about the upright, with its margins.")
 @model_options
 @urdf_option
 @convention_option
@@ -115,7 +115,7 @@ def _write_loop_plots(plots_dir, plant, design, conv):
     click.echo(f"wrote the loop's figures to {plots_dir}", err=True)
 
 
-@control.command("place")
+@control.command("place", short_help="Pole placement about the upright.")
 @model_options
 @convention_option
 @click.option("--poles", "poles_text", required=True, metavar="P1,P2,P3,P4",
@@ -150,7 +150,7 @@ def control_place(model, preset, params_file, sets, convention, poles_text, dt, 
     emit("\n".join(lines) + "\n", out)
 
 
-@control.command("kalman")
+@control.command("kalman", short_help="Steady-state Kalman filter and its LQG pair.")
 @model_options
 @convention_option
 @click.option("--control-dt", "dt", type=float, default=None, help="Sample time, s (default 0.002).")
@@ -158,7 +158,7 @@ def control_place(model, preset, params_file, sets, convention, poles_text, dt, 
               help="Counts per revolution of both encoders (the measurement noise (2 pi / N)^2 / 12).")
 @click.option("--process-noise", type=float, default=None,
               help="Standard deviation of the white acceleration disturbance, rad/s^2 "
-                   "[default: furutagen.control.estimators.DEFAULT_PROCESS_NOISE].")
+                   "[default: 5, furutagen.control.estimators.DEFAULT_PROCESS_NOISE].")
 @u_max_option
 @click.option("--format", "fmt", type=click.Choice(["text", "json"]), default="text", show_default=True,
               help="text or json.")
@@ -201,7 +201,7 @@ def control_kalman(model, preset, params_file, sets, convention, dt, encoder_cou
     emit("\n".join(lines) + "\n", out)
 
 
-@control.command("swingup")
+@control.command("swingup", short_help="The energy swing-up's settings.")
 @model_options
 @convention_option
 @u_max_option
@@ -409,7 +409,7 @@ def montecarlo(model, preset, params_file, sets, controller, trajectory_file, nm
                f"(95 % CI {100 * lo:.1f}-{100 * hi:.1f} %); wrote {len(paths)} files to {out_dir}", err=True)
 
 
-@control.command("trajopt")
+@control.command("trajopt", short_help="Optimise a swing-up trajectory (IPOPT).")
 @model_options
 @click.option("--u-max", "u_max", type=float, required=True,
               help="Input bound of the trajectory, in the plant's unit (also the plant's limit unless "

@@ -23,8 +23,10 @@ def check_optimal_options(controller, trajectory_file, nmpc_horizon, nmpc_max_it
     """The options of `optimal_options` against --controller, and ``designed`` (any design option given)."""
     from furutagen.core.errors import InputError
 
-    if (trajectory_file is not None) != (controller == "trajectory"):
-        raise InputError("--controller trajectory needs --trajectory FILE (and --trajectory needs it)")
+    if controller == "trajectory" and trajectory_file is None:
+        raise InputError("--controller trajectory needs --trajectory FILE (control trajopt's trajectory.json)")
+    if trajectory_file is not None and controller != "trajectory":
+        raise InputError("--trajectory FILE is tracked by --controller trajectory; give that controller")
     if controller != "nmpc" and (nmpc_horizon is not None or nmpc_max_iter is not None):
         raise InputError("--nmpc-horizon and --nmpc-max-iter need --controller nmpc")
     if controller in OPTIMAL_KINDS and designed:

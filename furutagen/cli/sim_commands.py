@@ -70,7 +70,7 @@ from furutagen.cli.optimal import check_optimal_options, optimal_options
                    "sample times.")
 @optimal_options
 @click.option("--control-dt", type=float, default=None,
-              help="Controller sample time, s (default 0.002).")
+              help="Controller sample time, s (default 0.002; nmpc 0.01).")
 @click.option("--encoder-counts", type=int, default=None,
               help="Encoders of N counts per revolution: with --controller the controller measures "
                    "the quantised angles (velocities estimated from them); open loop, DIR/"

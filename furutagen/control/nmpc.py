@@ -54,11 +54,13 @@ class NMPCSettings:
 
     def validate(self) -> "NMPCSettings":
         if not (math.isfinite(self.dt) and 1e-4 <= self.dt <= 0.2):
-            raise InputError(f"NMPC dt must be in [1e-4, 0.2] s, got {self.dt!r}")
-        for name, lo, hi in (("horizon", 2, 400), ("substeps", 1, 20), ("max_iter", 1, 200)):
+            raise InputError(f"NMPC dt (--control-dt) must be in [1e-4, 0.2] s, got {self.dt!r}")
+        # the command-line spelling too: simulate's --nmpc-horizon sets horizon
+        for name, lo, hi, option in (("horizon", 2, 400, " (--nmpc-horizon)"), ("substeps", 1, 20, ""),
+                                     ("max_iter", 1, 200, " (--nmpc-max-iter)")):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
-                raise InputError(f"NMPC {name} must be an integer in [{lo}, {hi}], got {v!r}")
+                raise InputError(f"NMPC {name}{option} must be an integer in [{lo}, {hi}], got {v!r}")
         if len(self.q) != 4 or not all(math.isfinite(v) and v >= 0 for v in self.q):
             raise InputError(f"NMPC q must be four weights >= 0, got {self.q!r}")
         if not (self.r > 0 and self.terminal >= 0 and self.arm_limit > 0):
