@@ -244,3 +244,24 @@ def test_help_defaults_are_the_code_defaults():
     assert f"default: {DEFAULT_PROCESS_NOISE:g}," in kalman     # was the constant's name alone
     dt = help_of(main.commands["simulate"], "--control-dt")
     assert f"default {DEFAULT_CONTROL_DT:g}; nmpc {NMPCSettings().dt:g}" in dt
+
+
+def test_a_trajectory_of_the_other_model_is_refused(tmp_path):
+    # was: a trajectory optimised on qube2's rigid model was tracked on --model paper (the two
+    # share every parameter name and value, so the parameter check passed)
+    from furutagen.cli.common import resolve_plant
+
+    rigid = resolve_plant("rigid", "qube2", None, (), quiet=True)
+    n = 4
+    data = {"t": [0.1 * k for k in range(n + 1)], "x": [[0.0, math.pi, 0.0, 0.0]] * (n + 1), "u": [0.0] * n,
+            "objective": 0.4, "objective_kind": "minimum time", "u_max": 4.0, "arm_limit": None,
+            "solver": {"status": "Solve_Succeeded", "success": True, "iterations": 1, "wall_time_s": 0.1},
+            "transcription": {"substeps_per_interval": 10}, "effort_weight": 0.001,
+            "plant": {"model": "rigid", "actuator": rigid.actuator}, "params": rigid.params.as_dict()}
+    traj = tmp_path / "trajectory.json"
+    traj.write_text(json.dumps(data))
+    out = tmp_path / "s"
+    r = invoke("simulate", "--preset", "qube2", "--model", "paper", "--u-max", "4", "--controller", "trajectory",
+               "--trajectory", traj, "--t-final", "0.2", "--no-plots", "--out", out)
+    one_error(r, 2, "optimised for the rigid model", "paper")
+    assert not out.exists()

@@ -49,6 +49,12 @@ def load_trajectory(path, plant):
     if not isinstance(data, dict):
         raise InputError(f"--trajectory {path!r} is not a trajectory.json object")
     traj = Trajectory.from_json(data)
+    made = data.get("plant") if isinstance(data.get("plant"), dict) else {}
+    # the parameters alone do not tell the models apart: paper and rigid share every name
+    for key, have in (("model", plant.model), ("actuator", plant.actuator)):
+        if key in made and made[key] != have:
+            raise InputError(f"--trajectory {path!r} was optimised for the {made[key]} {key}, this plant's is "
+                             f"{have}; give the same --model/--preset")
     mine = plant.params.as_dict()
     differ = [k for k, v in traj.params.items() if k != "u_max" and k in mine
               and not math.isclose(float(v), mine[k], rel_tol=1e-12, abs_tol=0.0)]
