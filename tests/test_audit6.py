@@ -265,3 +265,19 @@ def test_a_trajectory_of_the_other_model_is_refused(tmp_path):
                "--trajectory", traj, "--t-final", "0.2", "--no-plots", "--out", out)
     one_error(r, 2, "optimised for the rigid model", "paper")
     assert not out.exists()
+
+
+def test_an_empty_fmu_identifier_is_refused(tmp_path):
+    # was: --identifier "" built the FMU under the default identifier
+    out = tmp_path / "m.fmu"
+    one_error(invoke("fmu", "--preset", "qube2", "--identifier", "", "--out", out), 2, "model identifier")
+    assert not out.exists()
+
+
+def test_run_refuses_process_noise_without_its_estimator(tmp_path):
+    # was: run --process-noise -1 with the default diff estimator ran, the option doing nothing
+    # (simulate already refused it)
+    out = tmp_path / "run"
+    one_error(invoke("run", "--preset", "qube2", "--controller", "lqr", "--process-noise", "-1", "--quiet",
+                     "--out", out), 2, "--process-noise", "--estimator")
+    assert not out.exists()

@@ -265,7 +265,7 @@ def fmu_sources(plant, x0=None, kind: str = "both", method: str = "rk4", dt: flo
     from furutagen.codegen.cbuild import MODEL_SOURCES
 
     x0 = tuple(float(v) for v in (PRESET_INFO[plant.preset].x0 if x0 is None else x0))
-    identifier = identifier or _identifier(plant)
+    identifier = _identifier(plant) if identifier is None else identifier   # "" is refused, not the default
     _check(plant, x0, kind, method, dt, rtol, atol, identifier, controller)
     generated = codegen.generate(plant, controller=controller)
     names = list(MODEL_SOURCES) + list(HEADERS) + (list(CONTROL_FILES) if controller else [])

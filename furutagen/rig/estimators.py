@@ -29,6 +29,8 @@ def make_estimator(kind: str, plant, dt: float, counts: int | None = None, proce
     if kind not in ESTIMATORS:
         raise InputError(f"unknown --estimator {kind!r}; known: {', '.join(ESTIMATORS)}")
     if kind == "diff":
+        if process_noise is not None:     # as simulate says: an option that would do nothing
+            raise InputError("--process-noise sets the kalman or ekf estimator's noise: give --estimator")
         return FilteredDifference(dt, **options)
     from furutagen.control.estimators import make_estimator as control_estimator
 
