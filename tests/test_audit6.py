@@ -281,3 +281,11 @@ def test_run_refuses_process_noise_without_its_estimator(tmp_path):
     one_error(invoke("run", "--preset", "qube2", "--controller", "lqr", "--process-noise", "-1", "--quiet",
                      "--out", out), 2, "--process-noise", "--estimator")
     assert not out.exists()
+
+
+def test_codegen_nmpc_names_an_option_codegen_has(tmp_path):
+    # was: "give --u-max", an option codegen does not have
+    assert not any("--u-max" in p.opts for p in main.commands["codegen"].params if isinstance(p, click.Option))
+    out = tmp_path / "gen"
+    one_error(invoke("codegen", "--nmpc", "--out", out), 2, "--set u_max=U")
+    assert not out.exists()

@@ -124,7 +124,7 @@ def build_problem(plant, settings: NMPCSettings | None = None, name: str = "furu
     s = (settings or NMPCSettings()).validate()
     u_max = float(plant.params.u_max)
     if not math.isfinite(u_max):
-        raise InputError("NMPC needs a finite input limit: give --u-max")
+        raise InputError("NMPC needs a finite input limit: give --u-max (codegen: --set u_max=U)")
     phi = rk4_interval(plant, s.substeps)
     pnum = ca.MX.sym("params", len(optimisation_params(plant)))   # the plant's values, at run time
     N = s.horizon
