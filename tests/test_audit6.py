@@ -18,6 +18,8 @@ from furutagen.core.errors import InputError, SolverError
 
 
 def invoke(*args):
+    # the commands that draw figures are given --no-plots below: each of these runs fails on its input
+    # at once, and would otherwise fork the figure drawer (output.figure_pool) only to stop it
     return CliRunner().invoke(main, [str(a) for a in args])
 
 
@@ -104,9 +106,10 @@ def test_rig_names_its_own_options(option, value, named):
 
 
 def test_run_names_sim_x0(tmp_path):
-    one_error(invoke("run", "--preset", "qube2", "--controller", "lqr", "--sim-x0", "1,2", "--quiet",
+    one_error(invoke("run", "--no-plots", "--preset", "qube2", "--controller", "lqr", "--sim-x0", "1,2", "--quiet",
                      "--out", tmp_path / "r"), 2, "--sim-x0")
-    one_error(invoke("run", "--preset", "qube2", "--controller", "lqr", "--sim-x0", "nan,0,0,0", "--quiet",
+    one_error(invoke("run", "--no-plots", "--preset", "qube2", "--controller", "lqr", "--sim-x0", "nan,0,0,0",
+                     "--quiet",
                      "--out", tmp_path / "r"), 2, "--sim-x0", "finite")
 
 
@@ -114,12 +117,14 @@ def test_run_names_sim_x0(tmp_path):
 
 def test_trajopt_names_from_and_checks_control_dt_before_solving(tmp_path):
     out = tmp_path / "tj"
-    one_error(invoke("control", "trajopt", "--preset", "qube2", "--u-max", "4", "--from", "1,2", "--out", out),
+    one_error(invoke("control", "trajopt", "--no-plots", "--preset", "qube2", "--u-max", "4", "--from", "1,2",
+                     "--out", out),
               2, "--from")
-    one_error(invoke("control", "trajopt", "--preset", "qube2", "--u-max", "4", "--from", "nan,0,0,0",
+    one_error(invoke("control", "trajopt", "--no-plots", "--preset", "qube2", "--u-max", "4", "--from", "nan,0,0,0",
                      "--out", out), 2, "--from", "finite")
     # was: refused only after the optimisation (about 10 s of IPOPT); the solver never runs now
-    r = invoke("control", "trajopt", "--preset", "qube2", "--u-max", "4", "--c-tables", "--control-dt", "0",
+    r = invoke("control", "trajopt", "--no-plots", "--preset", "qube2", "--u-max", "4", "--c-tables",
+               "--control-dt", "0",
                "--out", out)
     one_error(r, 2, "--control-dt")
     assert "optimising" not in r.output and not out.exists()
@@ -131,16 +136,17 @@ def test_trajectory_without_its_controller_says_which_to_give(tmp_path):
     traj = tmp_path / "trajectory.json"
     traj.write_text(json.dumps({"t": [0.0]}))
     # was: "--controller trajectory needs --trajectory FILE" when --trajectory was given
-    one_error(invoke("simulate", "--preset", "qube2", "--controller", "lqr", "--trajectory", traj,
+    one_error(invoke("simulate", "--no-plots", "--preset", "qube2", "--controller", "lqr", "--trajectory", traj,
                      "--out", tmp_path / "s"), 2, "give that controller")
-    one_error(invoke("simulate", "--preset", "qube2", "--controller", "trajectory", "--out", tmp_path / "s"),
+    one_error(invoke("simulate", "--no-plots", "--preset", "qube2", "--controller", "trajectory",
+                     "--out", tmp_path / "s"),
               2, "needs --trajectory FILE")
 
 
 @pytest.mark.parametrize("option, value", [("--nmpc-horizon", "0"), ("--nmpc-max-iter", "-3"),
                                            ("--control-dt", "nan")])
 def test_nmpc_settings_name_their_options(option, value, tmp_path):
-    one_error(invoke("simulate", "--preset", "qube2", "--controller", "nmpc", option, value,
+    one_error(invoke("simulate", "--no-plots", "--preset", "qube2", "--controller", "nmpc", option, value,
                      "--out", tmp_path / "s"), 2, option)
 
 
@@ -149,7 +155,7 @@ def test_nmpc_settings_name_their_options(option, value, tmp_path):
 @pytest.mark.parametrize("convention", ["furutagen", "quanser"])
 def test_a_non_finite_gain_is_named_as_typed(convention, tmp_path):
     # was: "got [nan, nan, nan, nan]" for nan,1,1,1 (the convention's conversion spread the nan)
-    one_error(invoke("simulate", "--preset", "qube2", "--controller", "lqr", "--gain", "nan,1,1,1",
+    one_error(invoke("simulate", "--no-plots", "--preset", "qube2", "--controller", "lqr", "--gain", "nan,1,1,1",
                      "--convention", convention, "--out", tmp_path / "s"), 2, "'nan,1,1,1'")
 
 
@@ -278,7 +284,8 @@ def test_run_refuses_process_noise_without_its_estimator(tmp_path):
     # was: run --process-noise -1 with the default diff estimator ran, the option doing nothing
     # (simulate already refused it)
     out = tmp_path / "run"
-    one_error(invoke("run", "--preset", "qube2", "--controller", "lqr", "--process-noise", "-1", "--quiet",
+    one_error(invoke("run", "--no-plots", "--preset", "qube2", "--controller", "lqr", "--process-noise", "-1",
+                     "--quiet",
                      "--out", out), 2, "--process-noise", "--estimator")
     assert not out.exists()
 
