@@ -23,8 +23,10 @@ def check_optimal_options(controller, trajectory_file, nmpc_horizon, nmpc_max_it
     """The options of `optimal_options` against --controller, and ``designed`` (any design option given)."""
     from furutagen.core.errors import InputError
 
-    if (trajectory_file is not None) != (controller == "trajectory"):
-        raise InputError("--controller trajectory needs --trajectory FILE (and --trajectory needs it)")
+    if controller == "trajectory" and trajectory_file is None:
+        raise InputError("--controller trajectory needs --trajectory FILE (control trajopt's trajectory.json)")
+    if trajectory_file is not None and controller != "trajectory":
+        raise InputError("--trajectory FILE is tracked by --controller trajectory; give that controller")
     if controller != "nmpc" and (nmpc_horizon is not None or nmpc_max_iter is not None):
         raise InputError("--nmpc-horizon and --nmpc-max-iter need --controller nmpc")
     if controller in OPTIMAL_KINDS and designed:
@@ -47,6 +49,12 @@ def load_trajectory(path, plant):
     if not isinstance(data, dict):
         raise InputError(f"--trajectory {path!r} is not a trajectory.json object")
     traj = Trajectory.from_json(data)
+    made = data.get("plant") if isinstance(data.get("plant"), dict) else {}
+    # the parameters alone do not tell the models apart: paper and rigid share every name
+    for key, have in (("model", plant.model), ("actuator", plant.actuator)):
+        if key in made and made[key] != have:
+            raise InputError(f"--trajectory {path!r} was optimised for the {made[key]} {key}, this plant's is "
+                             f"{have}; give the same --model/--preset")
     mine = plant.params.as_dict()
     differ = [k for k, v in traj.params.items() if k != "u_max" and k in mine
               and not math.isclose(float(v), mine[k], rel_tol=1e-12, abs_tol=0.0)]
