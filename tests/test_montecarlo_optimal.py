@@ -133,10 +133,10 @@ def test_unphysical_draws_are_failed_runs_not_run():
     (["--controller", "nmpc", "--jobs", "2"], "--jobs must be 1"),
     (["--controller", "trajectory", "--trajectory", "unread.json", "--jobs", "3"], "--jobs must be 1"),
     (["--controller", "trajectory"], "needs --trajectory FILE"),
-    (["--controller", "lqr", "--trajectory", "x.json"], "needs --trajectory FILE"),
+    (["--controller", "lqr", "--trajectory", "x.json"], "is tracked by --controller trajectory"),
     (["--controller", "swingup", "--nmpc-horizon", "8"], "need --controller nmpc"),
     (["--controller", "nmpc", "--q", "1,1,1,1"], "do not apply to --controller nmpc"),
-    (["--controller", "nmpc", "--nmpc-horizon", "1"], "horizon must be an integer"),
+    (["--controller", "nmpc", "--nmpc-horizon", "1"], "--nmpc-horizon) must be an integer"),
     (["--controller", "trajectory", "--trajectory", "missing.json"], "--trajectory"),
 ])
 def test_bad_combinations_exit_2(tmp_path, extra, message):
