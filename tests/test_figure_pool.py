@@ -103,6 +103,20 @@ def test_a_job_that_does_not_pickle_is_drawn_here(no_new_children):
     assert drawn == figure_pool.draw_all(jobs)
 
 
+def test_no_process_to_be_had_draws_here(monkeypatch, no_new_children):
+    """fork failing (a process limit, EAGAIN) costs the parallel drawing, not the command."""
+    def refuse():
+        raise BlockingIOError(11, "Resource temporarily unavailable")
+
+    monkeypatch.setattr(os, "fork", refuse)
+    jobs = _jobs()[:2]
+    with FigurePool(parts=2) as pool:
+        drawn = pool.render(jobs)
+    assert "no drawer process" in pool.note
+    monkeypatch.undo()
+    assert drawn == figure_pool.draw_all(jobs)
+
+
 def test_only_furutagen_figure_modules_can_be_named():
     with pytest.raises(ValueError, match="furutagen.output.plots"):
         figure_pool.draw(FigureJob("x.png", "os:getcwd"))

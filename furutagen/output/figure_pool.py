@@ -202,6 +202,10 @@ class FigurePool:
             previous = signal.pthread_sigmask(signal.SIG_BLOCK, _FORK_SIGNALS)
             try:
                 self._proc.start()
+            except OSError as exc:       # no process to be had (a process limit): draw here
+                self._proc = None
+                self._conn.close()
+                self.note = f"no drawer process could be started ({exc})"
             finally:
                 signal.pthread_sigmask(signal.SIG_SETMASK, previous)   # a signal held meanwhile arrives now
             child.close()
