@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 from matplotlib.figure import Figure
 
-from furutagen.output.labels import STATE_INDEX, STATE_LABELS  # noqa: F401 - the figures name them so
+from furutagen.output.labels import STATE_LABELS
 
 #: Resolution of every figure file, dots per inch.
 DPI = 110

@@ -16,7 +16,7 @@ from furutagen.sim.simulation import SimulationResult, compare, simulate
 
 #: The paper's Figure 5 snapshot times, s.
 FIGURE5_TIMES = (0.0, 0.212227, 0.798791, 1.22854, 3.33321, 5.0)
-STATES = ("theta0", "theta1", "dtheta0", "dtheta1")
+STATES = tuple(STATE_INDEX)     # in state order
 COMPARE_CHOICES = ("paper", "rigid", "pinocchio", "pinocchio:paper", "pinocchio:rigid",
                    "idas", "cvodes", "scipy", "c")
 
@@ -98,7 +98,10 @@ def render(result: SimulationResult, others: list[SimulationResult], plots_on: b
 def figure_jobs(result: SimulationResult, others: list[SimulationResult]) -> list:
     """The figures of a run (and of its comparisons) as `FigureJob` objects, in file order.
 
-    The run figures have fixed layouts (`plots.TIME_MARGINS`): each renders once, uncropped.
+    The run figures have fixed layouts (`plots.TIME_MARGINS`): each renders once, uncropped. The
+    weights are their drawing costs relative to a one-axes time plot, rounded from one warm
+    measurement (closed loop 0.23 s, motor input 0.14 s, poses 0.10 s, a state 0.07 s): they only
+    order the drawers' shared list.
     """
     from furutagen.output.figure_pool import FigureJob
 

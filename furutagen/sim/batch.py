@@ -16,7 +16,8 @@ import numpy as np
 from furutagen.core.errors import InputError, SolverError
 from furutagen.model.params import PARAM_NAMES, Params
 from furutagen.sim import engines
-from furutagen.sim.results import C_METHODS, DEFAULT_MAX_STEPS, default_tolerances, output_grid, validate_x0
+from furutagen.sim.results import (C_METHODS, DEFAULT_MAX_STEPS, MAX_STATE, default_tolerances, output_grid,
+                                   validate_x0)
 from furutagen.sim.torque import Torque, parse_torque
 
 
@@ -165,7 +166,7 @@ def simulate_batch(x0s, params: Params | list | None = None, plant="paper", u=No
         raise InputError(f"chunk_runs must be an integer >= 1, got {chunk_runs!r}")
     if on_failure not in ("raise", "record"):
         raise InputError(f"on_failure must be 'raise' or 'record', got {on_failure!r}")
-    bad = ~np.all(np.isfinite(X0) & (np.abs(X0) <= 1e6), axis=1)
+    bad = ~np.all(np.isfinite(X0) & (np.abs(X0) <= MAX_STATE), axis=1)
     if bad.any():
         validate_x0(X0[np.argmax(bad)])   # its message names the values
     X0 = np.broadcast_to(X0, (runs, 4)).copy()

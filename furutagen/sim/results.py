@@ -154,6 +154,11 @@ class SimulationResult:
         return "t,theta0,theta1,u\n" + "\n".join(rows) + "\n"
 
 
+#: The largest |state| entry furutagen treats as physical (rad, rad/s): a larger x0 is refused,
+#: and a closed loop that reaches one has diverged (`furutagen.sim.closed_loop`).
+MAX_STATE = 1e6
+
+
 def validate_x0(x0) -> tuple:
     try:
         values = tuple(float(v) for v in x0)
@@ -163,8 +168,8 @@ def validate_x0(x0) -> tuple:
         raise InputError(f"x0 must have 4 values (theta0, theta1, dtheta0, dtheta1), got {len(values)}")
     if not all(math.isfinite(v) for v in values):
         raise InputError(f"x0 values must be finite, got {list(values)}")
-    if max(abs(v) for v in values) > 1e6:
-        raise InputError(f"x0 values must be physically sensible (|value| <= 1e6 rad, rad/s), "
+    if max(abs(v) for v in values) > MAX_STATE:
+        raise InputError(f"x0 values must be physically sensible (|value| <= {MAX_STATE:g} rad, rad/s), "
                          f"got {list(values)}")
     return values
 
