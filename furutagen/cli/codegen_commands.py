@@ -3,8 +3,9 @@ from __future__ import annotations
 
 import click
 
-from furutagen.cli.common import (convention_option, design_kwargs, design_options, get_convention, handle_errors,
-                                  model_options, parse_x0, plant_label, resolve_plant)
+from furutagen.cli.common import (any_design_option, convention_option, design_kwargs, design_options,
+                                  get_convention, handle_errors, model_options, parse_x0, plant_label,
+                                  resolve_plant)
 from furutagen.cli.group import main
 
 
@@ -157,7 +158,7 @@ def fmu(model, preset, params_file, sets, out, kind, x0, method, dt, rtol, atol,
 
     if controller is None and control_dt is not None:
         raise InputError("--control-dt is the sample time of --controller: give --controller lqr|swingup")
-    designed = any(v is not None for v in (q_text, r_value, gain_text, poles_text, friction_comp)) or swingup_sets
+    designed = any_design_option(q_text, r_value, gain_text, poles_text, friction_comp, swingup_sets)
     if controller is None and designed:
         raise InputError("the design options shape the closed loop: give --controller lqr|swingup")
     conv = get_convention(convention)

@@ -232,6 +232,11 @@ def design_options(fn):
     return fn
 
 
+def any_design_option(q_text, r_value, gain_text, poles_text, friction_comp, swingup_sets) -> bool:
+    """Whether any option of `design_options` was given."""
+    return any(v is not None for v in (q_text, r_value, gain_text, poles_text, friction_comp)) or bool(swingup_sets)
+
+
 def parse_numbers(text, what, n=None):
     """Comma-separated numbers (pi expressions allowed)."""
     from furutagen.core.errors import InputError

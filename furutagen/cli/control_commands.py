@@ -7,6 +7,7 @@ import sys
 import click
 
 from furutagen.cli.common import (
+    any_design_option,
     build_controller,
     design_options,
     closed_loop_options,
@@ -368,7 +369,7 @@ def montecarlo(model, preset, params_file, sets, controller, trajectory_file, nm
     from furutagen.core.executor import Progress, parse_scheduler
 
     vary = parse_vary(varies)
-    designed = any(v is not None for v in (q_text, r_value, gain_text, poles_text, friction_comp)) or swingup_sets
+    designed = any_design_option(q_text, r_value, gain_text, poles_text, friction_comp, swingup_sets)
     check_optimal_options(controller, trajectory_file, nmpc_horizon, nmpc_max_iter, designed)
     parse_scheduler(scheduler)
     if controller in OPTIMAL_KINDS:

@@ -6,6 +6,7 @@ import sys
 import click
 
 from furutagen.cli.common import (
+    any_design_option,
     build_controller,
     design_options,
     convention_option,
@@ -113,7 +114,7 @@ def simulate(model, preset, params_file, sets, urdf_file, convention, x0, torque
     from furutagen.sim.budget import check_points
 
     check_points(1001 if points is None else points, max_points)
-    designed = any(v is not None for v in (q_text, r_value, gain_text, poles_text, friction_comp)) or swingup_sets
+    designed = any_design_option(q_text, r_value, gain_text, poles_text, friction_comp, swingup_sets)
     check_optimal_options(controller, trajectory_file, nmpc_horizon, nmpc_max_iter, designed)
     if controller is None:
         # --encoder-counts alone is the open-loop encoder log (DIR/encoder_log.csv)
