@@ -151,7 +151,7 @@ def test_simulate_writes_the_same_figures_with_and_without_the_pool(tmp_path, mo
         res = CliRunner().invoke(main, [*args, "--out", str(tmp_path / n)])
         assert res.exit_code == 0, res.output
         out[n] = {p.name: p.read_bytes() for p in (tmp_path / n).iterdir() if p.suffix == ".png"}
-    assert set(out["1"]) == {"control.png", "input.png", "theta0.png", "theta1.png", "dtheta0.png",
+    assert set(out["1"]) == {"control.png", "theta0.png", "theta1.png", "dtheta0.png",
                              "dtheta1.png", "poses.png"}
     assert out["1"] == out["2"]
 

@@ -443,9 +443,22 @@ def test_simulate_figures_name_the_preset_and_model_run_and_control_png_shows_th
     t = np.linspace(0, 1, 11)
     fig = plots.closed_loop(t, np.zeros(11), ["swing"] * 11, np.zeros(11), 0.02, 10.0, "V",
                             theta1=np.full(11, np.pi), swing_limit=5.0)
-    assert len(fig.axes) == 4 and "θ₁" in fig.axes[0].get_ylabel()
+    assert len(fig.axes) == 3 and "θ₁" in fig.axes[0].get_ylabel()
     legend = [x.get_text() for x in fig.axes[1].get_legend().get_texts()]
     assert any("±10 V" in x for x in legend) and any("swing limit ±5 V" in x for x in legend)
+    # one mode all along: nothing shaded, no shading in the legend
+    assert not any("shaded" in x.get_text() for x in fig.axes[0].get_legend().get_texts())
+    # a voltage input adds the torque panel; a run that changes mode shades its catch samples
+    modes = ["swing"] * 6 + ["catch"] * 5
+    fig = plots.closed_loop(t, np.zeros(11), modes, np.zeros(11), 0.02, 10.0, "V",
+                            theta1=np.full(11, np.pi), tau=np.zeros(11))
+    assert [ax.get_ylabel() for ax in fig.axes] == ["θ₁ [rad]", "input u [V]", "torque τ [N m]", "energy E [J]"]
+    top = [x.get_text() for x in fig.axes[0].get_legend().get_texts()]
+    assert "shaded: catch (balancing); unshaded: swing" in top
+    for ax in fig.axes:                 # the shading spans the catch samples only, on every panel
+        (shade,) = ax.collections
+        xs = np.concatenate([path.vertices[:, 0] for path in shade.get_paths()])
+        assert np.isclose(xs.min(), t[6]) and np.isclose(xs.max(), t[-1])
 
 
 def test_identify_figure_has_the_input_panel_and_a_readable_residual_panel():

@@ -107,7 +107,7 @@ def test_swingup_catches_and_holds_and_identify_recovers_the_sims_parameters(tmp
     assert s["peak_u"] <= 5.0 and s["timing"]["missed_deadlines"] == 0
     log = read_log(out / "log.csv")
     assert log.n == 4001 and np.all(np.abs(log.u) <= 5.0)
-    for f in ("control.png", "theta1.png", "input.png", "poses.png"):
+    for f in ("control.png", "theta1.png", "poses.png"):
         assert (out / f).stat().st_size > 5000
     fit = invoke("identify", *QUBE, "--data", out / "log.csv", "--free", "b0,b1,I1", "--encoder-counts", 2048,
                  "--format", "json", "--quiet")

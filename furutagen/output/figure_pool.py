@@ -122,14 +122,30 @@ def _helper(jobs, counter, conn):
     _reply(conn, lambda: _draw_shared(jobs, counter))
 
 
+def _import_drawing():
+    """Import matplotlib and the drawing modules with the cyclic garbage collector off, then
+    freeze what they made: nothing of it is garbage, and a frozen object is never scanned
+    again, so the drawers' own collections (figures are cycles of artists) look at their
+    figures only. The import and the drawing each take about a tenth less."""
+    import gc
+
+    gc.disable()
+    try:
+        import furutagen.output.control_plots  # noqa: F401
+        import furutagen.output.plots  # noqa: F401
+    finally:
+        gc.freeze()
+        gc.enable()
+
+
 def _warm_until(conn):
     """Import matplotlib, then draw throw-away figures of the common kind (title, ticks,
     legend, a curve) until the jobs arrive: every drawer forked from here starts with
     matplotlib's caches filled (fonts, glyphs, text layouts), and a cold figure costs about
     twice a warm one. The warm-up only fills time the drawer would wait anyway."""
+    _import_drawing()
     import numpy as np
 
-    import furutagen.output.control_plots  # noqa: F401
     from furutagen.output import plots
 
     t = np.linspace(0.0, 3.0, 301)
@@ -189,6 +205,8 @@ class FigurePool:
         self.enabled = enabled and self.parts > 1 and threading.current_thread() is threading.main_thread()
         self._proc = None
         self._conn = None
+        self._jobs = []             # submitted, not yet collected
+        self._sent = False          # the drawers have them
         self.note = None            # why the figures were drawn in the command's process, if they were
 
     def __enter__(self):
@@ -228,24 +246,45 @@ class FigurePool:
             proc.kill()        # it holds nothing to clean up; SIGKILL cannot be caught on the way
         proc.join()
 
-    def render(self, jobs) -> dict[str, bytes]:
-        """File name -> PNG bytes of every job, in the jobs' order."""
-        jobs = list(jobs)
+    def submit(self, jobs) -> None:
+        """Hand ``jobs`` to the drawers, which start at once; `collect` has the files. The
+        command computes its other files in between (the drawers need only the jobs)."""
+        self._jobs = list(jobs)
+        self._sent = False
+        if self._proc is None or not self._jobs:
+            return
+        try:
+            self._conn.send(self._jobs)
+            self._sent = True
+        except (EOFError, OSError) as exc:
+            self.note = f"the drawing process was lost ({exc})"
+        except Exception as exc:    # noqa: BLE001 - a job that does not pickle: drawn here
+            self.note = f"the figures could not be sent ({type(exc).__name__}: {exc})"
+        if not self._sent:
+            self.close()
+
+    def collect(self) -> dict[str, bytes]:
+        """File name -> PNG bytes of every submitted job, in the jobs' order; drawn here if the
+        drawers could not (`note` says why)."""
+        jobs, self._jobs = self._jobs, []
         if not jobs:
             self.close()
             return {}
-        if self._proc is not None:
+        if self._sent:
+            self._sent = False
             status = None
             try:
-                self._conn.send(jobs)
                 status, payload = self._conn.recv()
             except (EOFError, OSError) as exc:
                 status, payload = "error", f"the drawing process was lost ({exc})"
-            except Exception as exc:    # noqa: BLE001 - a job that does not pickle: drawn here
-                status, payload = "error", f"the figures could not be sent ({type(exc).__name__}: {exc})"
             finally:
                 self.close(finished=status == "ok")
             if status == "ok":
                 return {job.name: payload[job.name] for job in jobs}
             self.note = payload
         return draw_all(jobs)
+
+    def render(self, jobs) -> dict[str, bytes]:
+        """File name -> PNG bytes of every job, in the jobs' order (`submit`, then `collect`)."""
+        self.submit(jobs)
+        return self.collect()

@@ -137,31 +137,46 @@ def motor_input(t, u, tau, title="Motor voltage and the torque it gives on the a
     return fig
 
 
-def closed_loop(t, u, mode, energy, energy_ref, u_max, unit, title="Closed loop: input, mode and energy",
-                theta1=None, swing_limit=None):
-    """Panels sharing time: the pendulum angle theta1 (N,) rad wrapped to (-pi, pi] (if given),
-    the applied input u (N,) with the limits drawn (``u_max``; the swing-up's ``swing_limit``
-    while pumping, if given and below it), the mode (N,) of str, the pendulum's energy (N,) J
-    against its reference (the upright at rest is 0 J)."""
+def _spans(t, flags) -> list[tuple[float, float]]:
+    """(start, width) of each run of true ``flags`` (N,) over the samples t (N,), each sample
+    holding until the next (the last one to t[-1])."""
     import numpy as np
 
-    panels = 4 if theta1 is not None else 3
-    fig = Figure(figsize=(7, 8.2 if theta1 is not None else 6.4))
+    on = np.asarray(flags, dtype=np.int8)
+    edges = np.flatnonzero(np.diff(np.concatenate(([0], on, [0]))))
+    ends = np.minimum(edges[1::2], len(t) - 1)
+    return [(float(t[a]), float(t[b] - t[a])) for a, b in zip(edges[::2], ends)]
+
+
+def closed_loop(t, u, mode, energy, energy_ref, u_max, unit, title="Closed loop: input and energy",
+                theta1=None, swing_limit=None, tau=None):
+    """Panels sharing time: the pendulum angle theta1 (N,) rad wrapped to (-pi, pi] (if given),
+    the applied input u (N,) with the limits drawn (``u_max``; the swing-up's ``swing_limit``
+    while pumping, if given and below it), the motor torque tau (N,) N m (if given: a voltage
+    input), the pendulum's energy (N,) J against its reference (the upright at rest is 0 J).
+
+    ``mode`` (N,) of str is the controller's mode at each sample. Where a run has more than
+    one, the samples in "catch" (the balance controller engaged) are shaded on every panel:
+    one collection per panel, not a panel of its own.
+    """
+    import numpy as np
+    from matplotlib.patches import Patch
+
+    ratios = ([2] if theta1 is not None else []) + [2] + ([2] if tau is not None else []) + [2]
+    fig = Figure(figsize=(7, 2.05 * len(ratios)))
     _margins(fig, *TIME_MARGINS)
     fig.subplots_adjust(hspace=0.12)
-    axes = fig.subplots(panels, 1, sharex=True,
-                        gridspec_kw={"height_ratios": ([2] if theta1 is not None else []) + [2, 1, 2]})
+    axes = list(fig.subplots(len(ratios), 1, sharex=True))
+    axes[0].set_title(title, y=TITLE_Y)
     if theta1 is not None:
-        ax_a = axes[0]
+        ax_a = axes.pop(0)
         wrapped = np.angle(np.exp(1j * np.asarray(theta1, dtype=float)))
         shown = wrapped.copy()
         shown[1:][np.abs(np.diff(wrapped)) > np.pi] = np.nan     # no vertical line across the wrap
         ax_a.plot(t, shown, color="tab:red", lw=1.0, label="pendulum θ₁ (wrapped to (\N{MINUS SIGN}π, π])")
         angle_axis(ax_a, wrapped, "theta1")
         ax_a.set(ylabel="θ₁ [rad]")
-        ax_a.set_title(title, y=TITLE_Y)
-        axes = axes[1:]
-    ax_u, ax_m, ax_e = axes
+    ax_u = axes.pop(0)
     ax_u.step(t, u, where="post", color="tab:purple", label=f"applied input u [{unit}]")
     if np.isfinite(u_max):
         for sign in (1, -1):
@@ -172,18 +187,28 @@ def closed_loop(t, u, mode, energy, energy_ref, u_max, unit, title="Closed loop:
             ax_u.axhline(sign * swing_limit, color="tab:orange", ls=":", lw=0.9,
                          label=f"swing limit ±{swing_limit:g} {unit} (while pumping)" if sign > 0 else None)
     ax_u.set(ylabel=f"input u [{unit}]")
-    if theta1 is None:
-        ax_u.set_title(title, y=TITLE_Y)
-    catch = np.array([m == "catch" for m in mode], dtype=float)
-    ax_m.step(t, catch, where="post", color="tab:red", label="mode (0 swing, 1 catch: LQR)")
-    ax_m.set(ylabel="mode", yticks=[0, 1], yticklabels=["swing", "catch"], ylim=(-0.2, 1.2))
+    if tau is not None:
+        ax_t = axes.pop(0)
+        ax_t.plot(t, tau, color="tab:green", label="motor torque τ (with back-EMF)")
+        ax_t.set(ylabel="torque τ [N m]")
+    ax_e = axes.pop(0)
     ax_e.plot(t, energy, color="tab:blue", label="pendulum energy E")
     ax_e.axhline(energy_ref, color="tab:green", ls="--", lw=0.9, label="energy reference")
     ax_e.axhline(0.0, color="0.3", ls=":", lw=0.9, label="upright at rest (0 J)")
     ax_e.set(xlabel="time t [s]", ylabel="energy E [J]")
+    modes = list(dict.fromkeys(str(m) for m in mode))          # in order of first appearance
+    spans = _spans(t, [m == "catch" for m in mode]) if "catch" in modes and len(modes) > 1 else []
+    shade = bool(spans)
     for ax in fig.axes:
         ax.grid(alpha=0.3)
-        ax.legend(loc="upper right", fontsize=7)
+        if shade:
+            ax.broken_barh(spans, (0, 1), color="tab:green", alpha=0.08, lw=0, transform=ax.get_xaxis_transform())
+        handles, labels = ax.get_legend_handles_labels()
+        if shade and ax is fig.axes[0]:
+            others = ", ".join(m for m in modes if m != "catch")
+            handles.append(Patch(color="tab:green", alpha=0.2))
+            labels.append(f"shaded: catch (balancing); unshaded: {others}")
+        ax.legend(handles, labels, loc="upper right", fontsize=7)
     return fig
 
 

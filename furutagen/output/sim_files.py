@@ -69,6 +69,11 @@ def render(result: SimulationResult, others: list[SimulationResult], plots_on: b
     """
     import json
 
+    from furutagen.output.figure_pool import draw_all
+
+    jobs = figure_jobs(result, others) if plots_on else []
+    if pool is not None:
+        pool.submit(jobs)       # drawn while the other files are made
     files = {"trajectory.csv": result.to_csv(convention).encode(),
              "summary.json": (json.dumps(result.summary(convention), indent=2) + "\n").encode()}
     if getattr(result, "encoder_counts", None) is not None and result.controller is None:
@@ -77,13 +82,8 @@ def render(result: SimulationResult, others: list[SimulationResult], plots_on: b
         comparisons = [compare(result, o) for o in others]
         files["comparison.json"] = (json.dumps({"reference": _label(result),
                                                 "comparisons": comparisons}, indent=2) + "\n").encode()
-    if not plots_on:
-        return files
-    from furutagen.output.figure_pool import draw_all
-
-    jobs = figure_jobs(result, others)
-    files.update(pool.render(jobs) if pool is not None else draw_all(jobs))
-    if animate:
+    files.update(pool.collect() if pool is not None else draw_all(jobs))
+    if plots_on and animate:
         import tempfile
 
         from furutagen.output import plots
@@ -115,11 +115,13 @@ def figure_jobs(result: SimulationResult, others: list[SimulationResult]) -> lis
             t, result.u, result.mode, pendulum_energy(result.params, result.x[:, 1], result.x[:, 3]),
             settings.get("energy_ref", 0.0), result.params.u_max, result.plant.input_unit), dict(
             title=f"Closed loop ({result.controller['kind']}, sampled every {result.controller['dt']:g} s; "
-                  f"{_label(result)})", theta1=result.x[:, 1], swing_limit=settings.get("swing_limit")),
-            weight=3.0))
+                  f"{_label(result)})", theta1=result.x[:, 1], swing_limit=settings.get("swing_limit"),
+            tau=result.tau if result.plant.actuator == "dcmotor" else None), weight=3.0))
     # the paper's figure numbers only where the run is the paper's kind (open loop, torque input)
     paper_like = result.controller is None and result.plant.actuator == "torque"
-    if result.plant.actuator == "dcmotor":
+    if result.controller is not None:
+        pass                    # the input and the torque are panels of control.png
+    elif result.plant.actuator == "dcmotor":
         jobs.append(FigureJob("input.png", "motor_input", (t, result.u, result.tau), weight=2.0))
     else:
         jobs.append(FigureJob("torque.png", "torque", (t, result.tau), dict(
