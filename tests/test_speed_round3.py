@@ -75,3 +75,31 @@ def test_identify_gauss_newton_and_ipopt_agree_within_standard_errors():
         assert abs(fast.estimates[name] - slow.estimates[name]) < 1e-3 * slow.std_errors[name]
         assert fast.std_errors[name] == pytest.approx(slow.std_errors[name], rel=1e-6)
         assert abs(fast.estimates[name] - getattr(true.params, name)) < 4 * fast.std_errors[name]
+
+
+def test_only_the_command_line_process_sets_its_blas_threads_and_freezes_at_exit(monkeypatch):
+    """`Group.__call__` (the console script) runs OpenBLAS on one thread unless the user set it,
+    and skips the interpreter's last garbage collection by freezing every object at exit;
+    click's test runner calls `main` and must not freeze this test process (its cycles would
+    never be collected again)."""
+    import gc
+    import subprocess
+    import sys
+
+    from click.testing import CliRunner
+
+    from furutagen.cli import main
+
+    assert CliRunner().invoke(main, ["--version"]).exit_code == 0
+    assert gc.get_freeze_count() == 0
+    code = ("import atexit, gc, os, sys; from furutagen.cli import main\n"
+            "atexit.register(lambda: print('frozen', gc.get_freeze_count() > 0, os.environ['OPENBLAS_NUM_THREADS']))\n"
+            "main(['--version'])")
+    # registered before main's handler, so it runs after it (atexit is last in, first out)
+    for preset, seen in ((None, "1"), ("2", "2")):
+        if preset is None:
+            monkeypatch.delenv("OPENBLAS_NUM_THREADS", raising=False)
+        else:
+            monkeypatch.setenv("OPENBLAS_NUM_THREADS", preset)
+        out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+        assert "furutagen" in out and out.strip().endswith(f"frozen True {seen}")

@@ -17,6 +17,25 @@ class Group(click.Group):
     "Aborted!" with exit 1, or Python's death by SIGTERM.
     """
 
+    def __call__(self, *args, **kwargs):
+        # the command line as a process: the console script, ``python -m furutagen.cli``
+        # (click's test runner calls `main` instead, and a test process keeps its settings)
+        import atexit
+        import gc
+        import os
+
+        # One BLAS thread unless the user chose otherwise, set before numpy loads OpenBLAS (the
+        # commands import it in their bodies). The commands' matrices are small, their
+        # parallelism is processes (figure drawers, Dask workers), and OpenBLAS's idle pool
+        # threads spin: 0.3 CPU-s of a one-second `simulate`, taken from its figure drawers.
+        os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+        # Its end needs no search for garbage cycles: the interpreter's last collection walks
+        # every object sympy, CasADi and numpy made (about 40 ms of a one-second command) to
+        # free memory the process hands back anyway. Frozen objects are skipped; atexit runs
+        # this last (handlers run in reverse order).
+        atexit.register(gc.freeze)
+        return super().__call__(*args, **kwargs)
+
     def main(self, *args, **kwargs):
         from furutagen.cli.common import interrupted
 
