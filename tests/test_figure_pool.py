@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import os
 import signal
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -199,3 +200,17 @@ def test_no_signal_reaches_a_drawer_before_its_own_handlers(tmp_path):
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert proc.stdout.count("end") == 1, proc.stdout          # one process ended the loop: no clone
     assert "Terminated" not in proc.stderr, proc.stderr[-2000:]
+
+
+def test_a_drawers_import_puts_matplotlib_back_as_it_was():
+    """`_import_drawing` (run in a fresh process: it freezes that process's objects) skips the
+    artists' ``set()`` docstrings while it imports, then puts `matplotlib.artist.kwdoc` back and
+    the collector on; the figures it draws are the bytes of the command's process (above)."""
+    code = ("import gc, furutagen.output.figure_pool as fp\n"
+            "fp._import_drawing()\n"
+            "import matplotlib.artist as a, matplotlib.lines as l\n"
+            "print(a.kwdoc.__name__, gc.isenabled(), gc.get_freeze_count() > 0,\n"
+            "      'markevery' in a.kwdoc(l.Line2D), 'markevery' in (l.Line2D.set.__doc__ or 'markevery'))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
+    # kwdoc is matplotlib's again and works; the docstring written during the import was skipped
+    assert out == ["kwdoc", "True", "True", "True", "False"]

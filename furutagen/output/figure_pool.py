@@ -123,16 +123,33 @@ def _helper(jobs, counter, conn):
 
 
 def _import_drawing():
-    """Import matplotlib and the drawing modules with the cyclic garbage collector off, then
-    freeze what they made: nothing of it is garbage, and a frozen object is never scanned
-    again, so the drawers' own collections (figures are cycles of artists) look at their
-    figures only. The import and the drawing each take about a tenth less."""
+    """Import matplotlib and the drawing modules for a drawer, a process that only renders
+    PNGs and exits, in about two thirds of the usual time:
+
+    - matplotlib writes, as it defines each of its ~100 artist classes, the docstring of its
+      ``set()`` (`matplotlib.artist.kwdoc`, an inspection of every property): about 0.11 s of
+      its 0.37 s import. Nothing here reads a docstring, so `kwdoc` answers "" while the
+      drawing modules are imported, and is put back after. It touches no drawing (the same
+      bytes as the command's process, tested); were matplotlib to stop calling it, this would
+      only stop saving time.
+    - The cyclic garbage collector is off meanwhile, then everything imported is frozen:
+      nothing of it is garbage, and a frozen object is never scanned again, so the drawers'
+      own collections (figures are cycles of artists) look at their figures only. The import
+      and the drawing each take about a tenth less.
+    """
     import gc
 
     gc.disable()
     try:
-        import furutagen.output.control_plots  # noqa: F401
-        import furutagen.output.plots  # noqa: F401
+        import matplotlib.artist as artist
+
+        kwdoc, artist.kwdoc = artist.kwdoc, lambda _artist: ""
+        try:
+            import matplotlib.backends.backend_agg  # noqa: F401 - once here, not in every drawer
+            import furutagen.output.control_plots  # noqa: F401
+            import furutagen.output.plots  # noqa: F401
+        finally:
+            artist.kwdoc = kwdoc
     finally:
         gc.freeze()
         gc.enable()
