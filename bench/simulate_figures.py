@@ -1,6 +1,6 @@
 """Issue 27, target 4: `simulate --controller swingup` with its figures.
 
-    python bench/simulate_figures.py [--runs 5]
+    python bench/simulate_figures.py [--runs 5] [--against DIR]
 
 1. In process: `sim_files.render` of one closed-loop result with the fixed layouts (each figure
    drawn once) and the obvious alternative, every figure cropped tight (a measuring pass over
@@ -11,7 +11,9 @@
    command's process (``FURUTAGEN_FIGURE_PROCESSES=1``, the obvious way and what furutagen did
    before), with --no-plots, and on the default engine (idas) with figures; wall and user+sys CPU,
    the load average, and a fixed pure-Python loop timed in each round (this VM's speed moves by
-   tens of percent from minute to minute: compare rows of one round).
+   tens of percent from minute to minute: compare rows of one round). With ``--against DIR`` (a
+   checkout of another commit, e.g. ``git worktree add /tmp/before HEAD~3``), each round also runs
+   the same command on that tree (``PYTHONPATH=DIR``), interleaved: the change's effect, paired.
 
 The processes run with their bytecode cached (PYTHONDONTWRITEBYTECODE unset, as in an installed
 package): compiling furutagen's modules from source costs about 0.13 s per process.
@@ -42,7 +44,7 @@ def render_pair(runs):
             sim_files.render(r, [])
             out.append(time.process_time() - c0)
     plots.png = original
-    return statistics.median(fixed), statistics.median(tight)
+    return statistics.median(fixed), statistics.median(tight), len(sim_files.figure_jobs(r, []))
 
 
 def whole(args, env=None):
@@ -67,9 +69,10 @@ def probe() -> float:
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--runs", type=int, default=5)
+    ap.add_argument("--against", metavar="DIR", help="also run the tree at DIR (PYTHONPATH), interleaved")
     a = ap.parse_args()
-    fixed, tight = render_pair(3)
-    print(f"render (7 figures) in one process, CPU: fixed layouts {fixed:.2f} s, tight crops {tight:.2f} s "
+    fixed, tight, count = render_pair(3)
+    print(f"render ({count} figures) in one process, CPU: fixed layouts {fixed:.2f} s, tight crops {tight:.2f} s "
           f"({tight / fixed:.2f}x)")
     tmp = tempfile.mkdtemp(prefix="sim-fig-")
     env = {k: v for k, v in os.environ.items() if k not in ("PYTHONDONTWRITEBYTECODE", "FURUTAGEN_FIGURE_PROCESSES")}
@@ -81,9 +84,15 @@ def main():
     rows = {"figures, drawer processes": [], "figures, in the command's process": [], "no-plots": [],
             "idas engine, figures": []}
     probes, ratios = [], []
+    if a.against:
+        against = dict(env, PYTHONPATH=os.path.abspath(a.against))
+        rows[f"figures, the tree at {a.against}"] = []
+        whole([*cmd, "--out", f"{tmp}/w"], against)        # warm its bytecode
     for i in range(a.runs):
         probes.append(probe())
         rows["figures, drawer processes"].append(whole([*cmd, "--out", f"{tmp}/f{i}"], env))
+        if a.against:
+            rows[f"figures, the tree at {a.against}"].append(whole([*cmd, "--out", f"{tmp}/a{i}"], against))
         rows["figures, in the command's process"].append(whole([*cmd, "--out", f"{tmp}/s{i}"], serial))
         ratios.append(rows["figures, in the command's process"][-1][0] / rows["figures, drawer processes"][-1][0])
         rows["no-plots"].append(whole([*cmd, "--no-plots", "--out", f"{tmp}/n{i}"], env))
