@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import click
 
-from furutagen.cli.common import (any_design_option, convention_option, design_kwargs, design_options,
+from furutagen.cli.common import (any_design_option, control_dt_help, convention_option, design_kwargs, design_options,
                                   get_convention, handle_errors, model_options, parse_x0, plant_label,
                                   resolve_plant)
 from furutagen.cli.group import main
@@ -137,8 +137,7 @@ def _refuse_another_model(out_dir, manifest_text: str) -> None:
 @click.option("--controller", type=click.Choice(["lqr", "swingup"]), default=None,
               help="Export the closed loop: furutagen's controller (default design for the plant) sampled "
                    "inside the FMU; inputs theta0_ref and u_ff, outputs u (applied) and mode.")
-@click.option("--control-dt", default=None, type=float,
-              help="The controller's sample time, s (default 0.002, furutagen.control's).")
+@click.option("--control-dt", default=None, type=float, help=control_dt_help(what="The controller's sample time, s"))
 @convention_option
 @design_options
 @handle_errors
@@ -152,7 +151,9 @@ def fmu(model, preset, params_file, sets, out, kind, x0, method, dt, rtol, atol,
     importFMU("FILE.fmu").
     """
     from furutagen.core.errors import InputError
+    from furutagen.core.files import check_output_file
 
+    check_output_file(out, suffixes=(".fmu",))   # FMI tools open an FMU by its name: refused before any work
     plant = resolve_plant(model, preset, params_file, sets)
     from furutagen.interop.fmu import controller_spec, write_fmu
 

@@ -138,10 +138,22 @@ def with_u_max(sets, u_max):
     return sets if u_max is None else (*sets, f"u_max={u_max!r}")
 
 
-def closed_loop_options(fn):
-    """--control-dt and --u-max of the closed-loop batch commands (basin, montecarlo)."""
-    return click.option("--control-dt", type=float, default=None,
-                        help="Controller sample time, s (default 0.002).")(u_max_option(fn))
+def control_dt_help(optimal: bool = False, what: str = "Controller sample time, s") -> str:
+    """The --control-dt help with the defaults the code uses (`furutagen.sim.control_rates`); with
+    ``optimal`` (the command has --controller nmpc and trajectory) also theirs."""
+    from furutagen.sim.control_rates import DEFAULT_CONTROL_DT, NMPC_CONTROL_DT
+
+    extra = (f"; nmpc {NMPC_CONTROL_DT:g}; trajectory the nearest to {DEFAULT_CONTROL_DT:g} that divides "
+             "its knot interval") if optimal else ""
+    return f"{what} (default {DEFAULT_CONTROL_DT:g}{extra})."
+
+
+def closed_loop_options(optimal: bool = False):
+    """--control-dt and --u-max of the closed-loop batch commands (basin; montecarlo with ``optimal``)."""
+    def deco(fn):
+        return click.option("--control-dt", type=float, default=None,
+                            help=control_dt_help(optimal))(u_max_option(fn))
+    return deco
 
 
 def scale_options(fn):

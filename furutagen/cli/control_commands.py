@@ -11,6 +11,7 @@ from furutagen.cli.common import (
     build_controller,
     design_options,
     closed_loop_options,
+    control_dt_help,
     convention_option,
     emit,
     get_convention,
@@ -26,6 +27,7 @@ from furutagen.cli.common import (
 )
 from furutagen.cli.group import main
 from furutagen.cli.optimal import OPTIMAL_KINDS, build_optimal_controller, check_optimal_options, optimal_options
+from furutagen.sim.control_rates import DEFAULT_CONTROL_DT, NMPC_CONTROL_DT
 
 
 @main.group()
@@ -154,7 +156,7 @@ def control_place(model, preset, params_file, sets, convention, poles_text, dt, 
 @control.command("kalman", short_help="Steady-state Kalman filter and its LQG pair.")
 @model_options
 @convention_option
-@click.option("--control-dt", "dt", type=float, default=None, help="Sample time, s (default 0.002).")
+@click.option("--control-dt", "dt", type=float, default=None, help=control_dt_help(what="Sample time, s"))
 @click.option("--encoder-counts", type=int, default=2048, show_default=True,
               help="Counts per revolution of both encoders (the measurement noise (2 pi / N)^2 / 12).")
 @click.option("--process-noise", type=float, default=None,
@@ -251,7 +253,7 @@ def control_swingup(model, preset, params_file, sets, convention, u_max, fmt):
 @click.option("--dtheta1", "dtheta1_range", default=None,
               help="Range LO,HI of the initial pendulum rate, rad/s (default +-2.5 omega_0).")
 @click.option("--t-final", default=5.0, show_default=True, type=float, help="Length of each run, s.")
-@closed_loop_options
+@closed_loop_options()
 @click.option("--method", type=click.Choice(["rk4", "dopri", "idas"]), default="rk4", show_default=True,
               help="Generated-C integrator of each sample interval (rk4 at 1 ms).")
 @click.option("--full-horizon", is_flag=True,
@@ -325,8 +327,8 @@ def basin(model, preset, params_file, sets, convention, controller, grid, theta1
 @click.option("--controller", type=click.Choice(["lqr", "swingup", "trajectory", "nmpc"]), default="lqr",
               show_default=True,
               help="The controller, designed once for the nominal plant: trajectory tracks --trajectory "
-                   "(TVLQR, then LQR), nmpc is the generated-C NMPC (sampled every 0.01 s unless "
-                   "--control-dt); these two run one run after another (or with --scheduler in worker "
+                   "(TVLQR, then LQR), nmpc is the generated-C NMPC (sampled every "
+                   f"{NMPC_CONTROL_DT:g} s unless --control-dt); these two run one run after another (or with --scheduler in worker "
                    "processes).")
 @optimal_options
 @click.option("--vary", "varies", multiple=True, required=True, metavar="NAME=KIND:A:B",
@@ -339,7 +341,7 @@ def basin(model, preset, params_file, sets, convention, controller, grid, theta1
               "lqr, hanging with a 0.05 rad offset for swingup, the trajectory's start for trajectory, "
               "hanging at rest for nmpc.")
 @click.option("--t-final", default=8.0, show_default=True, type=float, help="Length of each run, s.")
-@closed_loop_options
+@closed_loop_options(optimal=True)
 @scale_options
 @click.option("--out", "out_dir", default="montecarlo", show_default=True, type=click.Path(file_okay=False),
               help="Output folder: montecarlo.json, runs.npz, montecarlo.png.")
@@ -374,8 +376,10 @@ def montecarlo(model, preset, params_file, sets, controller, trajectory_file, nm
     parse_scheduler(scheduler)
     if controller in OPTIMAL_KINDS:
         check_sequential(controller, scheduler, jobs)      # before the NMPC's C is built
+    from furutagen.control.controllers import BALANCE_START
+
     state = parse_x0(x0) if x0 is not None else (
-        (0.0, 0.1, 0.0, 0.0) if controller == "lqr" else (0.0, math.pi - 0.05, 0.0, 0.0)
+        BALANCE_START if controller == "lqr" else (0.0, math.pi - 0.05, 0.0, 0.0)
         if controller == "swingup" else (0.0, math.pi, 0.0, 0.0))
     check_output_dir(out_dir)
     if controller in OPTIMAL_KINDS:
@@ -426,7 +430,7 @@ def montecarlo(model, preset, params_file, sets, controller, trajectory_file, nm
 @click.option("--substeps", type=int, default=None, help="RK4 steps per interval [default: 10].")
 @click.option("--c-tables", is_flag=True,
               help="Also write the TVLQR gain schedule that tracks it as C tables (furuta_tvlqr.c/.h).")
-@click.option("--control-dt", type=float, default=0.002, show_default=True,
+@click.option("--control-dt", type=float, default=DEFAULT_CONTROL_DT, show_default=True,
               help="Target sample time of the tracking TVLQR (--c-tables), s; the samples fall on the knots.")
 @click.option("--out", "out_dir", default="trajopt", show_default=True, type=click.Path(file_okay=False),
               help="Output folder: trajectory.json, input.csv, trajectory.png.")

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import click
 
-from furutagen.cli.common import handle_errors, model_options, parse_x0, resolve_plant, u_max_option, with_u_max
+from furutagen.cli.common import control_dt_help, handle_errors, model_options, parse_x0, resolve_plant, u_max_option, with_u_max
 from furutagen.cli.group import main
 
 TARGET_CHOICES = ("cortex-m4f", "cortex-m7", "cortex-m33", "host")
@@ -19,7 +19,7 @@ TARGET_CHOICES = ("cortex-m4f", "cortex-m7", "cortex-m33", "host")
               help="The project folder (sources, Makefile, the built image, SIZE.json, README.md).")
 @click.option("--controller", type=click.Choice(["swingup", "lqr"]), default="swingup", show_default=True,
               help="The controller the loop runs (furutagen's design for the plant).")
-@click.option("--control-dt", type=float, default=None, help="Sample time, s (default 0.002).")
+@click.option("--control-dt", type=float, default=None, help=control_dt_help(what="Sample time, s"))
 @click.option("--encoder-counts", type=int, default=2048, show_default=True,
               help="Encoder counts per revolution (the QUBE-Servo 2: 2048).")
 @click.option("--pil", is_flag=True, help="Run the image in the loop (qemu-system-arm; the host integrates "

@@ -65,9 +65,10 @@ def identify(model, preset, params_file, sets, convention, data_file, free_text,
     free = parse_free(free_text, plant)
     check_time_step(plant, log)   # before the progress line: a refused log prints one line
     check_log(plant, log, conv.name, pendulum_zero)
-    for path in (out, figure):
-        if path is not None:
-            check_output_file(path)
+    if out is not None:
+        check_output_file(out)
+    if figure is not None:
+        check_output_file(figure, suffixes=(".png",), option="--figure")   # PNG bytes, whatever the name
     if not quiet:
         click.echo(f"fitting {', '.join(free)} to {log.n} samples ({log.t[-1] - log.t[0]:g} s) ...", err=True)
     fit = fit_log(plant, log, free, encoder_counts, node_every, max_time=max_time, check_signs=False)

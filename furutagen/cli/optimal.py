@@ -73,7 +73,9 @@ def build_optimal_controller(plant, kind, engine, control_dt, trajectory_file, h
         from furutagen.control.tvlqr import trajectory_controller
 
         traj = load_trajectory(trajectory_file, plant)
-        return trajectory_controller(plant, traj, 0.002 if control_dt is None else control_dt)
+        from furutagen.sim.control_rates import DEFAULT_CONTROL_DT
+
+        return trajectory_controller(plant, traj, DEFAULT_CONTROL_DT if control_dt is None else control_dt)
     from dataclasses import replace
 
     from furutagen.control.nmpc import NMPCController, NMPCSettings, build_problem

@@ -16,6 +16,7 @@ from furutagen.cli.common import (
     with_u_max,
 )
 from furutagen.cli.group import main
+from furutagen.sim.control_rates import DEFAULT_CONTROL_DT
 
 #: Exit code of a run ended by SIGINT or SIGTERM (output zeroed, log complete).
 EXIT_INTERRUPTED = 130
@@ -63,6 +64,16 @@ def _sim_options(plant, conv, mapping, x0_text, delay, latency, noise, seed, spe
     return SimOptions(x0=tuple(x0), counts_per_rev=tuple(mapping.counts_per_rev), signs=tuple(mapping.signs),
                       zeros=tuple(mapping.zeros), delay=delay, latency=latency, noise=noise, seed=seed,
                       speed=speed, option_prefix=option_prefix)
+
+
+def check_output_limit(u_max) -> None:
+    """A typed --u-max of run or rig bounds what a motor is given: finite and > 0 (inf would lift
+    the clamp). Checked before the plant, so the message names the option typed."""
+    from furutagen.core.errors import InputError
+
+    if u_max is not None and not (math.isfinite(u_max) and u_max > 0):
+        raise InputError(f"--u-max must be a finite positive number (the input's unit: V for a DC motor, "
+                         f"N m for a torque source), got {u_max!r}")
 
 
 def _speed(text, device_kind):
@@ -166,7 +177,7 @@ def _gain(text):
 @click.option("--estimator", type=click.Choice(["diff", "kalman", "ekf"]), default="diff", show_default=True,
               help="diff: filtered backward difference of the measured angles (50 Hz); kalman: the "
                    "steady-state filter at the upright; ekf: the extended filter (swing-up range).")
-@click.option("--control-dt", type=float, default=0.002, show_default=True, help="Sample time, s.")
+@click.option("--control-dt", type=float, default=DEFAULT_CONTROL_DT, show_default=True, help="Sample time, s.")
 @click.option("--duration", type=float, default=None,
               help="Length, s (default 8; with --input the signal's length).")
 @click.option("--u-max", type=float, default=None,
@@ -212,6 +223,7 @@ def run(model, preset, params_file, sets, convention, device_spec, controller, g
     from furutagen.rig.devices import parse_device
 
     conv = get_convention(convention)
+    check_output_limit(u_max)
     plant = resolve_plant(model, preset, params_file, with_u_max(sets, u_max), quiet=quiet)
     kind, dev_args = parse_device(device_spec)
     if (controller is None) == (input_file is None):
@@ -391,6 +403,7 @@ def rig(model, preset, params_file, sets, convention, pty, sim_x0, sim_delay, si
         raise InputError("furutagen rig serves on a pseudo-terminal only: give --pty")
     if not (math.isfinite(watchdog_ms) and 0.1 <= watchdog_ms <= 60000):
         raise InputError(f"--watchdog-ms must lie in [0.1, 60000], got {watchdog_ms!r}")
+    check_output_limit(u_max)
     plant = resolve_plant(model, preset, params_file, with_u_max(sets, u_max), quiet=True)
     conv = get_convention(convention)
     mapping = _mapping(conv, counts_per_rev, encoder_sign, zero)

@@ -8,6 +8,7 @@ import click
 from furutagen.cli.common import (
     any_design_option,
     build_controller,
+    control_dt_help,
     design_options,
     convention_option,
     get_convention,
@@ -30,7 +31,8 @@ from furutagen.cli.optimal import check_optimal_options, optimal_options
 @convention_option
 @click.option("--x0", default=None,
               help="Initial state th0,th1,dth0,dth1 (rad, rad/s; pi allowed, e.g. 0,pi,0,0). "
-                   "Default: the preset's experiment (hanging at rest).")
+                   "Default: the preset's experiment (hanging at rest); with --controller lqr|lqg, "
+                   "0.1 rad from upright (0,0.1,0,0).")
 @click.option("--torque", default=None, metavar="SPEC",
               help="Torque on the arm, N m (torque-source plants): zero | pulse:AMP:WIDTH | "
                    "step:AMP:T0 | sine:AMP:FREQ_HZ | csv:FILE. Default: the preset's experiment.")
@@ -70,8 +72,7 @@ from furutagen.cli.optimal import check_optimal_options, optimal_options
                    "--engine c the generated-C solver). Sampled, zero-order hold; the CSV rows are the "
                    "sample times.")
 @optimal_options
-@click.option("--control-dt", type=float, default=None,
-              help="Controller sample time, s (default 0.002; nmpc 0.01).")
+@click.option("--control-dt", type=float, default=None, help=control_dt_help(optimal=True))
 @click.option("--encoder-counts", type=int, default=None,
               help="Encoders of N counts per revolution: with --controller the controller measures "
                    "the quantised angles (velocities estimated from them); open loop, DIR/"
@@ -128,6 +129,12 @@ def simulate(model, preset, params_file, sets, urdf_file, convention, x0, torque
         if compares:
             raise InputError("--compare runs open-loop inputs only, not with --controller")
         profile = None
+        from furutagen.control.controllers import BALANCE_ONLY, BALANCE_START, BALANCE_TILT
+
+        if state is None and controller in BALANCE_ONLY:
+            state = BALANCE_START
+            if not quiet:
+                click.echo(f"no --x0: starting {BALANCE_TILT:g} rad from upright", err=True)
         if controller in ("trajectory", "nmpc"):   # they need more than (plant, dt): built here
             from furutagen.cli.optimal import build_optimal_controller
 
@@ -260,7 +267,7 @@ def sweep(model, preset, params_file, sets, convention, grids, x0, torque, volta
     if zarr_out:
         check_output_dir(out)   # a store is a folder: not under a file, not a FIFO, not too long
     else:
-        check_output_file(out)  # an impossible --out fails before the runs
+        check_output_file(out, suffixes=(".npz", ".zarr"))  # an impossible --out fails before the runs
     parse_scheduler(scheduler)
     axes = parse_grid(grids)
     names = list(axes)

@@ -34,6 +34,7 @@ import numpy as np
 
 from furutagen.core.errors import InputError
 from furutagen.sim import engines
+from furutagen.sim.control_rates import NMPC_CONTROL_DT
 
 NX = 4
 
@@ -42,7 +43,7 @@ NX = 4
 class NMPCSettings:
     """The NMPC problem and solver settings (see the module docstring)."""
 
-    dt: float = 0.01               # s: the sample time (100 Hz)
+    dt: float = NMPC_CONTROL_DT    # s: the sample time (100 Hz)
     horizon: int = 20              # N stages: dt * N = 0.2 s of look-ahead
     substeps: int = 2              # RK4 steps per stage
     q: tuple = (1.0, 10.0, 0.02, 0.01)  # theta0, pendulum (1 - cos), dtheta0, dtheta1

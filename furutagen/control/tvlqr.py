@@ -23,6 +23,7 @@ import numpy as np
 
 from furutagen.core.errors import InputError
 from furutagen.model.conventions import wrap
+from furutagen.sim.control_rates import DEFAULT_CONTROL_DT
 
 
 @dataclass
@@ -65,7 +66,7 @@ def _error(x, ref):
     return e
 
 
-def design_tvlqr(plant, traj, target_dt: float = 0.002, q=None, r=None) -> GainSchedule:
+def design_tvlqr(plant, traj, target_dt: float = DEFAULT_CONTROL_DT, q=None, r=None) -> GainSchedule:
     """The gain schedule along ``traj`` (a `furutagen.control.trajopt.Trajectory`) for ``plant``.
 
     ``q`` (4 diagonal weights) and ``r`` default to the preset's LQR weights.
@@ -170,6 +171,6 @@ class TrajectoryController:
         return out
 
 
-def trajectory_controller(plant, traj, target_dt: float = 0.002, q=None, r=None) -> TrajectoryController:
+def trajectory_controller(plant, traj, target_dt: float = DEFAULT_CONTROL_DT, q=None, r=None) -> TrajectoryController:
     """The tracking controller of ``traj`` on ``plant`` (its parameters must be those optimised for)."""
     return TrajectoryController(design_tvlqr(plant, traj, target_dt, q, r), traj)

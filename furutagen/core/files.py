@@ -183,8 +183,12 @@ def check_output_dir(path) -> Path:
     return path
 
 
-def check_output_file(path) -> str:
+def check_output_file(path, suffixes: tuple = (), option: str = "--out") -> str:
     """Validate a single-file output without creating anything; return how it will be written.
+
+    ``suffixes``: the names a file of a fixed format must end in (an FMU: ``(".fmu",)``); a
+    regular file named otherwise is refused, naming ``option``. Standard output and character
+    devices (/dev/null) are not names a file is kept under and pass whatever they are called.
 
     Returns
     -------
@@ -202,6 +206,8 @@ def check_output_file(path) -> str:
         return "stdout"
     _check_length(path, "output file", FILE_ROOM)
     mode = _mode(path)                         # follows a symlink to its target
+    if suffixes and (mode is None or stat.S_ISREG(mode)) and not str(path).endswith(tuple(suffixes)):
+        raise InputError(f"{option} must end in {' or '.join(suffixes)}, got {_show(path)}")
     if mode is None:
         _check_creatable(path, "output file")  # new file (or a dangling link, replaced)
         return "replace"

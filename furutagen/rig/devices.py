@@ -19,6 +19,7 @@ Backends (`parse_device` reads ``--device``):
 from __future__ import annotations
 
 import math
+import os
 import signal
 import threading
 import time
@@ -482,15 +483,22 @@ def parse_device(spec: str):
     if spec == "sim":
         return "sim", {}
     if spec.startswith("serial:"):
+        # BAUD is what follows the last colon when it is all digits (a sign counts: -9600 is a
+        # baud typed wrong, not part of the path); anything else belongs to the PATH
+        form = "the form is serial:PATH[:BAUD], BAUD the digits after the last ':'"
         rest = spec[len("serial:"):]
         path, baud = rest, 921600
         head, sep, tail = rest.rpartition(":")
-        if sep and tail.isdigit():
+        if sep and not tail:
+            raise InputError(f"--device {spec!r} ends in ':' with no baud rate; {form}")
+        if sep and tail.lstrip("+-").isdigit():
             path, baud = head, int(tail)
         if not path:
             raise InputError("--device serial:PATH[:BAUD] needs a PATH (e.g. serial:/dev/ttyUSB0:921600)")
         if not 300 <= baud <= 20_000_000:
-            raise InputError(f"--device serial baud rate must lie in [300, 2e7], got {baud}")
+            raise InputError(f"--device serial baud rate must be a positive integer in [300, 2e7], got {tail}")
+        if not os.path.exists(path):
+            raise InputError(f"cannot open serial device {path!r}: no such file; {form}")
         return "serial", {"path": path, "baud": baud}
     if spec == "quanser" or spec.startswith("quanser:"):
         return "quanser", {"board": spec.partition(":")[2] or "qube_servo2_usb"}

@@ -35,10 +35,16 @@ class Envelope:
     u_max: float = math.inf
 
     def __post_init__(self):
-        for name in ("arm_limit", "rate_limit", "u_max"):
+        # the trips are what stops a motor that runs away: an infinite limit (inf) would switch one
+        # off, so the arm and rate limits must be finite; u_max may be inf (a plant without an input
+        # limit: the device's own clamp still applies, see `furutagen run`)
+        for name, unit, finite in (("arm_limit", "rad", True), ("rate_limit", "rad/s", True),
+                                   ("u_max", "the input's unit", False)):
             v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and v > 0 and not math.isnan(v)):
-                raise InputError(f"--{name.replace('_', '-')} must be > 0, got {v!r}")
+            ok = isinstance(v, (int, float)) and v > 0 and not math.isnan(v) and (math.isfinite(v) or not finite)
+            if not ok:
+                what = "a finite positive number" if finite else "> 0"
+                raise InputError(f"--{name.replace('_', '-')} must be {what} ({unit}), got {v!r}")
 
     def breach(self, q, x_hat) -> str | None:
         """The reason the state ``q`` (2,) / ``x_hat`` (4,) leaves the envelope, or None."""

@@ -45,6 +45,7 @@ import numpy as np
 from furutagen.core.errors import InputError, SolverError
 from furutagen.model.conventions import wrap
 from furutagen.sim import engines
+from furutagen.sim.control_rates import DEFAULT_CONTROL_DT  # noqa: F401  (re-exported: its former home)
 from furutagen.sim.integrators import python_engine
 from furutagen.sim.results import (MAX_STATE, SimulationResult, check_options, default_tolerances, sample_times,
                                    validate_x0)
@@ -52,7 +53,6 @@ from furutagen.sim.torque import Segment
 
 CAPTURE_ANGLE = math.radians(2.0)   # the basin's "captured": |wrap(theta1)| < 2 deg
 CAPTURE_RATE = 0.5                  # and |dtheta1| < 0.5 rad/s
-DEFAULT_CONTROL_DT = 0.002          # s: 500 Hz, a rate every Furuta rig's microcontroller holds
 #: A closed loop whose state leaves |x| <= this (rad, rad/s; the bound validate_x0 puts on a
 #: sensible state) has diverged: a run goes on only to spend millions of solver steps on it.
 DIVERGED = MAX_STATE
