@@ -93,6 +93,8 @@ GRIDS = (["theta1=0:1:2", "dtheta0=0:1:2", "g=9:10:2", "m1=0.2,0.3", "theta1=0,p
           "g=0:1:2", "theta1=0:1:2.5", f"theta1=0:1:{10**12}"])
 OUT_FILES = (["$prev_file", "$new_file", "$new_dir/deeper/x.txt", "-"],
              ["$prev_dir", "$prev_file/x", "", "/proc/nope/x", "x" * 300, "$dir", "/dev/null/x"])
+# sweep's --out is an NPZ file or a Zarr store, named so (a .txt is refused)
+SWEEP_OUTS = (["$new_dir/deeper/x.npz", "$new_dir/x.zarr", "-"], OUT_FILES[1] + ["$prev_file", "$new_dir/x.txt"])
 OUT_DIRS = (["$prev_dir", "$new_dir", "$new_dir/deeper"],
             ["$prev_file", "$prev_file/sub", "", "/proc/nope", "y" * 300, ".", "/dev/null/x"])
 FLAG = None
@@ -152,7 +154,7 @@ COMMANDS = {
         opt("--points", (["2", "5"], ["1", "0", "-1", HUGE, "x"]), always=True),
         opt("--method", (["dopri", "idas", "rk4"], ["euler", ""])), opt("--rtol", TOLS),
         opt("--atol", TOLS), opt("--dt", DT), opt("--jobs", (["1", "2"], ["0", "-1", HUGE, "x"])),
-        opt("--out", OUT_FILES, always=True)],
+        opt("--out", SWEEP_OUTS, always=True)],
 }
 # reproduce: always one argument that must be refused before any work (drawn last, so that no
 # later option overrides it); the other options are valid.

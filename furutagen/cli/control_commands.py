@@ -467,14 +467,16 @@ def control_trajopt(model, preset, params_file, sets, u_max, arm_limit, t_final,
     x0 = parse_x0(x_from, what="--from")
     if c_tables and not (math.isfinite(control_dt) and control_dt > 0):   # before the solve, not after it
         raise InputError(f"--control-dt must be a sample time > 0, got {control_dt!r}")
+    knots = trajopt.DEFAULT_KNOTS if knots is None else knots
+    substeps = trajopt.DEFAULT_SUBSTEPS if substeps is None else substeps
+    arm_limit = math.inf if arm_limit is None else arm_limit
+    trajopt.check_problem(u_max, arm_limit, t_final, knots, substeps, x0, plant)   # before "optimising"
     check_output_dir(out_dir)
     if not quiet:
         click.echo(f"optimising ({'minimum effort, T = %g s' % t_final if t_final else 'minimum time'}) ...",
                    err=True)
-    traj = trajopt.optimise(plant, u_max, x0=x0, t_final=t_final,
-                            knots=trajopt.DEFAULT_KNOTS if knots is None else knots,
-                            substeps=trajopt.DEFAULT_SUBSTEPS if substeps is None else substeps,
-                            arm_limit=math.inf if arm_limit is None else arm_limit)
+    traj = trajopt.optimise(plant, u_max, x0=x0, t_final=t_final, knots=knots, substeps=substeps,
+                            arm_limit=arm_limit)
     within = trajopt.time_within(traj)
     data = traj.to_json()
     data["time_within_2deg"] = within

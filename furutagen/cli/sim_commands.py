@@ -193,7 +193,7 @@ def simulate(model, preset, params_file, sets, urdf_file, convention, x0, torque
             caught = "balancing"
         elif c["kind"] == "nmpc":
             st = c["solve_time_s"]
-            caught = (f"{c['backend']}, horizon {c['horizon_s']:g} s, solve time median "
+            caught = (f"{caught}, {c['backend']}, horizon {c['horizon_s']:g} s, solve time median "
                       f"{1e3 * st['median']:.3g} ms, max {1e3 * st['max']:.3g} ms")
         click.echo(f"  {c['kind']}: {caught}, {held}, peak |u| {c['peak_u']:.3g} {plant.input_unit}, "
                    f"arm excursion {c['arm_excursion']:.3g} rad", err=True)

@@ -37,6 +37,11 @@ from furutagen.sim import engines
 from furutagen.sim.control_rates import NMPC_CONTROL_DT
 
 NX = 4
+#: The largest horizon N (--nmpc-horizon). A sample's solve grows about linearly with N: the Python
+#: (CasADi) NMPC on qube2 from hanging, 3 SQP iterations, measured 11 / 27 / 55 / 121 ms median at
+#: N = 20 / 50 / 100 / 200 on this project's shared 2-core machine, so a 5 s simulate (501 samples
+#: at 0.01 s) takes about 28 s at N = 100 and over a minute at N = 200.
+MAX_HORIZON = 100
 
 
 @dataclass(frozen=True)
@@ -57,7 +62,7 @@ class NMPCSettings:
         if not (math.isfinite(self.dt) and 1e-4 <= self.dt <= 0.2):
             raise InputError(f"NMPC dt (--control-dt) must be in [1e-4, 0.2] s, got {self.dt!r}")
         # the command-line spelling too: simulate's --nmpc-horizon sets horizon
-        for name, lo, hi, option in (("horizon", 2, 400, " (--nmpc-horizon)"), ("substeps", 1, 20, ""),
+        for name, lo, hi, option in (("horizon", 2, MAX_HORIZON, " (--nmpc-horizon)"), ("substeps", 1, 20, ""),
                                      ("max_iter", 1, 200, " (--nmpc-max-iter)")):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:

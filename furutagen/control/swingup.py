@@ -32,6 +32,7 @@ import math
 from dataclasses import asdict, dataclass
 
 from furutagen.core.errors import InputError
+from furutagen.sim.closed_loop import BALANCE_ANGLE
 
 
 @dataclass(frozen=True)
@@ -79,10 +80,10 @@ class SwingUpSettings:
 #: they were not chosen on.
 DEFAULTS = {
     "qube2": SwingUpSettings(energy_gain=1000.0, swing_limit=5.0, centre_gain=20.0, centre_damping=1.0,
-                             catch_angle=0.3, release_angle=0.6, catch_energy=0.02,
+                             catch_angle=BALANCE_ANGLE, release_angle=0.6, catch_energy=0.02,
                              accel_limit=300.0, energy_ref=0.025),
     "paper": SwingUpSettings(energy_gain=30.0, swing_limit=0.5, centre_gain=20.0, centre_damping=1.0,
-                             catch_angle=0.3, release_angle=0.6, catch_energy=0.13,
+                             catch_angle=BALANCE_ANGLE, release_angle=0.6, catch_energy=0.13,
                              accel_limit=100.0, energy_ref=0.087),
 }
 

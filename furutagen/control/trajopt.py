@@ -44,6 +44,11 @@ from furutagen.model.params import PARAM_NAMES
 #: Large enough never to clip inside the graph during the optimisation (the bound does it).
 _NO_CLIP = 1e6
 DEFAULT_KNOTS = 60
+#: The largest --knots. Measured (qube2, 4 V, minimum time from hanging, 10 substeps, the shared
+#: 2-core machine): 4.4 / 8.2 / 14.9 / 19.4 s at 60 / 120 / 160 / 200 knots, and 298 s at 240,
+#: where the first IPOPT stage failed on NaNs and the fallback guesses ran; past 200 a solve is
+#: no longer about a minute at most.
+MAX_KNOTS = 200
 DEFAULT_SUBSTEPS = 10
 DEFAULT_EFFORT_WEIGHT = 1e-3
 
@@ -150,7 +155,8 @@ def optimisation_params(plant) -> np.ndarray:
     return p
 
 
-def _check(u_max, arm_limit, t_final, knots, substeps, x0, plant):
+def check_problem(u_max, arm_limit, t_final, knots, substeps, x0, plant) -> None:
+    """The arguments of `optimise` checked (InputError naming the option), before any solve."""
     if not (isinstance(u_max, (int, float)) and math.isfinite(u_max) and u_max > 0):
         raise InputError(f"--u-max must be a finite input limit > 0, got {u_max!r}")
     if plant.params.u_max < u_max:
@@ -160,8 +166,8 @@ def _check(u_max, arm_limit, t_final, knots, substeps, x0, plant):
         raise InputError(f"--arm-limit must be > 0 rad, got {arm_limit!r}")
     if t_final is not None and not (math.isfinite(t_final) and 0.05 <= t_final <= 30):
         raise InputError(f"--t-final must be in [0.05, 30] s, got {t_final!r}")
-    if isinstance(knots, bool) or not isinstance(knots, int) or not 4 <= knots <= 2000:
-        raise InputError(f"--knots must be an integer in [4, 2000], got {knots!r}")
+    if isinstance(knots, bool) or not isinstance(knots, int) or not 4 <= knots <= MAX_KNOTS:
+        raise InputError(f"--knots must be an integer in [4, {MAX_KNOTS}], got {knots!r}")
     if isinstance(substeps, bool) or not isinstance(substeps, int) or not 1 <= substeps <= 100:
         raise InputError(f"--substeps must be an integer in [1, 100], got {substeps!r}")
     if abs(x0[0]) > arm_limit:
@@ -197,7 +203,7 @@ def optimise(plant, u_max: float, x0=(0.0, math.pi, 0.0, 0.0), t_final: float | 
     from furutagen.sim.results import validate_x0
 
     x0 = np.array(validate_x0(x0), dtype=float)
-    _check(u_max, arm_limit, t_final, knots, substeps, x0, plant)
+    check_problem(u_max, arm_limit, t_final, knots, substeps, x0, plant)
     min_time = t_final is None
     p = optimisation_params(plant)
     guesses = [("straight line", _line_guess(x0, knots, t_guess if min_time else float(t_final)))

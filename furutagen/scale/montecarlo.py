@@ -95,9 +95,10 @@ def wilson(successes: int, n: int, z: float = 1.959963984540054) -> tuple[float,
 class MonteCarloResult:
     params: np.ndarray          # (R, 19) drawn
     success: np.ndarray         # (R,) bool
-    catch_time: np.ndarray      # (R,) s, handover to the LQR; NaN when none (not caught, LQR, NMPC)
+    catch_time: np.ndarray      # (R,) s, handover to the LQR (NMPC: entry into the balance region); NaN when
+                                # none (not caught, LQR, failed)
     peak_u: np.ndarray          # (R,) in the input's unit, NaN on failure
-    final: np.ndarray           # (R, 4)
+    final: np.ndarray           # (R, 4) the state at t_final; NaN for a failed run (it has none)
     failure: list               # (R,) reason or None
     vary: dict
     controller: dict
@@ -174,6 +175,9 @@ def montecarlo(plant, controller, vary: dict, runs: int, x0, t_final: float = 8.
     for i in np.nonzero((rc != 0) & ok)[0]:
         reasons[i] = errors[i] or f"the integrator failed (code {int(rc[i])})"
     ok &= rc == 0
+    # a failed run (a draw that is not physical, or a run that stopped) has no final state: every
+    # kind stores NaN there (the C chunks hand back the nominal run's or a partial state)
+    final[~ok] = np.nan
     success = ok & np.array([captured(f) for f in final])
     peak[~ok] = np.nan
     catch[~ok] = np.nan

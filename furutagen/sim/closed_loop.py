@@ -53,6 +53,10 @@ from furutagen.sim.torque import Segment
 
 CAPTURE_ANGLE = math.radians(2.0)   # the basin's "captured": |wrap(theta1)| < 2 deg
 CAPTURE_RATE = 0.5                  # and |dtheta1| < 0.5 rad/s
+#: rad: the balance region, |wrap(theta1)| below this: where the swing-up's LQR takes over (its
+#: default catch_angle, `furutagen.control.swingup.DEFAULTS`); a controller without a catch of its
+#: own (the NMPC) has caught the pendulum from the first time it stays in this region to the end.
+BALANCE_ANGLE = 0.3
 #: A closed loop whose state leaves |x| <= this (rad, rad/s; the bound validate_x0 puts on a
 #: sensible state) has diverged: a run goes on only to spend millions of solver steps on it.
 DIVERGED = MAX_STATE
@@ -169,13 +173,26 @@ def captured(x) -> bool:
     return bool(abs(wrap(x[1])) < CAPTURE_ANGLE and abs(x[3]) < CAPTURE_RATE)
 
 
-def settled_time(t, x):
-    """First time from which the pendulum stays captured (`captured`) to the end, or None."""
-    ok = (np.abs(wrap(x[:, 1])) < CAPTURE_ANGLE) & (np.abs(x[:, 3]) < CAPTURE_RATE)
+def _holds_from(t, ok):
+    """First time ``t[k]`` from which the condition ``ok`` (n,) holds to the end, or None."""
     if not ok[-1]:
         return None
     bad = np.nonzero(~ok)[0]
     return float(t[bad[-1] + 1]) if len(bad) else float(t[0])
+
+
+def settled_time(t, x):
+    """First time from which the pendulum stays captured (`captured`) to the end, or None."""
+    return _holds_from(t, (np.abs(wrap(x[:, 1])) < CAPTURE_ANGLE) & (np.abs(x[:, 3]) < CAPTURE_RATE))
+
+
+def entry_time(t, x, angle: float = BALANCE_ANGLE):
+    """First time from which the pendulum stays in the balance region ``|wrap(theta1)| < angle``
+    to the end of the run, or None.
+
+    t : (n,) s;  x : (n, 4) states (theta0, theta1, dtheta0, dtheta1).
+    """
+    return _holds_from(t, np.abs(wrap(x[:, 1])) < angle)
 
 
 def closed_loop(plant, controller, x0, t_final: float, engine: str = "idas",
@@ -333,6 +350,8 @@ def summarize(plant, controller, encoders, t, X, U, modes) -> dict:
     if controller.kind == "swingup" and modes[-1] == "catch":
         swings = [i for i, m in enumerate(modes) if m == "swing"]
         catch = float(t[swings[-1] + 1]) if swings else float(t[0])
+    elif controller.kind == "nmpc":     # no mode switch to read: the trajectory says when it caught
+        catch = entry_time(t, X)
     u_max = plant.params.u_max
     return {**controller.describe(), "u_max": None if math.isinf(u_max) else u_max,
             "input_unit": plant.input_unit, "hold": "zero-order hold, input applied at the sample times",
