@@ -19,6 +19,17 @@ def time_limit():
     signal.signal(signal.SIGALRM, old)
 
 
+def one_error(result, code, *fragments):
+    """A CliRunner ``result`` that exited with ``code`` and said so in one Error: line holding every
+    fragment (and no traceback); returns that line."""
+    assert result.exit_code == code, (result.exit_code, result.output)
+    errors = [line for line in result.output.splitlines() if line.startswith("Error:")]
+    assert len(errors) == 1 and "Traceback" not in result.output, result.output
+    for fragment in fragments:
+        assert fragment in errors[0], (fragment, errors[0])
+    return errors[0]
+
+
 def start_cli(args, cwd, **env):
     """``python -m furutagen.cli ARGS`` in ``cwd`` on this tree, stdout and stderr piped (text)."""
     import os

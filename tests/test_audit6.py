@@ -12,6 +12,7 @@ import click
 import numpy as np
 import pytest
 from click.testing import CliRunner
+from conftest import one_error
 
 from furutagen.cli import main
 from furutagen.core.errors import InputError, SolverError
@@ -21,16 +22,6 @@ def invoke(*args):
     # the commands that draw figures are given --no-plots below: each of these runs fails on its input
     # at once, and would otherwise fork the figure drawer (output.figure_pool) only to stop it
     return CliRunner().invoke(main, [str(a) for a in args])
-
-
-def one_error(result, code, *fragments):
-    """The run exited with ``code`` and said so in one Error: line holding every fragment."""
-    assert result.exit_code == code, (result.exit_code, result.output)
-    errors = [line for line in result.output.splitlines() if line.startswith("Error:")]
-    assert len(errors) == 1 and "Traceback" not in result.output, result.output
-    for fragment in fragments:
-        assert fragment in errors[0], (fragment, errors[0])
-    return errors[0]
 
 
 # --- Dask scheduler addresses --------------------------------------------------------------

@@ -9,6 +9,7 @@ import click
 import numpy as np
 import pytest
 from click.testing import CliRunner
+from conftest import one_error
 
 from furutagen.cli import main
 
@@ -17,16 +18,6 @@ QUBE = ("--preset", "qube2")
 
 def invoke(*args):
     return CliRunner().invoke(main, [str(a) for a in args])
-
-
-def one_error(result, code, *fragments):
-    """The run exited with ``code`` and said so in one Error: line holding every fragment."""
-    assert result.exit_code == code, (result.exit_code, result.output)
-    errors = [line for line in result.output.splitlines() if line.startswith("Error:")]
-    assert len(errors) == 1 and "Traceback" not in result.output, result.output
-    for fragment in fragments:
-        assert fragment in errors[0], (fragment, errors[0])
-    return errors[0]
 
 
 # --- 1. a balance controller without --x0 starts near the upright -------------------------------

@@ -9,8 +9,8 @@ from furutagen.cli.common import (
     any_design_option,
     build_controller,
     control_dt_help,
-    design_options,
     convention_option,
+    design_options,
     get_convention,
     handle_errors,
     model_options,
@@ -129,7 +129,11 @@ def simulate(model, preset, params_file, sets, urdf_file, convention, x0, torque
         if compares:
             raise InputError("--compare runs open-loop inputs only, not with --controller")
         profile = None
-        from furutagen.control.controllers import BALANCE_ONLY, BALANCE_START, BALANCE_TILT
+        from furutagen.control.controllers import (
+            BALANCE_ONLY,
+            BALANCE_START,
+            BALANCE_TILT,
+        )
 
         if state is None and controller in BALANCE_ONLY:
             state = BALANCE_START
