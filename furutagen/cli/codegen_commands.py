@@ -3,9 +3,9 @@ from __future__ import annotations
 
 import click
 
-from furutagen.cli.common import (any_design_option, control_dt_help, convention_option, design_kwargs, design_options,
-                                  get_convention, handle_errors, model_options, parse_x0, plant_label,
-                                  resolve_plant)
+from furutagen.cli.common import (any_design_option, control_dt_help, convention_option, design_kwargs,
+                                  design_options, get_convention, handle_errors, model_options, parse_x0,
+                                  plant_label, resolve_plant)
 from furutagen.cli.group import main
 
 
@@ -137,7 +137,8 @@ def _refuse_another_model(out_dir, manifest_text: str) -> None:
 @click.option("--controller", type=click.Choice(["lqr", "swingup"]), default=None,
               help="Export the closed loop: furutagen's controller (default design for the plant) sampled "
                    "inside the FMU; inputs theta0_ref and u_ff, outputs u (applied) and mode.")
-@click.option("--control-dt", default=None, type=float, help=control_dt_help(what="The controller's sample time, s"))
+@click.option("--control-dt", default=None, type=float,
+              help=control_dt_help(what="The controller's sample time, s"))
 @convention_option
 @design_options
 @handle_errors

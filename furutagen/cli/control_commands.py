@@ -327,9 +327,9 @@ def basin(model, preset, params_file, sets, convention, controller, grid, theta1
 @click.option("--controller", type=click.Choice(["lqr", "swingup", "trajectory", "nmpc"]), default="lqr",
               show_default=True,
               help="The controller, designed once for the nominal plant: trajectory tracks --trajectory "
-                   "(TVLQR, then LQR), nmpc is the generated-C NMPC (sampled every "
-                   f"{NMPC_CONTROL_DT:g} s unless --control-dt); these two run one run after another (or with --scheduler in worker "
-                   "processes).")
+                   f"(TVLQR, then LQR), nmpc is the generated-C NMPC (sampled every {NMPC_CONTROL_DT:g} s "
+                   "unless --control-dt); these two run one run after another (or with --scheduler in "
+                   "worker processes).")
 @optimal_options
 @click.option("--vary", "varies", multiple=True, required=True, metavar="NAME=KIND:A:B",
               help="A plant parameter's distribution: normal:MEAN:STD, uniform:LO:HI or "

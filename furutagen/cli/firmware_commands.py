@@ -3,7 +3,8 @@ from __future__ import annotations
 
 import click
 
-from furutagen.cli.common import control_dt_help, handle_errors, model_options, parse_x0, resolve_plant, u_max_option, with_u_max
+from furutagen.cli.common import (control_dt_help, handle_errors, model_options, parse_x0, resolve_plant,
+                                  u_max_option, with_u_max)
 from furutagen.cli.group import main
 
 TARGET_CHOICES = ("cortex-m4f", "cortex-m7", "cortex-m33", "host")

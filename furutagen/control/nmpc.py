@@ -62,8 +62,8 @@ class NMPCSettings:
         if not (math.isfinite(self.dt) and 1e-4 <= self.dt <= 0.2):
             raise InputError(f"NMPC dt (--control-dt) must be in [1e-4, 0.2] s, got {self.dt!r}")
         # the command-line spelling too: simulate's --nmpc-horizon sets horizon
-        for name, lo, hi, option in (("horizon", 2, MAX_HORIZON, " (--nmpc-horizon)"), ("substeps", 1, 20, ""),
-                                     ("max_iter", 1, 200, " (--nmpc-max-iter)")):
+        for name, lo, hi, option in (("horizon", 2, MAX_HORIZON, " (--nmpc-horizon)"),
+                                     ("substeps", 1, 20, ""), ("max_iter", 1, 200, " (--nmpc-max-iter)")):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
                 raise InputError(f"NMPC {name}{option} must be an integer in [{lo}, {hi}], got {v!r}")

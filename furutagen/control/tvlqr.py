@@ -171,6 +171,7 @@ class TrajectoryController:
         return out
 
 
-def trajectory_controller(plant, traj, target_dt: float = DEFAULT_CONTROL_DT, q=None, r=None) -> TrajectoryController:
+def trajectory_controller(plant, traj, target_dt: float = DEFAULT_CONTROL_DT, q=None,
+                          r=None) -> TrajectoryController:
     """The tracking controller of ``traj`` on ``plant`` (its parameters must be those optimised for)."""
     return TrajectoryController(design_tvlqr(plant, traj, target_dt, q, r), traj)
