@@ -75,6 +75,7 @@ def test_run_refuses_a_limit_that_is_not_finite_and_positive(option, value, unit
     assert not out.exists()
 
 
+@pytest.mark.usefixtures("time_limit")       # accepted, rig would serve until stopped
 @pytest.mark.parametrize("value", ["inf", "nan", "0"])
 def test_rig_refuses_an_output_limit_that_is_not_finite(value):
     one_error(invoke("rig", *QUBE, "--pty", "--u-max", value), 2, "--u-max", "finite positive number")
