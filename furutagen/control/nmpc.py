@@ -37,11 +37,12 @@ from furutagen.sim import engines
 from furutagen.sim.control_rates import NMPC_CONTROL_DT
 
 NX = 4
-#: The largest horizon N (--nmpc-horizon). A sample's solve grows about linearly with N: the Python
-#: (CasADi) NMPC on qube2 from hanging, 3 SQP iterations, measured 11 / 27 / 55 / 121 ms median at
-#: N = 20 / 50 / 100 / 200 on this project's shared 2-core machine, so a 5 s simulate (501 samples
-#: at 0.01 s) takes about 28 s at N = 100 and over a minute at N = 200.
-MAX_HORIZON = 100
+#: The largest horizon N (--nmpc-horizon), from the solve's cost, which grows about linearly with N.
+#: Measured on this project's shared 2-core machine, the Python (CasADi) NMPC on qube2 at 5 V, 3 SQP
+#: iterations: 11 / 27 / 55 / 121 ms median per sample over the first samples from hanging at
+#: N = 20 / 50 / 100 / 200, and the whole 5 s `simulate --controller nmpc --engine cvodes` (501
+#: samples) in 12.7 s at N = 100 and 29.6 s at N = 200: twice that horizon would pass a minute.
+MAX_HORIZON = 200
 
 
 @dataclass(frozen=True)
