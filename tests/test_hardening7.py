@@ -147,7 +147,7 @@ def test_a_suffix_rule_leaves_devices_and_stdout_alone(tmp_path):
 # --- 5. the NMPC horizon is bounded -----------------------------------------------------------------
 
 def test_nmpc_horizon_above_the_bound_is_refused(tmp_path):
-    # was: accepted up to 400 stages, minutes of Python solves for a 5 s run
+    # was: accepted up to 400 stages (a 5 s Python run: 29.6 s at 200 stages, about twice that at 400)
     from furutagen.control.nmpc import MAX_HORIZON
 
     out = tmp_path / "s"
