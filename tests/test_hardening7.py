@@ -24,7 +24,7 @@ def invoke(*args):
 
 def test_balance_controller_without_x0_starts_near_upright(tmp_path):
     # was: the preset's hanging start, from which a balance controller never reaches the top
-    from furutagen.control.controllers import BALANCE_ONLY, BALANCE_START, BALANCE_TILT
+    from furutagen.sim.control_defaults import BALANCE_ONLY, BALANCE_START, BALANCE_TILT
 
     # lqg takes the same path (its Kalman design costs seconds of sympy, so it is not run here)
     choices = next(p.type.choices for p in main.commands["simulate"].params if p.name == "controller")

@@ -139,9 +139,9 @@ def with_u_max(sets, u_max):
 
 
 def control_dt_help(optimal: bool = False, what: str = "Controller sample time, s") -> str:
-    """The --control-dt help with the defaults the code uses (`furutagen.sim.control_rates`); with
+    """The --control-dt help with the defaults the code uses (`furutagen.sim.control_defaults`); with
     ``optimal`` (the command has --controller nmpc and trajectory) also theirs."""
-    from furutagen.sim.control_rates import DEFAULT_CONTROL_DT, NMPC_CONTROL_DT
+    from furutagen.sim.control_defaults import DEFAULT_CONTROL_DT, NMPC_CONTROL_DT
 
     extra = (f"; nmpc {NMPC_CONTROL_DT:g}; trajectory the nearest to {DEFAULT_CONTROL_DT:g} that divides "
              "its knot interval") if optimal else ""

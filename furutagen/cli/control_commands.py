@@ -27,7 +27,7 @@ from furutagen.cli.common import (
 )
 from furutagen.cli.group import main
 from furutagen.cli.optimal import OPTIMAL_KINDS, build_optimal_controller, check_optimal_options, optimal_options
-from furutagen.sim.control_rates import DEFAULT_CONTROL_DT, NMPC_CONTROL_DT
+from furutagen.sim.control_defaults import BALANCE_START, DEFAULT_CONTROL_DT, NMPC_CONTROL_DT
 
 
 @main.group()
@@ -337,8 +337,9 @@ def basin(model, preset, params_file, sets, convention, controller, grid, theta1
 @click.option("--runs", type=int, default=1000, show_default=True, help="Number of runs.")
 @click.option("--seed", type=click.IntRange(0, 2**32 - 1), default=0, show_default=True,
               help="Seed of the draws.")
-@click.option("--x0", default=None, help="Initial state (rad, rad/s; pi allowed). Default: 0,0.1,0,0 for "
-              "lqr, hanging with a 0.05 rad offset for swingup, the trajectory's start for trajectory, "
+@click.option("--x0", default=None, help="Initial state (rad, rad/s; pi allowed). Default: "
+              f"{','.join(f'{v:g}' for v in BALANCE_START)} for lqr, hanging with a 0.05 rad offset for "
+              "swingup, the trajectory's start for trajectory, "
               "hanging at rest for nmpc.")
 @click.option("--t-final", default=8.0, show_default=True, type=float, help="Length of each run, s.")
 @closed_loop_options(optimal=True)
@@ -376,8 +377,6 @@ def montecarlo(model, preset, params_file, sets, controller, trajectory_file, nm
     parse_scheduler(scheduler)
     if controller in OPTIMAL_KINDS:
         check_sequential(controller, scheduler, jobs)      # before the NMPC's C is built
-    from furutagen.control.controllers import BALANCE_START
-
     state = parse_x0(x0) if x0 is not None else (
         BALANCE_START if controller == "lqr" else (0.0, math.pi - 0.05, 0.0, 0.0)
         if controller == "swingup" else (0.0, math.pi, 0.0, 0.0))

@@ -73,7 +73,7 @@ def build_optimal_controller(plant, kind, engine, control_dt, trajectory_file, h
         from furutagen.control.tvlqr import trajectory_controller
 
         traj = load_trajectory(trajectory_file, plant)
-        from furutagen.sim.control_rates import DEFAULT_CONTROL_DT
+        from furutagen.sim.control_defaults import DEFAULT_CONTROL_DT
 
         return trajectory_controller(plant, traj, DEFAULT_CONTROL_DT if control_dt is None else control_dt)
     from dataclasses import replace

@@ -16,7 +16,7 @@ from furutagen.cli.common import (
     with_u_max,
 )
 from furutagen.cli.group import main
-from furutagen.sim.control_rates import DEFAULT_CONTROL_DT
+from furutagen.sim.control_defaults import DEFAULT_CONTROL_DT
 
 #: Exit code of a run ended by SIGINT or SIGTERM (output zeroed, log complete).
 EXIT_INTERRUPTED = 130

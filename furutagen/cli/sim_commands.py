@@ -23,6 +23,7 @@ from furutagen.cli.common import (
 )
 from furutagen.cli.group import main
 from furutagen.cli.optimal import check_optimal_options, optimal_options
+from furutagen.sim.control_defaults import BALANCE_ONLY, BALANCE_START, BALANCE_TILT
 
 
 @main.command()
@@ -31,8 +32,9 @@ from furutagen.cli.optimal import check_optimal_options, optimal_options
 @convention_option
 @click.option("--x0", default=None,
               help="Initial state th0,th1,dth0,dth1 (rad, rad/s; pi allowed, e.g. 0,pi,0,0). "
-                   "Default: the preset's experiment (hanging at rest); with --controller lqr|lqg, "
-                   "0.1 rad from upright (0,0.1,0,0).")
+                   "Default: the preset's experiment (hanging at rest); with --controller "
+                   f"{'|'.join(BALANCE_ONLY)}, {BALANCE_TILT:g} rad from upright "
+                   f"({','.join(f'{v:g}' for v in BALANCE_START)}).")
 @click.option("--torque", default=None, metavar="SPEC",
               help="Torque on the arm, N m (torque-source plants): zero | pulse:AMP:WIDTH | "
                    "step:AMP:T0 | sine:AMP:FREQ_HZ | csv:FILE. Default: the preset's experiment.")
@@ -129,12 +131,6 @@ def simulate(model, preset, params_file, sets, urdf_file, convention, x0, torque
         if compares:
             raise InputError("--compare runs open-loop inputs only, not with --controller")
         profile = None
-        from furutagen.control.controllers import (
-            BALANCE_ONLY,
-            BALANCE_START,
-            BALANCE_TILT,
-        )
-
         if state is None and controller in BALANCE_ONLY:
             state = BALANCE_START
             if not quiet:

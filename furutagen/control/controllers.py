@@ -16,14 +16,6 @@ from furutagen.control.swingup import pumping_factor
 from furutagen.model.conventions import wrap
 from furutagen.sim import engines
 
-#: The controllers that only balance (no swing phase). From the preset's default start, hanging
-#: at rest, they never reach the top, so a run of one given no start state starts near the upright.
-BALANCE_ONLY = ("lqr", "lqg")
-#: rad: that start's pendulum tilt; theta1 = 0 is upright (docs/conventions.md). 0.1 rad lies
-#: well inside every preset's LQR basin and still shows the catch.
-BALANCE_TILT = 0.1
-BALANCE_START = (0.0, BALANCE_TILT, 0.0, 0.0)
-
 
 class LQRController:
     """``u = -K (x - 0) + u_ff`` with both angles wrapped to (-pi, pi] (the upright, any turn of

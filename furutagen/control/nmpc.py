@@ -34,7 +34,7 @@ import numpy as np
 
 from furutagen.core.errors import InputError
 from furutagen.sim import engines
-from furutagen.sim.control_rates import NMPC_CONTROL_DT
+from furutagen.sim.control_defaults import NMPC_CONTROL_DT
 
 NX = 4
 #: The largest horizon N (--nmpc-horizon), from the solve's cost, which grows about linearly with N.

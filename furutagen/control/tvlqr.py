@@ -23,7 +23,7 @@ import numpy as np
 
 from furutagen.core.errors import InputError
 from furutagen.model.conventions import wrap
-from furutagen.sim.control_rates import DEFAULT_CONTROL_DT
+from furutagen.sim.control_defaults import DEFAULT_CONTROL_DT
 
 
 @dataclass

@@ -45,7 +45,7 @@ import numpy as np
 from furutagen.core.errors import InputError, SolverError
 from furutagen.model.conventions import wrap
 from furutagen.sim import engines
-from furutagen.sim.control_rates import DEFAULT_CONTROL_DT  # noqa: F401  (re-exported: its former home)
+from furutagen.sim.control_defaults import DEFAULT_CONTROL_DT  # noqa: F401  (re-exported: its former home)
 from furutagen.sim.integrators import python_engine
 from furutagen.sim.results import (MAX_STATE, SimulationResult, check_options, default_tolerances, sample_times,
                                    validate_x0)
