@@ -133,6 +133,31 @@ def test_a_lost_drawer_falls_back_to_this_process(no_new_children):
     assert drawn == figure_pool.draw_all(jobs)
 
 
+def test_a_reply_that_cannot_be_read_falls_back_to_this_process(no_new_children):
+    """`submit` then `collect`, the command's files made in between; a reply that does not
+    unpickle costs the parallel drawing, not the figures."""
+    import pickle
+
+    class Garbled:
+        def __init__(self, conn):
+            self.conn = conn
+
+        def recv(self):
+            self.conn.recv()
+            raise pickle.UnpicklingError("truncated")
+
+        def __getattr__(self, name):
+            return getattr(self.conn, name)
+
+    jobs = _jobs()[:2]
+    with FigurePool(parts=2) as pool:
+        pool.submit(jobs)
+        pool._conn = Garbled(pool._conn)
+        drawn = pool.collect()
+    assert "could not be received (UnpicklingError: truncated)" in pool.note
+    assert drawn == figure_pool.draw_all(jobs)
+
+
 def test_leaving_without_figures_stops_the_drawer_at_once(no_new_children):
     """An error before the figures: the drawer (maybe still importing matplotlib) is stopped and
     reaped when the command leaves."""

@@ -294,6 +294,8 @@ class FigurePool:
                 status, payload = self._conn.recv()
             except (EOFError, OSError) as exc:
                 status, payload = "error", f"the drawing process was lost ({exc})"
+            except Exception as exc:    # noqa: BLE001 - a reply that does not unpickle: drawn here
+                status, payload = "error", f"the figures could not be received ({type(exc).__name__}: {exc})"
             finally:
                 self.close(finished=status == "ok")
             if status == "ok":
