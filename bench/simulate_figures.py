@@ -75,6 +75,10 @@ def main():
     print(f"render ({count} figures) in one process, CPU: fixed layouts {fixed:.2f} s, tight crops {tight:.2f} s "
           f"({tight / fixed:.2f}x)")
     tmp = tempfile.mkdtemp(prefix="sim-fig-")
+    start = os.getcwd()
+    # run from the scratch folder: ``python -m`` puts the working directory first on the path,
+    # ahead of PYTHONPATH, and from a checkout that would be its furutagen for every row
+    os.chdir(tmp)
     env = {k: v for k, v in os.environ.items() if k not in ("PYTHONDONTWRITEBYTECODE", "FURUTAGEN_FIGURE_PROCESSES")}
     serial = dict(env, FURUTAGEN_FIGURE_PROCESSES="1")
     cmd = [sys.executable, "-m", "furutagen.cli", "simulate", "--preset", "qube2", "--controller", "swingup",
@@ -85,7 +89,7 @@ def main():
             "idas engine, figures": []}
     probes, ratios = [], []
     if a.against:
-        against = dict(env, PYTHONPATH=os.path.abspath(a.against))
+        against = dict(env, PYTHONPATH=os.path.abspath(os.path.join(start, a.against)))
         rows[f"figures, the tree at {a.against}"] = []
         whole([*cmd, "--out", f"{tmp}/w"], against)        # warm its bytecode
     for i in range(a.runs):
