@@ -144,3 +144,18 @@ def test_import_is_light():
     code = "import sys, furutagen.cli; print('casadi' in sys.modules or 'sympy' in sys.modules)"
     assert subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                           check=True).stdout.strip() == "False"
+
+
+def test_reproduce_control_section_for_a_motor_preset(tmp_path):
+    """The section `reproduce --preset qube2` adds (the paper preset has no motor): its swing-up
+    figure is the closed loop's control figure alone, and the basin's two figures."""
+    from furutagen.core.files import OutputFolder
+    from furutagen.model.plant import preset_plant
+    from furutagen.output.report import Context, _control
+
+    with OutputFolder(tmp_path / "res") as tx:
+        text = _control(Context(tx.staging, tx, preset_plant("qube2"), lambda msg: None))
+    assert "caught at t = " in text and "![swing-up](control/swingup.png)" in text
+    shown = sorted(p.name for p in (tmp_path / "res" / "control").iterdir())
+    assert shown == ["basin_cylinder.png", "basin_plane.png", "swingup.png"]
+    assert all((tmp_path / "res" / "control" / n).read_bytes().startswith(b"\x89PNG") for n in shown)

@@ -285,6 +285,7 @@ def _control(ctx: Context) -> str:
     from furutagen.control.controllers import make_controller
     from furutagen.control.lqr import DEFAULT_DT
     from furutagen.output.control_plots import basin_cylinder, basin_plane
+    from furutagen.output.figure_pool import draw
     from furutagen.output.plots import png
     from furutagen.control.swingup import pendulum_energy
     from furutagen.core.errors import ToolchainError
@@ -314,8 +315,9 @@ def _control(ctx: Context) -> str:
                        engine="cvodes")
     c = run.controller
     E = pendulum_energy(plant.params, run.x[:, 1], run.x[:, 3])
-    files = sim_files.render(run, [], plots_on=True)
-    ctx.files.add("control/swingup.png", files["control.png"])
+    # the report shows the closed-loop figure only: draw that one, not the run's whole set
+    (figure,) = [job for job in sim_files.figure_jobs(run, []) if job.name == "control.png"]
+    ctx.files.add("control/swingup.png", draw(figure))
     lines += [f"Energy swing-up from hanging (θ1 = π − 0.05), u limited to ±{ctrl.settings.swing_limit:g} V "
               f"while swinging and to u_max = ±{plant.params.u_max:g} V in the catch (both drawn in the figure), "
               f"8 s on the {engine} engine: "
