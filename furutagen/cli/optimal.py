@@ -6,6 +6,8 @@ import math
 
 import click
 
+from furutagen.sim.control_defaults import NMPC_HORIZON, NMPC_MAX_HORIZON, NMPC_MAX_ITER
+
 #: the kinds built here (the others come from `furutagen.cli.common.build_controller`)
 OPTIMAL_KINDS = ("trajectory", "nmpc")
 
@@ -13,8 +15,9 @@ OPTIMAL_KINDS = ("trajectory", "nmpc")
 def optimal_options(fn):
     """--trajectory, --nmpc-horizon and --nmpc-max-iter (simulate, montecarlo)."""
     fn = click.option("--nmpc-max-iter", type=int, default=None,
-                      help="NMPC SQP iterations per sample [default: 3].")(fn)
-    fn = click.option("--nmpc-horizon", type=int, default=None, help="NMPC stages N [default: 20].")(fn)
+                      help=f"NMPC SQP iterations per sample [default: {NMPC_MAX_ITER}].")(fn)
+    fn = click.option("--nmpc-horizon", type=int, default=None,
+                      help=f"NMPC stages N, 2 to {NMPC_MAX_HORIZON} [default: {NMPC_HORIZON}].")(fn)
     return click.option("--trajectory", "trajectory_file", default=None, type=click.Path(dir_okay=False),
                         help="trajectory.json of control trajopt, tracked by --controller trajectory.")(fn)
 

@@ -34,15 +34,11 @@ import numpy as np
 
 from furutagen.core.errors import InputError
 from furutagen.sim import engines
-from furutagen.sim.control_defaults import NMPC_CONTROL_DT
+from furutagen.sim.control_defaults import NMPC_CONTROL_DT, NMPC_HORIZON, NMPC_MAX_HORIZON, NMPC_MAX_ITER
 
 NX = 4
-#: The largest horizon N (--nmpc-horizon), from the solve's cost, which grows about linearly with N.
-#: Measured on this project's shared 2-core machine, the Python (CasADi) NMPC on qube2 at 5 V, 3 SQP
-#: iterations: 11 / 27 / 55 / 121 ms median per sample over the first samples from hanging at
-#: N = 20 / 50 / 100 / 200, and the whole 5 s `simulate --controller nmpc --engine cvodes` (501
-#: samples) in 12.7 s at N = 100 and 29.6 s at N = 200: twice that horizon would pass a minute.
-MAX_HORIZON = 200
+#: The largest horizon N (--nmpc-horizon): see `furutagen.sim.control_defaults.NMPC_MAX_HORIZON`.
+MAX_HORIZON = NMPC_MAX_HORIZON
 
 
 @dataclass(frozen=True)
@@ -50,12 +46,12 @@ class NMPCSettings:
     """The NMPC problem and solver settings (see the module docstring)."""
 
     dt: float = NMPC_CONTROL_DT    # s: the sample time (100 Hz)
-    horizon: int = 20              # N stages: dt * N = 0.2 s of look-ahead
+    horizon: int = NMPC_HORIZON    # N stages: dt * N = 0.2 s of look-ahead
     substeps: int = 2              # RK4 steps per stage
     q: tuple = (1.0, 10.0, 0.02, 0.01)  # theta0, pendulum (1 - cos), dtheta0, dtheta1
     r: float = 0.02                # per (input unit)^2
     terminal: float = 10.0         # w_N
-    max_iter: int = 3              # SQP iterations per sample
+    max_iter: int = NMPC_MAX_ITER  # SQP iterations per sample
     arm_limit: float = 2.5         # rad
     kick: float = 0.3              # the first guess of the input, as a fraction of u_max
 

@@ -8,6 +8,15 @@ stays instant (`furutagen.cli.common.control_dt_help`).
 DEFAULT_CONTROL_DT = 0.002
 #: s: nmpc: 100 Hz, room for its SQP solve every sample (`furutagen.control.nmpc`)
 NMPC_CONTROL_DT = 0.01
+#: nmpc: stages N (0.2 s of look-ahead at 100 Hz) and SQP iterations per sample
+NMPC_HORIZON = 20
+NMPC_MAX_ITER = 3
+#: The largest horizon N (--nmpc-horizon), from the solve's cost, which grows about linearly with N.
+#: Measured on this project's shared 2-core machine, the Python (CasADi) NMPC on qube2 at 5 V, 3 SQP
+#: iterations: 11 / 27 / 55 / 121 ms median per sample over the first samples from hanging at
+#: N = 20 / 50 / 100 / 200, and the whole 5 s `simulate --controller nmpc --engine cvodes` (501
+#: samples) in 12.7 s at N = 100 and 29.6 s at N = 200: twice that horizon would pass a minute.
+NMPC_MAX_HORIZON = 200
 
 #: The controllers that only balance (no swing phase). From the preset's default start, hanging
 #: at rest, they never reach the top, so a run of one given no start state starts near the upright.
