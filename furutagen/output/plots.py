@@ -97,6 +97,10 @@ TIME_MARGINS = (0.95, 0.6, 0.25, 0.45)
 #: measure every tick label first to lift the title over x-axis decorations on top of the axes,
 #: which these figures do not have (about a tenth of each figure's draw).
 TITLE_Y = 1.0
+#: The closed-loop figure's title: its size, points, and the room each further line of it takes
+#: in the top margin, inches (the line height at that size).
+TITLE_SIZE = 11
+TITLE_LINE = 0.2
 
 
 def _axes(ax, figsize=(7, 3.6), projection=None, margins=None):
@@ -149,27 +153,32 @@ def _spans(t, flags) -> list[tuple[float, float]]:
 
 
 def closed_loop(t, u, mode, energy, energy_ref, u_max, unit, title="Closed loop: input and energy",
-                theta1=None, swing_limit=None, tau=None):
+                theta1=None, swing_limit=None, tau=None, catch_time=None):
     """Panels sharing time: the pendulum angle theta1 (N,) rad wrapped to (-pi, pi] (if given),
     the applied input u (N,) with the limits drawn (``u_max``; the swing-up's ``swing_limit``
     while pumping, if given and below it), the motor torque tau (N,) N m (if given: a voltage
-    input), the pendulum's energy (N,) J against its reference (the upright at rest is 0 J).
+    input), the pendulum's energy (N,) J against the swing-up's reference ``energy_ref`` (None:
+    a controller without one, nothing drawn) and the upright at rest (0 J). ``title`` may have
+    several lines ("\\n"): the top margin grows by one line each.
 
     ``mode`` (N,) of str is the controller's mode at each sample. Where a run has more than
     one, the samples in "catch" (the balance controller engaged) are shaded on every panel:
-    one collection per panel, not a panel of its own.
+    one collection per panel, not a panel of its own. A run with one mode that still reports a
+    ``catch_time``, s (NMPC: its entry into the balance region) has it marked on every panel.
     """
     import numpy as np
     from matplotlib.patches import Patch
 
     ratios = ([2] if theta1 is not None else []) + [2] + ([2] if tau is not None else []) + [2]
     fig = Figure(figsize=(7, 2.05 * len(ratios)))
-    _margins(fig, *TIME_MARGINS)
+    left, bottom, right, top = TIME_MARGINS
+    _margins(fig, left, bottom, right, top + TITLE_LINE * title.count("\n"))
     fig.subplots_adjust(hspace=0.12)
     axes = list(fig.subplots(len(ratios), 1, sharex=True))
-    axes[0].set_title(title, y=TITLE_Y)
+    axes[0].set_title(title, y=TITLE_Y, fontsize=TITLE_SIZE)
+    axes_theta1 = None
     if theta1 is not None:
-        ax_a = axes.pop(0)
+        ax_a = axes_theta1 = axes.pop(0)
         wrapped = np.angle(np.exp(1j * np.asarray(theta1, dtype=float)))
         shown = wrapped.copy()
         shown[1:][np.abs(np.diff(wrapped)) > np.pi] = np.nan     # no vertical line across the wrap
@@ -193,14 +202,23 @@ def closed_loop(t, u, mode, energy, energy_ref, u_max, unit, title="Closed loop:
         ax_t.set(ylabel="torque τ [N m]")
     ax_e = axes.pop(0)
     ax_e.plot(t, energy, color="tab:blue", label="pendulum energy E")
-    ax_e.axhline(energy_ref, color="tab:green", ls="--", lw=0.9, label="energy reference")
+    if energy_ref is not None:
+        ax_e.axhline(energy_ref, color="tab:green", ls="--", lw=0.9, label="swing-up energy reference")
     ax_e.axhline(0.0, color="0.3", ls=":", lw=0.9, label="upright at rest (0 J)")
     ax_e.set(xlabel="time t [s]", ylabel="energy E [J]")
     modes = list(dict.fromkeys(str(m) for m in mode))          # in order of first appearance
     spans = _spans(t, [m == "catch" for m in mode]) if "catch" in modes and len(modes) > 1 else []
     shade = bool(spans)
+    mark = not shade and catch_time is not None
     for ax in fig.axes:
         ax.grid(alpha=0.3)
+        if mark:
+            ax.axvline(catch_time, color="tab:green", ls="-.", lw=0.9,
+                       label=f"caught at {catch_time:.6g} s" if ax is fig.axes[0] else None)
+        if ax is not axes_theta1:
+            # tick labels such as 0.00010 (an LQR's energy) would push the axis label out of the
+            # fixed left margin: small values get a x10^n offset instead
+            ax.ticklabel_format(axis="y", style="sci", scilimits=(-3, 4))
         if shade:
             ax.broken_barh(spans, (0, 1), color="tab:green", alpha=0.08, lw=0, transform=ax.get_xaxis_transform())
         handles, labels = ax.get_legend_handles_labels()

@@ -113,10 +113,11 @@ def figure_jobs(result: SimulationResult, others: list[SimulationResult]) -> lis
         settings = result.controller.get("settings") or {}
         jobs.append(FigureJob("control.png", "closed_loop", (
             t, result.u, result.mode, pendulum_energy(result.params, result.x[:, 1], result.x[:, 3]),
-            settings.get("energy_ref", 0.0), result.params.u_max, result.plant.input_unit), dict(
-            title=f"Closed loop ({result.controller['kind']}, sampled every {result.controller['dt']:g} s; "
-                  f"{_label(result)})", theta1=result.x[:, 1], swing_limit=settings.get("swing_limit"),
-            tau=result.tau if result.plant.actuator == "dcmotor" else None), weight=3.0))
+            settings.get("energy_ref"), result.params.u_max, result.plant.input_unit), dict(
+            title=f"Closed loop: {result.controller['kind']}, sampled every {result.controller['dt']:g} s\n"
+                  f"{_label(result)}", theta1=result.x[:, 1], swing_limit=settings.get("swing_limit"),
+            tau=result.tau if result.plant.actuator == "dcmotor" else None,
+            catch_time=result.controller.get("catch_time")), weight=3.0))
     # the paper's figure numbers only where the run is the paper's kind (open loop, torque input)
     paper_like = result.controller is None and result.plant.actuator == "torque"
     if result.controller is not None:
