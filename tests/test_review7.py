@@ -88,3 +88,14 @@ def test_simulate_figure_job_passes_the_controllers_own_energy_reference_and_cat
     assert (energy_ref is None) == (kind == "lqr")
     assert job.kwargs["catch_time"] == r.controller["catch_time"]
     assert job.kwargs["title"].count("\n") == 1
+
+
+def test_a_batch_rows_failure_reason_shows_the_number_as_python_writes_it():
+    # was: "parameter m1 must be > 0, got np.float64(-0.0066)" in montecarlo's runs.npz `failure`
+    from furutagen.model.params import PARAM_NAMES, PRESETS, invalid_rows
+
+    P = np.tile(np.array([getattr(PRESETS["qube2"], n) for n in PARAM_NAMES], dtype=float), (3, 1))
+    P[1, PARAM_NAMES.index("m1")] = -0.0066
+    P[2, PARAM_NAMES.index("eta")] = 1.5
+    assert invalid_rows(P, "dcmotor") == [None, "parameter m1 must be > 0, got -0.0066",
+                                          "parameter eta must be <= 1, got 1.5"]

@@ -165,9 +165,9 @@ def invalid_rows(P, actuator: str) -> list:
         bad = ~(col > bound) if op == ">" else ~(col >= bound)
         for i in np.nonzero(bad)[0]:
             if reasons[i] is None:
-                reasons[i] = f"parameter {name} must be {op} 0, got {col[i]!r}"
+                reasons[i] = f"parameter {name} must be {op} 0, got {float(col[i])!r}"   # not np.float64(...)
     for i in np.nonzero(P[:, PARAM_NAMES.index("eta")] > 1)[0]:
-        reasons[i] = reasons[i] or f"parameter eta must be <= 1, got {P[i, PARAM_NAMES.index('eta')]!r}"
+        reasons[i] = reasons[i] or f"parameter eta must be <= 1, got {float(P[i, PARAM_NAMES.index('eta')])!r}"
     for i in np.nonzero(P[:, PARAM_NAMES.index("l1")] > P[:, PARAM_NAMES.index("L1")])[0]:
         reasons[i] = reasons[i] or "parameter l1 exceeds the pendulum length L1"
     return reasons
