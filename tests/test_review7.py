@@ -99,3 +99,15 @@ def test_a_batch_rows_failure_reason_shows_the_number_as_python_writes_it():
     P[2, PARAM_NAMES.index("eta")] = 1.5
     assert invalid_rows(P, "dcmotor") == [None, "parameter m1 must be > 0, got -0.0066",
                                           "parameter eta must be <= 1, got 1.5"]
+
+
+def test_bad_input_to_a_balance_controller_without_x0_is_the_error_alone(tmp_path):
+    # was: "no --x0: starting 0.1 rad from upright" printed, then the Error: line
+    from click.testing import CliRunner
+    from conftest import one_error
+
+    from furutagen.cli import main
+
+    r = CliRunner().invoke(main, ["simulate", "--preset", "qube2", "--controller", "lqr", "--control-dt", "0",
+                                  "--no-plots", "--out", str(tmp_path / "s")])
+    assert one_error(r, 2, "--control-dt") == r.output.strip()

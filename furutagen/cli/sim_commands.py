@@ -114,6 +114,7 @@ def simulate(model, preset, params_file, sets, urdf_file, convention, x0, torque
 
     max_steps = DEFAULT_MAX_STEPS if max_steps is None else max_steps
     state = parse_x0(x0, conv) if x0 is not None else None
+    balance_default = False         # a balance controller starts near the upright unasked
     from furutagen.sim.budget import check_points
 
     check_points(1001 if points is None else points, max_points)
@@ -132,9 +133,7 @@ def simulate(model, preset, params_file, sets, urdf_file, convention, x0, torque
             raise InputError("--compare runs open-loop inputs only, not with --controller")
         profile = None
         if state is None and controller in BALANCE_ONLY:
-            state = BALANCE_START
-            if not quiet:
-                click.echo(f"no --x0: starting {BALANCE_TILT:g} rad from upright", err=True)
+            state, balance_default = BALANCE_START, True      # said once the inputs have passed
         if controller in ("trajectory", "nmpc"):   # they need more than (plant, dt): built here
             from furutagen.cli.optimal import build_optimal_controller
 
@@ -158,6 +157,8 @@ def simulate(model, preset, params_file, sets, urdf_file, convention, x0, torque
             click.echo(f"note: the input {profile.spec} lasts {recorded:g} s; simulating only to "
                        f"--t-final {t_final:g} s", err=True)
     check_output_dir(out_dir)  # an unwritable --out fails before any work; nothing is created
+    if balance_default and not quiet:
+        click.echo(f"no --x0: starting {BALANCE_TILT:g} rad from upright", err=True)
     show = not quiet and sys.stderr.isatty()
 
     def progress(frac):
