@@ -111,3 +111,22 @@ def test_bad_input_to_a_balance_controller_without_x0_is_the_error_alone(tmp_pat
     r = CliRunner().invoke(main, ["simulate", "--preset", "qube2", "--controller", "lqr", "--control-dt", "0",
                                   "--no-plots", "--out", str(tmp_path / "s")])
     assert one_error(r, 2, "--control-dt") == r.output.strip()
+
+
+def test_only_the_papers_kind_of_run_calls_its_poses_paper_fig_5():
+    # was: "Pose of arm and pendulum (paper Fig. 5)" over a qube2 swing-up's poses at 0, 1.6, ... 8 s
+    from furutagen.control.controllers import make_controller
+    from furutagen.model.plant import preset_plant
+    from furutagen.output.sim_files import figure_jobs
+    from furutagen.sim.closed_loop import closed_loop
+    from furutagen.sim.simulation import simulate
+
+    def poses_title(result):
+        (job,) = [j for j in figure_jobs(result, []) if j.name == "poses.png"]
+        return job.kwargs["title"]
+
+    qube = preset_plant("qube2")
+    swing = closed_loop(qube, make_controller(qube, "swingup", 0.002), (0.0, np.pi, 0.0, 0.0), 0.1, engine="c")
+    assert poses_title(swing) == "Pose of arm and pendulum"
+    paper = simulate(preset_plant("paper"), t_final=0.2, points=21, engine="cvodes")
+    assert poses_title(paper) == "Pose of arm and pendulum (paper Fig. 5)"

@@ -134,7 +134,8 @@ def figure_jobs(result: SimulationResult, others: list[SimulationResult]) -> lis
     p = result.params
     snap = snapshot_times(result.t_final)
     states = np.array([np.interp(snap, t, result.x[:, i]) for i in range(4)]).T
-    jobs.append(FigureJob("poses.png", "poses", (snap, states, p.L0, p.L1), weight=1.5))
+    jobs.append(FigureJob("poses.png", "poses", (snap, states, p.L0, p.L1), dict(
+        title="Pose of arm and pendulum" + (" (paper Fig. 5)" if paper_like else "")), weight=1.5))
     for other in others:
         tag = other.model + ("_pinocchio" if other.engine == "pinocchio" else f"_{other.engine}")
         for name, fig_no in {"theta1": 16, "theta0": 17, "dtheta1": 18, "dtheta0": 19}.items():
