@@ -40,6 +40,25 @@ def test_balance_controller_without_x0_starts_near_upright(tmp_path):
     assert summary["controller"]["settled_time"] is not None     # it holds the pendulum
 
 
+def test_run_on_the_simulated_rig_starts_a_balance_controller_near_upright(tmp_path):
+    """`run --device sim --controller lqr` without --sim-x0 starts where simulate's does (review7:
+    from hanging it drove +-10 V for the whole run); swing-up keeps the hanging start."""
+    from furutagen.identify.log import read_log
+    from furutagen.sim.control_defaults import BALANCE_TILT
+
+    out = tmp_path / "r"
+    r = invoke("run", *QUBE, "--device", "sim", "--controller", "lqr", "--duration", "1", "--no-plots",
+               "--out", out)
+    assert r.exit_code == 0, r.output
+    assert f"no --sim-x0: the simulated pendulum starts {BALANCE_TILT:g} rad from upright" in r.output
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["hold"]["held_from"] is not None
+    assert abs(read_log(out / "log.csv").theta[0, 1]) < 2 * BALANCE_TILT    # the first reading, near the top
+    r = invoke("run", *QUBE, "--device", "sim", "--controller", "swingup", "--duration", "0.01", "--no-plots",
+               "--out", tmp_path / "s")
+    assert r.exit_code == 0 and "no --sim-x0" not in r.output, r.output
+
+
 def test_other_controllers_keep_the_hanging_default(tmp_path):
     out = tmp_path / "s"
     r = invoke("simulate", *QUBE, "--u-max", "5", "--controller", "swingup", "--t-final", "0.02", "--no-plots",

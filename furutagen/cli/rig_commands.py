@@ -16,7 +16,7 @@ from furutagen.cli.common import (
     with_u_max,
 )
 from furutagen.cli.group import main
-from furutagen.sim.control_defaults import DEFAULT_CONTROL_DT
+from furutagen.sim.control_defaults import BALANCE_ONLY, BALANCE_START, BALANCE_TILT, DEFAULT_CONTROL_DT
 
 #: Exit code of a run ended by SIGINT or SIGTERM (output zeroed, log complete).
 EXIT_INTERRUPTED = 130
@@ -49,18 +49,19 @@ def sim_options(prefix: str):
                           help="Measurement delay: a reading shows the plant this long ago, s.")(fn)
         fn = click.option(f"--{prefix}x0", "sim_x0", default=None,
                           help="The simulated plant's initial state th0,th1,dth0,dth1 in --convention "
-                               "(default hanging at rest).")(fn)
+                               f"(default hanging at rest; {BALANCE_TILT:g} rad from upright for run "
+                               f"--controller {'|'.join(BALANCE_ONLY)}).")(fn)
         return fn
     return deco
 
 
-def _sim_options(plant, conv, mapping, x0_text, delay, latency, noise, seed, speed, option_prefix="--sim-"):
+def _sim_options(plant, conv, mapping, x0_text, delay, latency, noise, seed, speed, option_prefix="--sim-",
+                 default_x0=(0.0, math.pi, 0.0, 0.0)):
     """``option_prefix``: how the command spells the options in its messages (run's --sim-x0,
-    rig's --x0)."""
+    rig's --x0); ``default_x0`` (furutagen's convention) without one."""
     from furutagen.rig.devices import SimOptions
 
-    x0 = (parse_x0(x0_text, conv, what=f"{option_prefix}x0") if x0_text is not None
-          else (0.0, math.pi, 0.0, 0.0))
+    x0 = parse_x0(x0_text, conv, what=f"{option_prefix}x0") if x0_text is not None else default_x0
     return SimOptions(x0=tuple(x0), counts_per_rev=tuple(mapping.counts_per_rev), signs=tuple(mapping.signs),
                       zeros=tuple(mapping.zeros), delay=delay, latency=latency, noise=noise, seed=seed,
                       speed=speed, option_prefix=option_prefix)
@@ -273,8 +274,14 @@ def run(model, preset, params_file, sets, convention, device_spec, controller, g
         true_plant = plant
         if sim_sets:
             true_plant = resolve_plant(model, preset, params_file, (*with_u_max(sets, u_max), *sim_sets), quiet=True)
+        # a balance controller on the simulated rig starts near the top, as simulate's does: from
+        # hanging it would never get there (on a real rig the user holds the pendulum up)
+        balance = sim_x0 is None and controller in BALANCE_ONLY
         device = SimDevice(true_plant, _sim_options(true_plant, conv, mapping, sim_x0, sim_delay, sim_latency,
-                                                    sim_noise, sim_seed, clock_speed))
+                                                    sim_noise, sim_seed, clock_speed,
+                                                    default_x0=BALANCE_START if balance else (0.0, math.pi, 0.0, 0.0)))
+        if balance and not quiet:
+            click.echo(f"no --sim-x0: the simulated pendulum starts {BALANCE_TILT:g} rad from upright", err=True)
     elif kind == "serial":
         from furutagen.rig.devices import SerialDevice
 
