@@ -34,7 +34,7 @@ from furutagen.sim.control_defaults import BALANCE_ONLY, BALANCE_START, BALANCE_
               help="Initial state th0,th1,dth0,dth1 (rad, rad/s; pi allowed, e.g. 0,pi,0,0). "
                    "Default: the preset's experiment (hanging at rest); with --controller "
                    f"{'|'.join(BALANCE_ONLY)}, {BALANCE_TILT:g} rad from upright "
-                   f"({','.join(f'{v:g}' for v in BALANCE_START)}).")
+                   f"({','.join(f'{v:g}' for v in BALANCE_START)} in furutagen's convention).")
 @click.option("--torque", default=None, metavar="SPEC",
               help="Torque on the arm, N m (torque-source plants): zero | pulse:AMP:WIDTH | "
                    "step:AMP:T0 | sine:AMP:FREQ_HZ | csv:FILE. Default: the preset's experiment.")

@@ -63,9 +63,9 @@ def render(result: SimulationResult, others: list[SimulationResult], plots_on: b
     """File name -> content for everything `write` puts in the output folder.
 
     ``convention`` (a `furutagen.model.conventions.Convention`) maps the states of the CSV and JSON
-    files; the figures stay in furutagen's convention (their axes say so). ``pool`` (a
-    `furutagen.output.figure_pool.FigurePool`, started when the command started) draws the figures
-    in its processes; without one they are drawn here.
+    files; the figures stay in furutagen's convention (their reference lines mark the upright at 0
+    and hanging at pi). ``pool`` (a `furutagen.output.figure_pool.FigurePool`, started when the
+    command started) draws the figures in its processes; without one they are drawn here.
     """
     import json
 
