@@ -226,7 +226,9 @@ def closed_loop(t, u, mode, energy, energy_ref, u_max, unit, title="Closed loop:
             others = ", ".join(m for m in modes if m != "catch")
             handles.append(Patch(color="tab:green", alpha=0.2))
             labels.append(f"shaded: catch (balancing); unshaded: {others}")
-        ax.legend(handles, labels, loc="upper right", fontsize=7)
+        # the angle panel's legend goes where the trace is not: a pendulum left hanging runs
+        # along pi, under the upper right corner
+        ax.legend(handles, labels, loc="best" if ax is axes_theta1 else "upper right", fontsize=7)
     return fig
 
 
