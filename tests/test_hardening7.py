@@ -259,3 +259,18 @@ def test_control_dt_help_says_every_default():
         assert f"default {DEFAULT_CONTROL_DT:g})" in text and "nmpc" not in text, text
     for cmd in (main.commands["run"], main.commands["control"].commands["trajopt"]):
         assert next(p.default for p in cmd.params if "--control-dt" in getattr(p, "opts", ())) == DEFAULT_CONTROL_DT
+
+
+@pytest.mark.parametrize("args", [("fmu", "--out", "{d}/x.fmu/"),
+                                  ("sweep", *QUBE, "--grid", "b0=0:1:2", "--out", "{d}/s.npz/")])
+def test_a_file_output_ending_in_a_slash_is_refused(tmp_path, args):
+    """review7: `identify --figure dir.png/` wrote a file named dir.png (pathlib drops the
+    slash); every single-file output goes through `check_output_file`, identify's too."""
+    from furutagen.core.errors import InputError
+    from furutagen.core.files import check_output_file
+
+    r = invoke(*(a.format(d=tmp_path) for a in args))
+    one_error(r, 2, "ends in '/', so it names a folder")
+    with pytest.raises(InputError, match="--figure .*fit.png/' ends in '/'"):
+        check_output_file(f"{tmp_path}/fit.png/", suffixes=(".png",), option="--figure")
+    assert list(tmp_path.iterdir()) == []

@@ -199,8 +199,11 @@ def check_output_file(path, suffixes: tuple = (), option: str = "--out") -> str:
     Raises
     ------
     InputError — empty path, a folder, a FIFO (opening one blocks until a reader comes: for
-    ever, unattended), a block device or socket, an impossible location.
+    ever, unattended), a block device or socket, an impossible location, a name ending in "/"
+    (a folder: `Path` would drop the slash and write a file of that name).
     """
+    if isinstance(path, str) and len(path) > 1 and path.endswith(os.sep):
+        raise InputError(f"{option} {path!r} ends in '{os.sep}', so it names a folder; give a file name")
     path = _as_path(path)
     if str(path) in STDOUT_NAMES:
         return "stdout"
