@@ -26,6 +26,14 @@ LDFLAGS = ("-shared", "-Wl,--gc-sections", "-Wl,--no-undefined")
 STRICT = ("-Wall", "-Wextra", "-Werror", "-pedantic")
 
 
+def make_command(folder, *args) -> list[str]:
+    """``make -s -jN -C folder ARGS``, N the usable cores. The generated Makefiles (codegen's and
+    the firmware's) declare every dependency, so their objects compile side by side: on two
+    cores `reproduce`'s build of the generated C took 3.6 s instead of 6.6 s."""
+    jobs = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    return ["make", "-s", f"-j{max(1, jobs)}", "-C", str(folder), *args]
+
+
 def compiler() -> str:
     cc = os.environ.get("CC", "gcc")
     if shutil.which(cc) is None:

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from furutagen.codegen.cbuild import make_command
 from furutagen.core.errors import FurutaError, InputError, SolverError, ToolchainError
 from furutagen.model.modelcache import cached_build
 from furutagen.sim import engines
@@ -53,7 +54,7 @@ def build_library(files: dict[str, str], target: str = "libfuruta.so") -> Path:
     def make(folder: Path) -> None:
         for name, text in files.items():
             Path(folder, name).write_text(text)
-        proc = subprocess.run(["make", "-s", "-C", str(folder), target], capture_output=True, text=True)
+        proc = subprocess.run(make_command(folder, target), capture_output=True, text=True)
         if proc.returncode != 0:
             raise ToolchainError(f"building the generated C failed:\n{proc.stderr.strip()[-2000:]}")
 

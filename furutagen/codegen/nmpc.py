@@ -224,6 +224,7 @@ def build_program(problem, plant) -> Path:
     import subprocess
 
     from furutagen.codegen import generate
+    from furutagen.codegen.cbuild import make_command
     from furutagen.codegen.engine import load
     from furutagen.model.modelcache import cached_build
     from furutagen.core.errors import ToolchainError
@@ -240,7 +241,7 @@ def build_program(problem, plant) -> Path:
                 if src.is_file() and files.get(src.name) == src.read_text():
                     shutil.copy2(obj, Path(folder, obj.name))
                     Path(folder, obj.name).touch()
-        proc = subprocess.run(["make", "-s", "-C", str(folder), "furuta_sim_nmpc", "furuta_sim", "CFLAGS=-O2"],
+        proc = subprocess.run(make_command(folder, "furuta_sim_nmpc", "furuta_sim", "CFLAGS=-O2"),
                               capture_output=True, text=True, timeout=3600)
         if proc.returncode != 0:
             raise ToolchainError(f"building furuta_sim_nmpc failed:\n{proc.stderr.strip()[-2000:]}")

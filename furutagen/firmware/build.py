@@ -7,6 +7,7 @@ import shutil
 import subprocess
 from pathlib import Path
 
+from furutagen.codegen.cbuild import make_command
 from furutagen.core.errors import ToolchainError
 from furutagen.firmware.targets import Target
 
@@ -34,7 +35,7 @@ def make(folder: Path, target: Target) -> Path:
     """``make`` in ``folder``; the image furuta_fw.elf."""
     tools(target)
     env = {k: v for k, v in os.environ.items() if k not in ("CFLAGS", "LDFLAGS", "CC")}
-    proc = subprocess.run(["make", "-s", "-C", str(folder)], capture_output=True, text=True, timeout=600, env=env)
+    proc = subprocess.run(make_command(folder), capture_output=True, text=True, timeout=600, env=env)
     if proc.returncode != 0:
         raise ToolchainError(f"building the firmware failed:\n{(proc.stdout + proc.stderr).strip()[-2000:]}")
     return folder / "furuta_fw.elf"

@@ -232,6 +232,7 @@ def _codegen(ctx: Context) -> str:
     import numpy as np
 
     from furutagen import codegen
+    from furutagen.codegen.cbuild import make_command
     from furutagen.sim.simulation import simulate
 
     lines = ["## 7. Generated C (`furutagen codegen`)", ""]
@@ -244,7 +245,7 @@ def _codegen(ctx: Context) -> str:
     from furutagen.control import controller_spec
 
     ctx.files.add_all(codegen.generate(ctx.plant, controller=controller_spec(ctx.plant)), under="generated")
-    build = subprocess.run(["make", "-s", "-C", str(gen_dir)], capture_output=True, text=True)
+    build = subprocess.run(make_command(gen_dir), capture_output=True, text=True)
     if build.returncode != 0:
         return "\n".join(lines + ["Building the generated code FAILED:", "", "```",
                                    build.stderr.strip()[-3000:], "```"])
