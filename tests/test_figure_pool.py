@@ -239,3 +239,23 @@ def test_a_drawers_import_puts_matplotlib_back_as_it_was():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
     # kwdoc is matplotlib's again and works; the docstring written during the import was skipped
     assert out == ["kwdoc", "True", "True", "True", "False"]
+
+
+def test_reproduce_draws_its_first_batch_in_the_pool_and_adds_it_when_finished(tmp_path, no_new_children):
+    """`report.Context.draw_later`: the first batch goes to the pool (drawn while later sections
+    compute), a second is drawn here; `finish` adds both below their folders, the bytes of this
+    process."""
+    from furutagen.core.files import OutputFolder
+    from furutagen.output.report import Context
+
+    first, second = _jobs()[:2], _jobs()[2:3]
+    with FigurePool(parts=2) as pool, OutputFolder(tmp_path / "res") as tx:
+        ctx = Context(tx.staging, tx, None, lambda msg: None, pool)
+        ctx.draw_later(first, under="simulation")
+        assert pool._sent                      # the drawers have the first batch already
+        ctx.draw_later(second, under="other")
+        ctx.finish()
+    assert pool.note is None
+    for under, jobs in (("simulation", first), ("other", second)):
+        for name, data in figure_pool.draw_all(jobs).items():
+            assert (tmp_path / "res" / under / name).read_bytes() == data

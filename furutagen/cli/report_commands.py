@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import click
 
-from furutagen.cli.common import handle_errors, model_options, resolve_plant
+from furutagen.cli.common import handle_errors, model_options, resolve_plant, start_figures
 from furutagen.cli.group import main
 
 
@@ -18,6 +18,8 @@ def reproduce(model, preset, params_file, sets, out_dir, quiet):
 
     Every step of the paper, with its figures and tables.
     """
+    # the simulation's figures are drawn by the pool's drawer while the later sections compute
+    figures = start_figures(True)
     plant = resolve_plant(model, preset, params_file, sets, quiet=quiet)
     from furutagen.output.report import reproduce as run_reproduce
 
@@ -25,5 +27,5 @@ def reproduce(model, preset, params_file, sets, out_dir, quiet):
         if not quiet:
             click.echo(msg, err=True)
 
-    path = run_reproduce(out_dir, plant=plant, progress=progress)
+    path = run_reproduce(out_dir, plant=plant, progress=progress, pool=figures)
     click.echo(f"wrote {path}")

@@ -7,7 +7,7 @@ in the output folder only when every section has succeeded, so a failure leaves 
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
@@ -24,6 +24,24 @@ class Context:
     files: OutputFolder
     plant: object          # the resolved Plant of the command line
     progress: Callable[[str], None]
+    pool: object = None    # a `furutagen.output.figure_pool.FigurePool`, or None: drawn here
+    later: list = field(default_factory=list)   # (folder, jobs) whose figures `finish` adds
+
+    def draw_later(self, jobs, under: str) -> None:
+        """Figures of ``jobs`` (`FigureJob`), added below ``under`` when the report is finished.
+        The first batch goes to the pool, whose drawers draw it while the later sections compute."""
+        if self.pool is not None and not self.later:
+            self.pool.submit(jobs)
+        self.later.append((under, list(jobs)))
+
+    def finish(self) -> None:
+        """Add the figures `draw_later` was given (the pool's, then any drawn here)."""
+        from furutagen.output.figure_pool import draw_all
+
+        for k, (under, jobs) in enumerate(self.later):
+            self.files.add_all(self.pool.collect() if k == 0 and self.pool is not None else draw_all(jobs),
+                               under=under)
+        self.later = []
 
     @property
     def params(self) -> Params:
@@ -108,9 +126,9 @@ def _simulation(ctx: Context) -> str:
     mb_rigid = sim_files.comparison_run("pinocchio:rigid", base)
     mb_paper = sim_files.comparison_run("pinocchio:paper", base)
     rigid = sim_files.comparison_run("rigid", base)
-    files = sim_files.render(base, [mb_rigid, mb_paper])
+    ctx.files.add_all(sim_files.render(base, [mb_rigid, mb_paper], plots_on=False), under="simulation")
+    ctx.draw_later(sim_files.figure_jobs(base, [mb_rigid, mb_paper]), under="simulation")
     input_figure = "input" if base.plant.actuator == "dcmotor" else "torque"
-    ctx.files.add_all(files, under="simulation")
     fs = base.final_state
     rows = [("paper model (IDAS)", "multibody, paper URDF", compare(base, mb_paper)),
             ("paper model (IDAS)", "multibody, rigid URDF (physical)", compare(base, mb_rigid)),
@@ -371,13 +389,15 @@ SECTIONS: list[tuple[str, Callable[[Context], str]]] = [
 
 
 def reproduce(out_dir: str | Path = "results", plant=None,
-              progress: Callable[[str], None] = lambda msg: None) -> Path:
-    """Run every section and write ``out_dir/report.md``; returns its path."""
+              progress: Callable[[str], None] = lambda msg: None, pool=None) -> Path:
+    """Run every section and write ``out_dir/report.md``; returns its path. ``pool`` (a
+    `furutagen.output.figure_pool.FigurePool`, started when the command started) draws the
+    simulation's figures while the later sections compute; without one they are drawn here."""
     from furutagen.model.plant import as_plant, preset_plant
 
     plant = preset_plant("paper") if plant is None else as_plant(plant)
     with OutputFolder(out_dir) as tx:          # validates out_dir before any section runs
-        ctx = Context(tx.staging, tx, plant, progress)
+        ctx = Context(tx.staging, tx, plant, progress, pool)
         parts = ["# furutagen: reproduction of *Dynamic Modeling and Simulation of an Underactuated System*",
                  "", f"Model `{plant.model}`, preset `{plant.preset}` (actuator {plant.actuator}, input in "
                  f"{plant.input_unit}); parameters: " +
@@ -386,5 +406,6 @@ def reproduce(out_dir: str | Path = "results", plant=None,
             progress(f"[{i}/{len(SECTIONS)}] {name}")
             parts.append(section(ctx))
             parts.append("")
+        ctx.finish()
         tx.add("report.md", "\n".join(parts))
     return Path(out_dir) / "report.md"
