@@ -6,6 +6,8 @@ about 0.4 s and each figure 0.05-0.25 s to draw and encode, one after another on
 font) while the command computes, then waits. When the figures are asked for it forks one
 more drawer per core, which inherits the imported matplotlib, and the figures are drawn side by
 side; their PNG bytes come back to the command, which writes them with its other files.
+`reproduce` submits its simulation's figures and collects them at its end, so they are drawn
+while its later sections compute.
 
 The pool is an optimisation only. Without ``fork`` (Windows, macOS), on one core, with
 ``FURUTAGEN_FIGURE_PROCESSES=1`` or when a worker fails, the figures are drawn in the
