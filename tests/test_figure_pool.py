@@ -259,3 +259,29 @@ def test_reproduce_draws_its_first_batch_in_the_pool_and_adds_it_when_finished(t
     for under, jobs in (("simulation", first), ("other", second)):
         for name, data in figure_pool.draw_all(jobs).items():
             assert (tmp_path / "res" / under / name).read_bytes() == data
+
+
+def test_a_helper_dies_with_the_drawer_that_forked_it(no_new_children):
+    """A first drawer stopped (SIGKILL) while its helper still draws: the helper ends at once
+    (PR_SET_PDEATHSIG), instead of drawing its share for nobody."""
+    t = np.linspace(0.0, 3.0, 1501)
+    jobs = [FigureJob(f"f{i}.png", "state", (t, np.sin(t * (i + 1)), "theta1", "run"), {"title": "T"})
+            for i in range(150)]                  # about 5 s of drawing each: they would draw on
+    with FigurePool(parts=2) as pool:
+        pool.submit(jobs)
+        first = pool._proc.pid
+        deadline = time.monotonic() + 30
+        helpers = []
+        while not helpers and time.monotonic() < deadline:     # the helper forks once the jobs arrive
+            time.sleep(0.05)
+            helpers = [int(p) for p in Path(f"/proc/{first}/task/{first}/children").read_text().split()]
+        assert helpers
+        os.kill(first, signal.SIGKILL)
+        deadline = time.monotonic() + 2
+        while any(_alive(p) for p in helpers) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        alive = [p for p in helpers if _alive(p)]
+        for p in alive:     # without the fix it would block for ever on a pipe nobody reads
+            os.kill(p, signal.SIGKILL)
+        assert not alive
+        pool._proc.join()

@@ -83,6 +83,21 @@ def processes() -> int:
 _FORK_SIGNALS = {signal.SIGINT, signal.SIGTERM}
 
 
+def _die_with(parent: int) -> None:
+    """Have Linux SIGKILL this drawer when ``parent``, the process that forked it, ends
+    (``prctl(PR_SET_PDEATHSIG)``): a command killed outright, or a first drawer stopped while its
+    helpers still draw, leaves no drawer drawing on. If ``parent`` ended before the request took
+    effect, this process is already an orphan and ends now."""
+    import ctypes
+
+    try:
+        ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGKILL), 0, 0, 0)   # 1: PR_SET_PDEATHSIG
+    except (OSError, AttributeError):   # no prctl: the pipes' EOF still ends an idle drawer
+        return
+    if os.getppid() != parent:
+        os._exit(0)
+
+
 def _drawer_signals():
     # the command answers SIGINT/SIGTERM and then stops this process; a drawer must neither
     # print a KeyboardInterrupt traceback nor run the command's SIGTERM handler
@@ -119,7 +134,8 @@ def _reply(conn, work):
         pass                          # the command has gone
 
 
-def _helper(jobs, counter, conn):
+def _helper(jobs, counter, conn, parent):
+    _die_with(parent)
     _drawer_signals()
     _reply(conn, lambda: _draw_shared(jobs, counter))
 
@@ -174,11 +190,12 @@ def _warm_until(conn):
         plots.png(plots.state(t, np.sin(t), name, "warm-up", title="warm-up 0123456789"), tight=False)
 
 
-def _first_drawer(conn, command_end, parts):
+def _first_drawer(conn, command_end, parts, parent):
     """The process forked at the start: warm up, wait for the jobs, fork ``parts - 1`` helpers
     that inherit them, draw with them off one shared list, send every file back."""
     import multiprocessing
 
+    _die_with(parent)
     _drawer_signals()
     command_end.close()
     try:
@@ -194,7 +211,8 @@ def _first_drawer(conn, command_end, parts):
     helpers = []
     for _ in range(min(parts, len(jobs)) - 1):
         receive, send = ctx.Pipe(duplex=False)
-        p = ctx.Process(target=_helper, args=(jobs, counter, send), name="furutagen-figures", daemon=True)
+        p = ctx.Process(target=_helper, args=(jobs, counter, send, os.getpid()), name="furutagen-figures",
+                        daemon=True)
         p.start()
         send.close()
         helpers.append((p, receive))
@@ -234,7 +252,7 @@ class FigurePool:
 
             ctx = multiprocessing.get_context("fork")
             self._conn, child = ctx.Pipe()
-            self._proc = ctx.Process(target=_first_drawer, args=(child, self._conn, self.parts),
+            self._proc = ctx.Process(target=_first_drawer, args=(child, self._conn, self.parts, os.getpid()),
                                      name="furutagen-figures")
             previous = signal.pthread_sigmask(signal.SIG_BLOCK, _FORK_SIGNALS)
             try:
