@@ -27,7 +27,8 @@ from furutagen.cli.common import (
 )
 from furutagen.cli.group import main
 from furutagen.cli.optimal import OPTIMAL_KINDS, build_optimal_controller, check_optimal_options, optimal_options
-from furutagen.sim.control_defaults import BALANCE_START, DEFAULT_CONTROL_DT, NMPC_CONTROL_DT
+from furutagen.sim.control_defaults import (BALANCE_START, DEFAULT_CONTROL_DT, DEFAULT_PROCESS_NOISE, HANGING,
+                                            NMPC_CONTROL_DT, balance_start)
 
 
 @main.group()
@@ -161,7 +162,7 @@ def control_place(model, preset, params_file, sets, convention, poles_text, dt, 
               help="Counts per revolution of both encoders (the measurement noise (2 pi / N)^2 / 12).")
 @click.option("--process-noise", type=float, default=None,
               help="Standard deviation of the white acceleration disturbance, rad/s^2 "
-                   "[default: 5, furutagen.control.estimators.DEFAULT_PROCESS_NOISE].")
+                   f"[default: {DEFAULT_PROCESS_NOISE:g}, furutagen.control.estimators.DEFAULT_PROCESS_NOISE].")
 @u_max_option
 @click.option("--format", "fmt", type=click.Choice(["text", "json"]), default="text", show_default=True,
               help="text or json.")
@@ -176,7 +177,7 @@ def control_kalman(model, preset, params_file, sets, convention, dt, encoder_cou
     """
     plant = resolve_plant(model, preset, params_file, with_u_max(sets, u_max))
     conv = get_convention(convention)
-    from furutagen.control.estimators import DEFAULT_PROCESS_NOISE, design_kalman, lqg_eigenvalues
+    from furutagen.control.estimators import design_kalman, lqg_eigenvalues
     from furutagen.control.lqr import DEFAULT_DT, _complex_list, design_lqr
 
     dt = DEFAULT_DT if dt is None else dt
@@ -378,8 +379,7 @@ def montecarlo(model, preset, params_file, sets, controller, trajectory_file, nm
     if controller in OPTIMAL_KINDS:
         check_sequential(controller, scheduler, jobs)      # before the NMPC's C is built
     state = parse_x0(x0) if x0 is not None else (
-        BALANCE_START if controller == "lqr" else (0.0, math.pi - 0.05, 0.0, 0.0)
-        if controller == "swingup" else (0.0, math.pi, 0.0, 0.0))
+        balance_start(controller) or ((0.0, math.pi - 0.05, 0.0, 0.0) if controller == "swingup" else HANGING))
     check_output_dir(out_dir)
     if controller in OPTIMAL_KINDS:
         # the NMPC runs as generated C: the plant of every run is the generated C too

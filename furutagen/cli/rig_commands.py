@@ -16,7 +16,8 @@ from furutagen.cli.common import (
     with_u_max,
 )
 from furutagen.cli.group import main
-from furutagen.sim.control_defaults import BALANCE_ONLY, BALANCE_START, BALANCE_TILT, DEFAULT_CONTROL_DT
+from furutagen.sim.control_defaults import (BALANCE_ONLY, BALANCE_TILT, DEFAULT_CONTROL_DT, DEFAULT_PROCESS_NOISE,
+                                            HANGING, balance_start)
 
 #: Exit code of a run ended by SIGINT or SIGTERM (output zeroed, log complete).
 EXIT_INTERRUPTED = 130
@@ -56,7 +57,7 @@ def sim_options(prefix: str):
 
 
 def _sim_options(plant, conv, mapping, x0_text, delay, latency, noise, seed, speed, option_prefix="--sim-",
-                 default_x0=(0.0, math.pi, 0.0, 0.0)):
+                 default_x0=HANGING):
     """``option_prefix``: how the command spells the options in its messages (run's --sim-x0,
     rig's --x0); ``default_x0`` (furutagen's convention) without one."""
     from furutagen.rig.devices import SimOptions
@@ -174,7 +175,8 @@ def _gain(text):
 @click.option("--input", "input_file", default=None, type=click.Path(dir_okay=False),
               help="Play this t,u CSV open loop (furutagen excite's output) instead of a controller.")
 @click.option("--process-noise", type=float, default=None,
-              help="kalman/ekf: std of the white acceleration disturbance, rad/s^2 (default 5).")
+              help="kalman/ekf: std of the white acceleration disturbance, rad/s^2 "
+                   f"(default {DEFAULT_PROCESS_NOISE:g}).")
 @click.option("--estimator", type=click.Choice(["diff", "kalman", "ekf"]), default="diff", show_default=True,
               help="diff: filtered backward difference of the measured angles (50 Hz); kalman: the "
                    "steady-state filter at the upright; ekf: the extended filter (swing-up range).")
@@ -276,11 +278,10 @@ def run(model, preset, params_file, sets, convention, device_spec, controller, g
             true_plant = resolve_plant(model, preset, params_file, (*with_u_max(sets, u_max), *sim_sets), quiet=True)
         # a balance controller on the simulated rig starts near the top, as simulate's does: from
         # hanging it would never get there (on a real rig the user holds the pendulum up)
-        balance = sim_x0 is None and controller in BALANCE_ONLY
+        start = balance_start(controller) if sim_x0 is None else None
         device = SimDevice(true_plant, _sim_options(true_plant, conv, mapping, sim_x0, sim_delay, sim_latency,
-                                                    sim_noise, sim_seed, clock_speed,
-                                                    default_x0=BALANCE_START if balance else (0.0, math.pi, 0.0, 0.0)))
-        if balance and not quiet:
+                                                    sim_noise, sim_seed, clock_speed, default_x0=start or HANGING))
+        if start is not None and not quiet:
             click.echo(f"no --sim-x0: the simulated pendulum starts {BALANCE_TILT:g} rad from upright", err=True)
     elif kind == "serial":
         from furutagen.rig.devices import SerialDevice

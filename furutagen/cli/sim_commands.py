@@ -23,7 +23,8 @@ from furutagen.cli.common import (
 )
 from furutagen.cli.group import main
 from furutagen.cli.optimal import check_optimal_options, optimal_options
-from furutagen.sim.control_defaults import BALANCE_ONLY, BALANCE_START, BALANCE_TILT
+from furutagen.sim.control_defaults import (BALANCE_ONLY, BALANCE_START, BALANCE_TILT, DEFAULT_PROCESS_NOISE,
+                                            balance_start)
 
 
 @main.command()
@@ -83,7 +84,8 @@ from furutagen.sim.control_defaults import BALANCE_ONLY, BALANCE_START, BALANCE_
               help="With --encoder-counts: diff (filtered difference, default), kalman (steady-state, "
                    "at the upright), ekf (extended, the nonlinear model; Python engines).")
 @click.option("--process-noise", type=float, default=None,
-              help="kalman/ekf: std of the white acceleration disturbance, rad/s^2 (default 5).")
+              help="kalman/ekf: std of the white acceleration disturbance, rad/s^2 "
+                   f"(default {DEFAULT_PROCESS_NOISE:g}).")
 @design_options
 @u_max_option
 @click.option("--no-plots", is_flag=True, help="Only trajectory.csv and the JSON files.")
@@ -132,8 +134,9 @@ def simulate(model, preset, params_file, sets, urdf_file, convention, x0, torque
         if compares:
             raise InputError("--compare runs open-loop inputs only, not with --controller")
         profile = None
-        if state is None and controller in BALANCE_ONLY:
-            state, balance_default = BALANCE_START, True      # said once the inputs have passed
+        if state is None:
+            state = balance_start(controller)           # None: the preset's own start
+            balance_default = state is not None         # said once the inputs have passed
         if controller in ("trajectory", "nmpc"):   # they need more than (plant, dt): built here
             from furutagen.cli.optimal import build_optimal_controller
 

@@ -33,9 +33,7 @@ import numpy as np
 
 from furutagen.core.errors import InputError, SolverError
 from furutagen.sim import engines
-
-#: sigma_a, rad/s^2: the white acceleration disturbance of the process model (see the module docstring).
-DEFAULT_PROCESS_NOISE = 5.0
+from furutagen.sim.control_defaults import DEFAULT_PROCESS_NOISE  # noqa: F401 - sigma_a, see the docstring
 ESTIMATORS = ("diff", "kalman", "ekf")
 C_MEAS = np.array([[1.0, 0, 0, 0], [0, 1.0, 0, 0]])
 

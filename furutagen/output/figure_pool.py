@@ -232,7 +232,8 @@ def _first_drawer(conn, command_end, parts, parent):
 
 class FigurePool:
     """Drawers of a command's figures (see the module). Use as a context manager, entered when
-    the command starts and left when it ends, whatever the exit; `render` once."""
+    the command starts and left when it ends, whatever the exit; one batch of figures, by
+    `submit` then `collect` (or `render`, both at once)."""
 
     def __init__(self, enabled: bool = True, parts: int | None = None):
         import threading

@@ -144,8 +144,6 @@ def motor_input(t, u, tau, title="Motor voltage and the torque it gives on the a
 def _spans(t, flags) -> list[tuple[float, float]]:
     """(start, width) of each run of true ``flags`` (N,) over the samples t (N,), each sample
     holding until the next (the last one to t[-1])."""
-    import numpy as np
-
     on = np.asarray(flags, dtype=np.int8)
     edges = np.flatnonzero(np.diff(np.concatenate(([0], on, [0]))))
     ends = np.minimum(edges[1::2], len(t) - 1)
@@ -166,7 +164,6 @@ def closed_loop(t, u, mode, energy, energy_ref, u_max, unit, title="Closed loop:
     one collection per panel, not a panel of its own. A run with one mode that still reports a
     ``catch_time``, s (NMPC: its entry into the balance region) has it marked on every panel.
     """
-    import numpy as np
     from matplotlib.patches import Patch
 
     ratios = ([2] if theta1 is not None else []) + [2] + ([2] if tau is not None else []) + [2]

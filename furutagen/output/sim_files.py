@@ -120,13 +120,12 @@ def figure_jobs(result: SimulationResult, others: list[SimulationResult]) -> lis
             catch_time=result.controller.get("catch_time")), weight=3.0))
     # the paper's figure numbers only where the run is the paper's kind (open loop, torque input)
     paper_like = result.controller is None and result.plant.actuator == "torque"
-    if result.controller is not None:
-        pass                    # the input and the torque are panels of control.png
-    elif result.plant.actuator == "dcmotor":
-        jobs.append(FigureJob("input.png", "motor_input", (t, result.u, result.tau), weight=2.0))
-    else:
-        jobs.append(FigureJob("torque.png", "torque", (t, result.tau), dict(
-            title="Motor torque" + (" (paper Fig. 7)" if paper_like else ""))))
+    if result.controller is None:       # a closed loop's input and torque are panels of control.png
+        if result.plant.actuator == "dcmotor":
+            jobs.append(FigureJob("input.png", "motor_input", (t, result.u, result.tau), weight=2.0))
+        else:
+            jobs.append(FigureJob("torque.png", "torque", (t, result.tau), dict(
+                title="Motor torque" + (" (paper Fig. 7)" if paper_like else ""))))
     for name, fig_no in {"theta1": 12, "theta0": 13, "dtheta1": 14, "dtheta0": 15}.items():
         what = STATE_LABELS[name][2].capitalize()
         jobs.append(FigureJob(f"{name}.png", "state", (t, result.x[:, STATE_INDEX[name]], name, _label(result)),

@@ -1,8 +1,10 @@
-"""The closed loop's defaults in one place: the controllers' sample times and the balance start.
+"""The closed loop's defaults in one place: the controllers' sample times, the estimators'
+process noise and the start states.
 
-No imports: the command line's help texts read them without loading numpy, so `furutagen --help`
-stays instant (`furutagen.cli.common.control_dt_help`).
+Nothing heavier than `math`: the command line's help texts read them without loading numpy, so
+`furutagen --help` stays instant (`furutagen.cli.common.control_dt_help`).
 """
+import math
 
 #: s: lqr, swingup, lqg and trajectory tracking: 500 Hz, a rate every Furuta rig's microcontroller holds
 DEFAULT_CONTROL_DT = 0.002
@@ -25,3 +27,15 @@ BALANCE_ONLY = ("lqr", "lqg")
 #: well inside every preset's LQR basin and still shows the catch.
 BALANCE_TILT = 0.1
 BALANCE_START = (0.0, BALANCE_TILT, 0.0, 0.0)
+#: Hanging at rest: every preset's experiment starts there.
+HANGING = (0.0, math.pi, 0.0, 0.0)
+
+#: sigma_a, rad/s^2: the white acceleration disturbance of the Kalman filter's and EKF's process
+#: model (`furutagen.control.estimators`, whose module docstring says why this size).
+DEFAULT_PROCESS_NOISE = 5.0
+
+
+def balance_start(controller):
+    """The start state a run of ``controller`` takes when none is given, where it is not the
+    preset's own: `BALANCE_START` for a balance-only controller; None otherwise."""
+    return BALANCE_START if controller in BALANCE_ONLY else None
