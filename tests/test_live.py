@@ -3,8 +3,9 @@ the --live scope, served on 127.0.0.1 only, checked in headless Chromium while a
 stopped with the run on every exit path (the end, a trip, SIGINT 130, SIGTERM 143).
 
 The runs that a page or a signal meets are in-process (click's runner) on the simulated rig in
-real time (--speed 1); a watcher thread waits for the scope's first rows, then loads the page or
-sends the signal. Every address used is 127.0.0.1.
+real time (--speed 1, with --miss-limit 100: a browser on the same loaded machine makes the loop
+miss deadlines, which these tests are not about); a watcher thread waits for the scope's first
+rows, then loads the page or sends the signal. Every address used is 127.0.0.1.
 """
 from __future__ import annotations
 
@@ -280,7 +281,7 @@ def _live_run(tmp_path, act, duration=60):
     signal_file.write_text("t,u\n" + "".join(f"{a:.2f},{0.3 * np.sin(2 * np.pi * a):.6f}\n" for a in t))
     watcher = Watcher(port, act)
     watcher.start()
-    r = CliRunner().invoke(main, ["run", *QUBE, "--device", "sim", "--speed", "1", "--input", str(signal_file),
+    r = CliRunner().invoke(main, ["run", *QUBE, "--device", "sim", "--speed", "1", "--miss-limit", "100", "--input", str(signal_file),
                                   "--no-plots", "--out", str(tmp_path / "run"), "--live", str(port)])
     watcher.join(60)
     assert watcher.error is None, (watcher.error, r.output)

@@ -301,6 +301,68 @@ def test_deadlines_are_absolute_and_an_overrun_skips_to_the_grid():
     assert t["period"]["max"] == pytest.approx(2.5 * dt)
 
 
+def test_a_loop_that_keeps_missing_its_deadlines_trips_and_zeroes_the_output():
+    """More than --miss-limit missed deadlines in 100 slots is a trip, said with the period and
+    the option; sporadic misses below it are only counted; the limit 100 never trips."""
+    from furutagen.sim.closed_loop import FilteredDifference
+    from furutagen.rig.loop import Envelope, HeldInput, run_loop
+
+    dt = 0.01
+    zero = HeldInput([0, 10], [0.5, 0.5], "z")
+
+    def run(cost, envelope):
+        dev = SlowDevice(cost)
+        zeros = []
+        dev.safe = lambda: zeros.append(dev.k)
+        with dev:
+            return run_loop(dev, EncoderMap(), FilteredDifference(dt), dt, 2.0, envelope, signal=zero), zeros
+
+    slow = {k: 1.2 * dt for k in range(30, 400)}          # every read from slot 30 overruns
+    res, zeros = run(slow, Envelope())
+    assert res.status == "tripped" and "could not keep its 10 ms period" in res.reason
+    assert "12 of the last 100 deadlines missed (--miss-limit 10)" in res.reason
+    assert zeros and res.record.u[-1] == 0.0 and res.record.mode[-1] == "tripped"
+    # the message counts what the record holds: overrun samples plus skipped slots
+    r = res.record
+    assert sum(c > dt for c in r.compute[:-1]) + sum(r.missed) == 12 and 30 < len(r) < 30 + 12 + 1
+    sparse = {k: 1.2 * dt for k in range(0, 200, 20)}     # one overrun in every 20 samples
+    res, _ = run(sparse, Envelope())
+    assert res.status == "done" and sum(c > dt for c in res.record.compute) == 10
+    res, _ = run(slow, Envelope(miss_limit=100))
+    assert res.status == "done"
+
+
+def test_a_real_time_loop_runs_with_the_imports_frozen_out_of_the_collector():
+    """A full collection over everything imported took ~30 ms and tripped the rig's 20 ms
+    watchdog at 500 Hz; on a real-time clock the loop freezes what exists (and unfreezes after),
+    and the summary counts the collections that ran."""
+    import gc
+
+    from furutagen.rig.devices import RealClock
+    from furutagen.sim.closed_loop import FilteredDifference
+    from furutagen.rig.loop import Envelope, HeldInput, run_loop, timing_summary
+
+    class Watched(SlowDevice):
+        def __init__(self, clock):
+            super().__init__({})
+            self.clock, self.frozen = clock, []
+
+        def read(self):
+            self.frozen.append(gc.get_freeze_count())
+            [[] for _ in range(800)]            # young garbage: the collector still runs on it
+            return self.clock.now(), 0, 0
+
+    dt = 0.002
+    for clock, frozen in ((RealClock(1.0), True), (SlowDevice({}).clock, False)):
+        dev = Watched(clock)
+        with dev:
+            res = run_loop(dev, EncoderMap(), FilteredDifference(dt), dt, 0.1, Envelope(),
+                           signal=HeldInput([0, 1], [0, 0], "z"))
+        assert (min(dev.frozen) > 1000) == frozen and gc.get_freeze_count() == 0
+        g = timing_summary(res)["gc"]
+        assert g["frozen"] == frozen and g["collections"] >= 1 and 0 < g["max"] < 0.1
+
+
 def test_sim_device_delays_the_measurement_and_the_input():
     from furutagen.model.plant import preset_plant
     from furutagen.rig.devices import SimDevice, SimOptions

@@ -241,7 +241,7 @@ def test_sigint_mid_run_zeroes_the_output_keeps_the_log_exits_130(rigs, tmp_path
     out, err = tmp_path / "sigint", tmp_path / "run.err"
     with err.open("w") as fh:
         proc = subprocess.Popen([sys.executable, "-m", "furutagen.cli", "run", *QUBE, "--device", f"serial:{rig.path}",
-                                 "--speed", str(speed), "--controller", "swingup", "--duration", "60", "--out", str(out),
+                                 "--speed", str(speed), "--miss-limit", "100", "--controller", "swingup", "--duration", "60", "--out", str(out),
                                  "--no-plots"], stderr=fh, env=_env())
         end = time.monotonic() + 600
         while "running swingup" not in err.read_text() and time.monotonic() < end and proc.poll() is None:

@@ -128,7 +128,7 @@ def test_python_nmpc_ends_on_a_signal(tmp_path, signum):
 
 @pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
 def test_run_exits_by_the_signal_and_keeps_its_log(tmp_path, signum):
-    proc = start_cli(["run", "--preset", "qube2", "--device", "sim", "--speed", "1", "--controller", "lqr",
+    proc = start_cli(["run", "--preset", "qube2", "--device", "sim", "--speed", "1", "--miss-limit", "100", "--controller", "lqr",
                       "--sim-x0", UPRIGHT, "--duration", "600", "--out", "r", "--no-plots"], tmp_path)
     wait_for(lambda: (tmp_path / "r" / "log.csv.partial").is_file()
              and len((tmp_path / "r" / "log.csv.partial").read_text().splitlines()) > 20, "logged samples", proc)
@@ -146,7 +146,7 @@ def test_rig_exits_by_the_signal(tmp_path, signum):
 
 
 def test_a_second_signal_soon_after_the_first_keeps_the_first_ones_exit(tmp_path):
-    proc = start_cli(["run", "--preset", "qube2", "--device", "sim", "--speed", "1", "--controller", "lqr",
+    proc = start_cli(["run", "--preset", "qube2", "--device", "sim", "--speed", "1", "--miss-limit", "100", "--controller", "lqr",
                       "--sim-x0", UPRIGHT, "--duration", "600", "--out", "r"], tmp_path)
     wait_for(lambda: (tmp_path / "r" / "log.csv.partial").is_file()
              and len((tmp_path / "r" / "log.csv.partial").read_text().splitlines()) > 20, "logged samples", proc)

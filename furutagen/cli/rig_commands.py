@@ -192,6 +192,9 @@ def _gain(text):
               help="Trip when |theta0| exceeds this, rad.")
 @click.option("--rate-limit", type=float, default=100.0, show_default=True,
               help="Trip when an estimated rate exceeds this, rad/s.")
+@click.option("--miss-limit", type=int, default=10, show_default=True, metavar="N",
+              help="Trip when more than N of any 100 consecutive deadlines are missed (a real-time run "
+                   "whose loop cannot keep --control-dt); 100 never trips.")
 @click.option("--kick", default="auto", show_default=True, metavar="U:SECONDS|auto|none",
               help="Open-loop pulse before the controller; auto: a fifth of the swing-up's input limit "
                    "(qube2: 1 V) for 0.05 s with swingup, none otherwise.")
@@ -223,7 +226,7 @@ def _gain(text):
 def run(model, preset, params_file, sets, convention, device_spec, controller, trajectory_file, nmpc_horizon,
         nmpc_max_iter, nmpc_solver, gain, swingup_sets, input_file, process_noise,
         estimator,
-        control_dt, duration, u_max, arm_limit, rate_limit, kick, home, home_timeout, counts_per_rev, encoder_sign,
+        control_dt, duration, u_max, arm_limit, rate_limit, miss_limit, kick, home, home_timeout, counts_per_rev, encoder_sign,
         zero,
         sim_x0, sim_delay, sim_latency, sim_noise, sim_seed, sim_sets, speed, reply_timeout, out_dir,
         no_plots, live_port, quiet):
@@ -286,7 +289,7 @@ def run(model, preset, params_file, sets, convention, device_spec, controller, t
                          f"{u_limit:g}: it would be clipped")
     from furutagen.rig.loop import Envelope
 
-    envelope = Envelope(arm_limit, rate_limit, u_limit)
+    envelope = Envelope(arm_limit, rate_limit, u_limit, miss_limit)
     if kick not in ("auto", "none") and controller is None:
         raise InputError("--kick applies with --controller")
     if kick not in ("auto", "none") and controller == "trajectory":

@@ -12,7 +12,8 @@ import click
 PROFILE_PARAMS = {
     "device": "device_spec", "speed": "speed", "counts_per_rev": "counts_per_rev", "sign": "encoder_sign", "zero": "zero",
     "preset": "preset", "model": "model", "params": "params_file", "convention": "convention",
-    "u_max": "u_max", "arm_limit": "arm_limit", "rate_limit": "rate_limit", "home": "home",
+    "u_max": "u_max", "arm_limit": "arm_limit", "rate_limit": "rate_limit", "miss_limit": "miss_limit",
+    "home": "home",
     "home_timeout": "home_timeout", "control_dt": "control_dt", "estimator": "estimator",
     "process_noise": "process_noise",
 }

@@ -18,11 +18,20 @@ Rates come from the device's timestamps: the ``diff`` estimator differences over
 the device's clock measured (`furutagen.rig.estimators.TimedDifference`), so a reading that came
 late is not taken as one period's motion; a sample whose device interval is off the period by
 more than half of it is counted (``off_period_samples`` in the timing summary).
+
+Garbage collection: on a real-time clock the loop runs with the objects that existed before it
+frozen (`gc.freeze`, which moves them aside in constant time). Python's full
+collection otherwise walks every object the host has imported (CasADi, sympy, matplotlib: about
+30 ms on the project's machine), and one such pause inside a sample tripped the virtual rig's
+20 ms watchdog at 500 Hz on an idle machine. The collections that still run, and the longest, are
+in the timing summary (``gc``).
 """
 from __future__ import annotations
 
+import gc
 import math
 import time
+from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -31,13 +40,21 @@ from furutagen.core.errors import InputError, SolverError
 from furutagen.rig.devices import SafetyTrip
 
 
+#: The window (sample slots) over which missed deadlines are counted against `Envelope.miss_limit`.
+MISS_WINDOW = 100
+
+
 @dataclass(frozen=True)
 class Envelope:
-    """The safety envelope (rad, rad/s, the input's unit)."""
+    """The safety envelope (rad, rad/s, the input's unit; ``miss_limit``: missed deadlines
+    allowed in any `MISS_WINDOW` consecutive slots of a real-time run before it trips, since a
+    controller designed for its period does not hold what it was designed to when the loop keeps
+    slipping; `MISS_WINDOW` never trips)."""
 
     arm_limit: float = 2 * math.pi
     rate_limit: float = 100.0
     u_max: float = math.inf
+    miss_limit: int = 10
 
     def __post_init__(self):
         # the trips are what stops a motor that runs away: an infinite limit (inf) would switch one
@@ -50,6 +67,10 @@ class Envelope:
             if not ok:
                 what = "a finite positive number" if finite else "> 0"
                 raise InputError(f"--{name.replace('_', '-')} must be {what} ({unit}), got {v!r}")
+        if isinstance(self.miss_limit, bool) or not isinstance(self.miss_limit, int) \
+                or not 1 <= self.miss_limit <= MISS_WINDOW:
+            raise InputError(f"--miss-limit must be an integer in [1, {MISS_WINDOW}] (missed deadlines in "
+                             f"{MISS_WINDOW} slots; {MISS_WINDOW} never trips), got {self.miss_limit!r}")
 
     def breach(self, q, x_hat) -> str | None:
         """The reason the state ``q`` (2,) / ``x_hat`` (4,) leaves the envelope, or None."""
@@ -62,9 +83,21 @@ class Envelope:
                 return f"{name} rate {v:.4g} rad/s beyond --rate-limit {self.rate_limit:g} rad/s"
         return None
 
+    def slipping(self, misses, k: int, dt: float) -> str | None:
+        """The reason the loop trips at slot ``k`` for the missed slots ``misses`` (a deque of
+        slot numbers, oldest first; those before the window are dropped here), or None."""
+        while misses and misses[0] <= k - MISS_WINDOW:
+            misses.popleft()
+        if len(misses) <= self.miss_limit or self.miss_limit >= MISS_WINDOW:
+            return None
+        return (f"the loop could not keep its {dt * 1e3:g} ms period: {len(misses)} of the last {MISS_WINDOW} "
+                f"deadlines missed (--miss-limit {self.miss_limit}); give a longer --control-dt, or run "
+                f"with fewer other jobs on this machine")
+
     def to_json(self) -> dict:
-        return {k: (None if math.isinf(v) else v) for k, v in
-                (("arm_limit", self.arm_limit), ("rate_limit", self.rate_limit), ("u_max", self.u_max))}
+        return {**{k: (None if math.isinf(v) else v) for k, v in
+                   (("arm_limit", self.arm_limit), ("rate_limit", self.rate_limit), ("u_max", self.u_max))},
+                "miss_limit": self.miss_limit, "miss_window": MISS_WINDOW}
 
 
 @dataclass(frozen=True)
@@ -120,6 +153,7 @@ class Record:
     seqs: list = field(default_factory=list)        # (READ SEQ, STATE SEQ) per sample (serial only)
     reason: list = field(default_factory=list)      # "" except on the row that ended the run
     off_period: int = 0                             # samples whose device interval was off dt by > dt/2
+    gc_pauses: list = field(default_factory=list)   # s of each garbage collection during the loop
 
     def __len__(self) -> int:
         return len(self.t)
@@ -184,7 +218,10 @@ def run_loop(device, mapping, estimator, dt: float, duration: float, envelope: E
     has_truth = hasattr(device, "truth")
     timed = hasattr(estimator, "update_over")
     completed, signum = False, None
+    collections = _CollectionWatch(rec.gc_pauses, freeze=not getattr(clock, "virtual", False))
+    misses = deque()                   # slot numbers of the missed deadlines of the last MISS_WINDOW
     try:
+        collections.start()
         while True:
             deadline = t_start + k * dt
             clock.sleep_until(deadline)
@@ -257,13 +294,21 @@ def run_loop(device, mapping, estimator, dt: float, duration: float, envelope: E
                 break
             if progress is not None and k % 250 == 0:
                 progress(k / samples)
+            if t_done - t_wake > dt:   # read to write took longer than the period
+                misses.append(k)
             k += 1
             behind = clock.now() - (t_start + k * dt)
             if behind > dt:            # overran past the next deadline: skip to the grid
                 skip = min(int(behind // dt), samples - k)
                 if skip > 0:
+                    misses.extend(range(k, k + skip))
                     k += skip
                     rec.missed[-1] += skip
+            slipping = envelope.slipping(misses, k, dt) if misses else None
+            if slipping is not None:
+                device.safe()
+                status, reason, completed = "tripped", slipping, True
+                break
     except SafetyTrip as exc:
         status, reason, completed = "tripped", str(exc), True
         _zero(device)
@@ -279,6 +324,7 @@ def run_loop(device, mapping, estimator, dt: float, duration: float, envelope: E
         _zero(device)
         raise
     finally:
+        collections.stop()
         if not completed:              # a second signal while a handler above ran
             status, reason, signum = "interrupted", "interrupted while the output was zeroed", 2
         if status != "done":
@@ -290,6 +336,33 @@ def run_loop(device, mapping, estimator, dt: float, duration: float, envelope: E
     clock_name = "virtual (as fast as possible)" if getattr(clock, "virtual", False) else \
         f"real time x {clock.speed:g}"
     return RunResult(rec, status, reason, dt, duration, clock_name, time.perf_counter() - wall0, signum)
+
+
+class _CollectionWatch:
+    """Records the length of every garbage collection into ``pauses`` between `start` and
+    `stop`; ``freeze``: freeze what exists at the start (see the module docstring; no collection
+    first: the device is armed and its watchdog running), unfrozen at the stop."""
+
+    def __init__(self, pauses: list, freeze: bool):
+        self.pauses, self.freeze, self._t0 = pauses, freeze, None
+
+    def _watch(self, phase, info) -> None:
+        if phase == "start":
+            self._t0 = time.perf_counter()
+        elif self._t0 is not None:
+            self.pauses.append(time.perf_counter() - self._t0)
+
+    def start(self) -> None:
+        if self.freeze:
+            gc.freeze()
+        gc.callbacks.append(self._watch)
+
+    def stop(self) -> None:
+        if self._watch in gc.callbacks:
+            gc.callbacks.remove(self._watch)
+        if self.freeze:
+            gc.unfreeze()
+            self.freeze = False
 
 
 def _zero(device) -> None:
@@ -320,6 +393,8 @@ def timing_summary(result: RunResult) -> dict:
             "missed_deadlines": missed_slots + overran, "skipped_slots": missed_slots,
             "overran_samples": overran, "wall_time_s": result.wall_time_s,
             "off_period_samples": r.off_period,
+            "gc": {"collections": len(r.gc_pauses), "max": max(r.gc_pauses, default=0.0),
+                   "frozen": not result.clock.startswith("virtual")},
             "note": ("virtual clock: periods are exactly dt; compute_wall is the real cost per sample"
                      if result.clock.startswith("virtual") else
                      "measured: a missed deadline is a skipped slot or a sample whose read-to-write "

@@ -72,6 +72,8 @@ KEYS: dict[str, Key] = {
     "u_max": Key("plant", "positive", "V or N m", "the output limit in the input's unit (--u-max)"),
     "arm_limit": Key("safety", "positive", "rad", "trip when |theta0| exceeds this (run --arm-limit)"),
     "rate_limit": Key("safety", "positive", "rad/s", "trip when an estimated rate exceeds this (run --rate-limit)"),
+    "miss_limit": Key("safety", "int", "deadlines", "trip when more than this many of any 100 consecutive "
+                      "deadlines are missed (run --miss-limit)", 1, 100),
     "home": Key("safety", "bool", "", "home before every run (run --home)"),
     "home_timeout": Key("safety", "positive", "s", "how long homing waits for rest (run --home-timeout)",
                         0.0, 3600.0),
@@ -257,6 +259,7 @@ def template(device: str = "sim", preset: str = "qube2", params: str = "fit.toml
         "[safety]",
         f"arm_limit = {2 * math.pi!r}   # rad: trip when |theta0| exceeds it",
         "rate_limit = 100.0       # rad/s: trip when an estimated rate exceeds it",
+        "miss_limit = 10          # trip when more than 10 of any 100 deadlines are missed (100: never)",
         ("# " if device == "sim" else "") +
         "home = true              # home before every run: wait for rest, re-zero (docs/rig.md)",
         "home_timeout = 30.0      # s: how long homing waits for the pendulum to come to rest",

@@ -14,6 +14,7 @@ or SIGINT the output goes to 0 and the link statistics are printed.
 """
 from __future__ import annotations
 
+import gc
 import math
 import os
 import select
@@ -78,6 +79,11 @@ def serve(plant, options: SimOptions, watchdog: float = 0.02, announce=None, err
 
     old = {s: signal.signal(s, stop) for s in (signal.SIGTERM, signal.SIGINT)}
     how, signum = "stopped", None
+    # the objects of the imports set aside, so that a full garbage collection walks only what the
+    # serving creates: a collection over all of them (~30 ms) is longer than the host's reply
+    # timeout and tripped its link at 500 Hz (as the host's did the rig's watchdog, rig.loop)
+    gc.collect()
+    gc.freeze()
     try:
         if announce:
             announce(path)
