@@ -7,8 +7,13 @@ the audit's hostile ones, run in-process through click's CliRunner in a fresh fo
 - **traceback**: the output holds "Traceback", or the run raised anything but SystemExit;
 - **internal error**: the last-resort handler's "internal error", or "out of memory";
 - **contract**: an exit code outside 0, 1, 2, or a failed run without exactly one ``Error:`` line;
-- **hang**: the case ran past its time limit (SIGALRM, default 60 s; ended by SIGTERM as a user
-  would); with ``--force`` (a run beyond the work budget, asked for) it is only noted;
+- **hang**: the case used more than its CPU limit (``--limit``, default 60 CPU-s of the harness
+  process, all its threads: the work budgets admit "about a minute of work on one core", and CPU
+  time, unlike wall time, does not grow with the machine's load), or did not end within its wall
+  limit (``--wall-limit``, default 600 s: a case that waits on something forever uses no CPU), or
+  did not end within ``TERM_GRACE`` s of the SIGTERM that either limit sends (as a user would, through
+  the command's own handler). With ``--force`` (a run beyond the work budget, asked for) a CPU
+  overrun is only noted. Each case's CPU and wall time are in the report (``slowest``);
 - **outside --out**: a file created, changed or removed in the case's folder (which holds its
   inputs) other than under the paths given to ``--out``;
 - **orphan**: a child process of the harness still alive 3 s after the case.
@@ -38,8 +43,13 @@ CLASSES = ("traceback", "internal error", "contract", "hang", "outside --out", "
 NOTED = ("forced long run",)
 
 
+#: Seconds a case has to end after the SIGTERM its overrun sent, before it is unresponsive.
+TERM_GRACE = 10.0
+
+
 class Hang(BaseException):
-    """Raised by SIGALRM in the case that overran (a BaseException: no handler swallows it)."""
+    """Raised in the case that overran outside a command, or ignored its SIGTERM (a BaseException:
+    no handler swallows it)."""
 
 
 # --- shared input files (written once; a case never may change them) ------------------------
@@ -192,9 +202,12 @@ def _outs(args: list[str], cwd: Path) -> list[str]:
             if a == "--out" and args[i + 1]]
 
 
-def run_case(args: list[str], case_dir: Path, limit: float = 60.0, inputs: Path | None = None) -> list[tuple[str, str]]:
+def run_case(args: list[str], case_dir: Path, limit: float = 60.0, inputs: Path | None = None,
+             wall_limit: float = 600.0, term_grace: float = TERM_GRACE) -> list[tuple[str, str]]:
     """Run one command line in ``case_dir``; the list of (class, detail) it broke (empty: held).
-    ``inputs`` (the shared input files) is watched too: no case may change it."""
+    ``limit``: CPU-s of this process; ``wall_limit``: s (see the module docstring). ``inputs`` (the
+    shared input files) is watched too: no case may change it. The last item is always
+    ("cost", "CPU s, wall s"), which is no finding."""
     import psutil
     from click.testing import CliRunner
 
@@ -208,40 +221,59 @@ def run_case(args: list[str], case_dir: Path, limit: float = 60.0, inputs: Path 
     earlier = {c.pid for c in psutil.Process().children(recursive=True)}
     cwd = os.getcwd()
     os.chdir(case_dir)
+    overrun = {}                      # why the case was stopped: "cpu" or "wall", and when
+
+    def stop_timers():
+        signal.setitimer(signal.ITIMER_PROF, 0)
+        signal.setitimer(signal.ITIMER_REAL, 0)
 
     def alarm(signum, frame):
-        from furutagen.core import signals
-
-        if signal.getsignal(signal.SIGTERM) is signals._raise_terminated:
-            # inside the command: end it as a user would, by SIGTERM (an exception raised here
-            # inside a CasADi call is lost there; furutagen's own handler records its signal)
-            signal.setitimer(signal.ITIMER_REAL, 5.0)        # and again if even that is lost
+        if overrun:                   # the grace after our SIGTERM ran out: unresponsive
+            stop_timers()
+            raise Hang()
+        overrun["why"] = "cpu" if signum == signal.SIGPROF else "wall"
+        stop_timers()
+        if callable(signal.getsignal(signal.SIGTERM)):
+            # inside a command (furutagen's handler, `signals._raise_terminated`, or one the
+            # command set): end it as a user would, by SIGTERM (an exception raised here inside a
+            # CasADi call is lost there; furutagen's own handler records its signal). Without a
+            # handler SIGTERM would end the harness itself: the case is stopped by Hang instead.
+            signal.setitimer(signal.ITIMER_REAL, term_grace)
+            overrun["term"] = time.perf_counter()
             os.kill(os.getpid(), signal.SIGTERM)
             return
         raise Hang()
 
-    old = signal.signal(signal.SIGALRM, alarm)
-    signal.setitimer(signal.ITIMER_REAL, limit)
+    old = {s: signal.signal(s, alarm) for s in (signal.SIGALRM, signal.SIGPROF)}
+    cpu0 = _cpu()
+    signal.setitimer(signal.ITIMER_PROF, limit)
+    signal.setitimer(signal.ITIMER_REAL, wall_limit)
     start = time.perf_counter()
+    unresponsive = False
     try:
         result = CliRunner().invoke(main, args, catch_exceptions=True)
         output, code, exc = result.output, result.exit_code, result.exception
     except Hang:
         output, code, exc = "", None, None
-        found.append(("hang", f"more than {limit:g} s"))
+        unresponsive = "term" in overrun
     finally:
-        signal.setitimer(signal.ITIMER_REAL, 0)
-        signal.signal(signal.SIGALRM, old)
+        stop_timers()
+        for s_, h in old.items():
+            signal.signal(s_, h)
         os.chdir(cwd)
-    wall = time.perf_counter() - start
-    if wall >= limit and "--force" in args:
-        # the user's --force asked for a run beyond the work budget: long by request, not a hang
-        found = [k for k in found if k[0] != "hang"] + [("forced long run", f"past {limit:g} s with --force")]
-        code = None
-    elif code is not None and wall >= limit:
-        # the alarm came inside a C call (CasADi, a solver) that turned it into KeyboardInterrupt:
-        # the command then exited 130 as interrupted, which is the overrun, not a broken contract
-        found.append(("hang", f"more than {limit:g} s (the command's interrupt exit {code})"))
+    wall, cpu = time.perf_counter() - start, _cpu() - cpu0
+    if overrun:
+        what = (f"more than {limit:g} CPU-s" if overrun["why"] == "cpu" else
+                f"still running after {wall_limit:g} s of wall time")
+        if unresponsive:
+            found.append(("hang", f"{what}, and did not end within {term_grace:g} s of its SIGTERM"))
+        elif overrun["why"] == "cpu" and "--force" in args:
+            # the user's --force asked for a run beyond the work budget: long by request, not a hang
+            found.append(("forced long run", f"{what} with --force"))
+        else:
+            # ended by its SIGTERM (exit 143), or by a KeyboardInterrupt a C call made of it (130):
+            # the overrun is the finding, not a broken exit contract
+            found.append(("hang", what + ("" if code is None else f" (ended by the SIGTERM: exit {code})")))
         code = None
     if code is not None:
         if "Traceback" in output or (exc is not None and not isinstance(exc, SystemExit)):
@@ -272,17 +304,26 @@ def run_case(args: list[str], case_dir: Path, limit: float = 60.0, inputs: Path 
                 c.kill()
             except psutil.Error:
                 pass
-    return [(k, f"{d} [{wall:.1f} s]") for k, d in found]
+    return [(k, f"{d} [{cpu:.1f} CPU-s, {wall:.1f} s]") for k, d in found] + [("cost", f"{cpu:.3f},{wall:.3f}")]
 
 
-def run(cases: int, seed: int, hostile: float = 0.5, limit: float = 60.0, report=None, progress=None) -> dict:
-    """Run ``cases`` seeded cases; returns {"cases", "counts" (per class), "examples", "wall_s"}."""
+def _cpu() -> float:
+    """CPU-s of this process (all threads) and of its waited-for children (gcc, QEMU, the rig)."""
+    t = os.times()
+    return t.user + t.system + t.children_user + t.children_system
+
+
+def run(cases: int, seed: int, hostile: float = 0.5, limit: float = 60.0, report=None, progress=None,
+        wall_limit: float = 600.0) -> dict:
+    """Run ``cases`` seeded cases; returns {"cases", "counts" (per class), "examples", "slowest"
+    (the 20 costliest cases by CPU: args, CPU-s, wall s), "wall_s"}."""
     rng = random.Random(seed)
     root = Path(tempfile.mkdtemp(prefix="fuzz-round4-"))
     os.environ.setdefault("MPLBACKEND", "Agg")
     counts = {k: 0 for k in CLASSES + NOTED}
     examples: dict = {k: [] for k in CLASSES + NOTED}
     by_command: dict = {}
+    slowest: list = []
     start = time.perf_counter()
     try:
         files = make_inputs(root / "inputs")
@@ -292,8 +333,11 @@ def run(cases: int, seed: int, hostile: float = 0.5, limit: float = 60.0, report
             args = draw(rng, files, case_dir / "out", hostile)
             (case_dir / "out").mkdir()
             (case_dir / "out" / "keep.txt").write_text("a previous file\n")
-            broken = run_case(args, case_dir, limit, root / "inputs")
+            broken = run_case(args, case_dir, limit, root / "inputs", wall_limit)
             by_command[args[0]] = by_command.get(args[0], 0) + 1
+            cpu, wall = (float(v) for v in broken.pop()[1].split(","))
+            slowest = sorted(slowest + [{"args": args, "cpu_s": round(cpu, 2), "wall_s": round(wall, 2)}],
+                             key=lambda c: -c["cpu_s"])[:20]
             for kind, detail in broken:
                 counts[kind] += 1
                 if len(examples[kind]) < 10:
@@ -302,16 +346,16 @@ def run(cases: int, seed: int, hostile: float = 0.5, limit: float = 60.0, report
             if progress is not None:
                 progress(i + 1, counts)
             if report is not None and (i + 1) % 100 == 0:
-                _write(report, i + 1, counts, examples, by_command, start)
+                _write(report, i + 1, counts, examples, by_command, start, slowest)
     finally:
         shutil.rmtree(root, ignore_errors=True)
-    out = _write(report, cases, counts, examples, by_command, start)
+    out = _write(report, cases, counts, examples, by_command, start, slowest)
     return out
 
 
-def _write(report, done, counts, examples, by_command, start) -> dict:
+def _write(report, done, counts, examples, by_command, start, slowest) -> dict:
     data = {"cases": done, "counts": counts, "by_command": by_command, "examples": examples,
-            "wall_s": round(time.perf_counter() - start, 1)}
+            "slowest": slowest, "wall_s": round(time.perf_counter() - start, 1)}
     if report is not None:
         Path(report).write_text(json.dumps(data, indent=2) + "\n")
     return data
@@ -322,7 +366,8 @@ def main(argv=None) -> int:
     ap.add_argument("--cases", type=int, default=10_000)
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--hostile", type=float, default=0.5, help="probability of a hostile value per option")
-    ap.add_argument("--limit", type=float, default=60.0, help="seconds a case may take before it is a hang")
+    ap.add_argument("--limit", type=float, default=60.0, help="CPU-s a case may use before it is a hang")
+    ap.add_argument("--wall-limit", type=float, default=600.0, help="s a case may run before it is a hang")
     ap.add_argument("--report", default="fuzz_round4.json")
     a = ap.parse_args(argv)
 
@@ -330,7 +375,7 @@ def main(argv=None) -> int:
         if i % 50 == 0:
             print(f"{i} cases: " + ", ".join(f"{k} {v}" for k, v in counts.items()), file=sys.stderr, flush=True)
 
-    data = run(a.cases, a.seed, a.hostile, a.limit, a.report, progress)
+    data = run(a.cases, a.seed, a.hostile, a.limit, a.report, progress, a.wall_limit)
     print(json.dumps({k: data[k] for k in ("cases", "counts", "wall_s")}))
     return 0 if not any(data["counts"][k] for k in CLASSES) else 1
 

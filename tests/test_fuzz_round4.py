@@ -42,9 +42,12 @@ def test_the_harness_sees_what_it_reports(tmp_path):
     assert "sleep" in found["orphan"]
 
 
-def test_a_case_past_its_limit_is_a_hang_and_ended_as_a_user_would(tmp_path):
-    """The limit's alarm ends the command by SIGTERM through its own handler (an exception raised
-    inside a CasADi call was lost: a run sat on one case for 14 min); with --force only noted."""
+def test_a_case_past_its_limits_is_a_hang_and_ended_as_a_user_would(tmp_path):
+    """The CPU limit (load-independent) and the wall limit (a case that waits forever) end the
+    command by SIGTERM through its own handler (an exception raised inside a CasADi call was
+    lost: a run sat on one case for 14 min); a CPU overrun with --force is only noted; a command
+    that ignores its SIGTERM is a hang too, said so; every case reports its cost."""
+    import signal
     import time
 
     import click
@@ -52,10 +55,22 @@ def test_a_case_past_its_limit_is_a_hang_and_ended_as_a_user_would(tmp_path):
     from furutagen.cli import group
     from furutagen.cli.common import handle_errors
 
-    @group.main.command("fuzz-probe-slow", hidden=True)
+    @group.main.command("fuzz-probe-busy", hidden=True)
     @click.option("--force", is_flag=True)
     @handle_errors
-    def slow(force):
+    def busy(force):
+        end = time.monotonic() + 30
+        while time.monotonic() < end:
+            sum(range(1000))
+
+    @group.main.command("fuzz-probe-idle", hidden=True)
+    @handle_errors
+    def idle():
+        time.sleep(30)
+
+    @group.main.command("fuzz-probe-deaf", hidden=True)
+    def deaf():
+        signal.signal(signal.SIGTERM, lambda *a: None)    # a command that swallows SIGTERM
         end = time.monotonic() + 30
         while time.monotonic() < end:
             time.sleep(0.01)
@@ -64,11 +79,19 @@ def test_a_case_past_its_limit_is_a_hang_and_ended_as_a_user_would(tmp_path):
         case = tmp_path / "case"
         case.mkdir()
         start = time.monotonic()
-        found = dict(fuzz_round4.run_case(["fuzz-probe-slow"], case, limit=1.0))
-        forced = dict(fuzz_round4.run_case(["fuzz-probe-slow", "--force"], case, limit=1.0))
+        cpu = dict(fuzz_round4.run_case(["fuzz-probe-busy"], case, limit=1.0, wall_limit=60))
+        forced = dict(fuzz_round4.run_case(["fuzz-probe-busy", "--force"], case, limit=1.0, wall_limit=60))
+        stalled = dict(fuzz_round4.run_case(["fuzz-probe-idle"], case, limit=30, wall_limit=1.0))
+        deaf_ = dict(fuzz_round4.run_case(["fuzz-probe-deaf"], case, limit=30, wall_limit=1.0, term_grace=1.0))
         wall = time.monotonic() - start
     finally:
-        group.main.commands.pop("fuzz-probe-slow", None)
-    assert "more than 1 s" in found["hang"] and "143" in found["hang"]
+        for name in ("fuzz-probe-busy", "fuzz-probe-idle", "fuzz-probe-deaf"):
+            group.main.commands.pop(name, None)
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    assert "more than 1 CPU-s" in cpu["hang"] and "exit 143" in cpu["hang"]
     assert "hang" not in forced and "forced long run" in forced
-    assert wall < 20
+    assert "after 1 s of wall time" in stalled["hang"] and "exit 143" in stalled["hang"]
+    assert "did not end within 1 s of its SIGTERM" in deaf_["hang"]
+    c_cpu, c_wall = (float(v) for v in cpu["cost"].split(","))
+    assert 0.9 <= c_cpu <= c_wall + 0.5          # os.times counts in clock ticks
+    assert wall < 25

@@ -60,6 +60,23 @@ def test_force_runs_past_a_budget(tmp_path, monkeypatch):
 
 
 @pytest.mark.needs_cc
+def test_a_sweep_of_many_idas_runs_is_refused_by_its_cpu_estimate(tmp_path):
+    """10^5 IDAS runs of 0.5 s were within the old step budget (10^9 steps, right for rk4 only)
+    and took 148 CPU-s, most of it the runs' setup: the estimate now counts a step and a run at
+    the method's cost."""
+    from furutagen.sim import budget
+
+    out = tmp_path / "s.zarr"
+    r = invoke("sweep", "--grid", "theta1=0:1:100000", "--t-final", "0.5", "--method", "idas", "--points", "5",
+               "--keep", "final", "--out", out)
+    one_error(r, 2, "CPU-s, more than the budget of 60 CPU-s", "idas took", "--grid", "--force")
+    assert not out.exists()
+    # the same runs on rk4 cost a 27th as much a step: estimated within the budget
+    cpu = 10**5 * (0.5 / 1e-3 * budget.SWEEP_STEP_S["rk4"] + budget.SWEEP_RUN_S["rk4"])
+    assert cpu < budget.SWEEP_CPU_S
+
+
+@pytest.mark.needs_cc
 def test_sweep_points_are_refused_before_any_allocation(tmp_path):
     """``sweep --points 2147483648`` allocated 16 GiB first: under a 3 GiB address-space limit it
     now refuses with exit 2 (before, numpy's MemoryError: 'out of memory', exit 1)."""

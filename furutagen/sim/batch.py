@@ -316,7 +316,8 @@ def parse_grid(items, names=("theta0", "theta1", "dtheta0", "dtheta1", *PARAM_NA
 
 def check_sweep_work(X0, P, plant, profile, t_final: float, method: str, rtol=None, atol=None,
                      dt: float = 1e-3, force: bool = False) -> None:
-    """Refuse (`InputError`) a batch whose solver steps exceed the sweep budget, before it starts.
+    """Refuse (`InputError`) a batch whose estimated CPU time (its steps and runs at
+    `furutagen.sim.budget.SWEEP_STEP_S` and `SWEEP_RUN_S`) exceeds `SWEEP_CPU_S`, before it starts.
 
     The steps of one run are exact for rk4 (``t_final / dt``); for an adaptive method, the first
     run is integrated over its first `furutagen.sim.budget.PROBE_SPAN` s (the same method,
@@ -347,5 +348,7 @@ def check_sweep_work(X0, P, plant, profile, t_final: float, method: str, rtol=No
         raise InputError(f"t-final {t_final:g} s implies about {per_run:.3g} solver steps a run ({how}), more "
                          f"than the solver's limit of {DEFAULT_MAX_STEPS:.3g} a run: every run would fail; "
                          "shorten --t-final (or give --force to record the failures)")
-    budget.check_work(f"sweep of {runs} runs of {t_final:g} s ({how})", runs * per_run, budget.SWEEP_STEPS,
-                      "solver steps", "--t-final or the --grid", force)
+    cpu = runs * (per_run * budget.SWEEP_STEP_S[method] + budget.SWEEP_RUN_S[method])
+    budget.check_work(f"sweep of {runs} runs of {t_final:g} s ({how}; {per_run:.3g} steps a run at "
+                      f"{budget.SWEEP_STEP_S[method] * 1e9:g} ns a step)", cpu, budget.SWEEP_CPU_S,
+                      "CPU-s", "--t-final or the --grid", force)

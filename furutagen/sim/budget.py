@@ -187,8 +187,15 @@ EXCITE_SAMPLES = 200_000
 #: simulate: segments of the input (a csv: file's rows), each a restart of the solver
 #: (10^4 of them: about 10 CPU-s on IDAS).
 INPUT_SEGMENTS = 200_000
-#: sweep: runs x estimated solver steps of each run (the generated C).
-SWEEP_STEPS = 1e9
+#: sweep: the generated C's CPU cost of one step and of one run's setup, per method (s), so that the
+#: budget is the same length of work whatever the method: measured on the project's machine over
+#: 200 runs from theta1 in [0, 1] rad of 0.5 s and 5 s (rk4 59-76 ns a step; dopri 337-398 ns;
+#: IDAS 1.5-2.1 us a step and 0.6 ms a run to set up). A step budget alone (10^9 steps, right for
+#: rk4) let 10^5 IDAS runs of 0.5 s through: 148 CPU-s, with most of it in the runs' setup.
+SWEEP_STEP_S = {"rk4": 7.5e-8, "dopri": 4e-7, "idas": 2e-6}
+SWEEP_RUN_S = {"rk4": 2e-5, "dopri": 2e-5, "idas": 6e-4}
+#: sweep: the estimated CPU-s of its runs.
+SWEEP_CPU_S = 60.0
 #: phase: trajectories x output points of each (200 x 20001: 14 CPU-s, 0.86 GB).
 PHASE_POINTS = 2e7
 #: phase: the points a trajectory counts at least, whatever its length (20,000 trajectories of
