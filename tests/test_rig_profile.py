@@ -121,6 +121,7 @@ def test_the_command_line_overrides_the_profile_and_the_summary_says_where_each_
     (("simulate",), ["--encoder-counts", "--control-dt", "--estimator", "--u-max"]),
     (("firmware",), ["--encoder-counts", "--control-dt", "--u-max", "--estimator", "--process-noise"]),
     (("codegen",), ["--u-max", "--convention", "--params"]),
+    (("rig",), ["--counts-per-rev", "--encoder-sign", "--zero", "--preset", "--params", "--convention", "--u-max"]),
 ])
 def test_every_rig_command_says_in_its_help_what_it_reads_from_the_profile(command, reads):
     text = " ".join(CliRunner().invoke(main, [*command, "--help"], terminal_width=10000).output.split())
@@ -232,6 +233,27 @@ def _start_rig(tmp_path, *args):
     ready, _, _ = select.select([proc.stdout], [], [], 600)
     assert ready, "the rig did not start"
     return proc, proc.stdout.readline().strip()
+
+
+def test_the_virtual_rig_reads_the_profile_and_tells_the_host(tmp_path):
+    """rig --pty --rig FILE serves with the profile's encoders and limit; the host learns both
+    from the rig's INFO frame (its summary's device block)."""
+    prof = write(tmp_path / "rig.toml", "[encoders]\ncounts_per_rev = 4096\n[plant]\nu_max = 3.0\n"
+                                        "[device]\nspeed = \"max\"\n")
+    proc, path = _start_rig(tmp_path, "--rig", prof, "--lockstep", "--x0", "0,0.05,0,0")
+    try:
+        out = tmp_path / "run"
+        r = invoke("run", "--preset", "qube2", "--device", f"serial:{path}", "--speed", "max", "--controller", "lqr",
+                   "--duration", "0.02", "--u-max", "3", "--out", out, "--no-plots", "--quiet")
+        assert r.exit_code == 0, r.output
+    finally:
+        os.kill(proc.pid, signal.SIGTERM)
+        proc.wait(timeout=30)
+    device = json.loads((out / "summary.json").read_text())["device"]["device"]
+    assert device["counts_per_rev"] == [4096, 4096] and device["u_max"] == 3.0
+    said = (tmp_path / "rig0.err").read_text()
+    assert "rig profile" in said and "--counts-per-rev 4096,4096" in said and "--u-max 3.0" in said
+    assert "--speed" not in said.split("rig profile", 1)[1].splitlines()[0]   # run's clock, not the rig's
 
 
 def _pendulum_counts(path, times):

@@ -521,6 +521,7 @@ def _ms(v):
 @click.option("--u-max", type=float, default=None, help="The device's output limit (default the plant's).")
 @click.pass_context
 @handle_errors
+@rig_profile_option(renames={"speed": None})     # the profile's speed is run's clock (max: --lockstep)
 def rig(ctx, model, preset, params_file, sets, convention, pty, sim_x0, sim_delay, sim_latency, sim_noise,
         sim_seed, counts_per_rev, encoder_sign, zero, speed, lockstep, watchdog_ms, settle, u_max):
     """Serve a virtual rig on a pseudo-terminal; rig init: write a rig profile.
