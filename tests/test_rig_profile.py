@@ -23,7 +23,7 @@ from click.testing import CliRunner
 
 from furutagen.cli import main
 from furutagen.identify.log import read_log
-from furutagen.rig.profile import KEYS, read_profile
+from furutagen.sim.rig_profile import KEYS, read_profile
 
 ROOT = Path(__file__).resolve().parent.parent
 #: the held-out plant of the virtual rig: 8 % heavier pendulum, 3x the arm damping, Coulomb friction
@@ -254,6 +254,33 @@ def test_the_virtual_rig_reads_the_profile_and_tells_the_host(tmp_path):
     said = (tmp_path / "rig0.err").read_text()
     assert "rig profile" in said and "--counts-per-rev 4096,4096" in said and "--u-max 3.0" in said
     assert "--speed" not in said.split("rig profile", 1)[1].splitlines()[0]   # run's clock, not the rig's
+
+
+def test_the_gymnasium_environments_read_a_rig_profile(tmp_path):
+    """rig=PATH fills the keywords not given (as --rig fills the options not typed); the fit is
+    the plant; a preset given sets the profile's plant aside; control_hz given wins over its
+    control_dt; the vectorised environment reads it the same way; a bad file is an InputError."""
+    import gymnasium
+
+    import furutagen.envs  # noqa: F401  (registers the ids)
+    from furutagen.core.errors import InputError
+
+    write(tmp_path / "fit.toml", 'base = "qube2"\n[parameters]\nm1 = 0.0261\n')
+    prof = write(tmp_path / "rig.toml", '[plant]\npreset = "qube2"\nparams = "fit.toml"\nu_max = 3.5\n'
+                                        '[safety]\narm_limit = 2.0\nrate_limit = 60.0\n[control]\ncontrol_dt = 0.004\n'
+                                        '[encoders]\ncounts_per_rev = 4096\n')
+    s = gymnasium.make("furutagen/FurutaSwingup-v0", rig=str(prof)).unwrapped.setup
+    assert (s.control_dt, s.u_max, s.arm_limit) == (0.004, 3.5, 2.0)
+    assert s.max_rate == 100.0          # rate_limit is a trip, max_rate a clip of the observation
+    assert s.plant.params.m1 == 0.0261
+    s = gymnasium.make("furutagen/FurutaSwingup-v0", rig=str(prof), preset="paper", control_hz=50).unwrapped.setup
+    assert s.plant.params.m1 != 0.0261 and s.control_dt == pytest.approx(0.02) and s.u_max == 3.5
+    v = gymnasium.make_vec("furutagen/FurutaSwingup-v0", num_envs=3, vectorization_mode="vector_entry_point",
+                           rig=str(prof))
+    assert v.unwrapped.setup.control_dt == 0.004 and v.unwrapped.setup.plant.params.m1 == 0.0261
+    write(tmp_path / "bad.toml", "[plant]\nu_max = -1\n")
+    with pytest.raises(InputError, match=r"\[plant\] u_max"):
+        gymnasium.make("furutagen/FurutaSwingup-v0", rig=str(tmp_path / "bad.toml"))
 
 
 def _pendulum_counts(path, times):

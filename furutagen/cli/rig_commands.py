@@ -587,7 +587,7 @@ def rig_init(path, device_spec, force):
     from furutagen.core.files import check_output_file, write_file
     from pathlib import Path
 
-    from furutagen.rig.profile import parse_profile, template
+    from furutagen.sim.rig_profile import parse_profile, template
 
     if str(path).strip() == "":
         raise InputError("the profile's path is empty")

@@ -1,4 +1,4 @@
-"""``--rig FILE``: a rig profile's values (`furutagen.rig.profile`) as the defaults of a command's
+"""``--rig FILE``: a rig profile's values (`furutagen.sim.rig_profile`) as the defaults of a command's
 options; shared by every rig command through `furutagen.cli.common.rig_profile_option`."""
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import functools
 import click
 
 
-#: A rig profile's key (`furutagen.rig.profile.KEYS`) -> the parameter (click name) that takes it on
+#: A rig profile's key (`furutagen.sim.rig_profile.KEYS`) -> the parameter (click name) that takes it on
 #: the commands that have it; `rig_profile_option(renames=)` names another for one command.
 PROFILE_PARAMS = {
     "device": "device_spec", "speed": "speed", "counts_per_rev": "counts_per_rev", "sign": "encoder_sign", "zero": "zero",
@@ -52,7 +52,7 @@ class _RigOption(click.Option):
 
 
 def rig_profile_option(fn=None, *, renames=None, needs=None, fit_out=None):
-    """``--rig FILE``: the rig profile's values (`furutagen.rig.profile`) fill the options that were
+    """``--rig FILE``: the rig profile's values (`furutagen.sim.rig_profile`) fill the options that were
     not given on the command line, each passed through its option's own type (and then the
     command's checks), never as the file's text.
 
@@ -78,7 +78,7 @@ def _apply_profile(rig_file, kwargs, renames, needs, fit_out) -> dict:
     from click.core import ParameterSource
 
     from furutagen.core.errors import InputError
-    from furutagen.rig.profile import KEYS, read_profile
+    from furutagen.sim.rig_profile import KEYS, read_profile
 
     if str(rig_file).strip() == "":      # an empty path is refused, never read as "no profile"
         raise InputError("--rig is empty: give a rig profile's path, or leave the option out")

@@ -25,7 +25,9 @@ Keyword arguments of ``gymnasium.make(id, ...)`` (all ids): ``preset``, ``model`
 ``sets``; ``control_hz`` (or ``control_dt``), ``substeps`` (default ceil(period / 1 ms)),
 ``voltage_limit`` (or ``u_max``), ``arm_limit`` (None: off), ``arm_penalty``,
 ``max_episode_seconds``, ``convention="furutagen"|"quanser"``, ``observation="trig"|"angles"``,
-``effort_weight``, ``max_rate``, ``render_mode="rgb_array"``.
+``effort_weight``, ``max_rate``, ``render_mode="rgb_array"``; ``rig=PATH``: a rig profile's
+values (`furutagen.envs.core.PROFILE_KWARGS`: preset, model, its fit as the plant, convention,
+u_max, arm_limit, control_dt) for the keywords not given.
 
 ``info`` (reset and every step): ``state`` (4,) in the chosen convention, ``time`` s,
 ``voltage`` (the applied input after saturation, the actuator's unit), ``tau`` N m at the end of

@@ -28,7 +28,7 @@ import gymnasium
 from gymnasium.error import ResetNeeded
 import numpy as np
 
-from furutagen.envs.core import _UNSET, ARM_OBS_LIMIT, MODE_BAND, Setup, Task, wrap
+from furutagen.envs.core import _UNSET, ARM_OBS_LIMIT, MODE_BAND, Setup, Task, reads_rig_profile, wrap
 
 
 def link_angles(x) -> np.ndarray:
@@ -120,6 +120,7 @@ class ChainEnv(gymnasium.Env):
 
     metadata = {"render_modes": [], "render_fps": 100}
 
+    @reads_rig_profile
     def __init__(self, preset="double", model=None, plant=None, sets=(), u_max=None, control_dt=None,
                  substeps=None, render_mode=None, task: ChainTask | None = None, max_rate=100.0, *,
                  control_hz=None, arm_limit=_UNSET, arm_penalty=None, max_episode_seconds=None,

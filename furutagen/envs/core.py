@@ -97,6 +97,61 @@ def stepper(model: str, actuator: str):
         return None
 
 
+#: A rig profile's key (`furutagen.sim.rig_profile`) -> the environments' keyword that takes it;
+#: the other keys (the device, the encoders, the estimator, homing) are the rig's own, and
+#: ``rate_limit`` (a trip) is not ``max_rate`` (where the observed rates are clipped).
+PROFILE_KWARGS = {"preset": "preset", "model": "model", "convention": "convention", "u_max": "u_max",
+                  "arm_limit": "arm_limit", "control_dt": "control_dt"}
+#: keywords that say what a profile key says another way: given, the profile's value is left out
+PROFILE_SAME = {"control_dt": ("control_hz",), "u_max": ("voltage_limit",), "preset": ("plant",),
+                "model": ("plant",)}
+
+
+def reads_rig_profile(init):
+    """``rig=PATH`` on an environment's ``__init__``: a rig profile's values for the keywords of
+    `PROFILE_KWARGS` the caller did not give, as the CLI's ``--rig FILE`` fills the options not
+    typed. A ``preset``, ``model`` or ``plant`` given sets the profile's plant keys (and its
+    fit, ``[plant] params``) aside; the fit, when it exists, is the environment's plant."""
+    import functools
+    import inspect
+
+    signature = inspect.signature(init)
+
+    @functools.wraps(init)
+    def wrapper(self, *args, rig=None, **kwargs):
+        if rig is not None:
+            given = set(signature.bind_partial(self, *args, **kwargs).arguments)
+            kwargs.update(profile_kwargs(rig, given, kwargs.get("sets", ())))
+        init(self, *args, **kwargs)
+
+    return wrapper
+
+
+def profile_kwargs(path, given, sets=()) -> dict:
+    """The keywords a rig profile gives an environment whose caller gave ``given`` (see
+    `reads_rig_profile`); an `InputError` names a bad file or key."""
+    import warnings
+
+    from furutagen.sim.rig_profile import read_profile
+
+    if str(path).strip() == "":
+        raise InputError("rig= is empty: give a rig profile's path, or leave it out")
+    profile = read_profile(path)
+    out = {kw: profile.values[key] for key, kw in PROFILE_KWARGS.items()
+           if key in profile.values and kw not in given and not given & set(PROFILE_SAME.get(key, ()))}
+    fit = profile.params_path
+    if fit is not None and not given & {"preset", "model", "plant"}:
+        if fit.exists():
+            from furutagen.model.plant import resolve
+
+            out["plant"] = resolve(out.pop("model", None), out.pop("preset", None), fit,
+                                   (sets,) if isinstance(sets, str) else tuple(sets))
+        else:
+            warnings.warn(f"rig profile {str(path)!r}: [plant] params {str(fit)!r} does not exist yet "
+                          f"(identify --rig writes it): the preset", stacklevel=3)
+    return out
+
+
 def resolve_plant(preset="qube2", model=None, plant=None, sets=(), chains=False):
     """The environment's `Plant`: a given one, or the preset's (with ``--set``-style overrides).
 

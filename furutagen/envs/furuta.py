@@ -20,6 +20,7 @@ from furutagen.envs.core import (
     Setup,
     Swingup,
     Task,
+    reads_rig_profile,
 )
 from furutagen.envs.core import stepper as cpython_stepper
 
@@ -56,6 +57,7 @@ class FurutaEnv(gymnasium.Env):
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 100}
 
+    @reads_rig_profile
     def __init__(self, preset="qube2", model=None, plant=None, sets=(), u_max=None, control_dt=None,
                  substeps=None, render_mode=None, task: Task | None = None, max_rate=100.0, *, control_hz=None,
                  voltage_limit=_UNSET, arm_limit=_UNSET, arm_penalty=None, max_episode_seconds=None,

@@ -26,6 +26,7 @@ from furutagen.envs.core import (
     Swingup,
     Task,
     observe,
+    reads_rig_profile,
 )
 
 
@@ -39,6 +40,7 @@ class FurutaVectorEnv(VectorEnv):
     metadata = {"render_modes": ["rgb_array"], "render_fps": 100, "autoreset_mode": AutoresetMode.NEXT_STEP}
     default_convention = "furutagen"
 
+    @reads_rig_profile
     def __init__(self, num_envs: int = 1, preset="qube2", model=None, plant=None, sets=(), u_max=None,
                  control_dt=None, substeps=None, render_mode=None, task: Task | None = None,
                  max_episode_steps: int | None = None, max_rate=100.0, *, control_hz=None,
