@@ -92,6 +92,16 @@ def test_toml_link_tables(tmp_path):
     assert params_from_values(DOUBLE.as_dict()) == DOUBLE
 
 
+def test_a_plant_is_named_by_its_links_when_a_file_changed_them_from_the_preset(tmp_path):
+    """`control lqr --params triple.toml` (base double, a [link.3]) said "double / rigid"."""
+    from furutagen.model.plant import resolve
+
+    f = tmp_path / "triple.toml"
+    f.write_text('base = "double"\n[link.3]\nm = 0.05\nl = 0.1\nL = 0.2\nI = 1e-4\n')
+    assert resolve(None, None, f).label == "3-link chain on the double base / rigid"
+    assert resolve(None, "double").label == "double / rigid" and resolve("paper", "qube2").label == "qube2 / paper"
+
+
 # ----------------------------------------------------------------------------- derivation
 
 @pytest.mark.parametrize("model", ["paper", "rigid"])

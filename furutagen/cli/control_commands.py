@@ -105,7 +105,7 @@ def control_lqr(model, preset, params_file, sets, urdf_file, convention, q_text,
         f"the equilibrium x_eq = ({', '.join(f'{v:.6g}' for v in data['x_eq'])}) (links {', '.join(design.links)})"
     law = "u = -K x" if design.upright else "u = -K (x - x_eq)"
     lines = [f"LQR about {where} ({'discrete, ZOH, dt = %g s' % dt if dt else 'continuous'}), "
-             f"{plant.preset} / {plant.model}, input u in {plant.input_unit}, {conv.name} convention",
+             f"{plant.label}, input u in {plant.input_unit}, {conv.name} convention",
              f"Q = diag({', '.join(f'{v:g}' for v in data['Q'])}), R = {data['R']:g}",
              f"K = [{', '.join(f'{v:.6g}' for v in data['K'])}]   ({law}, x = ({', '.join(conv.names)}))",
              f"closed-loop eigenvalues{' (continuous equivalents)' if dt else ''}: {eig}",
@@ -162,7 +162,7 @@ def control_place(model, preset, params_file, sets, convention, poles_text, dt, 
     K = data["K"]
     eig = ", ".join(f"{z.real:.4g}{z.imag:+.4g}j" for z in design.continuous_equivalent)
     lines = [f"pole placement about the upright ({'discrete, ZOH, dt = %g s' % dt if dt else 'continuous'}), "
-             f"{plant.preset} / {plant.model}, input u in {plant.input_unit}, {conv.name} convention",
+             f"{plant.label}, input u in {plant.input_unit}, {conv.name} convention",
              f"K = [{', '.join(f'{v:.6g}' for v in K)}]   (u = -K x, x = ({', '.join(conv.names)}))",
              f"closed-loop eigenvalues{' (continuous equivalents)' if dt else ''}: {eig}",
              _design_model_line(design.design_model)]
@@ -209,7 +209,7 @@ def control_kalman(model, preset, params_file, sets, convention, dt, encoder_cou
         emit(json.dumps(data, indent=2) + "\n", out)
         return
     pr = data["predicted_rms_error"]
-    lines = [f"Kalman filter (discrete, steady state, dt = {dt:g} s) for {plant.preset} / {plant.model}, "
+    lines = [f"Kalman filter (discrete, steady state, dt = {dt:g} s) for {plant.label}, "
              f"{encoder_counts} counts/rev, {conv.name} convention",
              f"measurement variance (2 pi / N)^2 / 12 = {data['measurement_variance_rad2']:.3g} rad^2; "
              f"process noise sigma_a = {data['process_noise_rad_s2']:g} rad/s^2",
@@ -251,7 +251,7 @@ def control_swingup(model, preset, params_file, sets, convention, u_max, fmt):
     if fmt == "json":
         emit(json.dumps(data, indent=2) + "\n", None)
         return
-    lines = [f"energy swing-up for {plant.preset} / {plant.model} (input in {plant.input_unit}):",
+    lines = [f"energy swing-up for {plant.label} (input in {plant.input_unit}):",
              f"  E = 1/2 J1 dtheta1^2 + m1 g l1 (cos theta1 - 1), J1 = {J1:.6g} kg m^2, "
              f"hanging at rest E = {-2 * mgl:.6g} J", "  " + data["law"]]
     lines += [f"  {k:<15} = {v:g}" for k, v in data["settings"].items()]

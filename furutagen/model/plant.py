@@ -107,6 +107,17 @@ class Plant:
         return self.dynamics.n - 1
 
     @property
+    def label(self) -> str:
+        """"preset / model", with the number of links when a parameter file's ``[link.k]`` tables
+        changed it from the preset's (a triple built on ``base = "double"`` is no double)."""
+        from furutagen.model.params import PRESETS
+
+        base = PRESETS.get(self.preset)
+        if base is not None and base.n_links != self.n_links:
+            return f"{self.n_links}-link chain on the {self.preset} base / {self.model}"
+        return f"{self.preset} / {self.model}"
+
+    @property
     def nq(self) -> int:
         """Number of joints (coordinates): the arm and the links."""
         return self.dynamics.n

@@ -121,7 +121,7 @@ def loop_figures(plant, design, convention) -> dict:
     from furutagen.output.plots import png
 
     a = analyse(design)
-    label = f"{plant.preset} / {plant.model}"
+    label = f"{plant.label}"
     files = {}
     fig = Figure(figsize=(7, 5.4))
     ax1, ax2 = fig.add_subplot(2, 1, 1), fig.add_subplot(2, 1, 2)
