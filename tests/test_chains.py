@@ -102,6 +102,37 @@ def test_a_plant_is_named_by_its_links_when_a_file_changed_them_from_the_preset(
     assert resolve(None, "double").label == "double / rigid" and resolve("paper", "qube2").label == "qube2 / paper"
 
 
+@pytest.mark.needs_cc
+def test_the_c_engine_runs_a_prototype_shaped_urdf_and_says_what_runs_any_other(runner, tmp_path):
+    """A URDF was refused by --engine c ("not URDF mechanics") but taken by fmu --urdf: the c
+    engine now runs its rigid model as the FMU does, agreeing with the URDF's own mechanics
+    (idas); a URDF off the prototype's shape (a link about y) is refused naming the engines that
+    take it."""
+    import csv
+
+    urdf = tmp_path / "d.urdf"
+    assert runner.invoke(main, ["urdf", "--preset", "double", "--out", str(urdf)]).exit_code == 0
+    runs = {}
+    for engine in ("c", "idas"):
+        r = runner.invoke(main, ["simulate", "--preset", "double", "--urdf", str(urdf), "--engine", engine,
+                                 "--x0", "0,0.3,-0.2,0,0,0", "--t-final", "0.5", "--no-plots", "--out",
+                                 str(tmp_path / engine)])
+        assert r.exit_code == 0, r.output
+        with open(tmp_path / engine / "trajectory.csv") as fh:
+            rows = list(csv.DictReader(fh))
+        runs[engine] = np.array([[float(row[k]) for k in ("theta0", "theta1", "theta2")] for row in rows])
+    assert np.max(np.abs(runs["c"] - runs["idas"])) < 1e-6
+    text = urdf.read_text().splitlines()
+    axes = [i for i, line in enumerate(text) if '<axis xyz="-1 0 0"/>' in line]
+    text[axes[-1]] = text[axes[-1]].replace("-1 0 0", "0 1 0")
+    bent = tmp_path / "y.urdf"
+    bent.write_text("\n".join(text))
+    one_error(runner.invoke(main, ["simulate", "--preset", "double", "--urdf", str(bent), "--engine", "c",
+                                   "--t-final", "0.5", "--no-plots", "--out", str(tmp_path / "y")]),
+              2, "must sit at", "--engine idas, cvodes, scipy or pinocchio run this URDF's own mechanics")
+    assert not (tmp_path / "y").exists()
+
+
 # ----------------------------------------------------------------------------- derivation
 
 @pytest.mark.parametrize("model", ["paper", "rigid"])

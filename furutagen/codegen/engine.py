@@ -301,8 +301,23 @@ def run_closed_loop(plant, controller, encoders, x0, t_final, method, rtol, atol
 
 def _integrator(plant, rtol, atol, max_steps, method, dt):
     if plant.urdf_text is not None:
-        raise InputError("the c engine runs the generated paper/rigid models, not URDF mechanics")
+        plant = generated_plant_of(plant)
     return CEngine(plant, rtol, atol, max_steps, method or "idas", dt)
+
+
+def generated_plant_of(plant):
+    """``plant`` itself, or for a URDF plant the rigid model of its masses, lengths, inertias and
+    damping (a URDF of the prototype's shape; as ``fmu --urdf`` builds), which the C can run."""
+    if plant.urdf_text is None:
+        return plant
+    from furutagen.model.plant import rigid_plant_of_urdf
+    from furutagen.model.urdf import parse_urdf
+
+    try:
+        return rigid_plant_of_urdf(parse_urdf(plant.urdf_text, "the URDF"), plant, "the URDF")
+    except InputError as exc:
+        raise InputError(f"the c engine runs the generated model: {exc} (--engine idas, cvodes, scipy or "
+                         f"pinocchio run this URDF's own mechanics)") from None
 
 
 def run_batch_chunk(task: dict) -> dict:

@@ -237,16 +237,18 @@ def symbolic_plant(plant):
 
 
 def plant_of_urdf(plant, urdf_file):
-    """``fmu --urdf FILE``: the rigid model of the URDF file's mechanics (`chain_params_from_urdf`)
-    with ``plant``'s gravity, friction, motor and limit: what `symbolic_plant` gives for the URDF
-    plant, read straight from the file (the URDF's own derivation, which an FMU does not use, is
-    not run)."""
-    from furutagen.model.plant import make_plant, params_for_links, rotary_chain_links
-    from furutagen.model.urdf import chain_params_from_urdf, read_urdf
+    """``fmu --urdf FILE``: the rigid model of the URDF file's mechanics with ``plant``'s gravity,
+    friction, motor and limit (`furutagen.model.plant.rigid_plant_of_urdf`)."""
+    from furutagen.core.errors import InputError
+    from furutagen.model.plant import rigid_plant_of_urdf
+    from furutagen.model.urdf import read_urdf
 
     _text, robot = read_urdf(urdf_file)
-    base, _notes = params_for_links(plant.params, rotary_chain_links(robot, str(urdf_file)))
-    return make_plant("rigid", chain_params_from_urdf(robot, base, str(urdf_file)), plant.actuator, plant.preset)
+    try:
+        return rigid_plant_of_urdf(robot, plant, str(urdf_file))
+    except InputError as exc:
+        raise InputError(f"{exc}; the FMU runs the generated model (simulate's idas, cvodes, scipy and "
+                         f"pinocchio engines run this URDF's own mechanics)") from None
 
 
 def _plant_words(plant) -> str:

@@ -363,6 +363,17 @@ def rotary_chain_links(robot, source: str = "URDF") -> int:
     return len(movable) - 1
 
 
+def rigid_plant_of_urdf(robot, plant: "Plant", source: str = "URDF") -> "Plant":
+    """The rigid model of a URDF's masses, lengths, inertias and damping, with ``plant``'s gravity,
+    friction, motor and limit: what the generated C (an FMU, the c engine) runs for a URDF. The
+    URDF must have the prototype's shape (`furutagen.model.urdf.chain_params_from_urdf`; an
+    `InputError` names what is off it); its own derivation is not run."""
+    from furutagen.model.urdf import chain_params_from_urdf
+
+    base, _notes = params_for_links(plant.params, rotary_chain_links(robot, source))
+    return make_plant("rigid", chain_params_from_urdf(robot, base, source), plant.actuator, plant.preset)
+
+
 def params_for_links(params: Params, n_links: int) -> tuple:
     """``params`` with ``n_links`` links, for mechanics that come from a URDF: links the
     parameters lack repeat link 1's bodies (unused: the URDF's are) with no friction.
