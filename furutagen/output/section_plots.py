@@ -80,15 +80,18 @@ def section_plane(sec, ax=None) -> Figure:
     vmax = _rate_limit(sec)
     th, dth = np.meshgrid(np.linspace(lo, hi, 400), np.linspace(-vmax, vmax, 240))
     E = sec.energy(th, dth)
-    ax.contour(th, dth, E, levels=_levels(sec, 16), colors="0.75", linewidths=0.7)
-    ax.contour(th, dth, E, levels=[sec.separatrix_energy], colors="tab:red", linewidths=1.8, zorder=5)
+    # solid, as the legend says: one colour draws negative levels dashed by default, and an orbit
+    # drawn dashed overlaps itself into a solid line anyway
+    ax.contour(th, dth, E, levels=_levels(sec, 16), colors="0.75", linewidths=0.7, linestyles="solid")
+    ax.contour(th, dth, E, levels=[sec.separatrix_energy], colors="tab:red", linewidths=1.8, linestyles="solid",
+               zorder=5)
     ax.plot([], [], color="0.75", lw=0.7, label="energy levels E = const")
     ax.plot([], [], color="tab:red", lw=1.8, label=f"separatrix E = {sec.separatrix_energy:.4g} J")
     shown = set()
     for t in sec.trajectories:
         w, cuts = _wrap_into(t.theta, lo, hi)
         x, y = np.insert(w, cuts + 1, np.nan), np.insert(np.asarray(t.dtheta, float), cuts + 1, np.nan)
-        ax.plot(x, y, "--", color=_COLOURS[t.kind], lw=1.0, zorder=2,
+        ax.plot(x, y, "-", color=_COLOURS[t.kind], lw=1.0, zorder=2,
                 label=None if t.kind in shown else f"integrated {t.kind} "
                                                    f"({sum(s.kind == t.kind for s in sec.trajectories)})")
         shown.add(t.kind)
@@ -135,8 +138,8 @@ def section_cylinder(sec) -> Figure:
     for kind, colour in _COLOURS.items():
         lines = on_cylinder(np.column_stack([t.theta, t.dtheta]) for t in sec.trajectories if t.kind == kind)
         if lines:
-            ax.add_collection3d(Line3DCollection(lines, colors=colour, linewidths=0.9, linestyles="--", zorder=2))
-            ax.plot([], [], color=colour, ls="--", lw=1.5, label=f"integrated {kind} ({len(lines)})")
+            ax.add_collection3d(Line3DCollection(lines, colors=colour, linewidths=0.9, linestyles="-", zorder=2))
+            ax.plot([], [], color=colour, ls="-", lw=1.5, label=f"integrated {kind} ({len(lines)})")
     if sec.free:
         ax.add_collection3d(Line3DCollection(on_cylinder(np.column_stack([f.theta, f.dtheta]) for f in sec.free),
                                              colors=FREE_COLOUR, linewidths=0.6, alpha=0.7, zorder=2))

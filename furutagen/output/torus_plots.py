@@ -87,7 +87,7 @@ def embedded_torus(tp, title: str = "The same potential on the torus embedded in
     fig.colorbar(mappable, ax=ax, shrink=0.7, pad=0.12, label="U [J]")
     ax.set_xlabel("x (embedding, no unit)")
     ax.set_ylabel("y (embedding, no unit)")
-    ax.set_zlabel("z")
+    ax.set_zlabel("z (no unit)")
     ax.set_zticks([-minor, 0.0, minor])
     ax.set_box_aspect((1, 1, 0.4))
     ax.view_init(elev=55, azim=-60)
