@@ -91,6 +91,7 @@ _UNICODE = {
     **{s: "θ̇" + str(i).translate(_SUB) for i, s in enumerate(dq)},
     **{s: "θ̈" + str(i).translate(_SUB) for i, s in enumerate(ddq)},
     **{s: s.name[0] + s.name[1:].translate(_SUB) for s in params[:11] if s.name != "g"},
+    P["fc0"]: "fc₀", P["fc1"]: "fc₁",      # as a chain's fc₂ .. (the derive text said fc0 beside fc₂)
     P["v_eps"]: "v_ε", P["eta"]: "η",
     tau: "τ",
 }
