@@ -9,11 +9,12 @@ the audit's hostile ones, run in-process through click's CliRunner in a fresh fo
 - **contract**: an exit code outside 0, 1, 2, or a failed run without exactly one ``Error:`` line;
 - **hang**: the case used more than its CPU limit (``--limit``, default 60 CPU-s of the harness
   process, all its threads: the work budgets admit "about a minute of work on one core", and CPU
-  time, unlike wall time, does not grow with the machine's load), or did not end within its wall
-  limit (``--wall-limit``, default 600 s: a case that waits on something forever uses no CPU), or
-  did not end within ``TERM_GRACE`` s of the SIGTERM that either limit sends (as a user would, through
-  the command's own handler). With ``--force`` (a run beyond the work budget, asked for) a CPU
-  overrun is only noted. Each case's CPU and wall time are in the report (``slowest``);
+  time, unlike wall time, does not grow with the machine's load), or made no CPU progress (its
+  process and children) for ``STALL_LIMIT`` s (a case that waits on something forever), or ran
+  past ``--wall-limit`` (default 3600 s), or did not end within ``TERM_GRACE`` CPU-s (at most
+  ``TERM_WALL`` s) of the SIGTERM that any of these sends (as a user would, through the command's
+  own handler). A CPU or wall overrun with ``--force`` (a run beyond the work budget, asked for)
+  is only noted. Each case's CPU and wall time are in the report (``slowest``);
 - **outside --out**: a file created, changed or removed in the case's folder (which holds its
   inputs) other than under the paths given to ``--out``;
 - **orphan**: a child process of the harness still alive 3 s after the case.
@@ -43,8 +44,16 @@ CLASSES = ("traceback", "internal error", "contract", "hang", "outside --out", "
 NOTED = ("forced long run",)
 
 
-#: Seconds a case has to end after the SIGTERM its overrun sent, before it is unresponsive.
+#: CPU-s a case may use after the SIGTERM its overrun sent before it is unresponsive, and the wall
+#: time (s) it may take at most (a starved process is slow, not unresponsive; one that waits uses
+#: no CPU).
 TERM_GRACE = 10.0
+TERM_WALL = 120.0
+#: Every WATCH_PERIOD s of wall time the harness checks that the case (its process and its
+#: children) used at least STALL_CPU CPU-s since the last check; STALL_LIMIT s without is a stall.
+WATCH_PERIOD = 30.0
+STALL_CPU = 0.05
+STALL_LIMIT = 300.0
 
 
 class Hang(BaseException):
@@ -203,9 +212,11 @@ def _outs(args: list[str], cwd: Path) -> list[str]:
 
 
 def run_case(args: list[str], case_dir: Path, limit: float = 60.0, inputs: Path | None = None,
-             wall_limit: float = 600.0, term_grace: float = TERM_GRACE) -> list[tuple[str, str]]:
+             wall_limit: float = 3600.0, term_grace: float = TERM_GRACE,
+             stall_limit: float = STALL_LIMIT) -> list[tuple[str, str]]:
     """Run one command line in ``case_dir``; the list of (class, detail) it broke (empty: held).
-    ``limit``: CPU-s of this process; ``wall_limit``: s (see the module docstring). ``inputs`` (the
+    ``limit``: CPU-s of this process; ``stall_limit``: s of wall time without CPU progress;
+    ``wall_limit``: s in all; ``term_grace``: CPU-s after the SIGTERM (see the module docstring). ``inputs`` (the
     shared input files) is watched too: no case may change it. The last item is always
     ("cost", "CPU s, wall s"), which is no finding."""
     import psutil
@@ -221,7 +232,9 @@ def run_case(args: list[str], case_dir: Path, limit: float = 60.0, inputs: Path 
     earlier = {c.pid for c in psutil.Process().children(recursive=True)}
     cwd = os.getcwd()
     os.chdir(case_dir)
-    overrun = {}                      # why the case was stopped: "cpu" or "wall", and when
+    overrun = {}                      # why the case was stopped: "cpu", "stall" or "wall"
+    me = psutil.Process()
+    watch = {"cpu": _cpu_tree(me), "quiet": 0.0, "start": time.perf_counter()}
 
     def stop_timers():
         signal.setitimer(signal.ITIMER_PROF, 0)
@@ -231,14 +244,25 @@ def run_case(args: list[str], case_dir: Path, limit: float = 60.0, inputs: Path 
         if overrun:                   # the grace after our SIGTERM ran out: unresponsive
             stop_timers()
             raise Hang()
-        overrun["why"] = "cpu" if signum == signal.SIGPROF else "wall"
+        if signum == signal.SIGALRM:  # the wall watch: is the case still working?
+            used, now = _cpu_tree(me), time.perf_counter()
+            watch["quiet"] = watch["quiet"] + WATCH_PERIOD if used - watch["cpu"] < STALL_CPU else 0.0
+            watch["cpu"] = used
+            if watch["quiet"] < stall_limit and now - watch["start"] < wall_limit:
+                return                # working (if slowly: a loaded machine), or not quiet long enough
+            overrun["why"] = "stall" if watch["quiet"] >= stall_limit else "wall"
+        else:
+            overrun["why"] = "cpu"
         stop_timers()
         if callable(signal.getsignal(signal.SIGTERM)):
             # inside a command (furutagen's handler, `signals._raise_terminated`, or one the
             # command set): end it as a user would, by SIGTERM (an exception raised here inside a
             # CasADi call is lost there; furutagen's own handler records its signal). Without a
             # handler SIGTERM would end the harness itself: the case is stopped by Hang instead.
-            signal.setitimer(signal.ITIMER_REAL, term_grace)
+            # The grace is CPU time (a starved process is not an unresponsive one) with a wall
+            # cap for one that waits.
+            signal.setitimer(signal.ITIMER_PROF, term_grace)
+            signal.setitimer(signal.ITIMER_REAL, TERM_WALL)
             overrun["term"] = time.perf_counter()
             os.kill(os.getpid(), signal.SIGTERM)
             return
@@ -247,7 +271,7 @@ def run_case(args: list[str], case_dir: Path, limit: float = 60.0, inputs: Path 
     old = {s: signal.signal(s, alarm) for s in (signal.SIGALRM, signal.SIGPROF)}
     cpu0 = _cpu()
     signal.setitimer(signal.ITIMER_PROF, limit)
-    signal.setitimer(signal.ITIMER_REAL, wall_limit)
+    signal.setitimer(signal.ITIMER_REAL, WATCH_PERIOD, WATCH_PERIOD)
     start = time.perf_counter()
     unresponsive = False
     try:
@@ -263,11 +287,13 @@ def run_case(args: list[str], case_dir: Path, limit: float = 60.0, inputs: Path 
         os.chdir(cwd)
     wall, cpu = time.perf_counter() - start, _cpu() - cpu0
     if overrun:
-        what = (f"more than {limit:g} CPU-s" if overrun["why"] == "cpu" else
-                f"still running after {wall_limit:g} s of wall time")
+        what = {"cpu": f"more than {limit:g} CPU-s",
+                "stall": f"no CPU progress for {stall_limit:g} s",
+                "wall": f"still running after {wall_limit:g} s of wall time"}[overrun["why"]]
         if unresponsive:
-            found.append(("hang", f"{what}, and did not end within {term_grace:g} s of its SIGTERM"))
-        elif overrun["why"] == "cpu" and "--force" in args:
+            found.append(("hang", f"{what}, and did not end within {term_grace:g} CPU-s (or {TERM_WALL:g} s) "
+                                  f"of its SIGTERM"))
+        elif overrun["why"] != "stall" and "--force" in args:
             # the user's --force asked for a run beyond the work budget: long by request, not a hang
             found.append(("forced long run", f"{what} with --force"))
         else:
@@ -307,6 +333,20 @@ def run_case(args: list[str], case_dir: Path, limit: float = 60.0, inputs: Path 
     return [(k, f"{d} [{cpu:.1f} CPU-s, {wall:.1f} s]") for k, d in found] + [("cost", f"{cpu:.3f},{wall:.3f}")]
 
 
+def _cpu_tree(proc) -> float:
+    """CPU-s of ``proc`` (a psutil Process), its live children and its waited-for ones."""
+    import psutil
+
+    total = _cpu()
+    for child in proc.children(recursive=True):
+        try:
+            t = child.cpu_times()
+            total += t.user + t.system
+        except psutil.Error:
+            pass
+    return total
+
+
 def _cpu() -> float:
     """CPU-s of this process (all threads) and of its waited-for children (gcc, QEMU, the rig)."""
     t = os.times()
@@ -314,9 +354,10 @@ def _cpu() -> float:
 
 
 def run(cases: int, seed: int, hostile: float = 0.5, limit: float = 60.0, report=None, progress=None,
-        wall_limit: float = 600.0) -> dict:
+        wall_limit: float = 3600.0, start_at: int = 0) -> dict:
     """Run ``cases`` seeded cases; returns {"cases", "counts" (per class), "examples", "slowest"
-    (the 20 costliest cases by CPU: args, CPU-s, wall s), "wall_s"}."""
+    (the 20 costliest cases by CPU: args, CPU-s, wall s), "wall_s"}. ``start_at``: the cases
+    before it are drawn but not run (a run that stopped goes on with the same cases)."""
     rng = random.Random(seed)
     root = Path(tempfile.mkdtemp(prefix="fuzz-round4-"))
     os.environ.setdefault("MPLBACKEND", "Agg")
@@ -331,6 +372,9 @@ def run(cases: int, seed: int, hostile: float = 0.5, limit: float = 60.0, report
             case_dir = root / f"case{i}"
             case_dir.mkdir()
             args = draw(rng, files, case_dir / "out", hostile)
+            if i < start_at:
+                case_dir.rmdir()
+                continue
             (case_dir / "out").mkdir()
             (case_dir / "out" / "keep.txt").write_text("a previous file\n")
             broken = run_case(args, case_dir, limit, root / "inputs", wall_limit)
@@ -346,15 +390,15 @@ def run(cases: int, seed: int, hostile: float = 0.5, limit: float = 60.0, report
             if progress is not None:
                 progress(i + 1, counts)
             if report is not None and (i + 1) % 100 == 0:
-                _write(report, i + 1, counts, examples, by_command, start, slowest)
+                _write(report, i + 1, counts, examples, by_command, start, slowest, start_at)
     finally:
         shutil.rmtree(root, ignore_errors=True)
-    out = _write(report, cases, counts, examples, by_command, start, slowest)
+    out = _write(report, cases, counts, examples, by_command, start, slowest, start_at)
     return out
 
 
-def _write(report, done, counts, examples, by_command, start, slowest) -> dict:
-    data = {"cases": done, "counts": counts, "by_command": by_command, "examples": examples,
+def _write(report, done, counts, examples, by_command, start, slowest, start_at=0) -> dict:
+    data = {"cases": done, "first_case": start_at, "counts": counts, "by_command": by_command, "examples": examples,
             "slowest": slowest, "wall_s": round(time.perf_counter() - start, 1)}
     if report is not None:
         Path(report).write_text(json.dumps(data, indent=2) + "\n")
@@ -367,7 +411,8 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--hostile", type=float, default=0.5, help="probability of a hostile value per option")
     ap.add_argument("--limit", type=float, default=60.0, help="CPU-s a case may use before it is a hang")
-    ap.add_argument("--wall-limit", type=float, default=600.0, help="s a case may run before it is a hang")
+    ap.add_argument("--wall-limit", type=float, default=3600.0, help="s a case may run before it is a hang")
+    ap.add_argument("--start-at", type=int, default=0, help="draw the cases before this one, run from it")
     ap.add_argument("--report", default="fuzz_round4.json")
     a = ap.parse_args(argv)
 
@@ -375,7 +420,7 @@ def main(argv=None) -> int:
         if i % 50 == 0:
             print(f"{i} cases: " + ", ".join(f"{k} {v}" for k, v in counts.items()), file=sys.stderr, flush=True)
 
-    data = run(a.cases, a.seed, a.hostile, a.limit, a.report, progress, a.wall_limit)
+    data = run(a.cases, a.seed, a.hostile, a.limit, a.report, progress, a.wall_limit, a.start_at)
     print(json.dumps({k: data[k] for k in ("cases", "counts", "wall_s")}))
     return 0 if not any(data["counts"][k] for k in CLASSES) else 1
 

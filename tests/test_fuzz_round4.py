@@ -42,11 +42,12 @@ def test_the_harness_sees_what_it_reports(tmp_path):
     assert "sleep" in found["orphan"]
 
 
-def test_a_case_past_its_limits_is_a_hang_and_ended_as_a_user_would(tmp_path):
-    """The CPU limit (load-independent) and the wall limit (a case that waits forever) end the
-    command by SIGTERM through its own handler (an exception raised inside a CasADi call was
-    lost: a run sat on one case for 14 min); a CPU overrun with --force is only noted; a command
-    that ignores its SIGTERM is a hang too, said so; every case reports its cost."""
+def test_a_case_past_its_limits_is_a_hang_and_ended_as_a_user_would(tmp_path, monkeypatch):
+    """The CPU limit (load-independent) and the stall watch (no CPU progress: a case that waits
+    forever) end the command by SIGTERM through its own handler (an exception raised inside a
+    CasADi call was lost: a run sat on one case for 14 min); a case that computes slowly is no
+    stall; a CPU overrun with --force is only noted; a command that ignores its SIGTERM is a hang
+    too, said so; every case reports its cost."""
     import signal
     import time
 
@@ -55,11 +56,16 @@ def test_a_case_past_its_limits_is_a_hang_and_ended_as_a_user_would(tmp_path):
     from furutagen.cli import group
     from furutagen.cli.common import handle_errors
 
+    monkeypatch.setattr(fuzz_round4, "WATCH_PERIOD", 0.25)
+    monkeypatch.setattr(fuzz_round4, "TERM_WALL", 1.0)
+    monkeypatch.setattr(fuzz_round4, "STALL_CPU", 0.002)    # a busy process on a loaded machine gets more
+
     @group.main.command("fuzz-probe-busy", hidden=True)
+    @click.option("--seconds", type=float, default=30)
     @click.option("--force", is_flag=True)
     @handle_errors
-    def busy(force):
-        end = time.monotonic() + 30
+    def busy(seconds, force):
+        end = time.monotonic() + seconds
         while time.monotonic() < end:
             sum(range(1000))
 
@@ -71,18 +77,17 @@ def test_a_case_past_its_limits_is_a_hang_and_ended_as_a_user_would(tmp_path):
     @group.main.command("fuzz-probe-deaf", hidden=True)
     def deaf():
         signal.signal(signal.SIGTERM, lambda *a: None)    # a command that swallows SIGTERM
-        end = time.monotonic() + 30
-        while time.monotonic() < end:
-            time.sleep(0.01)
+        time.sleep(30)
 
     try:
         case = tmp_path / "case"
         case.mkdir()
         start = time.monotonic()
-        cpu = dict(fuzz_round4.run_case(["fuzz-probe-busy"], case, limit=1.0, wall_limit=60))
-        forced = dict(fuzz_round4.run_case(["fuzz-probe-busy", "--force"], case, limit=1.0, wall_limit=60))
-        stalled = dict(fuzz_round4.run_case(["fuzz-probe-idle"], case, limit=30, wall_limit=1.0))
-        deaf_ = dict(fuzz_round4.run_case(["fuzz-probe-deaf"], case, limit=30, wall_limit=1.0, term_grace=1.0))
+        cpu = dict(fuzz_round4.run_case(["fuzz-probe-busy"], case, limit=1.0))
+        forced = dict(fuzz_round4.run_case(["fuzz-probe-busy", "--force"], case, limit=1.0))
+        working = dict(fuzz_round4.run_case(["fuzz-probe-busy", "--seconds", "1.5"], case, limit=30, stall_limit=0.5))
+        stalled = dict(fuzz_round4.run_case(["fuzz-probe-idle"], case, limit=30, stall_limit=0.5))
+        deaf_ = dict(fuzz_round4.run_case(["fuzz-probe-deaf"], case, limit=30, stall_limit=0.5))
         wall = time.monotonic() - start
     finally:
         for name in ("fuzz-probe-busy", "fuzz-probe-idle", "fuzz-probe-deaf"):
@@ -90,8 +95,20 @@ def test_a_case_past_its_limits_is_a_hang_and_ended_as_a_user_would(tmp_path):
         signal.signal(signal.SIGTERM, signal.SIG_DFL)
     assert "more than 1 CPU-s" in cpu["hang"] and "exit 143" in cpu["hang"]
     assert "hang" not in forced and "forced long run" in forced
-    assert "after 1 s of wall time" in stalled["hang"] and "exit 143" in stalled["hang"]
-    assert "did not end within 1 s of its SIGTERM" in deaf_["hang"]
+    assert set(working) == {"cost"}, working          # 1.5 s of work past a 0.5 s stall limit: alive
+    assert "no CPU progress for 0.5 s" in stalled["hang"] and "exit 143" in stalled["hang"]
+    assert "did not end within 10 CPU-s (or 1 s) of its SIGTERM" in deaf_["hang"]
     c_cpu, c_wall = (float(v) for v in cpu["cost"].split(","))
     assert 0.9 <= c_cpu <= c_wall + 0.5          # os.times counts in clock ticks
     assert wall < 25
+
+
+def test_a_stopped_run_goes_on_with_the_same_cases(monkeypatch):
+    """--start-at draws the cases before it without running them: the rest are the same."""
+    ran = []
+    monkeypatch.setattr(fuzz_round4, "run_case", lambda args, *a, **k: ran.append(args[0]) or [("cost", "0,0")])
+    full = fuzz_round4.run(cases=30, seed=5)["by_command"]
+    first = list(ran)
+    ran.clear()
+    rest = fuzz_round4.run(cases=30, seed=5, start_at=20)
+    assert ran == first[20:] and rest["first_case"] == 20 and sum(full.values()) == 30

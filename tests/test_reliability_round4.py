@@ -474,3 +474,32 @@ def test_firmware_out_starting_with_a_dash(tmp_path, monkeypatch):
     assert r.exit_code == 0, r.output
     size = json.loads((tmp_path / "-foo" / "SIZE.json").read_text())
     assert size["image"]["flash"] > 0 and all(not k.startswith("/") for k in size["board_objects"])
+
+
+def test_an_interrupt_during_threaded_chunks_drops_the_chunks_not_started():
+    """basin, sweep and montecarlo run their chunks on a thread pool: an interrupt used to wait
+    for every chunk left (the fuzz run's `basin --grid 1_000` did not end within 10 s of its
+    SIGTERM); now only the chunks already running finish."""
+    import threading
+    import time
+
+    from furutagen.core.executor import run_tasks
+
+    started = []
+    lock = threading.Lock()
+
+    def chunk(k):
+        with lock:
+            started.append(k)
+        time.sleep(0.05)
+        return k
+
+    def progress(done, total):
+        if done == 3:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        run_tasks(chunk, list(range(200)), jobs=2, progress=progress)
+    time.sleep(0.3)                       # nothing runs on after the call returned
+    assert len(started) <= 3 + 2 + 2, len(started)     # done, running, and the pool's look-ahead
+    assert run_tasks(chunk, list(range(6)), jobs=2) == list(range(6))

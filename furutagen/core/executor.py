@@ -96,9 +96,17 @@ def run_tasks(fn: Callable, tasks: list, scheduler=None, jobs: int | None = None
             for i in todo:
                 arrived(i, fn(tasks[i]))
         else:
-            with ThreadPoolExecutor(max_workers=jobs) as pool:
+            pool = ThreadPoolExecutor(max_workers=jobs)
+            try:
                 for i, res in zip(todo, pool.map(lambda k: fn(tasks[k]), todo)):
                     arrived(i, res)
+            except BaseException:
+                # an interrupt (SIGINT, SIGTERM) or a failed chunk: the chunks not yet started are
+                # dropped, only the running ones finish (a `with` block waited for every chunk
+                # left: basin --grid 1000 took the rest of the job to end on its SIGTERM)
+                pool.shutdown(wait=True, cancel_futures=True)
+                raise
+            pool.shutdown(wait=True)
         return results
     return _run_dask(fn, tasks, todo, sched, retries, arrived, timeout, results)
 
