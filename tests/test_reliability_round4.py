@@ -477,9 +477,10 @@ def test_firmware_out_starting_with_a_dash(tmp_path, monkeypatch):
 
 
 def test_an_interrupt_during_threaded_chunks_drops_the_chunks_not_started():
-    """basin, sweep and montecarlo run their chunks on a thread pool: an interrupt used to wait
-    for every chunk left (the fuzz run's `basin --grid 1_000` did not end within 10 s of its
-    SIGTERM); now only the chunks already running finish."""
+    """basin, sweep and montecarlo run their chunks on a thread pool: on an interrupt only the
+    chunks already running finish (checked when the fuzz run's starved `basin --grid 1_000` did
+    not end within 10 s of its SIGTERM: the pool's map already cancelled the rest when its
+    iterator was dropped; run_tasks now cancels them itself, not by that side effect)."""
     import threading
     import time
 

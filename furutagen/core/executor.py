@@ -102,8 +102,8 @@ def run_tasks(fn: Callable, tasks: list, scheduler=None, jobs: int | None = None
                     arrived(i, res)
             except BaseException:
                 # an interrupt (SIGINT, SIGTERM) or a failed chunk: the chunks not yet started are
-                # dropped, only the running ones finish (a `with` block waited for every chunk
-                # left: basin --grid 1000 took the rest of the job to end on its SIGTERM)
+                # dropped, only the running ones finish (map's iterator cancels them too when it
+                # is dropped, but that is a side effect of when the frame lets go of it)
                 pool.shutdown(wait=True, cancel_futures=True)
                 raise
             pool.shutdown(wait=True)
