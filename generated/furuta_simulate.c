@@ -104,6 +104,7 @@ static furuta_real lane_input(const furuta_segment *seg, double t) {
 
 /* furuta_rk4_segment for w runs at once (x[l], p[l], out[l]); bad[l] set for a run that is not
    finite. Returns -1 if furuta_rk4_segment would refuse the arguments themselves. */
+FURUTA_INLINE_CALLS
 static int rk4_segment_lanes(int w, furuta_real x[][NX], double a, double b, const furuta_segment *seg,
                              const furuta_real *const p[], const double *times, int m, furuta_real *const out[],
                              const furuta_options *opt, furuta_stats *stats, int bad[]) {

@@ -94,6 +94,15 @@ typedef struct {
 void furuta_precompute(const furuta_real p[FURUTA_NP], furuta_pre *pre);
 void furuta_fd_pre(const furuta_real x[FURUTA_NX], furuta_real u, furuta_pre *pre,
                    furuta_real xdot[FURUTA_NX]);
+/* The integrators' loops take every call they make inline (furuta_fd_pre and what it calls):
+   gcc -O2 keeps furuta_fd_pre, called four times an RK4 step, out of line even under -flto, and
+   passing the state through memory to the call and back was a third of a one-run RK4 step's
+   time (bench/rk4_numba_bench.py). The operations and their order stay the same. */
+#if defined(__GNUC__)
+#define FURUTA_INLINE_CALLS __attribute__((flatten))
+#else
+#define FURUTA_INLINE_CALLS
+#endif
 /* M(q), C(q, dq) (Christoffel) @@NQ@@x@@NQ@@ column-major; G(q) (@@NQ@@). Only q (and dq) of x are used. */
 int furuta_mass(const furuta_real x[FURUTA_NX], const furuta_real p[FURUTA_NP], furuta_real M[@@NQ2@@]);
 int furuta_coriolis(const furuta_real x[FURUTA_NX], const furuta_real p[FURUTA_NP], furuta_real C[@@NQ2@@]);

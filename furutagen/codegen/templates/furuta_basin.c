@@ -184,6 +184,7 @@ static void lane_start(basin_lane *L, long run, const furuta_real *x0, const fur
 /* furuta_rk4_segment over each lane's [a, b] with its input, the lanes in lockstep. 0, or -1 (and
    nothing changed) when a lane's interval is not the plain case this handles: then each lane's
    interval goes through furuta_rk4_segment. bad[l]: the state became non-finite. */
+FURUTA_INLINE_CALLS
 static int rk4_interval_lanes(int w, basin_lane *const lane[], const furuta_pre *pre0, const furuta_options *opt,
                               int bad[]) {
     furuta_real fa[BASIN_LANES][NX], fb[BASIN_LANES][NX], y[BASIN_LANES][NX], k2[BASIN_LANES][NX],

@@ -20,6 +20,7 @@ static void rhs(double t, const furuta_real *x, const furuta_segment *seg, furut
     stats->rhs_evals++;
 }
 
+FURUTA_INLINE_CALLS
 void furuta_rk4_step(const furuta_real x[NX], furuta_real u, const furuta_real p[FURUTA_NP],
                      furuta_real dt, furuta_real xout[NX]) {
     furuta_real k1[NX], k2[NX], k3[NX], k4[NX], y[NX];
@@ -124,6 +125,7 @@ static void hermite(const furuta_real *x0, const furuta_real *f0, const furuta_r
    the outputs; an output inside a step is interpolated (cubic Hermite), one on a step end is the
    state there. f(x) at a step end is the next step's first stage, so the interpolation costs at
    most one evaluation per segment (after its last step). */
+FURUTA_INLINE_CALLS
 int furuta_rk4_segment(furuta_real x[NX], double a, double b, const furuta_segment *seg,
                        const furuta_real p[FURUTA_NP], const double *times, int m, furuta_real *out,
                        const furuta_options *opt, furuta_stats *stats, char *err, size_t errlen) {
@@ -223,6 +225,7 @@ static void dopri_dense_eval(const dopri_dense *d, double s, furuta_real *out) {
 /* Adaptive DOPRI5 over [a, b]: the step size follows the error estimate only (the last step is
    cut to end on b); outputs inside a step come from the continuous extension, an output on a
    step end is the state there (so an output at b is exactly the state the segment ends in). */
+FURUTA_INLINE_CALLS
 int furuta_dopri_segment(furuta_real x[NX], double a, double b, const furuta_segment *seg,
                          const furuta_real p[FURUTA_NP], const double *times, int m, furuta_real *out,
                          const furuta_options *opt, furuta_stats *stats, char *err, size_t errlen) {

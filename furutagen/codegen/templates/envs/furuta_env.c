@@ -146,6 +146,7 @@ int furuta_env_run(furuta_env *e, furuta_real u) {
    Each copy does furuta_rk4_step's operations in its order (furuta_precompute per step: pre0
    copied), so its state is the same bit for bit. bad[l]: furuta_env_step's code. */
 #define ENV_LANES 4
+FURUTA_INLINE_CALLS
 static void env_step_lanes(int w, furuta_real *const x[], const furuta_real u[], const furuta_pre *pre0,
                            furuta_real h, int n, int bad[]) {
     furuta_real k1[ENV_LANES][FURUTA_NX], k2[ENV_LANES][FURUTA_NX], k3[ENV_LANES][FURUTA_NX],
