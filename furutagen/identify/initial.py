@@ -51,22 +51,18 @@ def linear_guess(plant, log, free) -> dict:
     if len(u) < 10 * len(names):
         return {}
     n = len(u)
-    F = plant.casadi.residual.map(n)
     p0 = np.array(plant.params.vector(), float)
     idx = [PARAM_NAMES.index(k) for k in names]
     p_zero = p0.copy()
     p_zero[idx] = 0.0
-
-    def rows(p):
-        return np.array(F(x.T, xdot.T, u.reshape(1, -1), np.repeat(p[:, None], n, axis=1)))[2:].T   # (n, 2)
-
-    offset = rows(p_zero)
-    A = []
-    for i in idx:
-        p = p_zero.copy()
-        p[i] = 1.0
-        A.append(rows(p) - offset)
-    A = np.stack(A, axis=-1)                   # (n, 2, k): the torque residual per unit parameter
+    # the torque rows of the residual and their Jacobian in these parameters at every sample, in
+    # one call (contiguous inputs: CasADi copies others element by element); the Jacobian is
+    # each parameter's column exactly, because the residual is affine in them
+    F = _torque_rows_and_jacobian(plant.casadi.residual, idx).map(n)
+    res, jac = F(*(np.ascontiguousarray(a) for a in (x.T, xdot.T, u.reshape(1, -1),
+                                                       np.repeat(p_zero[:, None], n, axis=1))))
+    offset = res.full().T                                                    # (n, 2)
+    A = jac.full().reshape(2, n, len(idx)).transpose(1, 0, 2)      # (n, 2, k): the torque residual per unit parameter
     # each joint's row scaled by its size at the base values (torques of different sizes)
     base_rows = offset + A @ p0[idx]
     w = 1.0 / np.maximum(np.sqrt(np.mean(base_rows ** 2, axis=0)), 1e-300)
@@ -81,6 +77,16 @@ def linear_guess(plant, log, free) -> dict:
         if np.isfinite(v) and v >= FLOOR.get(k, 0.0):
             out[k] = float(v)
     return out
+
+
+def _torque_rows_and_jacobian(residual, idx):
+    """``(x, xdot, u, p) -> (F[2:], dF[2:]/dp[idx])`` of the model's residual Function (the
+    torque rows; the Jacobian dense, 2 x len(idx))."""
+    import casadi as ca
+
+    args = [ca.SX.sym(residual.name_in(i), residual.sparsity_in(i)) for i in range(residual.n_in())]
+    F = residual(*args)[2:]
+    return ca.Function("torque_rows", args, [F, ca.densify(ca.jacobian(F, args[3][idx]))])
 
 
 def start(plant, log, free, scale, lb_z, ub_z, solver, notes):

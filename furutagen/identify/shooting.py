@@ -100,13 +100,34 @@ def step_function(plant):
                         ca.densify(ca.jacobian(xn, d))])
 
 
-def source(plant) -> str:
-    """The C source of the step library: CasADi's code of `step_function` and ``shoot.c``."""
+def plain_step_function(plant):
+    """The interval's step alone, ``(x[4], u, u_prev, p[np], h, d) -> x+``: the trajectory when
+    no sensitivities are asked for (a thirteenth of `step_function`'s operations)."""
     import casadi as ca
 
-    cg = ca.CodeGenerator("furuta_shoot.c", {"with_header": False, "verbose": False})
-    cg.add(step_function(plant))
-    return cg.dump() + "\n" + DRIVER.read_text()
+    x, u, up, p, h, d, xn = rk4_step_graph(plant)
+    return ca.Function("furuta_rk4_plain", [x, u, up, p, h, d], [xn])
+
+
+def source(plant) -> str:
+    """The C source of the step library: CasADi's code of `step_function` and
+    `plain_step_function`, and ``shoot.c``. Kept per model graph (the step's graph and code
+    depend on ``plant.casadi.fd`` alone; generating them took a sixth of a warm fit's time)."""
+    import casadi as ca
+
+    key = plant.casadi.fd.serialize()
+    if key not in _SOURCES:
+        cg = ca.CodeGenerator("furuta_shoot.c", {"with_header": False, "verbose": False})
+        cg.add(step_function(plant))
+        cg.add(plain_step_function(plant))
+        if len(_SOURCES) >= 8:
+            _SOURCES.pop(next(iter(_SOURCES)))
+        _SOURCES[key] = cg.dump() + "\n" + DRIVER.read_text()
+    return _SOURCES[key]
+
+
+#: `source` of each model graph seen (its ``fd`` serialized -> the C source), oldest first.
+_SOURCES: dict[str, str] = {}
 
 
 @lru_cache(maxsize=None)
@@ -121,15 +142,20 @@ def _load(path: str):
 def library(plant):
     """The compiled step library of ``plant``'s model structure (built on first use, then from
     the cache: the key is the C source itself, which holds the model's graph, plus the CasADi
-    version, the compiler and its flags)."""
-    import casadi as ca
-
-    from furutagen.model.modelcache import cached_build
+    version, the compiler and its flags). Loaded once per process and cache folder."""
+    from furutagen.model.modelcache import cache_root
 
     cc = compiler()
     if cc is None:
         raise ToolchainError("the Gauss-Newton fit needs a C compiler (gcc)")
-    text = source(plant)
+    return _library(cc, str(cache_root()), source(plant))
+
+
+@lru_cache(maxsize=8)
+def _library(cc: str, root: str, text: str):
+    import casadi as ca
+
+    from furutagen.model.modelcache import cached_build
 
     def build(folder: Path) -> None:
         src = folder / "furuta_shoot.c"
