@@ -12,8 +12,9 @@ l1 merit ``|r|^2 / 2 + mu |g|_1`` accepts the step (Nocedal & Wright, Numerical 
 2nd ed., sections 15.4 and 18.3).
 
 The trajectory and its sensitivities ``S = d x / d(X_j, z)`` come from one C call over all
-segments (``shoot.c`` around CasADi's generated code of the RK4 step and its Jacobians),
-compiled once per model structure into the content-hash build cache and loaded with ctypes.
+segments (``shoot.c``: RK4 with forward sensitivities around CasADi's generated code of the model's
+accelerations and their Jacobians), compiled once per model structure into the content-hash build
+cache and loaded with ctypes.
 """
 from __future__ import annotations
 
@@ -89,40 +90,39 @@ def rk4_step_graph(plant, substeps: int | None = None):
     return x, u, up, p, h, d, xn
 
 
-def step_function(plant):
-    """The interval's step with its Jacobians, an SX Function ``(x[4], u, u_prev, p[np], h, d)
-    -> (x+, A, B, Bd)`` (``A = dx+/dx`` 4x4, ``B = dx+/dp`` 4 x np, ``Bd = dx+/dd`` 4, dense)."""
+def acceleration_functions(plant):
+    """The model's accelerations and their Jacobians, SX Functions ``furuta_acc(x[4], u, p[np])
+    -> a[2]`` and ``furuta_acc_jac(x, u, p) -> (a, da/dx (2x4), da/dp (2 x np))`` (dense): the
+    stages of ``shoot.c``'s RK4, whose first two derivatives are the velocities x[2], x[3]
+    (checked here on the graph)."""
     import casadi as ca
 
-    x, u, up, p, h, d, xn = rk4_step_graph(plant)
-    return ca.Function("furuta_rk4_sens", [x, u, up, p, h, d],
-                       [xn, ca.densify(ca.jacobian(xn, x)), ca.densify(ca.jacobian(xn, p)),
-                        ca.densify(ca.jacobian(xn, d))])
-
-
-def plain_step_function(plant):
-    """The interval's step alone, ``(x[4], u, u_prev, p[np], h, d) -> x+``: the trajectory when
-    no sensitivities are asked for (a thirteenth of `step_function`'s operations)."""
-    import casadi as ca
-
-    x, u, up, p, h, d, xn = rk4_step_graph(plant)
-    return ca.Function("furuta_rk4_plain", [x, u, up, p, h, d], [xn])
+    fd = plant.casadi.fd
+    x, u, p = ca.SX.sym("x", 4), ca.SX.sym("u"), ca.SX.sym("p", len(PARAM_NAMES))
+    f = fd(x, u, p)
+    if not (ca.is_equal(f[0], x[2], 2) and ca.is_equal(f[1], x[3], 2)):
+        raise NotImplementedError("the identification step needs xdot = (dtheta0, dtheta1, accelerations)")
+    a = f[2:]
+    return (ca.Function("furuta_acc", [x, u, p], [a]),
+            ca.Function("furuta_acc_jac", [x, u, p], [a, ca.densify(ca.jacobian(a, x)),
+                                                      ca.densify(ca.jacobian(a, p))]))
 
 
 def source(plant) -> str:
-    """The C source of the step library: CasADi's code of `step_function` and
-    `plain_step_function`, and ``shoot.c``. Kept per model graph (the step's graph and code
-    depend on ``plant.casadi.fd`` alone; generating them took a sixth of a warm fit's time)."""
+    """The C source of the step library: CasADi's code of `acceleration_functions`, the number
+    of RK4 steps per interval after the delay's (`SUBSTEPS`) and ``shoot.c``. Kept per model
+    graph (the code depends on ``plant.casadi.fd`` alone; generating it each call took a sixth
+    of a warm fit's time)."""
     import casadi as ca
 
     key = plant.casadi.fd.serialize()
     if key not in _SOURCES:
         cg = ca.CodeGenerator("furuta_shoot.c", {"with_header": False, "verbose": False})
-        cg.add(step_function(plant))
-        cg.add(plain_step_function(plant))
+        for f in acceleration_functions(plant):
+            cg.add(f)
         if len(_SOURCES) >= 8:
             _SOURCES.pop(next(iter(_SOURCES)))
-        _SOURCES[key] = cg.dump() + "\n" + DRIVER.read_text()
+        _SOURCES[key] = cg.dump() + f"\n#define FURUTA_SUBSTEPS {SUBSTEPS}\n" + DRIVER.read_text()
     return _SOURCES[key]
 
 
