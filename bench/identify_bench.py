@@ -1,12 +1,15 @@
 """Identification against what a competent user writes instead: ``least_squares`` on a numba RK4.
 
 The same synthetic log (the QUBE-Servo 2 with changed I0, I1, b1, fc0; an 8 s multisine at
-1 kHz; angles quantised to 2048 counts), the same four free parameters plus the initial state,
-the same model discretization (RK4 per sample, input held), the paper model (the baseline's
-equations; qube2's default is the rigid one), the same cost 1/2 sum((log - model) / sigma)^2 and
-the same starting point (the preset's parameters, the log's first angles and differenced
-velocities). The baseline (issue 38.3): the paper model's right-hand side written out by hand,
-an RK4 loop over the samples, both compiled by ``numba.njit`` (warmed before timing: its
+1 kHz; angles quantised to 2048 counts), the same four free parameters plus the input delay
+`identify` estimates by default and the initial state, the same model discretization (per
+sample, input held: one RK4 step over the delay under the previous input, then
+``shooting.SUBSTEPS`` steps over the rest, as `furutagen.identify.shooting.rk4_step_graph`), the
+paper model (the baseline's equations; qube2's default is the rigid one), the same cost
+1/2 sum((log - model) / sigma)^2 and the same starting point (the preset's parameters, a delay of
+``DELAY_SCALE``, the log's first angles and differenced velocities). The baseline (issue 38.3):
+the paper model's right-hand side written out by hand, the RK4 loop over the samples, both
+compiled by ``numba.njit`` (warmed before timing: its
 compilation is reported apart, as furutagen's first fit is), ``scipy.optimize.least_squares``
 (trf, finite differences, x_scale="jac") - single shooting. Reported: wall and CPU time of each
 (interleaved pairs), the final costs, the estimates' agreement; furutagen's first fit of the
@@ -30,6 +33,8 @@ import numpy as np
 
 from furutagen.identify.excite import signal
 from furutagen.identify.fit import identify
+from furutagen.identify.free_set import DELAY_SCALE
+from furutagen.identify.shooting import SUBSTEPS
 from furutagen.identify.log import Log
 from furutagen.model.plant import preset_plant
 from furutagen.sim.simulation import simulate
@@ -103,24 +108,31 @@ def numba_simulator():
         out[3] = (m00 * r1 - m01 * r0) / det
 
     @numba.njit(cache=True)
-    def simulate(q, x0, t, u, out):
+    def rk4(q, x, uk, h, k1, k2, k3, k4, y):
+        rhs(q, x, uk, k1)
+        for i in range(4):
+            y[i] = x[i] + h / 2 * k1[i]
+        rhs(q, y, uk, k2)
+        for i in range(4):
+            y[i] = x[i] + h / 2 * k2[i]
+        rhs(q, y, uk, k3)
+        for i in range(4):
+            y[i] = x[i] + h * k3[i]
+        rhs(q, y, uk, k4)
+        for i in range(4):
+            x[i] += h / 6 * (k1[i] + 2 * k2[i] + 2 * k3[i] + k4[i])
+
+    @numba.njit(cache=True)
+    def simulate(q, delay, x0, t, u, out):
         x = x0.copy()
         k1, k2, k3, k4, y = np.empty(4), np.empty(4), np.empty(4), np.empty(4), np.empty(4)
         out[0, 0], out[0, 1] = x[0], x[1]
         for k in range(len(t) - 1):
-            h, uk = t[k + 1] - t[k], u[k]
-            rhs(q, x, uk, k1)
-            for i in range(4):
-                y[i] = x[i] + h / 2 * k1[i]
-            rhs(q, y, uk, k2)
-            for i in range(4):
-                y[i] = x[i] + h / 2 * k2[i]
-            rhs(q, y, uk, k3)
-            for i in range(4):
-                y[i] = x[i] + h * k3[i]
-            rhs(q, y, uk, k4)
-            for i in range(4):
-                x[i] += h / 6 * (k1[i] + 2 * k2[i] + 2 * k3[i] + k4[i])
+            h = t[k + 1] - t[k]
+            # the previous input acts for the delay, then this sample's (0 before the log)
+            rk4(q, x, u[k - 1] if k > 0 else 0.0, delay, k1, k2, k3, k4, y)
+            for _ in range(SUBSTEPS):
+                rk4(q, x, u[k], (h - delay) / SUBSTEPS, k1, k2, k3, k4, y)
             out[k + 1, 0], out[k + 1, 1] = x[0], x[1]
 
     return simulate
@@ -135,23 +147,25 @@ def single_shooting(base, log, x_init, simulate_numba):
     index = [NUMBA_PARAMS.index(n) for n in FREE]
     q0 = np.array([values[n] for n in NUMBA_PARAMS])
     out = np.empty((len(t), 2))
+    nf = len(FREE) + 1                     # the parameters and the input delay (scaled as identify scales it)
 
     def residual(z):
         q = q0.copy()
-        q[index] = z[:4] * scale
-        simulate_numba(q, np.ascontiguousarray(z[4:]), t, u, out)
+        q[index] = z[:nf - 1] * scale
+        simulate_numba(q, z[nf - 1] * DELAY_SCALE, np.ascontiguousarray(z[nf:]), t, u, out)
         return ((out - y) / SIGMA).ravel()
 
-    z0 = np.concatenate([np.ones(4), x_init])
+    z0 = np.concatenate([np.ones(nf), x_init])
+    lower = np.concatenate([[1e-6, 1e-6, 0, 0, 0], -np.inf * np.ones(4)])
+    upper = np.concatenate([np.inf * np.ones(nf - 1), [float(np.min(np.diff(t))) / DELAY_SCALE], np.inf * np.ones(4)])
     start = time.perf_counter()
     c0 = cpu_now()
-    sol = least_squares(residual, z0, method="trf", x_scale="jac", bounds=(
-        np.concatenate([[1e-6, 1e-6, 0, 0], -np.inf * np.ones(4)]), np.inf * np.ones(8)), max_nfev=200)
+    sol = least_squares(residual, z0, method="trf", x_scale="jac", bounds=(lower, upper), max_nfev=200)
     wall = time.perf_counter() - start
     cpu = cpu_now() - c0
-    est = dict(zip(FREE, (sol.x[:4] * scale).tolist()))
+    est = dict(zip(FREE, (sol.x[:nf - 1] * scale).tolist()))
     return {"wall_time_s": wall, "cpu_s": cpu, "cost": float(sol.cost), "nfev": int(sol.nfev), "estimates": est,
-            "status": sol.message}
+            "input_delay_s": float(sol.x[nf - 1] * DELAY_SCALE), "status": sol.message}
 
 
 def main():
@@ -196,6 +210,9 @@ def main():
     truth = {n: getattr(true.params, n) for n in FREE}
     agreement = {n: {"relative": abs(fit.estimates[n] / ss["estimates"][n] - 1),
                      "std_errors": abs(fit.estimates[n] - ss["estimates"][n]) / fit.std_errors[n]} for n in FREE}
+    agreement["input_delay"] = {"furutagen_s": fit.input_delay["estimate_s"], "baseline_s": ss["input_delay_s"],
+                                "std_errors": abs(fit.input_delay["estimate_s"] - ss["input_delay_s"])
+                                / fit.input_delay["std_error_s"]}
     res = {"log": "qube2 (paper model), 8 s multisine at 1 kHz, 2048 counts", "free": list(FREE), "truth": truth,
            "furutagen_multiple_shooting": {"solver": fit.solver, "wall_time_s": pairs[-1]["furutagen_s"],
                                            "cpu_s": pairs[-1]["furutagen_cpu_s"], "cost": cost_of(fit, log),
