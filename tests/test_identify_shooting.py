@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from furutagen.identify import shooting
+from furutagen.identify.free_set import DELAY, DELAY_SCALE
 from furutagen.identify.log import Log
 from furutagen.model.params import PARAM_NAMES
 from furutagen.model.plant import preset_plant
@@ -19,18 +20,22 @@ def _problem(plant, n=121, node_every=25, free=("I1", "b1", "km")):
     u = rng.uniform(-2, 2, n)
     theta = np.column_stack([rng.normal(0, 0.3, n), math.pi + rng.normal(0, 0.3, n)])
     nodes = list(range(0, n - 1, node_every)) + [n - 1]                   # a short last segment
-    idx = [PARAM_NAMES.index(k) for k in free]
-    scale = np.array([getattr(plant.params, k) or 1e-4 for k in free])
+    idx = [-1 if k == DELAY else PARAM_NAMES.index(k) for k in free]        # -1: the input delay
+    scale = np.array([DELAY_SCALE if k == DELAY else getattr(plant.params, k) or 1e-4 for k in free])
     return shooting.Problem(shooting.library(plant), plant.params.vector(), idx, scale, t, theta, u, nodes,
                             1e-3), len(nodes), rng
 
 
 @pytest.mark.needs_cc
-def test_sensitivities_are_the_derivatives_of_the_discrete_trajectory():
-    """S = d x / d(X_j, z) from the C against central differences of the trajectory itself, at a
-    seeded random point; and the padded steps (h = 0) of the short last segment are identities."""
-    prob, nn, rng = _problem(PLANT)
+@pytest.mark.parametrize("free", [("I1", "b1", "km"), ("I0", "fc0", DELAY)])
+def test_sensitivities_are_the_derivatives_of_the_discrete_trajectory(free):
+    """S = d x / d(X_j, z) from the C (RK4 on the variational equation, the delay through the
+    steps' lengths) against central differences of the trajectory itself, at a seeded random
+    point; and the padded steps (h = 0) of the short last segment are identities."""
+    prob, nn, rng = _problem(PLANT, free=free)
     z = rng.uniform(0.8, 1.2, prob.nf)
+    if DELAY in free:
+        z[-1] = 4.0          # a delay of 0.4 ms, inside the samples of about 1 ms
     X = np.column_stack([rng.normal(0, 0.3, nn), math.pi + rng.normal(0, 0.3, nn), rng.normal(0, 2, (nn, 2))])
     r, gaps, xs, S = prob.evaluate(z, X)
     assert r.shape == (2 * len(prob.theta),) and gaps.shape == (nn - 1, 4) and S.shape == (nn - 1, prob.L, 4, 4 + prob.nf)
