@@ -107,6 +107,17 @@ class Plant:
         return self.dynamics.n - 1
 
     @property
+    def label(self) -> str:
+        """"preset / model", with the number of links when a parameter file's ``[link.k]`` tables
+        changed it from the preset's (a triple built on ``base = "double"`` is no double)."""
+        from furutagen.model.params import PRESETS
+
+        base = PRESETS.get(self.preset)
+        if base is not None and base.n_links != self.n_links:
+            return f"{self.n_links}-link chain on the {self.preset} base / {self.model}"
+        return f"{self.preset} / {self.model}"
+
+    @property
     def nq(self) -> int:
         """Number of joints (coordinates): the arm and the links."""
         return self.dynamics.n
@@ -350,6 +361,17 @@ def rotary_chain_links(robot, source: str = "URDF") -> int:
                          f"{movable[MAX_LINKS + 1].child!r}, link {MAX_LINKS + 1} of the chain: "
                          f"furutagen's rotary chains have at most {MAX_LINKS} links")
     return len(movable) - 1
+
+
+def rigid_plant_of_urdf(robot, plant: "Plant", source: str = "URDF") -> "Plant":
+    """The rigid model of a URDF's masses, lengths, inertias and damping, with ``plant``'s gravity,
+    friction, motor and limit: what the generated C (an FMU, the c engine) runs for a URDF. The
+    URDF must have the prototype's shape (`furutagen.model.urdf.chain_params_from_urdf`; an
+    `InputError` names what is off it); its own derivation is not run."""
+    from furutagen.model.urdf import chain_params_from_urdf
+
+    base, _notes = params_for_links(plant.params, rotary_chain_links(robot, source))
+    return make_plant("rigid", chain_params_from_urdf(robot, base, source), plant.actuator, plant.preset)
 
 
 def params_for_links(params: Params, n_links: int) -> tuple:
