@@ -29,6 +29,7 @@ extensions = [
     "numpydoc",
     "matplotlib.sphinxext.plot_directive",
     "furutagen_docs",
+    "furutagen_bench",
 ]
 
 source_suffix = {".md": "markdown", ".rst": "restructuredtext"}

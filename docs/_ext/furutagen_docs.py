@@ -39,7 +39,8 @@
     ``$ furutagen ARGS``; the folder is the working directory, so later commands read what
     earlier ones wrote): each command and what it printed (stdout and stderr as a terminal shows
     them). ``:head: N`` keeps each command's first N lines; ``:grep:`` is not offered (a session
-    reads as a whole). Any exit code but 0 fails the build.
+    reads as a whole). Any exit code but 0 fails the build, except the last command's when
+    ``:exit: N`` expects it (an error example after the commands that prepare it).
 
 Python snippets
     Every ```` ```python ```` block of every page is run by the build (in a fresh folder, each
@@ -48,6 +49,9 @@ Python snippets
     command in the folder first (``codegen --casadi DIR``), ``<!-- snippet: after the previous
     -->`` runs the page's previous block before it (a continuation), ``<!-- snippet: skip
     REASON -->`` leaves it out and says why in the build's log.
+
+``furutagen-bench`` and ``{bench}``
+    A benchmark's numbers, rendered from its committed JSON: ``_ext/furutagen_bench.py``.
 
 Only cheap commands belong in ``furutagen-run`` (derive, linearize, presets, control lqr ...):
 the pages are built by the test command.
@@ -123,10 +127,14 @@ def _run_in(args, cwd):
 
 
 class FurutagenSession(Directive):
-    """``furutagen-session``: command lines run in sequence in one fresh folder, as a transcript."""
+    """``furutagen-session``: command lines run in sequence in one fresh folder, as a transcript.
+
+    ``:exit: N`` is the exit code expected of the last command (an error example after the
+    commands that prepare it); every other command must exit 0.
+    """
 
     has_content = True
-    option_spec = {"head": directives.positive_int}
+    option_spec = {"head": directives.positive_int, "exit": directives.nonnegative_int}
 
     def run(self):
         import tempfile
@@ -138,17 +146,20 @@ class FurutagenSession(Directive):
         head = self.options.get("head")
         shown = []
         with tempfile.TemporaryDirectory(prefix="furutagen-docs-session-") as tmp:
-            for line in lines:
+            for k, line in enumerate(lines):
                 args = shlex.split(line[len("$ furutagen "):])
                 code, out, seconds = _run_in(args, tmp)
-                if code != 0:
+                want = self.options.get("exit", 0) if k == len(lines) - 1 else 0
+                if code != want:
                     detail = out.strip().splitlines()[-12:]
-                    raise self.error(f"`{line[2:]}` exited {code}:\n" + "\n".join(detail))
+                    raise self.error(f"`{line[2:]}` exited {code}, expected {want}:\n" + "\n".join(detail))
                 logger.info(f"furutagen-session: {line[2:]} ({seconds:.1f} s)")
                 printed = out.rstrip("\n").splitlines()
                 if head is not None and len(printed) > head:
                     printed = printed[:head] + ["..."]
                 shown += [line, *printed]
+                if code:
+                    shown += ["$ echo $?", str(code)]
         return [_console("\n".join(shown), BUILT)]
 
 

@@ -218,7 +218,7 @@ def identify(model, preset, params_file, sets, convention, data_file, free_text,
 @click.option("--design", type=click.Choice(["none", "d-optimal"]), default="none", show_default=True,
               help="d-optimal: a multisine whose line powers maximise the Fisher information's "
                    "determinant for --free (identify --plan's), within --amplitude and --max-swing; "
-                   "compared with the default multisine (60 plan evaluations, about a CPU-minute).")
+                   "compared with the default multisine (--evaluations plan evaluations, 60: about a CPU-minute).")
 @click.option("--free", "free_text", metavar="NAME,NAME,...",
               help="With --design d-optimal: the parameters the experiment is designed for.")
 @click.option("--encoder-counts", type=int, default=None,
@@ -226,6 +226,9 @@ def identify(model, preset, params_file, sets, convention, data_file, free_text,
 @click.option("--max-arm", type=float, default=None,
               help="With --design: the largest arm travel (max - min of theta0) the design may cause, rad "
                    "(default: no limit; the signal is scaled down to keep it).")
+@click.option("--evaluations", type=click.IntRange(7, 1000), default=None,
+              help="With --design: evaluations of the Fisher information the search may make (default 60; "
+                   "fewer are quicker and may find less).")
 @click.option("--out", required=True, type=click.Path(dir_okay=False), help="The signal as a t,u CSV.")
 @click.option("--quiet", is_flag=True, help="No progress messages.")
 @u_max_option
@@ -233,7 +236,7 @@ def identify(model, preset, params_file, sets, convention, data_file, free_text,
 @handle_errors
 @rig_profile_option
 def excite(model, preset, params_file, sets, kind, amplitude, duration, rate, seed, max_swing, design,
-           free_text, encoder_counts, max_arm, out, quiet, u_max, force):
+           free_text, encoder_counts, max_arm, evaluations, out, quiet, u_max, force):
     """Write an identification input signal.
 
     For an identification experiment: within the plant's limits, checked by simulation to keep the pendulum near hanging; ready for
@@ -253,9 +256,10 @@ def excite(model, preset, params_file, sets, kind, amplitude, duration, rate, se
         n = int(round(duration * rate)) + 1
         budget.check_work(f"excite --duration {duration:g} --rate {rate:g} ({n} samples, each simulated)", n,
                           budget.EXCITE_SAMPLES, "samples", "--rate or --duration", force)
-    if design == "none" and (free_text is not None or encoder_counts is not None or max_arm is not None):
-        raise InputError("--free, --encoder-counts and --max-arm shape what --design d-optimal designs: "
-                         "give --design")
+    if design == "none" and (free_text is not None or encoder_counts is not None or max_arm is not None
+                             or evaluations is not None):
+        raise InputError("--free, --encoder-counts, --max-arm and --evaluations shape what --design d-optimal "
+                         "designs: give --design")
     if max_arm is not None and not (max_arm > 0 and math.isfinite(max_arm)):
         raise InputError(f"--max-arm must be a finite angle > 0 rad, got {max_arm!r}")
     if encoder_counts is not None and not (16 <= encoder_counts <= 2 ** 30):
@@ -265,7 +269,7 @@ def excite(model, preset, params_file, sets, kind, amplitude, duration, rate, se
             raise InputError(f"--design {design} designs a multisine; --kind {kind} is not designed")
         if free_text is None:
             raise InputError(f"--design {design} needs --free NAME,...: the parameters to design for")
-        from furutagen.identify.design import d_optimal
+        from furutagen.identify.design import EVALUATIONS, d_optimal
         from furutagen.identify.fit import parse_free
 
         free = parse_free(free_text, plant)
@@ -274,7 +278,8 @@ def excite(model, preset, params_file, sets, kind, amplitude, duration, rate, se
         progress = None if quiet else (lambda line: click.echo(line, err=True))
         with budget.forcing(force):
             made = d_optimal(plant, free, amplitude, duration, rate, max_swing,
-                             math.inf if max_arm is None else max_arm, encoder_counts, progress)
+                             math.inf if max_arm is None else max_arm, encoder_counts, progress,
+                             EVALUATIONS if evaluations is None else evaluations)
         t, u = made.t, made.u
     else:
         t, u = signal(kind, amplitude, duration, rate, seed)
