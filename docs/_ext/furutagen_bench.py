@@ -10,7 +10,10 @@ does not rerun them; it reads the JSON their run committed, so a page cannot dri
     which ``{=PATH}`` is the JSON's value at the dotted PATH (a list item by its index:
     ``rows.0.held``; a key holding dots is matched whole, longest first), ``{=PATH*100:.1f}``
     the value scaled, then formatted (a Python format spec), ``{=OTHER.json#PATH}`` a value of
-    another JSON of ``bench/``. ``:rows: KEY=LABEL; KEY=LABEL`` repeats every body line once per
+    another JSON of ``bench/``; ``{=rows.*.T@median}`` an aggregate (median, max, min, count,
+    sum, mean, true: how many are true) of a field over a list's items, those without it left
+    out; a recorded null shows as a dash, and so does a missing field marked optional
+    (``{=per_case.2.settled_time?}``). ``:rows: KEY=LABEL; KEY=LABEL`` repeats every body line once per
     row with ``{row}`` and ``{label}`` replaced. Under the table, for every JSON it read: the
     script, the JSON's date (its ``date`` field, else the date of the commit that last changed
     the file) and the machine load it recorded (every ``load...`` number in it, or that it
@@ -57,6 +60,12 @@ def _at(data, path: str, where: str):
     dots work) and list indices."""
     value, rest = data, path
     while rest:
+        head, _, tail = rest.partition(".")
+        if head == "*":                         # every item of a list (or value of a dict), in order
+            items = value if isinstance(value, list) else list(value.values()) if isinstance(value, dict) else None
+            if items is None:
+                raise BenchError(f"{where}: {path!r}: '*' below a value")
+            return [_at_or_none(item, tail, where) for item in items] if tail else list(items)
         if isinstance(value, list):
             head, _, tail = rest.partition(".")
             try:
@@ -75,8 +84,41 @@ def _at(data, path: str, where: str):
     return value
 
 
+def _at_or_none(data, path: str, where: str):
+    """An item's value below a ``*``; None when that item lacks it (a case without a trajectory),
+    which an aggregate leaves out."""
+    try:
+        return _at(data, path, where)
+    except BenchError:
+        return None
+
+
+#: what ``PATH.*.FIELD@NAME`` makes of the values a ``*`` collects (None, a run without it, left out)
+AGGREGATES = {"median": lambda v: float(_median(v)), "max": max, "min": min, "count": len, "sum": sum,
+              "mean": lambda v: sum(v) / len(v), "true": lambda v: sum(1 for x in v if x is True)}
+
+
+def _median(values):
+    ordered = sorted(values)
+    mid = len(ordered) // 2
+    return ordered[mid] if len(ordered) % 2 else 0.5 * (ordered[mid - 1] + ordered[mid])
+
+
+def _aggregate(value, name: str, where: str):
+    if name not in AGGREGATES:
+        raise BenchError(f"{where}: unknown @{name} (known: {', '.join(AGGREGATES)})")
+    if not isinstance(value, list):
+        raise BenchError(f"{where}: @{name} needs a '*' in the path (a list of values)")
+    present = [v for v in value if v is not None]
+    if name != "true" and not all(_is_number(v) for v in present):
+        raise BenchError(f"{where}: @{name} of values that are not all numbers")
+    if not present and name not in ("count", "true"):
+        raise BenchError(f"{where}: @{name} of no values")
+    return AGGREGATES[name](present)
+
+
 def resolve(reference: str, default_file: str | None) -> tuple[str, str]:
-    """(JSON file name, the formatted value) of one ``[FILE#]PATH[*SCALE][:FMT]`` reference."""
+    """(JSON file name, the formatted value) of one ``[FILE#]PATH[@AGG][*SCALE][:FMT]`` reference."""
     spec, _, fmt = reference.strip().partition(":")
     file_name, hash_, path = spec.rpartition("#")
     if not hash_:
@@ -84,8 +126,16 @@ def resolve(reference: str, default_file: str | None) -> tuple[str, str]:
     if not file_name:
         raise BenchError(f"{reference!r}: name the JSON (FILE#PATH)")
     file_name = file_name if file_name.startswith("bench/") else f"bench/{file_name}"
-    path, star, scale_text = path.strip().partition("*")
-    value = _at(_load(file_name), path.strip(), file_name)
+    path, star, scale_text = _split_scale(path.strip())
+    path, bar, aggregate = path.partition("@")
+    path = path.strip()
+    optional = path.endswith("?")                   # a field some items lack: a dash where missing
+    path = path.rstrip("?")
+    value = (_at_or_none if optional else _at)(_load(file_name), path, file_name)
+    if bar:
+        value = _aggregate(value, aggregate.strip(), f"{file_name}: {path!r}")
+    if value is None:
+        return file_name, "—"               # recorded as no value (a run that never got there)
     if star:
         if not isinstance(value, (int, float)) or isinstance(value, bool):
             raise BenchError(f"{file_name}: {path!r} is {value!r}, not a number to scale")
@@ -100,6 +150,14 @@ def resolve(reference: str, default_file: str | None) -> tuple[str, str]:
     if isinstance(value, (dict, list)):
         raise BenchError(f"{file_name}: {path!r} is a {type(value).__name__}, not a value")
     return file_name, str(value)
+
+
+def _split_scale(path: str) -> tuple[str, str, str]:
+    """``PATH*100`` -> (PATH, "*", "100"); a ``*`` that is a path part (``rows.*.x``) is not a scale."""
+    head, star, tail = path.rpartition("*")
+    if star and tail and not tail.startswith(".") and not tail.startswith("@"):
+        return head, star, tail
+    return path, "", ""
 
 
 def _short_exponent(text: str) -> str:
@@ -128,16 +186,32 @@ def fill(text: str, default_file: str | None) -> tuple[str, set]:
     return _REFERENCE.sub(value, text), used
 
 
+def _is_number(value) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
+def _one_minute_loads(value) -> list:
+    """The 1-minute load averages below a load key: a number, the first of a list of numbers
+    (``os.getloadavg()``'s 1, 5, 15 minutes), or those inside a dict (``before``, ``after``)."""
+    if _is_number(value):
+        return [float(value)]
+    if isinstance(value, list) and value and all(_is_number(v) for v in value):
+        return [float(value[0])]
+    if isinstance(value, dict):
+        return [x for v in value.values() for x in _one_minute_loads(v)]
+    return []
+
+
 def _loads_recorded(data, found=None, depth=0) -> list:
-    """Every number under a key naming the load (``load``, ``load_at_start`` ...), a few levels deep."""
+    """Every load average under a key naming the load (``load``, ``load_at_start``,
+    ``load_average_1_5_15`` ...), a few levels deep."""
     found = [] if found is None else found
     if depth > 4:
         return found
     items = data.items() if isinstance(data, dict) else enumerate(data) if isinstance(data, list) else []
     for key, value in items:
-        if isinstance(key, str) and "load" in key.lower() and isinstance(value, (int, float)) \
-                and not isinstance(value, bool):
-            found.append(float(value))
+        if isinstance(key, str) and "load" in key.lower() and "download" not in key.lower():
+            found += _one_minute_loads(value)
         elif isinstance(value, (dict, list)):
             _loads_recorded(value, found, depth + 1)
     return found
