@@ -110,7 +110,7 @@ def _aggregate(value, name: str, where: str):
     if not isinstance(value, list):
         raise BenchError(f"{where}: @{name} needs a '*' in the path (a list of values)")
     present = [v for v in value if v is not None]
-    if name != "true" and not all(_is_number(v) for v in present):
+    if name not in ("true", "count") and not all(_is_number(v) for v in present):
         raise BenchError(f"{where}: @{name} of values that are not all numbers")
     if not present and name not in ("count", "true"):
         raise BenchError(f"{where}: @{name} of no values")
@@ -169,9 +169,17 @@ def _cell(text: str):
     """A table cell's paragraph: ```code``` spans as literals (no smart quotes in options), the rest text."""
     para = nodes.paragraph()
     for k, part in enumerate(text.split("`")):
-        if part:
-            para += nodes.literal(text=part) if k % 2 else nodes.Text(part)
+        if k % 2:
+            para += nodes.literal(text=part)
+            continue
+        for j, piece in enumerate(_OPTION.split(part)):      # --engine stays --engine, not an en dash
+            if piece:
+                para += nodes.literal(text=piece) if j % 2 else nodes.Text(piece)
     return para
+
+
+#: a command-line option inside a cell's text
+_OPTION = re.compile(r"(--[A-Za-z][\w-]*)")
 
 
 def fill(text: str, default_file: str | None) -> tuple[str, set]:
