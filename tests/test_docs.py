@@ -226,3 +226,121 @@ def test_getting_started_screenshot_in_headless_chromium(site, tmp_path):
     empty = _screenshot(chromium, (broken / "getting-started.html").as_uri(), tmp_path / "broken.png",
                         tmp_path / "profile2")
     assert _drawing_region(empty) is None
+
+
+def _ext(name):
+    """A module of docs/_ext (the build's extensions), imported from there."""
+    import importlib
+
+    sys.path.insert(0, str(DOCS / "_ext"))
+    try:
+        return importlib.import_module(name)
+    finally:
+        sys.path.remove(str(DOCS / "_ext"))
+
+
+def _rows_of(page: Path) -> list:
+    """Every table row of an HTML page as a list of its cells' texts."""
+    text = page.read_text(encoding="utf-8")
+    rows = re.findall(r"<tr[^>]*>(.*?)</tr>", text, flags=re.S)
+    return [[_text_of(c) for c in re.findall(r"<t[dh][^>]*>(.*?)</t[dh]>", row, flags=re.S)] for row in rows]
+
+
+def test_a_benchmark_table_on_a_page_is_its_committed_json(site):
+    """furutagen-bench tables are the bench JSON: identify's coverage shares (seed 2) and the
+    chain's held-out study, read from the JSON here and compared cell by cell; the page names the
+    script and the JSON's date."""
+    import json
+
+    coverage = json.loads((ROOT / "bench" / "identify_coverage.json").read_text())["summary"]["coverage"]
+    rows = _rows_of(site / "commands" / "identify.html")
+    stated = next(r for r in rows if r and r[0].startswith("stated by identify"))
+    header = next(r for r in rows if r and r[0] == "intervals (seed 2)")
+    for name in ["m1", "I1", "b0", "b1", "fc0"]:
+        share = coverage["stated"][name]
+        lo, hi = coverage["stated"][name]["wilson95"]
+        cell = stated[header.index(name)]
+        assert cell == f"{share['share'] * 100:.0f} % ({lo * 100:.0f}–{hi * 100:.0f})", (name, cell)
+    page = _text(site / "commands" / "identify.html")
+    assert "python bench/identify_coverage.py --rigs 100 --seed 2" in page and "committed 20" in page
+
+    chain = json.loads((ROOT / "bench" / "chain_swingup.json").read_text())
+    rows = _rows_of(site / "chains-control.html")
+    for want in chain["rows"]:
+        got = next(r for r in rows if r and r[0] == want["row"])
+        assert got[1] == f"{want['held']} / {want['starts']}"
+        assert got[3] == f"{want['settled_median_s']:.3f} s ({want['settled_max_s']:.3f} s)"
+
+
+def test_the_error_example_of_a_session_is_run_with_its_exit_code(site):
+    """identify's --max-iter example is a furutagen-session whose last command exits 1: the page
+    shows the best iterate, the one Error: line and the exit code."""
+    page = _text(site / "commands" / "identify.html")
+    at = page.index("--max-iter 2 --quiet")
+    shown = page[at:at + 3000]
+    assert "best iterate of m1, I1, b0, b1, fc0" in shown and "NOT converged" in shown
+    assert "Error: the fit did not converge" in shown and "$ echo $?\n1" in shown
+
+
+def test_a_bench_reference_resolves_formats_aggregates_and_fails_loudly():
+    """The {=...} references of furutagen-bench and the {bench} role: a dotted path, list items,
+    a scale and a format, an aggregate over a list; a missing file, path or script is an error
+    (which fails the -W build), never a blank cell."""
+    import json
+
+    bench = _ext("furutagen_bench")
+    data = json.loads((ROOT / "bench" / "chain_swingup.json").read_text())
+    name, text = bench.resolve("bench/chain_swingup.json#rows.2.held", None)
+    assert name == "bench/chain_swingup.json" and text == str(data["rows"][2]["held"])
+    assert bench.resolve("chain_swingup.json#rows.0.ci95.1*100:.0f", None)[1] == \
+        f"{data['rows'][0]['ci95'][1] * 100:.0f}"
+    held = sum(run["held"] is True for run in data["runs"]["tracked_0.5"])
+    assert bench.resolve("bench/chain_swingup.json#runs.tracked_0.5.*.held@true", None)[1] == str(held)
+    peak = max(run["peak_u"] for run in data["runs"]["tracked_0.5"])
+    assert bench.resolve("bench/chain_swingup.json#runs.tracked_0.5.*.peak_u@max:.6g", None)[1] == f"{peak:.6g}"
+    assert bench.resolve("bench/chain_swingup.json#rows.0.nothing?", None)[1] == "—"
+    assert bench._short_exponent("5.9e-05") == "5.9e-5"
+    text, used = bench.fill("{=rows.0.held} / {=rows.0.starts}", "bench/chain_swingup.json")
+    assert text == f"{data['rows'][0]['held']} / {data['rows'][0]['starts']}" and used == {"bench/chain_swingup.json"}
+    for broken in ["bench/chain_swingup.json#rows.9.held", "bench/chain_swingup.json#no.such.path",
+                   "bench/no_such_file.json#a", "bench/chain_swingup.json#rows.0.row:.2f",
+                   "bench/chain_swingup.json#rows@median", "rows.0.held"]:
+        with pytest.raises(bench.BenchError):
+            bench.resolve(broken, None)
+    with pytest.raises(bench.BenchError):
+        bench._script_of("python bench/no_such_script.py")
+    assert "load averages" in bench.provenance("bench/basin_numba_results.json")
+    assert "machine load not recorded" in bench.provenance("bench/chain_swingup.json")
+
+
+def test_a_broken_benchmark_row_fails_the_build(tmp_path):
+    """A small site with the extension: a table whose reference the JSON satisfies builds with
+    -W; the same table with one path wrong, or a missing script, fails the build naming it."""
+    pytest.importorskip("sphinx", reason="the docs need the test extra (sphinx, myst-parser)")
+    pytest.importorskip("myst_parser", reason="the docs need the test extra (myst-parser)")
+
+    def build(body, name):
+        src = tmp_path / name
+        src.mkdir()
+        (src / "conf.py").write_text(
+            "import sys\n"
+            f"sys.path.insert(0, {str(DOCS / '_ext')!r})\n"
+            f"sys.path.insert(0, {str(ROOT)!r})\n"
+            "extensions = ['myst_parser', 'furutagen_bench']\n"
+            "myst_enable_extensions = ['colon_fence']\n")
+        (src / "index.md").write_text("# A page\n\n" + body)
+        env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]))
+        return subprocess.run([sys.executable, "-m", "sphinx", "-W", "-q", "-b", "html", str(src), str(src / "_out")],
+                              cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
+
+    table = ("```{furutagen-bench} bench/chain_swingup.json\n:script: python bench/chain_swingup.py\n"
+             ":header: starts | held\n:rows: 0; 1\n{=rows.{row}.row} | {=rows.{row}.%s}\n```\n\n"
+             "Held: {bench}`bench/chain_swingup.json#rows.0.held`.\n")
+    good = build(table % "held", "good")
+    assert good.returncode == 0, good.stderr[-3000:]
+    html_text = _text(tmp_path / "good" / "_out" / "index.html")
+    assert "bench/chain_swingup.json" in html_text and "python bench/chain_swingup.py" in html_text
+    bad = build(table % "helt", "bad")
+    assert bad.returncode != 0 and "helt" in bad.stderr
+    no_script = build(table.replace("bench/chain_swingup.py", "bench/gone.py") % "held", "noscript")
+    assert no_script.returncode != 0 and "bench/gone.py" in no_script.stderr

@@ -295,7 +295,26 @@ def test_cli_design_writes_the_signal_and_refuses_what_it_cannot_design(tmp_path
     one_error(CliRunner().invoke(main, [*base, "--design", "d-optimal", "--free", "m1", "--max-arm", "-1"]), 2,
               "--max-arm")
     one_error(CliRunner().invoke(main, [*base, "--design", "d-optimal", "--free", "nope"]), 2, "nope")
+    one_error(CliRunner().invoke(main, [*base, "--evaluations", "8"]), 2, "--design")
+    r = CliRunner().invoke(main, [*base, "--design", "d-optimal", "--free", "m1", "--evaluations", "3"])
+    assert r.exit_code == 2 and "--evaluations" in r.output
     assert not (tmp_path / "u.csv").exists()
+
+
+def test_cli_design_search_stops_at_its_evaluations(tmp_path):
+    """--evaluations caps the search (the docs build runs the design at a size of seconds): the
+    report counts at most that many (Nelder-Mead may stop on its tolerance first) and the signal is
+    written."""
+    import re
+
+    out = tmp_path / "u.csv"
+    r = CliRunner().invoke(main, ["excite", "--preset", "qube2", "--amplitude", "1", "--duration", "5", "--rate",
+                                  "100", "--design", "d-optimal", "--free", "b0", "--evaluations", "7", "--quiet",
+                                  "--out", str(out)])
+    assert r.exit_code == 0, r.output
+    made = int(re.search(r"(\d+) evaluations of the Fisher information", r.output).group(1))
+    assert 1 <= made <= 7
+    assert out.is_file() and out.read_text().startswith("t,u\n")
 
 
 def test_the_fits_jit_leaves_nothing_in_the_working_folder(tmp_path, monkeypatch):
