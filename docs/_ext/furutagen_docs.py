@@ -130,11 +130,14 @@ class FurutagenSession(Directive):
     """``furutagen-session``: command lines run in sequence in one fresh folder, as a transcript.
 
     ``:exit: N`` is the exit code expected of the last command (an error example after the
-    commands that prepare it); every other command must exit 0.
+    commands that prepare it); every other command must exit 0. ``:files: PATH, PATH`` copies
+    files of the repository into the folder first, at the same relative paths (a page's
+    ``--urdf examples/...``).
     """
 
     has_content = True
-    option_spec = {"head": directives.positive_int, "exit": directives.nonnegative_int}
+    option_spec = {"head": directives.positive_int, "exit": directives.nonnegative_int,
+                   "files": directives.unchanged_required}
 
     def run(self):
         import tempfile
@@ -146,6 +149,15 @@ class FurutagenSession(Directive):
         head = self.options.get("head")
         shown = []
         with tempfile.TemporaryDirectory(prefix="furutagen-docs-session-") as tmp:
+            import shutil
+
+            for name in [f.strip() for f in self.options.get("files", "").split(",") if f.strip()]:
+                source = (REPO / name).resolve()
+                if REPO not in source.parents or not source.is_file():
+                    raise self.error(f"furutagen-session :files: no file {name!r} in the repository")
+                (Path(tmp) / name).parent.mkdir(parents=True, exist_ok=True)
+                shutil.copyfile(source, Path(tmp) / name)
+                self.state.document.settings.env.note_dependency(str(source))
             for k, line in enumerate(lines):
                 args = shlex.split(line[len("$ furutagen "):])
                 code, out, seconds = _run_in(args, tmp)
