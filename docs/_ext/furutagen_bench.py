@@ -331,6 +331,8 @@ def bench_role(name, rawtext, text, lineno, inliner, options=None, content=None)
         message = inliner.reporter.error(f"bench role: {exc}", line=lineno)
         return [inliner.problematic(rawtext, rawtext, message)], [message]
     inliner.document.settings.env.note_dependency(str(REPO / file_name))
+    if "--" in shown:                        # a command line: literal, so --t-final keeps its dashes
+        return [nodes.literal(text=shown)], []
     return [nodes.Text(shown)], []
 
 
