@@ -101,8 +101,6 @@ def build_optimal_controller(plant, kind, engine, control_dt, trajectory_file, h
 
     from furutagen.control.nmpc import NMPCController, NMPCSettings, build_problem
 
-    plant.require_single_link("--controller nmpc")   # its transcription is the single pendulum's (4 states)
-
     s = NMPCSettings()
     changes = {k: v for k, v in (("dt", control_dt), ("horizon", horizon), ("max_iter", max_iter)) if v is not None}
     problem = build_problem(plant, replace(s, **changes))

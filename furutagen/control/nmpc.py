@@ -1,15 +1,32 @@
 """Nonlinear model predictive control: a receding-horizon swing-up and balance, solved every sample.
 
-The problem at each sample (measured state ``x̂``), on the sampled plant::
+The problem at each sample (measured state ``x̂``), on the sampled plant (a rotary chain of n >= 1
+links: ``x = (theta0, theta1 .. thetan, dtheta0 .. dthetan)``, nx = 2 (n + 1) numbers)::
 
-    min  sum_{i<N} l(x_i, u_i) + w_N l(x_N, 0)
+    min  sum_{i<N} l(x_i, u_i) + V_N(x_N)
     s.t. x_0 = x̂,   x_{i+1} = Phi(x_i, u_i)   (RK4, ``substeps`` steps over ``dt``, u held),
          |u_i| <= u_max,   |theta0_i| <= arm_limit,
-    l = q0 theta0^2 + q1 (sin^2 theta1 + (1 - cos theta1)^2) + q2 dtheta0^2 + q3 dtheta1^2 + r u^2
+    l = q0 theta0^2 + q1 sum_k (sin^2 phi_k + (1 - cos phi_k)^2) + q2 dtheta0^2 + q3 sum_k dthetak^2 + r u^2
 
-(``sin^2 + (1 - cos)^2 = 2 (1 - cos theta1)``: periodic in the pendulum angle, zero only upright).
+with ``phi_k = theta1 + ... + thetak`` link k's absolute angle from the upward vertical (for the
+single pendulum ``phi_1 = theta1``; ``sin^2 + (1 - cos)^2 = 2 (1 - cos phi)``: periodic in each
+link's angle, zero only with every link upright). Each further link repeats link 1's weights, as
+the LQR's defaults do (`furutagen.control.lqr.default_weights`).
+
+The terminal cost ``V_N`` is one of two (``NMPCSettings.terminal_cost``; `terminal_cost_for`
+picks the plant's default):
+
+- ``"stage"``: ``w_N l(x_N, 0)``, the single pendulum's (its swing-up from hanging was tuned on it);
+- ``"riccati"``: ``x_N' P x_N``, P the discrete Riccati solution of the sampled plant linearised
+  at the all-up point (the same RK4 map Phi) with the stage cost's own quadratic part
+  (``Q = Hessian_x(l) / 2`` there, ``R = r``): the infinite-horizon LQR cost-to-go of this stage
+  cost. Near the upright the short horizon then plans as if it were infinite, which is what
+  holds an unstable chain: the stage terminal of the single pendulum's weights does not hold
+  the double (measured, docs/chains-control.md). P is the nominal plant's, a number of the design.
+
 Multiple shooting: the decision vector is ``w = (x_0, u_0, x_1, u_1, ..., x_{N-1}, u_{N-1}, x_N)``
-(5 N + 4 numbers), the constraints ``g = (x_0 - x̂, x_1 - Phi(x_0, u_0), ...)`` (4 (N + 1)).
+((nx + 1) N + nx numbers: 5 N + 4 for the single pendulum), the constraints
+``g = (x_0 - x̂, x_1 - Phi(x_0, u_0), ...)`` (nx (N + 1)).
 
 Solver: CasADi's ``sqpmethod`` with the ``qrqp`` QP solver, at most ``max_iter`` SQP iterations
 per sample (an iteration cap, not a tolerance, bounds the time: ``max_iter = 1`` is the
@@ -37,7 +54,8 @@ from furutagen.core.signals import interrupt_from, raise_pending
 from furutagen.sim import engines
 from furutagen.sim.control_defaults import NMPC_CONTROL_DT, NMPC_HORIZON, NMPC_MAX_HORIZON, NMPC_MAX_ITER
 
-NX = 4
+#: The terminal costs (module docstring): the stage cost weighted by w_N, or the LQR's cost-to-go.
+TERMINAL_COSTS = ("stage", "riccati")
 #: The largest horizon N (--nmpc-horizon): see `furutagen.sim.control_defaults.NMPC_MAX_HORIZON`.
 MAX_HORIZON = NMPC_MAX_HORIZON
 
@@ -55,6 +73,8 @@ class NMPCSettings:
     max_iter: int = NMPC_MAX_ITER  # SQP iterations per sample
     arm_limit: float = 2.5         # rad
     kick: float = 0.3              # the first guess of the input, as a fraction of u_max
+    #: "stage" or "riccati" (module docstring); None: the plant's default (`terminal_cost_for`)
+    terminal_cost: str | None = None
 
     def validate(self) -> "NMPCSettings":
         if not (math.isfinite(self.dt) and 1e-4 <= self.dt <= 0.2):
@@ -69,6 +89,9 @@ class NMPCSettings:
             raise InputError(f"NMPC q must be four weights >= 0, got {self.q!r}")
         if not (self.r > 0 and self.terminal >= 0 and self.arm_limit > 0):
             raise InputError("NMPC r must be > 0, terminal >= 0, arm_limit > 0")
+        if self.terminal_cost is not None and self.terminal_cost not in TERMINAL_COSTS:
+            raise InputError(f"NMPC terminal_cost must be one of {', '.join(TERMINAL_COSTS)}, got "
+                             f"{self.terminal_cost!r}")
         return self
 
     def to_json(self) -> dict:
@@ -82,9 +105,10 @@ class NMPCProblem:
     """The solver Function and the data its callers need (plain arrays; what codegen renders).
 
     ``solver`` : CasADi nlpsol Function (x0, p, lbx, ubx, lbg, ubg, lam_x0, lam_g0) -> (x, f, g, lam_x, lam_g, ...)
-    ``lbx, ubx`` : (5N+4,) bounds of w;  ``lbg, ubg`` : (4(N+1),) zeros; the NLP's parameter is
-    ``p = (x̂ (4), plant parameters (19))``, so one solver (and one generated C) serves every plant
-    of the same structure and settings
+    ``lbx, ubx`` : ((nx+1)N+nx,) bounds of w;  ``lbg, ubg`` : (nx(N+1),) zeros; the NLP's parameter
+    is ``p = (x̂ (nx), plant parameters (19 for one link, 8 more per further link))``, so one
+    solver (and one generated C) serves every plant of the same structure and settings (the
+    Riccati terminal's P, when chosen, is the nominal plant's and part of the design)
     """
 
     solver: object
@@ -94,7 +118,14 @@ class NMPCProblem:
     ubx: np.ndarray
     lbg: np.ndarray
     ubg: np.ndarray
-    params: np.ndarray      # (19,) the plant's parameter vector (clip disabled): the NLP's p = (x̂, params)
+    params: np.ndarray      # the plant's parameter vector (clip disabled): the NLP's p = (x̂, params)
+    nx: int = 4             # the plant's state size, 2 (n + 1)
+    terminal_P: np.ndarray | None = None    # (nx, nx) the Riccati terminal's P, or None (the stage terminal)
+
+    @property
+    def stride(self) -> int:
+        """Numbers per stage of w: the state and the input."""
+        return self.nx + 1
 
     @property
     def nw(self) -> int:
@@ -110,13 +141,62 @@ class NMPCProblem:
 
     def first_guess(self, x) -> np.ndarray:
         """The first sample's primal guess: every state block ``x``, every input ``kick * u_max``."""
-        N = self.settings.horizon
+        N, nx, m = self.settings.horizon, self.nx, self.stride
         w = np.empty(self.nw)
         for i in range(N + 1):
-            w[5 * i:5 * i + 4] = x
+            w[m * i:m * i + nx] = x
             if i < N:
-                w[5 * i + 4] = self.settings.kick * self.u_max
+                w[m * i + nx] = self.settings.kick * self.u_max
         return w
+
+
+def terminal_cost_for(plant) -> str:
+    """The plant's default terminal cost: the single pendulum's stage terminal (its numbers and
+    swing-up are those it was tuned on), the Riccati cost-to-go for a chain (module docstring:
+    the stage terminal does not hold the double)."""
+    return "stage" if plant.n_links == 1 else "riccati"
+
+
+def stage_cost(plant, x, u, s: NMPCSettings):
+    """The stage cost ``l(x, u)`` of the module docstring (CasADi symbols ``x`` (nx,), ``u``);
+    for the single pendulum exactly the expression it always was."""
+    import casadi as ca
+
+    nq = plant.nq
+    q0, q1, q2, q3 = s.q
+    phi, angles = None, []
+    for k in range(1, nq):            # link k's absolute angle, theta1 + ... + thetak
+        phi = x[k] if phi is None else phi + x[k]
+        angles.append(phi)
+    cost = q0 * x[0] ** 2
+    for a in angles:
+        cost = cost + q1 * (ca.sin(a) ** 2 + (1 - ca.cos(a)) ** 2)
+    cost = cost + q2 * x[nq] ** 2
+    for k in range(nq + 1, 2 * nq):
+        cost = cost + q3 * x[k] ** 2
+    return cost + s.r * u ** 2
+
+
+def riccati_terminal(plant, phi, s: NMPCSettings, params) -> np.ndarray:
+    """P of the Riccati terminal: the discrete LQR cost-to-go of the stage cost's quadratic part
+    on ``phi`` (the RK4 map over ``dt``) linearised at the all-up point of the nominal plant."""
+    import casadi as ca
+    from scipy.linalg import solve_discrete_are
+
+    from furutagen.core.errors import SolverError
+
+    x, u = ca.SX.sym("x", plant.nx), ca.SX.sym("u")
+    nxt = phi(x, u, s.dt, ca.DM(params))
+    lin = ca.Function("lin", [x, u], [ca.jacobian(nxt, x), ca.jacobian(nxt, u),
+                                      ca.hessian(stage_cost(plant, x, u, s), x)[0]])
+    A, B, H = (np.array(v) for v in lin(np.zeros(plant.nx), 0.0))
+    try:
+        P = solve_discrete_are(A, B, H / 2, np.array([[s.r]]))
+    except (np.linalg.LinAlgError, ValueError) as exc:
+        raise SolverError(f"NMPC's Riccati terminal has no stabilizing solution: {exc}") from None
+    if not np.all(np.isfinite(P)):
+        raise SolverError("NMPC's Riccati terminal is not finite")
+    return (P + P.T) / 2
 
 
 def build_problem(plant, settings: NMPCSettings | None = None, name: str = "furuta_nmpc_solver") -> NMPCProblem:
@@ -126,29 +206,36 @@ def build_problem(plant, settings: NMPCSettings | None = None, name: str = "furu
     from furutagen.control.transcription import optimisation_params, rk4_interval
 
     s = (settings or NMPCSettings()).validate()
+    if s.terminal_cost is None:
+        s = replace(s, terminal_cost=terminal_cost_for(plant))
     u_max = float(plant.params.u_max)
     if not math.isfinite(u_max):
         raise InputError("NMPC needs a finite input limit: give --u-max (codegen: --set u_max=U)")
     phi = rk4_interval(plant, s.substeps)
-    pnum = ca.MX.sym("params", len(optimisation_params(plant)))   # the plant's values, at run time
-    N = s.horizon
+    params = optimisation_params(plant)
+    pnum = ca.MX.sym("params", len(params))   # the plant's values, at run time
+    N, nx = s.horizon, plant.nx
+    m = nx + 1                          # numbers per stage of w
     # MX with mapped stage Functions: the generated C holds one stage (and its derivatives), called
     # N times, instead of N inlined copies
-    xk, uk, pk = ca.SX.sym("x", NX), ca.SX.sym("u"), ca.SX.sym("p", pnum.numel())
-    q0, q1, q2, q3 = s.q
-    cost = (q0 * xk[0] ** 2 + q1 * (ca.sin(xk[1]) ** 2 + (1 - ca.cos(xk[1])) ** 2) + q2 * xk[2] ** 2
-            + q3 * xk[3] ** 2 + s.r * uk ** 2)
+    xk, uk, pk = ca.SX.sym("x", nx), ca.SX.sym("u"), ca.SX.sym("p", pnum.numel())
+    cost = stage_cost(plant, xk, uk, s)
     # p is data, never differentiated: without this CasADi's derivatives (and their C) cover p too
     stage = ca.Function("furuta_nmpc_stage", [xk, uk, pk], [cost, phi(xk, uk, s.dt, pk)], ["x", "u", "p"],
                         ["l", "x_next"], {"is_diff_in": [True, True, False], "cse": True})
-    w = ca.MX.sym("w", 5 * N + 4)
-    xhat = ca.MX.sym("xhat", NX)
-    body = ca.reshape(w[: 5 * N], 5, N)                 # column i = (x_i, u_i)
-    X, U = body[:4, :], body[4, :]
-    xN = w[5 * N:]
+    w = ca.MX.sym("w", m * N + nx)
+    xhat = ca.MX.sym("xhat", nx)
+    body = ca.reshape(w[: m * N], m, N)                 # column i = (x_i, u_i)
+    X, U = body[:nx, :], body[nx, :]
+    xN = w[m * N:]
     L, Xnext = stage.map(N)(X, U, pnum)
-    lN, _ = stage(xN, 0, pnum)
-    f = ca.sum2(L) + s.terminal * lN
+    P = None
+    if s.terminal_cost == "stage":
+        lN, _ = stage(xN, 0, pnum)
+        f = ca.sum2(L) + s.terminal * lN
+    else:
+        P = riccati_terminal(plant, phi, s, params)
+        f = ca.sum2(L) + ca.bilin(ca.DM(P), xN, xN)
     nxt = ca.horzcat(X[:, 1:], xN)
     g = ca.vertcat(X[:, 0] - xhat, ca.vec(nxt - Xnext))
     nlp = {"x": w, "p": ca.vertcat(xhat, pnum), "f": f, "g": g}
@@ -158,14 +245,14 @@ def build_problem(plant, settings: NMPCSettings | None = None, name: str = "furu
             "qpsol_options": {"print_iter": False, "print_header": False, "print_info": False,
                               "error_on_fail": False}}
     solver = ca.nlpsol(name, "sqpmethod", nlp, opts)
-    lbx = np.full(5 * N + 4, -np.inf)
-    ubx = np.full(5 * N + 4, np.inf)
+    lbx = np.full(m * N + nx, -np.inf)
+    ubx = np.full(m * N + nx, np.inf)
     for i in range(N + 1):
-        lbx[5 * i], ubx[5 * i] = -s.arm_limit, s.arm_limit
+        lbx[m * i], ubx[m * i] = -s.arm_limit, s.arm_limit
         if i < N:
-            lbx[5 * i + 4], ubx[5 * i + 4] = -u_max, u_max
-    zeros = np.zeros(NX * (N + 1))
-    return NMPCProblem(solver, s, u_max, lbx, ubx, zeros, zeros.copy(), optimisation_params(plant))
+            lbx[m * i + nx], ubx[m * i + nx] = -u_max, u_max
+    zeros = np.zeros(nx * (N + 1))
+    return NMPCProblem(solver, s, u_max, lbx, ubx, zeros, zeros.copy(), params, nx, P)
 
 
 class NMPCController:
@@ -216,7 +303,7 @@ class NMPCController:
         self._w = np.array(sol["x"]).ravel()
         self._lam_x = np.array(sol["lam_x"]).ravel()
         self._lam_g = np.array(sol["lam_g"]).ravel()
-        u = float(self._w[4])
+        u = float(self._w[n.nx])
         shift(self.problem, self._w, self._lam_x, self._lam_g)
         return u
 
@@ -227,12 +314,13 @@ class NMPCController:
 def shift(problem: NMPCProblem, w, lam_x, lam_g) -> None:
     """The warm start of the next sample, in place: every stage moves one on, the last stays.
 
-    w, lam_x : (5N+4,) — stage i at [5i, 5i+5) (x_i, u_i), x_N at [5N, 5N+4);  lam_g : (4(N+1),).
+    w, lam_x : ((nx+1)N+nx,) — stage i at [m i, m i + m) (x_i, u_i), m = nx + 1, x_N at [m N, m N + nx);
+    lam_g : (nx(N+1),).
     """
-    N = problem.settings.horizon
+    N, nx, m = problem.settings.horizon, problem.nx, problem.stride
     for a in (w, lam_x):
-        a[: 5 * N - 1] = a[5:5 * N + 4].copy()      # (x_1, u_1, ..., x_N) to the front; u_{N-1}, x_N stay
-    lam_g[: 4 * N] = lam_g[4:4 * (N + 1)].copy()
+        a[: m * N - 1] = a[m:m * N + nx].copy()     # (x_1, u_1, ..., x_N) to the front; u_{N-1}, x_N stay
+    lam_g[: nx * N] = lam_g[nx:nx * (N + 1)].copy()
 
 
 def describe(ctrl) -> dict:

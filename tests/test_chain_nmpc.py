@@ -1,0 +1,152 @@
+"""The NMPC of a rotary chain (issue 40, item 4): the transcription sized by the plant's state,
+the Riccati terminal that makes its short horizon hold the unstable double, the input limit, the
+command line."""
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from furutagen.cli import main
+from furutagen.control.lqr import design_lqr
+from furutagen.control.nmpc import NMPCController, NMPCSettings, build_problem, shift
+from furutagen.model.plant import preset_plant
+from furutagen.sim.closed_loop import link_angles
+from furutagen.sim.simulation import simulate
+from conftest import one_error
+
+U_MAX = 2.0         # N m: the double has no limit of its own; the LQR's peak from 0.1 rad is 1.68 N m
+#: a start the double's LQR holds (simulate --controller lqr's default start for a chain)
+NEAR_UP = (0.0, 0.1, 0.0, 0.0, 0.0, 0.0)
+HOLD_BY = 2.0       # s
+HOLD_DEG = 1.0      # every link's absolute angle within this from HOLD_BY on
+
+
+def limited(name, u_max=U_MAX):
+    base = preset_plant(name)
+    return base.with_params(base.params.replace(u_max=u_max))
+
+
+@pytest.fixture(scope="module")
+def double():
+    return limited("double")
+
+
+@pytest.fixture(scope="module")
+def double_problem(double):
+    return build_problem(double, NMPCSettings())
+
+
+def test_the_transcription_is_sized_by_the_state(double_problem, double):
+    pr, N = double_problem, NMPCSettings().horizon
+    assert pr.nx == double.nx == 6 and pr.stride == 7
+    assert pr.nw == 7 * N + 6 and pr.ng == 6 * (N + 1)
+    assert pr.settings.terminal_cost == "riccati" and pr.terminal_P.shape == (6, 6)
+    # the bounds: the arm angle of every stage and the input of every stage, nothing else
+    finite = np.flatnonzero(np.isfinite(pr.ubx))
+    assert set(finite) == {7 * i for i in range(N + 1)} | {7 * i + 6 for i in range(N)}
+    assert np.all(pr.ubx[[7 * i + 6 for i in range(N)]] == U_MAX)
+    # the shift moves every stage one on (x_1 to the front) and keeps the last
+    w = np.arange(pr.nw, dtype=float)
+    lx, lg = w.copy(), np.arange(pr.ng, dtype=float)
+    shift(pr, w, lx, lg)
+    assert w[0] == 7 and w[7 * N - 2] == pr.nw - 1 and w[7 * N - 1] == 7 * N - 1 and w[-1] == pr.nw - 1
+    assert lg[0] == 6 and lg[-1] == pr.ng - 1
+    # the first guess: the measured state in every state block, the kick in every input
+    g = pr.first_guess(np.array(NEAR_UP))
+    assert np.allclose(g[7 * N:], NEAR_UP) and np.allclose(g[6:7 * N:7], 0.3 * U_MAX)
+
+
+def test_the_riccati_terminal_is_the_lqr_cost_to_go():
+    """For the single pendulum, whose stage cost is diagonal in its state, the gain of the
+    terminal's P (K = (R + B'PB)^-1 B'PA on the RK4 map) is the project's discrete LQR gain of the
+    same weights (a ZOH design on the continuous linearization): they differ by RK4's error."""
+    plant = limited("qube2", 5.0)
+    s = NMPCSettings(terminal_cost="riccati")
+    pr = build_problem(plant, s)
+    P = pr.terminal_P
+    assert np.all(np.linalg.eigvalsh(P) > 0)
+    # the stage cost's quadratic part at the upright: q0 theta0^2 + q1 * 2 (1 - cos) ~ q1 theta1^2 ...
+    q = (s.q[0], s.q[1], s.q[2], s.q[3])
+    lqr = design_lqr(plant, q=q, r=s.r, dt=s.dt)
+    A, B = _rk4_linearization(plant, s)
+    K = np.linalg.solve(s.r + B.T @ P @ B, B.T @ P @ A).ravel()
+    assert np.allclose(K, lqr.K, rtol=1e-3), (K, lqr.K)
+    # and P solves the Riccati equation of that map
+    Q = np.diag(q)
+    rhs = Q + A.T @ P @ A - A.T @ P @ B @ np.linalg.solve(s.r + B.T @ P @ B, B.T @ P @ A)
+    assert np.allclose(P, rhs, rtol=1e-8, atol=1e-8 * np.max(np.abs(P)))
+
+
+def _rk4_linearization(plant, s):
+    import casadi as ca
+
+    from furutagen.control.transcription import optimisation_params, rk4_interval
+
+    x, u = ca.SX.sym("x", plant.nx), ca.SX.sym("u")
+    nxt = rk4_interval(plant, s.substeps)(x, u, s.dt, optimisation_params(plant))
+    f = ca.Function("f", [x, u], [ca.jacobian(nxt, x), ca.jacobian(nxt, u)])
+    A, B = f(np.zeros(plant.nx), 0.0)
+    return np.array(A), np.array(B)
+
+
+def test_the_single_pendulum_keeps_its_stage_terminal():
+    pr = build_problem(limited("qube2", 5.0), NMPCSettings(horizon=8))
+    assert pr.settings.terminal_cost == "stage" and pr.terminal_P is None and pr.nx == 4
+
+
+def test_nmpc_holds_the_double_from_near_upright_within_its_input_limit(double, double_problem):
+    """From the LQR's start (link 1 tilted 0.1 rad), every link within 1 degree by 2 s, |u| <= u_max."""
+    ctrl = NMPCController(double_problem)
+    r = simulate(double, x0=NEAR_UP, controller=ctrl, t_final=HOLD_BY + 0.3, engine="cvodes")
+    angles = np.degrees(np.array([link_angles(x) for x in r.x]))
+    late = r.t >= HOLD_BY - 1e-9
+    assert late.sum() >= 30
+    assert np.max(np.abs(angles[late])) < HOLD_DEG, np.max(np.abs(angles[late]), axis=0)
+    assert np.max(np.abs(r.u)) <= U_MAX * (1 + 1e-12)
+    assert np.max(np.abs(r.x[:, 0])) <= NMPCSettings().arm_limit
+    assert r.controller["kind"] == "nmpc" and r.controller["settings"]["terminal_cost"] == "riccati"
+    assert len(r.controller["final_link_angles_deg"]) == 2
+
+
+@pytest.fixture
+def runner():
+    return CliRunner()
+
+
+def test_simulate_double_nmpc_cli(runner, tmp_path):
+    out = tmp_path / "run"
+    r = runner.invoke(main, ["simulate", "--preset", "double", "--controller", "nmpc", "--u-max", "2",
+                             "--x0", "0,0.1,0,0,0,0", "--t-final", "0.3", "--nmpc-horizon", "10",
+                             "--engine", "cvodes", "--no-plots", "--out", str(out)])
+    assert r.exit_code == 0, r.output
+    summary = json.loads((out / "summary.json").read_text())
+    c = summary["controller"]
+    assert c["kind"] == "nmpc" and c["settings"]["horizon"] == 10 and c["u_max"] == 2.0
+    assert c["settings"]["terminal_cost"] == "riccati" and len(c["solve_time_s"]["per_sample"]) >= 30
+    header = (out / "trajectory.csv").read_text().splitlines()[0]
+    assert header.startswith("t,theta0,theta1,theta2,dtheta0,dtheta1,dtheta2,u")
+
+
+def test_simulate_double_nmpc_needs_an_input_limit(runner, tmp_path):
+    r = runner.invoke(main, ["simulate", "--preset", "double", "--controller", "nmpc", "--x0", "0,0.1,0,0,0,0",
+                             "--t-final", "0.1", "--no-plots", "--out", str(tmp_path / "run")])
+    one_error(r, 2, "finite input limit", "--u-max")
+    assert not (tmp_path / "run").exists()
+
+
+def test_simulate_nmpc_from_a_urdf_chain(runner, tmp_path):
+    """--urdf: the chain's URDF written by `urdf` runs the same NMPC (sized from the file)."""
+    urdf = tmp_path / "double.urdf"
+    r = runner.invoke(main, ["urdf", "--preset", "double", "--out", str(urdf)])
+    assert r.exit_code == 0, r.output
+    out = tmp_path / "run"
+    r = runner.invoke(main, ["simulate", "--urdf", str(urdf), "--controller", "nmpc", "--u-max", "2",
+                             "--x0", "0,0.1,0,0,0,0", "--t-final", "0.1", "--nmpc-horizon", "6",
+                             "--engine", "cvodes", "--no-plots", "--out", str(out)])
+    assert r.exit_code == 0, r.output
+    c = json.loads((out / "summary.json").read_text())["controller"]
+    assert c["kind"] == "nmpc" and math.isfinite(c["peak_u"]) and c["peak_u"] <= 2.0
