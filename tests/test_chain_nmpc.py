@@ -96,12 +96,15 @@ def _rk4_linearization(plant, s):
 def test_the_single_pendulum_keeps_its_stage_terminal():
     pr = build_problem(limited("qube2", 5.0), NMPCSettings(horizon=8))
     assert pr.settings.terminal_cost == "stage" and pr.terminal_P is None and pr.nx == 4
+    assert pr.settings.convexify == "eigen-clip" and pr.build_c_solver is None
 
 
 def test_nmpc_holds_the_double_from_near_upright_within_its_input_limit(double, double_problem):
-    """From the LQR's start (link 1 tilted 0.1 rad), every link within 1 degree by 2 s, |u| <= u_max."""
+    """From the LQR's start (link 1 tilted 0.1 rad), every link within 1 degree by 2 s and on to 3 s
+    (with eigen-clip convexification the solver failed near the upright and the double fell at
+    2.6 s), |u| <= u_max, no failed solve."""
     ctrl = NMPCController(double_problem)
-    r = simulate(double, x0=NEAR_UP, controller=ctrl, t_final=HOLD_BY + 0.3, engine="cvodes")
+    r = simulate(double, x0=NEAR_UP, controller=ctrl, t_final=HOLD_BY + 1.0, engine="cvodes")
     angles = np.degrees(np.array([link_angles(x) for x in r.x]))
     late = r.t >= HOLD_BY - 1e-9
     assert late.sum() >= 30
@@ -109,6 +112,7 @@ def test_nmpc_holds_the_double_from_near_upright_within_its_input_limit(double, 
     assert np.max(np.abs(r.u)) <= U_MAX * (1 + 1e-12)
     assert np.max(np.abs(r.x[:, 0])) <= NMPCSettings().arm_limit
     assert r.controller["kind"] == "nmpc" and r.controller["settings"]["terminal_cost"] == "riccati"
+    assert r.controller["settings"]["convexify"] == "none" and r.controller["solver_failures"] == 0
     assert len(r.controller["final_link_angles_deg"]) == 2
 
 

@@ -55,8 +55,6 @@ def codegen(model, preset, params_file, sets, out_dir, single, check, prefix, ca
     sets = with_u_max(sets, u_max)
     plant = resolve_plant(model, preset, params_file, sets, chains=True)
     conv = get_convention(convention).for_plant(plant)
-    if not cg.is_single_pendulum(plant):     # a chain's C has the LQR; the NMPC is the single pendulum's
-        _refuse_chain_options(plant, nmpc=nmpc)
     # the default controller is designed here and rendered by codegen (which never designs)
     spec = controller_spec(plant, plant_label=plant_label(plant, params_file, sets),
                            **design_kwargs(plant, conv, params_file, q_text, r_value, gain_text, poles_text,
@@ -88,17 +86,6 @@ def codegen(model, preset, params_file, sets, out_dir, single, check, prefix, ca
 
         saved = save_casadi(plant, casadi_dir)
         click.echo(f"wrote {len(saved)} CasADi functions to {casadi_dir} (casadi.Function.load)", err=True)
-
-
-def _refuse_chain_options(plant, nmpc: bool) -> None:
-    """One `InputError` for an option of the single pendulum's C given for a rotary chain
-    (`furutagen.codegen.is_single_pendulum`): the NMPC (its transcription is four states')."""
-    from furutagen.core.errors import InputError
-
-    if nmpc:
-        raise InputError(f"--nmpc: the generated NMPC is the single pendulum's; codegen of a rotary chain of "
-                         f"{plant.n_links} links writes the model, the integrators, the LQR and its closed loop "
-                         "(furuta_sim --controller lqr)")
 
 
 #: What makes generated files another model's: the MANIFEST.json keys that shape the code.

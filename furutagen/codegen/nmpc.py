@@ -12,9 +12,12 @@ The library exports::
 
     unsigned long furuta_nmpc_size(void);
     int furuta_nmpc_init(furuta_nmpc *m, const double *params, const double *lbx, const double *ubx, double kick);
-    int furuta_nmpc_step(furuta_nmpc *m, const double x[4], double *u, double *solve_s, double *cpu_s);
+    int furuta_nmpc_step(furuta_nmpc *m, const double x[NX], double *u, double *solve_s, double *cpu_s);
     int furuta_nmpc_external_reset(void *m);              /* the closed loop's hooks, ctx = m */
-    double furuta_nmpc_external_step(void *m, const double x[4]);
+    double furuta_nmpc_external_step(void *m, const double x[NX]);
+
+(NX = 2 (n + 1), the plant's state size: the C's sizes are rendered from the problem's, so one
+template serves every rotary chain; for the single pendulum the text it always was.)
 
 `CNMPCController` runs it inside the generated C closed loop (``furuta_closed_loop_log`` with a
 controller of kind ``FURUTA_CTRL_EXTERNAL`` whose function pointers are the hooks: no Python
@@ -78,7 +81,7 @@ def generate_nmpc(problem) -> dict[str, str]:
     """The C files of ``problem`` (a `furutagen.control.nmpc.NMPCProblem`): name -> text."""
     import casadi as ca
 
-    solver = problem.solver
+    solver = problem.c_solver()
     if solver.name() != SOLVER:
         raise ValueError(f"the NMPC solver Function must be named {SOLVER!r}, got {solver.name()!r}")
     with tempfile.TemporaryDirectory(prefix="furutagen-nmpc-") as tmp:
@@ -93,7 +96,8 @@ def generate_nmpc(problem) -> dict[str, str]:
                "sz_iw": int(solver.sz_iw()), "sz_w": max(1, int(solver.sz_w())),
                "dt": c_number(s.dt, False), "params": _numbers(problem.params), "lbx": _numbers(problem.lbx),
                "ubx": _numbers(problem.ubx), "kick": c_number(s.kick * problem.u_max, False),
-               "max_iter": s.max_iter}
+               "max_iter": s.max_iter, "nx": problem.nx, "stride": problem.stride,
+               "state_tuple": ", ".join(problem.state_names)}
     files["furuta_nmpc.c"] = render_template(template_text("furuta_nmpc.c"), context)
     files["furuta_nmpc.h"] = render_template(template_text("furuta_nmpc.h"), context)
     return files

@@ -24,6 +24,13 @@ picks the plant's default):
   holds an unstable chain: the stage terminal of the single pendulum's weights does not hold
   the double (measured, docs/chains-control.md). P is the nominal plant's, a number of the design.
 
+With the Riccati terminal the QP's Hessian is the exact one unconvexified (``convexify =
+"none"``): near the upright, where that terminal is meant to work, the stage cost and P make it
+positive definite, and CasADi's block eigen-clip failed there on the double (its eigenvalue
+iteration; the solver then returns its guess with 0 iterations, the plan runs open loop, and the
+double, held to 0.1 degree at 2 s, fell at 2.6 s; "regularize" lost it at once; measured). A
+sample whose QP fails is counted (``solver_failures``) and applies the shifted plan's input.
+
 Multiple shooting: the decision vector is ``w = (x_0, u_0, x_1, u_1, ..., x_{N-1}, u_{N-1}, x_N)``
 ((nx + 1) N + nx numbers: 5 N + 4 for the single pendulum), the constraints
 ``g = (x_0 - x̂, x_1 - Phi(x_0, u_0), ...)`` (nx (N + 1)).
@@ -34,7 +41,7 @@ real-time iteration). Why these: both are CasADi's own C (no IPOPT, no external 
 CasADi generates the whole solver as self-contained C with fixed work arrays
 (`furutagen.codegen.nmpc`); qrqp is an active-set QP solver on sparse QR factorizations, exact
 on the small banded QPs here and deterministic (the same iterations in Python and in C). The
-Hessian is the exact one, convexified by eigenvalue clipping of each block so the QP stays convex.
+Hessian is the exact one, convexified (eigenvalue clipping of each block, or regularization) so the QP stays convex.
 
 Warm start (the same in Python and C): after each solve the primal and dual solutions are shifted
 one stage (the last stage repeated). At the first sample the state blocks are the measured state
@@ -46,6 +53,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import asdict, dataclass, replace
+from functools import partial
 
 import numpy as np
 
@@ -56,6 +64,8 @@ from furutagen.sim.control_defaults import NMPC_CONTROL_DT, NMPC_HORIZON, NMPC_M
 
 #: The terminal costs (module docstring): the stage cost weighted by w_N, or the LQR's cost-to-go.
 TERMINAL_COSTS = ("stage", "riccati")
+#: CasADi sqpmethod's convexify strategies offered (module docstring).
+CONVEXIFY = ("eigen-clip", "regularize", "none")
 #: The largest horizon N (--nmpc-horizon): see `furutagen.sim.control_defaults.NMPC_MAX_HORIZON`.
 MAX_HORIZON = NMPC_MAX_HORIZON
 
@@ -75,6 +85,9 @@ class NMPCSettings:
     kick: float = 0.3              # the first guess of the input, as a fraction of u_max
     #: "stage" or "riccati" (module docstring); None: the plant's default (`terminal_cost_for`)
     terminal_cost: str | None = None
+    #: how the QP's Hessian is made convex: "eigen-clip", "regularize" or "none"; None: none with
+    #: the Riccati terminal, else eigen-clip (why: module docstring)
+    convexify: str | None = None
 
     def validate(self) -> "NMPCSettings":
         if not (math.isfinite(self.dt) and 1e-4 <= self.dt <= 0.2):
@@ -89,6 +102,8 @@ class NMPCSettings:
             raise InputError(f"NMPC q must be four weights >= 0, got {self.q!r}")
         if not (self.r > 0 and self.terminal >= 0 and self.arm_limit > 0):
             raise InputError("NMPC r must be > 0, terminal >= 0, arm_limit > 0")
+        if self.convexify is not None and self.convexify not in CONVEXIFY:
+            raise InputError(f"NMPC convexify must be one of {', '.join(CONVEXIFY)}, got {self.convexify!r}")
         if self.terminal_cost is not None and self.terminal_cost not in TERMINAL_COSTS:
             raise InputError(f"NMPC terminal_cost must be one of {', '.join(TERMINAL_COSTS)}, got "
                              f"{self.terminal_cost!r}")
@@ -121,6 +136,18 @@ class NMPCProblem:
     params: np.ndarray      # the plant's parameter vector (clip disabled): the NLP's p = (x̂, params)
     nx: int = 4             # the plant's state size, 2 (n + 1)
     terminal_P: np.ndarray | None = None    # (nx, nx) the Riccati terminal's P, or None (the stage terminal)
+    state_names: tuple = ("theta0", "theta1", "dtheta0", "dtheta1")    # the plant's, in the state's order
+    #: None: the generated C is ``solver``'s; else the builder of the same NLP whose stage calls
+    #: the dynamics (`nlp_solver`), for a plant whose inlined dynamics make too large a C
+    build_c_solver: object = None
+
+    def c_solver(self):
+        """The solver Function the generated C is made of (`furutagen.codegen.nmpc`)."""
+        if self.build_c_solver is None:
+            return self.solver
+        if getattr(self, "_c_solver", None) is None:
+            self._c_solver = self.build_c_solver()
+        return self._c_solver
 
     @property
     def stride(self) -> int:
@@ -155,6 +182,18 @@ def terminal_cost_for(plant) -> str:
     swing-up are those it was tuned on), the Riccati cost-to-go for a chain (module docstring:
     the stage terminal does not hold the double)."""
     return "stage" if plant.n_links == 1 else "riccati"
+
+
+#: The most instructions of the plant's forward dynamics that the NMPC's stage inlines (SX):
+#: the single pendulum's are 84 (paper) and 111 (qube2); the double's 590, whose eight inlined
+#: copies in the RK4 stage and their exact Hessian made 6.4 MB of solver C (10 minutes of gcc).
+#: Larger dynamics are called as a Function (MX): its C and its derivatives' C appear once.
+INLINE_DYNAMICS_MAX = 200
+
+
+def inline_dynamics(plant) -> bool:
+    """Whether the stage inlines ``plant``'s dynamics (`INLINE_DYNAMICS_MAX`)."""
+    return plant.casadi.fd.n_instructions() <= INLINE_DYNAMICS_MAX
 
 
 def stage_cost(plant, x, u, s: NMPCSettings):
@@ -201,24 +240,51 @@ def riccati_terminal(plant, phi, s: NMPCSettings, params) -> np.ndarray:
 
 def build_problem(plant, settings: NMPCSettings | None = None, name: str = "furuta_nmpc_solver") -> NMPCProblem:
     """The NMPC's NLP and its sqpmethod/qrqp solver for ``plant`` (input limit: ``plant.params.u_max``)."""
-    import casadi as ca
-
     from furutagen.control.transcription import optimisation_params, rk4_interval
 
     s = (settings or NMPCSettings()).validate()
     if s.terminal_cost is None:
         s = replace(s, terminal_cost=terminal_cost_for(plant))
+    if s.convexify is None:
+        s = replace(s, convexify="none" if s.terminal_cost == "riccati" else "eigen-clip")
     u_max = float(plant.params.u_max)
     if not math.isfinite(u_max):
         raise InputError("NMPC needs a finite input limit: give --u-max (codegen: --set u_max=U)")
-    phi = rk4_interval(plant, s.substeps)
     params = optimisation_params(plant)
-    pnum = ca.MX.sym("params", len(params))   # the plant's values, at run time
+    P = riccati_terminal(plant, rk4_interval(plant, s.substeps), s, params) if s.terminal_cost == "riccati" else None
     N, nx = s.horizon, plant.nx
     m = nx + 1                          # numbers per stage of w
+    lbx = np.full(m * N + nx, -np.inf)
+    ubx = np.full(m * N + nx, np.inf)
+    for i in range(N + 1):
+        lbx[m * i], ubx[m * i] = -s.arm_limit, s.arm_limit
+        if i < N:
+            lbx[m * i + nx], ubx[m * i + nx] = -u_max, u_max
+    zeros = np.zeros(nx * (N + 1))
+    problem = NMPCProblem(nlp_solver(plant, s, len(params), P, True, name), s, u_max, lbx, ubx, zeros,
+                          zeros.copy(), params, nx, P, tuple(plant.state_names))
+    if not inline_dynamics(plant):      # the generated C's form, built when codegen asks for it
+        problem.build_c_solver = partial(nlp_solver, plant, s, len(params), P, False, name)
+    return problem
+
+
+def nlp_solver(plant, s: NMPCSettings, n_params: int, P, inline: bool, name: str):
+    """The sqpmethod/qrqp solver of the NLP (module docstring) on ``plant`` with settings ``s``
+    (terminal cost resolved; ``P`` the Riccati terminal's or None). ``inline``: the stage holds
+    the dynamics inlined (SX: the fastest to evaluate, in Python); else it calls them (MX:
+    the smallest generated C, `INLINE_DYNAMICS_MAX`). The two are the same function of w."""
+    import casadi as ca
+
+    from furutagen.control.transcription import rk4_interval, rk4_interval_calls
+
+    phi = (rk4_interval if inline else rk4_interval_calls)(plant, s.substeps)
+    pnum = ca.MX.sym("params", n_params)   # the plant's values, at run time
+    N, nx = s.horizon, plant.nx
+    m = nx + 1
     # MX with mapped stage Functions: the generated C holds one stage (and its derivatives), called
     # N times, instead of N inlined copies
-    xk, uk, pk = ca.SX.sym("x", nx), ca.SX.sym("u"), ca.SX.sym("p", pnum.numel())
+    sym = ca.SX if inline else ca.MX
+    xk, uk, pk = sym.sym("x", nx), sym.sym("u"), sym.sym("p", n_params)
     cost = stage_cost(plant, xk, uk, s)
     # p is data, never differentiated: without this CasADi's derivatives (and their C) cover p too
     stage = ca.Function("furuta_nmpc_stage", [xk, uk, pk], [cost, phi(xk, uk, s.dt, pk)], ["x", "u", "p"],
@@ -229,30 +295,20 @@ def build_problem(plant, settings: NMPCSettings | None = None, name: str = "furu
     X, U = body[:nx, :], body[nx, :]
     xN = w[m * N:]
     L, Xnext = stage.map(N)(X, U, pnum)
-    P = None
-    if s.terminal_cost == "stage":
+    if P is None:
         lN, _ = stage(xN, 0, pnum)
         f = ca.sum2(L) + s.terminal * lN
     else:
-        P = riccati_terminal(plant, phi, s, params)
         f = ca.sum2(L) + ca.bilin(ca.DM(P), xN, xN)
     nxt = ca.horzcat(X[:, 1:], xN)
     g = ca.vertcat(X[:, 0] - xhat, ca.vec(nxt - Xnext))
     nlp = {"x": w, "p": ca.vertcat(xhat, pnum), "f": f, "g": g}
     opts = {"qpsol": "qrqp", "max_iter": s.max_iter, "print_header": False, "print_iteration": False,
             "print_status": False, "print_time": False, "error_on_fail": False,
-            "convexify_strategy": "eigen-clip", "convexify_margin": 1e-7,
+            "convexify_strategy": s.convexify, "convexify_margin": 1e-7,
             "qpsol_options": {"print_iter": False, "print_header": False, "print_info": False,
                               "error_on_fail": False}}
-    solver = ca.nlpsol(name, "sqpmethod", nlp, opts)
-    lbx = np.full(m * N + nx, -np.inf)
-    ubx = np.full(m * N + nx, np.inf)
-    for i in range(N + 1):
-        lbx[m * i], ubx[m * i] = -s.arm_limit, s.arm_limit
-        if i < N:
-            lbx[m * i + nx], ubx[m * i + nx] = -u_max, u_max
-    zeros = np.zeros(nx * (N + 1))
-    return NMPCProblem(solver, s, u_max, lbx, ubx, zeros, zeros.copy(), params, nx, P)
+    return ca.nlpsol(name, "sqpmethod", nlp, opts)
 
 
 class NMPCController:
@@ -278,6 +334,7 @@ class NMPCController:
         self._lam_g = np.zeros(n.ng)
         self.solve_times: list[float] = []
         self.iterations: list[int] = []
+        self.failures = 0               # samples whose solve failed (the shifted guess applied)
 
     def step(self, t: float, x) -> float:
         """The input for the measured ``x`` (the horizon is shifted every call: one call per sample)."""
@@ -299,7 +356,9 @@ class NMPCController:
             raise
         raise_pending()                 # a signal the solver swallowed ends the run too
         self.solve_times.append(time.perf_counter() - start)
-        self.iterations.append(int(n.solver.stats().get("iter_count", -1)))
+        stats = n.solver.stats()
+        self.iterations.append(int(stats.get("iter_count", -1)))
+        self.failures += not stats.get("success", True) and stats.get("return_status") != "Maximum_Iterations_Exceeded"
         self._w = np.array(sol["x"]).ravel()
         self._lam_x = np.array(sol["lam_x"]).ravel()
         self._lam_g = np.array(sol["lam_g"]).ravel()
@@ -308,7 +367,9 @@ class NMPCController:
         return u
 
     def describe(self) -> dict:
-        return describe(self)
+        out = describe(self)
+        out["solver_failures"] = int(self.failures)
+        return out
 
 
 def shift(problem: NMPCProblem, w, lam_x, lam_g) -> None:
@@ -330,8 +391,9 @@ def describe(ctrl) -> dict:
     its = np.asarray(ctrl.iterations, dtype=float)
     out = {"kind": "nmpc", "backend": ctrl.backend, "dt": ctrl.dt, "settings": s.to_json(),
            "horizon_s": s.dt * s.horizon, "u_max": ctrl.problem.u_max,
-           "solver": "CasADi sqpmethod + qrqp, exact Hessian convexified (eigen-clip), "
-                     f"at most {s.max_iter} SQP iterations per sample, warm-started by shifting",
+           "solver": "CasADi sqpmethod + qrqp, exact Hessian "
+                     + ("not convexified, " if s.convexify == "none" else f"convexified ({s.convexify}), ")
+                     + f"at most {s.max_iter} SQP iterations per sample, warm-started by shifting",
            "solve_time_s": None if len(times) == 0 else {
                "median": float(np.median(times)), "max": float(np.max(times)), "mean": float(np.mean(times)),
                "per_sample": times.tolist()}}

@@ -36,3 +36,23 @@ def optimisation_params(plant) -> np.ndarray:
     p = np.array(plant.params.vector(), dtype=float)
     p[PARAM_NAMES.index("u_max")] = _NO_CLIP
     return p
+
+
+def rk4_interval_calls(plant, substeps: int):
+    """`rk4_interval` with the forward dynamics called as a Function instead of inlined: the same
+    map, whose graph (and generated C) holds the dynamics and its derivatives once instead of
+    4 ``substeps`` inlined copies (what a chain's larger dynamics needs: `furutagen.control.nmpc`)."""
+    import casadi as ca
+
+    fd = plant.casadi.fd
+    x, u, h = ca.MX.sym("x", plant.nx), ca.MX.sym("u"), ca.MX.sym("h")
+    p = ca.MX.sym("p", len(plant.params.names()))
+    dt = h / substeps
+    xk = x
+    for _ in range(substeps):
+        k1 = fd(xk, u, p)
+        k2 = fd(xk + dt / 2 * k1, u, p)
+        k3 = fd(xk + dt / 2 * k2, u, p)
+        k4 = fd(xk + dt * k3, u, p)
+        xk = xk + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return ca.Function("furuta_rk4_interval", [x, u, h, p], [xk], ["x", "u", "h", "p"], ["x_next"])

@@ -35,7 +35,6 @@ libfuruta.so: $(OBJS)
 furuta_sim: furuta_sim.o libfuruta.a
 	$(CC) $(CFLAGS) -o $@ furuta_sim.o libfuruta.a $(LDLIBS_IDAS) -lm
 
-@@IF PENDULUM@@
 # make furuta_sim_nmpc: furuta_sim with --controller nmpc, from the NMPC's files that
 # furutagen codegen --nmpc adds (furuta_nmpc.[ch], CasADi's furuta_nmpc_solver.[ch])
 furuta_nmpc_solver.o: furuta_nmpc_solver.c furuta_nmpc_solver.h
@@ -47,7 +46,6 @@ furuta_nmpc.o: furuta_nmpc.c furuta_nmpc.h furuta_nmpc_solver.h
 furuta_sim_nmpc: furuta_sim.c furuta_nmpc.o furuta_nmpc_solver.o libfuruta.a
 	$(CC) $(CFLAGS) $(STRICT) -DFURUTA_WITH_NMPC=1 -o $@ furuta_sim.c furuta_nmpc.o furuta_nmpc_solver.o \
 	    libfuruta.a $(LDLIBS_IDAS) -lm
-@@ENDIF PENDULUM@@
 
 clean:
 	rm -f *.o libfuruta.a libfuruta.so furuta_sim furuta_sim_nmpc

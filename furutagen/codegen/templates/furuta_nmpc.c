@@ -4,7 +4,7 @@
  * outside the furuta_nmpc the caller passes: the solver is patched by furutagen to keep its
  * per-call data on the stack (CasADi's own memory pool is not used), so its only memory is the
  * arguments and work arrays of the furuta_nmpc, and two furuta_nmpc run at once on two threads.
- * State order x = (theta0, theta1, dtheta0, dtheta1).
+ * State order x = (@@state_tuple@@).
  *
  * Two ways in: furuta_nmpc_init + furuta_nmpc_step (one sample at a time), or the closed loop of
  * furuta_loop.c (kind FURUTA_CTRL_EXTERNAL, external_ctx the furuta_nmpc: the loop calls
@@ -20,7 +20,7 @@
 #include "@@solver@@.h"
 #include "furuta_nmpc.h"
 
-#define NX 4
+#define NX @@nx@@
 #define N_STAGES FURUTA_NMPC_HORIZON
 #define NW FURUTA_NMPC_NW
 #define NG FURUTA_NMPC_NG
@@ -89,7 +89,7 @@ void furuta_nmpc_attach(furuta_nmpc *m, furuta_nmpc_log *log, double deadline_s)
   m->deadline_s = deadline_s;
 }
 
-/* One sample: the input for the measured state x (4). *solve_s gets the solver's wall time, s
+/* One sample: the input for the measured state x (@@nx@@). *solve_s gets the solver's wall time, s
  * (CLOCK_MONOTONIC), *cpu_s the CPU time of this thread over the same call (what the solve costs
  * when nothing else is scheduled on the core). Returns the solver's code (0: ok). */
 int furuta_nmpc_step(furuta_nmpc *m, const double *x, double *u, double *solve_s, double *cpu_s) {
@@ -98,12 +98,12 @@ int furuta_nmpc_step(furuta_nmpc *m, const double *x, double *u, double *solve_s
   if (!m->ready) return 1;
   if (!m->started) {
     for (i = 0; i <= N_STAGES; ++i) {
-      for (k = 0; k < NX; ++k) m->w[5 * i + k] = x[k];
-      if (i < N_STAGES) m->w[5 * i + 4] = m->kick;
+      for (k = 0; k < NX; ++k) m->w[@@stride@@ * i + k] = x[k];
+      if (i < N_STAGES) m->w[@@stride@@ * i + @@nx@@] = m->kick;
     }
     m->started = 1;
   }
-  planned = m->w[4];     /* what the previous solve planned for this sample: the late-solve fallback */
+  planned = m->w[@@nx@@];     /* what the previous solve planned for this sample: the late-solve fallback */
   for (k = 0; k < NX; ++k) m->xhat[k] = x[k];
   m->arg[0] = m->w; m->arg[1] = m->xhat; m->arg[2] = m->lbx; m->arg[3] = m->ubx;
   m->arg[4] = zero_g; m->arg[5] = zero_g; m->arg[6] = m->lam_x; m->arg[7] = m->lam_g;
@@ -117,12 +117,12 @@ int furuta_nmpc_step(furuta_nmpc *m, const double *x, double *u, double *solve_s
   *cpu_s = clock_s(CLOCK_THREAD_CPUTIME_ID) - c0;
   m->last_iterations = (int)m->iw[FURUTA_NMPC_SZ_IW];
   m->last_overrun = m->deadline_s > 0 && *solve_s > m->deadline_s;
-  *u = m->last_overrun ? planned : m->w_out[4];
+  *u = m->last_overrun ? planned : m->w_out[@@nx@@];
   /* the warm start of the next sample: every stage one on, the last stays (as nmpc.shift) */
-  memcpy(m->w, m->w_out + 5, sizeof(double) * (5 * N_STAGES - 1));
-  memcpy(m->w + 5 * N_STAGES - 1, m->w_out + 5 * N_STAGES - 1, sizeof(double) * 5);
-  memcpy(m->lam_x, m->lam_x_out + 5, sizeof(double) * (5 * N_STAGES - 1));
-  memcpy(m->lam_x + 5 * N_STAGES - 1, m->lam_x_out + 5 * N_STAGES - 1, sizeof(double) * 5);
+  memcpy(m->w, m->w_out + @@stride@@, sizeof(double) * (@@stride@@ * N_STAGES - 1));
+  memcpy(m->w + @@stride@@ * N_STAGES - 1, m->w_out + @@stride@@ * N_STAGES - 1, sizeof(double) * @@stride@@);
+  memcpy(m->lam_x, m->lam_x_out + @@stride@@, sizeof(double) * (@@stride@@ * N_STAGES - 1));
+  memcpy(m->lam_x + @@stride@@ * N_STAGES - 1, m->lam_x_out + @@stride@@ * N_STAGES - 1, sizeof(double) * @@stride@@);
   memcpy(m->lam_g, m->lam_g_out + NX, sizeof(double) * NX * N_STAGES);
   memcpy(m->lam_g + NX * N_STAGES, m->lam_g_out + NX * N_STAGES, sizeof(double) * NX);
   return rc;

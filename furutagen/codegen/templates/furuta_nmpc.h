@@ -17,8 +17,8 @@ extern "C" {
 #endif
 
 #define FURUTA_NMPC_HORIZON @@horizon@@                              /* stages N */
-#define FURUTA_NMPC_NW (5 * FURUTA_NMPC_HORIZON + 4)                 /* w = (x_0, u_0, ..., x_N) */
-#define FURUTA_NMPC_NG (4 * (FURUTA_NMPC_HORIZON + 1))               /* the shooting constraints */
+#define FURUTA_NMPC_NW (@@stride@@ * FURUTA_NMPC_HORIZON + @@nx@@)                 /* w = (x_0, u_0, ..., x_N) */
+#define FURUTA_NMPC_NG (@@nx@@ * (FURUTA_NMPC_HORIZON + 1))               /* the shooting constraints */
 #define FURUTA_NMPC_NP @@n_params@@                                  /* the plant's parameters */
 /* CasADi's work sizes of the solver (furuta_nmpc_solver_work; furuta_nmpc_init checks them) */
 #define FURUTA_NMPC_SZ_ARG @@sz_arg@@
@@ -40,10 +40,10 @@ typedef struct {
 typedef struct {
     double lbx[FURUTA_NMPC_NW], ubx[FURUTA_NMPC_NW];   /* bounds of w */
     double kick;                                      /* the first sample's input guess */
-    double xhat[4 + FURUTA_NMPC_NP];                  /* the NLP's p = (measured state, parameters) */
+    double xhat[@@nx@@ + FURUTA_NMPC_NP];                  /* the NLP's p = (measured state, parameters) */
     double w[FURUTA_NMPC_NW], lam_x[FURUTA_NMPC_NW], lam_g[FURUTA_NMPC_NG];    /* the warm start */
     double w_out[FURUTA_NMPC_NW], f_out, g_out[FURUTA_NMPC_NG];
-    double lam_x_out[FURUTA_NMPC_NW], lam_g_out[FURUTA_NMPC_NG], lam_p_out[4 + FURUTA_NMPC_NP];
+    double lam_x_out[FURUTA_NMPC_NW], lam_g_out[FURUTA_NMPC_NG], lam_p_out[@@nx@@ + FURUTA_NMPC_NP];
     const double *arg[FURUTA_NMPC_SZ_ARG];
     double *res[FURUTA_NMPC_SZ_RES];
     /* one entry past CasADi's: the patched solver writes its SQP iterations there */
@@ -73,7 +73,7 @@ int furuta_nmpc_init_default(furuta_nmpc *m);
 void furuta_nmpc_attach(furuta_nmpc *m, furuta_nmpc_log *log, double deadline_s);
 /* Restart the warm start (the next sample builds its guess from the measured state). */
 void furuta_nmpc_restart(furuta_nmpc *m);
-/* One sample: the input for the measured x (4); the solver's wall and thread CPU time, s.
+/* One sample: the input for the measured x (@@nx@@); the solver's wall and thread CPU time, s.
    Returns the solver's code (0: ok). */
 int furuta_nmpc_step(furuta_nmpc *m, const double *x, double *u, double *solve_s, double *cpu_s);
 int furuta_nmpc_last_iterations(const furuta_nmpc *m);

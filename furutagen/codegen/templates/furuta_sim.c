@@ -47,7 +47,7 @@ static const char *USAGE =
     "                  [--controller lqr|swingup|nmpc [--control-dt S] [--u-max U] [--encoder-counts N]\n"
     "                   [--gain K0,K1,K2,K3]]\n"
 @@ELSE PENDULUM@@
-    "                  [--controller lqr [--control-dt S] [--u-max U] [--gain @@GAIN_DOC@@]]\n"
+    "                  [--controller lqr|nmpc [--control-dt S] [--u-max U] [--gain @@GAIN_DOC@@]]\n"
 @@ENDIF PENDULUM@@
     "  state x = (@@STATE_TUPLE@@) in rad, rad/s; theta1 = 0 upright, pi hanging\n"
     "  input u (@@ACTUATOR@@): @@INPUT_DOC@@\n"
@@ -74,8 +74,12 @@ static const char *USAGE =
     "  --controller lqr closes the loop (furuta_control.h): sampled every --control-dt (default @@CONTROL_DT@@ s)\n"
     "            with zero-order hold, the input clipped at u_max; the rows are the sample times.\n"
     "            The LQR gain (@@NX@@ numbers) is furutagen's design at the all-up equilibrium for the\n"
-    "            @@PRESET@@ preset at dt = @@CONTROL_DT@@ s (--gain overrides it). The energy swing-up, the\n"
-    "            encoders and the NMPC are the single pendulum's.\n";
+    "            @@PRESET@@ preset at dt = @@CONTROL_DT@@ s (--gain overrides it). The energy swing-up and the\n"
+    "            encoders are the single pendulum's.\n"
+    "  --controller nmpc: the generated NMPC (furuta_nmpc.h), in the furuta_sim_nmpc build only; its\n"
+    "            sample time, horizon, bounds and design plant are those it was generated for (--set\n"
+    "            changes the simulated plant, not the design); the solve time and SQP iterations per\n"
+    "            sample are summarised on stderr.\n";
 @@ENDIF PENDULUM@@
 
 /* Bounds of the flags, those of `furutagen simulate` (furutagen/sim/results.py). */
@@ -355,8 +359,13 @@ int main(int argc, char **argv) {
             } else return bad("--controller must be lqr, swingup or nmpc", value);
 @@ELSE PENDULUM@@
             if (!strcmp(value, "lqr")) controller = FURUTA_CTRL_LQR;
-            else return bad("--controller must be lqr: the energy swing-up and the NMPC are the single pendulum's "
-                            "(a rotary chain swings up along a trajectory: furutagen control trajopt)", value);
+            else if (!strcmp(value, "nmpc")) {
+                if (!FURUTA_WITH_NMPC)
+                    return bad("--controller nmpc needs the NMPC build: furutagen codegen --nmpc, then make "
+                               "furuta_sim_nmpc", NULL);
+                controller = FURUTA_CTRL_EXTERNAL;
+            } else return bad("--controller must be lqr or nmpc: the energy swing-up is the single pendulum's "
+                              "(a rotary chain swings up along a trajectory: furutagen control trajopt)", value);
 @@ENDIF PENDULUM@@
         } else if (!strcmp(flag, "--control-dt")) {
             if (parse_double(value, &control_dt) || !(control_dt > 0 && control_dt <= 1))
