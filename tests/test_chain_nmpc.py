@@ -3,8 +3,10 @@ the Riccati terminal that makes its short horizon hold the unstable double, the 
 command line."""
 from __future__ import annotations
 
+import io
 import json
 import math
+import subprocess
 
 import numpy as np
 import pytest
@@ -154,3 +156,79 @@ def test_simulate_nmpc_from_a_urdf_chain(runner, tmp_path):
     assert r.exit_code == 0, r.output
     c = json.loads((out / "summary.json").read_text())["controller"]
     assert c["kind"] == "nmpc" and math.isfinite(c["peak_u"]) and c["peak_u"] <= 2.0
+
+
+# ----------------------------------------------------------------------------- the generated C
+
+#: rad, rad/s, input unit: C vs Python NMPC on the double over the same 3 s closed loop. Measured
+#: 1.8e-9 in the states and 2.2e-9 N m in the input (the same NLP; the C's stage calls the dynamics,
+#: the Python one inlines them: their roundings differ, and the unstable loop amplifies them); the
+#: single pendulum's C NMPC is held to the same 1e-6 (tests/test_nmpc_c.py).
+C_AGREE = 1e-6
+C_T_FINAL = 3.0
+
+
+@pytest.fixture(scope="module")
+def c_runs(double, double_problem):
+    """The Python NMPC stepped on the generated plant (engine c) and the generated NMPC inside the
+    generated closed loop, from the same start with the same problem (the CLI's defaults)."""
+    from furutagen.codegen.nmpc import CNMPCController
+
+    py = simulate(double, x0=NEAR_UP, controller=NMPCController(double_problem), t_final=C_T_FINAL, engine="c")
+    ctrl = CNMPCController(double_problem)
+    c = simulate(double, x0=NEAR_UP, controller=ctrl, t_final=C_T_FINAL, engine="c")
+    return py, c
+
+
+@pytest.mark.needs_cc
+def test_the_generated_nmpc_of_the_double_agrees_with_python(c_runs):
+    py, c = c_runs
+    assert np.max(np.abs(c.x - py.x)) < C_AGREE and np.max(np.abs(c.u - py.u)) < C_AGREE
+    ctl = c.controller
+    assert ctl["backend"].startswith("generated C") and ctl["solver_failures"] == 0
+    assert ctl["iterations"]["per_sample"] == py.controller["iterations"]["per_sample"]
+    assert all(v > 0 for v in ctl["solve_cpu_time_s"]["per_sample"])
+    angles = np.degrees(np.array([link_angles(x) for x in c.x]))
+    assert np.max(np.abs(angles[c.t >= HOLD_BY - 1e-9])) < HOLD_DEG
+    assert np.max(np.abs(c.u)) <= U_MAX * (1 + 1e-12)
+
+
+@pytest.mark.needs_cc
+def test_the_generated_nmpc_of_the_double_is_sized_from_the_state(double_problem):
+    from furutagen.codegen.nmpc import generate_nmpc
+
+    files = generate_nmpc(double_problem)
+    h, c = files["furuta_nmpc.h"], files["furuta_nmpc.c"]
+    assert "#define FURUTA_NMPC_NW (7 * FURUTA_NMPC_HORIZON + 6)" in h and "xhat[6 + FURUTA_NMPC_NP]" in h
+    assert "#define NX 6\n" in c and "theta0, theta1, theta2, dtheta0, dtheta1, dtheta2" in c
+    assert f"#define FURUTA_NMPC_NP {len(double_problem.params)} " in h
+
+
+@pytest.mark.needs_cc
+def test_furuta_sim_nmpc_of_the_double_equals_the_engine(double, double_problem, c_runs):
+    from furutagen.codegen.nmpc import build_program
+
+    _, c = c_runs
+    exe = build_program(double_problem, double)
+    args = [str(exe), "--controller", "nmpc", "--x0", ",".join(str(v) for v in NEAR_UP), "--t-final", str(C_T_FINAL),
+            "--method", "dopri"]
+    proc = subprocess.run(args, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    rows = np.loadtxt(io.StringIO(proc.stdout), delimiter=",", skiprows=1)
+    assert rows.shape == (len(c.t), 1 + double.nx + 3)
+    assert np.max(np.abs(rows[:, 1:1 + double.nx] - c.x)) < C_AGREE
+    assert "nmpc closed loop, 300 samples of 0.01 s" in proc.stderr and "0 solver failures" in proc.stderr
+    plain = subprocess.run([str(exe.with_name("furuta_sim")), "--controller", "nmpc"], capture_output=True, text=True)
+    assert plain.returncode == 2 and "make furuta_sim_nmpc" in plain.stderr
+
+
+def test_codegen_nmpc_for_the_double(runner, tmp_path):
+    out = tmp_path / "gen"
+    r = runner.invoke(main, ["codegen", "--preset", "double", "--u-max", "2", "--nmpc", "--out", str(out)])
+    assert r.exit_code == 0, r.output
+    assert "furuta_sim_nmpc" in r.output and "furuta_sim_nmpc:" in (out / "Makefile").read_text()
+    assert "#define FURUTA_NMPC_NW (7 * FURUTA_NMPC_HORIZON + 6)" in (out / "furuta_nmpc.h").read_text()
+    assert "--controller lqr|nmpc" in (out / "furuta_sim.c").read_text()
+    r = runner.invoke(main, ["codegen", "--preset", "double", "--nmpc", "--out", str(tmp_path / "x")])
+    one_error(r, 2, "finite input limit")
+    assert not (tmp_path / "x").exists()

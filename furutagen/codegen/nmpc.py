@@ -332,7 +332,7 @@ def build_program(problem, plant) -> Path:
     from furutagen.core.errors import ToolchainError
 
     files = generate_program(problem, generate(plant))
-    seeds = [build_nmpc(problem).parent, Path(load(plant.model, plant.actuator)._name).parent]
+    seeds = [build_nmpc(problem).parent, Path(load(plant.model, plant.actuator, plant.n_links)._name).parent]
 
     def make(folder: Path) -> None:
         for name, text in files.items():
