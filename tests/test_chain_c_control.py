@@ -92,7 +92,7 @@ def test_codegen_of_the_double_bakes_its_lqr_into_furuta_sim(double, runner, tmp
 def test_the_chain_refusals_of_codegen_and_simulate(runner, tmp_path):
     base = ["--preset", "double"]
     one_error(runner.invoke(main, ["codegen", *base, "--nmpc", "--out", str(tmp_path / "c")]), 2,
-              "--nmpc", "single pendulum's")
+              "finite input limit")      # the chain's NMPC: tests/test_chain_nmpc.py
     one_error(runner.invoke(main, ["codegen", *base, "--swingup", "energy_gain=1", "--out", str(tmp_path / "c")]),
               2, "--swingup", "single pendulum's")
     sim = ["simulate", *base, "--no-plots", "--out", str(tmp_path / "s"), "--engine", "c", "--t-final", "0.1"]
@@ -154,7 +154,7 @@ def test_basin_cli_of_the_double_writes_the_section(runner, tmp_path):
     for args, words in ((["--axes", "theta1,theta9"], ("--axes", "theta2")),
                         (["--span", "dtheta0=-1,1"], ("dtheta0", "not an axis")),
                         (["--controller", "swingup"], ("--controller swingup",)),
-                        (["--controller", "nmpc"], ("--controller nmpc",))):
+                        (["--controller", "nmpc"], ("finite input limit",))):
         one_error(runner.invoke(main, ["basin", "--preset", "double", *args, "--out", str(tmp_path / "x")]), 2,
                   *words)
     assert not (tmp_path / "x").exists()

@@ -107,7 +107,9 @@ def test_chain_folder_has_the_model_integrators_and_lqr_without_the_pendulum_par
     assert set(codegen.CONTROLLER_FILES) <= set(files)
     assert {"furuta_idas.c", "furuta_integrators.c", "furuta_simulate.c", "furuta_sim.c", "Makefile",
             "CMakeLists.txt", "furuta_lean.c"} <= set(files)
-    assert "furuta_ekf_predict" not in files["furuta.h"] and "furuta_nmpc" not in files["Makefile"]
+    assert "furuta_ekf_predict" not in files["furuta.h"]
+    # the NMPC's target is every plant's (its sources come with codegen --nmpc: tests/test_chain_nmpc.py)
+    assert "furuta_sim_nmpc:" in files["Makefile"] and "furuta_nmpc.c" not in files
     # the swing-up and the estimators are the single pendulum's: a chain's C has NaN in their place
     assert "input_for_arm_acceleration" not in files["furuta_control.c"]
     assert "ekf_update" not in files["furuta_control.c"]
@@ -229,7 +231,9 @@ def test_simulate_engine_c_and_sweep_of_the_double(runner, tmp_path):
 
 def test_what_the_chain_c_still_refuses(runner, tmp_path):
     base = ["--preset", "double"]
-    one_error_line(runner.invoke(main, ["codegen", *base, "--nmpc", "--out", str(tmp_path / "n")]), "--nmpc")
+    # the NMPC is generated for a chain (tests/test_chain_nmpc.py), given the input limit it needs
+    one_error_line(runner.invoke(main, ["codegen", *base, "--nmpc", "--out", str(tmp_path / "n")]),
+                   "finite input limit", "--u-max")
     one_error_line(runner.invoke(main, ["codegen", *base, "--q", "1,1,1,1", "--out", str(tmp_path / "q")]),
                    "--q", "6")
     # the open plant's FMU is a chain's (tests/test_chain_fmu.py); its closed loop is not

@@ -156,7 +156,8 @@ def test_what_the_chain_controllers_still_refuse(runner, tmp_path):
                    "trajopt")
     one_error_line(runner.invoke(main, [*sim, "--controller", "lqr", "--encoder-counts", "2048"]),
                    "--encoder-counts")
-    one_error_line(runner.invoke(main, [*sim, "--controller", "nmpc"]), "--controller nmpc", "2 links")
+    # the NMPC holds a chain (tests/test_chain_nmpc.py) within the input limit it needs
+    one_error_line(runner.invoke(main, [*sim, "--controller", "nmpc"]), "finite input limit", "--u-max")
     trajopt = ["control", "trajopt", "--preset", "double", "--u-max", "2", "--out", str(tmp_path / "t")]
     one_error_line(runner.invoke(main, [*trajopt, "--min-time", "--starts", "pump,energy"]), "--starts line")
     one_error_line(runner.invoke(main, [*trajopt, "--t-final", "2", "--from", "0,pi,0,0"]), "--from", "6 numbers")

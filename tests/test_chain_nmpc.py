@@ -232,3 +232,22 @@ def test_codegen_nmpc_for_the_double(runner, tmp_path):
     r = runner.invoke(main, ["codegen", "--preset", "double", "--nmpc", "--out", str(tmp_path / "x")])
     one_error(r, 2, "finite input limit")
     assert not (tmp_path / "x").exists()
+
+
+@pytest.mark.needs_cc
+def test_basin_and_montecarlo_run_the_double_nmpc(runner, tmp_path):
+    """The chunks of basin and montecarlo run the generated NMPC of the chain in the generated loop."""
+    r = runner.invoke(main, ["basin", "--preset", "double", "--controller", "nmpc", "--u-max", "2", "--grid", "3",
+                             "--span", "theta1=-0.05,0.05", "--span", "theta2=-0.05,0.05", "--t-final", "1",
+                             "--no-plots", "--out", str(tmp_path / "b")])
+    assert r.exit_code == 0, r.output
+    data = json.loads((tmp_path / "b" / "basin.json").read_text())
+    assert data["axes"] == ["theta1", "theta2"] and data["failed_runs"] == 0
+    assert data["captured"][1][1] and data["fraction"] > 0.5     # from within 0.05 rad of up: held
+    r = runner.invoke(main, ["montecarlo", "--preset", "double", "--controller", "nmpc", "--u-max", "2",
+                             "--x0", "0,0.1,0,0,0,0", "--vary", "m2=uniform:0.25:0.32", "--runs", "3",
+                             "--t-final", "2.5", "--no-plots", "--out", str(tmp_path / "m")])
+    assert r.exit_code == 0, r.output
+    mc = json.loads((tmp_path / "m" / "montecarlo.json").read_text())
+    assert mc["runs"] == 3 and mc["successes"] == 3 and mc["failed_runs"] == 0
+    assert mc["x0"] == [0.0, 0.1, 0.0, 0.0, 0.0, 0.0]

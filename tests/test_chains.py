@@ -415,7 +415,8 @@ def test_what_a_chain_cannot_do_yet_is_refused(runner, tmp_path):
     one_error_line(runner.invoke(main, [*sim, "--controller", "swingup", "--engine", "c"]), "--controller swingup")
     one_error_line(runner.invoke(main, [*sim, "--convention", "quanser"]), "quanser")
     # codegen, --engine c and sweep run a chain (tests/test_chain_codegen.py); its C controllers do not
-    one_error_line(runner.invoke(main, ["codegen", *base, "--nmpc", "--out", str(tmp_path / "c")]), "--nmpc")
+    one_error_line(runner.invoke(main, ["codegen", *base, "--nmpc", "--out", str(tmp_path / "c")]),
+                   "finite input limit")     # the chain's NMPC needs one (tests/test_chain_nmpc.py)
     one_error_line(runner.invoke(main, ["fmu", *base, "--controller", "swingup", "--out", str(tmp_path / "a.fmu")]),
                    "closed-loop FMU", "2 links")
     # control lqr and trajopt design for a chain; pole placement and the Kalman filter do not yet
