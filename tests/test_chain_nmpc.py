@@ -249,5 +249,5 @@ def test_basin_and_montecarlo_run_the_double_nmpc(runner, tmp_path):
                              "--t-final", "2.5", "--no-plots", "--out", str(tmp_path / "m")])
     assert r.exit_code == 0, r.output
     mc = json.loads((tmp_path / "m" / "montecarlo.json").read_text())
-    assert mc["runs"] == 3 and mc["successes"] == 3 and mc["failed_runs"] == 0
+    assert mc["runs"] == 3 and mc["successes"] == 3 and not mc["failed_runs"]
     assert mc["x0"] == [0.0, 0.1, 0.0, 0.0, 0.0, 0.0]
