@@ -42,7 +42,8 @@ def codegen(model, preset, params_file, sets, out_dir, single, check, prefix, ca
     The parameters stay a run-time vector; the preset (with --params/--set) gives its defaults
     and the actuator (--preset qube2: the input is a motor voltage). A rotary chain (--preset
     double, [link.k] tables) gets the model, the integrators, IDAS, the LQR at all-up and its
-    closed loop, sized by the header (FURUTA_NX); the swing-up and the NMPC are the single pendulum's.
+    closed loop, sized by the header (FURUTA_NX), and with --nmpc its NMPC; the swing-up is the
+    single pendulum's.
     """
     from furutagen import codegen as cg
     from furutagen.control import controller_spec

@@ -28,7 +28,8 @@ With the Riccati terminal the QP's Hessian is the exact one unconvexified (``con
 "none"``): near the upright, where that terminal is meant to work, the stage cost and P make it
 positive definite, and CasADi's block eigen-clip failed there on the double (its eigenvalue
 iteration; the solver then returns its guess with 0 iterations, the plan runs open loop, and the
-double, held to 0.1 degree at 2 s, fell at 2.6 s; "regularize" lost it at once; measured). A
+double, held to 0.1 degree at 2 s, was no longer solved for from 2.65 s and fell; "regularize"
+lost it at once; measured). A
 sample whose QP fails is counted (``solver_failures``) and applies the shifted plan's input.
 
 Multiple shooting: the decision vector is ``w = (x_0, u_0, x_1, u_1, ..., x_{N-1}, u_{N-1}, x_N)``
@@ -186,7 +187,7 @@ def terminal_cost_for(plant) -> str:
 
 #: The most instructions of the plant's forward dynamics that the NMPC's stage inlines (SX):
 #: the single pendulum's are 84 (paper) and 111 (qube2); the double's 590, whose eight inlined
-#: copies in the RK4 stage and their exact Hessian made 6.4 MB of solver C (10 minutes of gcc).
+#: copies in the RK4 stage and their exact Hessian made 6.4 MB of solver C (9 minutes of gcc).
 #: Larger dynamics are called as a Function (MX): its C and its derivatives' C appear once.
 INLINE_DYNAMICS_MAX = 200
 

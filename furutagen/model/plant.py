@@ -129,8 +129,9 @@ class Plant:
             raise InputError(f"{what} is not yet supported for a rotary chain of {self.n_links} "
                              "links (only n = 1); supported for chains: derive, urdf, check, "
                              "linearize, phase (the torus for n = 2, --link sections for any n), codegen (with its "
-                             "LQR), simulate (open loop and closed loop with --controller lqr|trajectory, every engine), "
-                             "sweep, basin and montecarlo (lqr, trajectory), fmu (open loop), firmware (--controller lqr, "
+                             "LQR, and --nmpc), simulate (open loop and closed loop with --controller "
+                             "lqr|trajectory|nmpc, every engine), "
+                             "sweep, basin and montecarlo (lqr, trajectory, nmpc), fmu (open loop), firmware (--controller lqr, "
                              "--pil, --sil), control lqr|trajopt (--c-tables too), reproduce, the Double* Gymnasium ids")
 
     @property
