@@ -237,8 +237,8 @@ def test_what_the_chain_c_still_refuses(runner, tmp_path):
     one_error_line(runner.invoke(main, ["codegen", *base, "--q", "1,1,1,1", "--out", str(tmp_path / "q")]),
                    "--q", "6")
     # the open plant's FMU is a chain's (tests/test_chain_fmu.py); its closed loop is not
-    one_error_line(runner.invoke(main, ["fmu", *base, "--controller", "lqr", "--out", str(tmp_path / "a.fmu")]),
-                   "closed-loop FMU")
+    one_error_line(runner.invoke(main, ["fmu", *base, "--controller", "swingup", "--out", str(tmp_path / "a.fmu")]),
+                   "closed-loop FMU", "--controller lqr")
     one_error_line(runner.invoke(main, ["simulate", *base, "--engine", "c", "--controller", "swingup", "--no-plots",
                                         "--out", str(tmp_path / "s")]), "--controller swingup")
     with pytest.raises(InputError, match="FMU"):

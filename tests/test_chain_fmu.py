@@ -186,8 +186,9 @@ def test_cli_fmu_of_the_double(tmp_path):
     one_error(runner.invoke(main, ["fmu", "--preset", "double", "--x0", "0,3,0,0", "--out", str(short)]),
               2, "--x0", "6 numbers th0,th1,th2,dth0,dth1,dth2")
     loop = tmp_path / "loop.fmu"
-    one_error(runner.invoke(main, ["fmu", "--preset", "double", "--controller", "lqr", "--out", str(loop)]),
-              2, "closed-loop FMU", "2 links", "fmu (open loop)")
+    # the chain's closed loop is its LQR (test_closed_loop_fmu_of_the_double_holds_it); the swing-up is not
+    one_error(runner.invoke(main, ["fmu", "--preset", "double", "--controller", "swingup", "--out", str(loop)]),
+              2, "closed-loop FMU", "2 links", "--controller lqr")
     assert not short.exists() and not loop.exists()
 
 
@@ -245,3 +246,32 @@ def test_chain_params_from_urdf_is_params_from_urdf_for_one_link():
         mine, theirs = chain_params_from_urdf(robot, base).as_dict(), params_from_urdf(robot, base.g).as_dict()
         for name in ("L0", "I0", "l1", "L1", "m1", "I1", "I1n", "I1r", "b0", "b1"):
             assert mine[name] == theirs[name], name
+
+
+def test_closed_loop_fmu_of_the_double_holds_it(double, tmp_path):
+    """``fmu --preset double --controller lqr``: the chain's LQR inside the FMU (co-simulation), run
+    by FMPy from a 0.05 rad tilt of each link, follows furutagen's closed loop with the same gain."""
+    from furutagen.control import make_controller
+    from furutagen.interop.fmu import controller_spec, write_fmu
+    from furutagen.sim.closed_loop import closed_loop
+
+    x0 = (0.05, 0.05, -0.1, 0.0, 0.0, 0.0)          # links at +0.05 and -0.05 rad absolute
+    spec = controller_spec(double, "lqr")
+    path = tmp_path / "double_lqr.fmu"
+    write_fmu(path, double, kind="cs", controller=spec, x0=x0)
+    assert validate_fmu(str(path)) == []
+    md = fmpy.read_model_description(str(path))
+    by_name = {v.name: v for v in md.modelVariables}
+    assert by_name["u"].causality == "output" and by_name["theta0_ref"].causality == "input"
+    names = list(double.state_names)
+    res = fmpy.simulate_fmu(str(path), stop_time=3.0, output_interval=spec["dt"], output=names + ["u"])
+    x = _states(res, names)
+    assert np.allclose(x[0], x0, atol=1e-15)
+    ref = closed_loop(double, make_controller(double, "lqr", spec["dt"]), x0, 3.0, "idas", rtol=1e-11, atol=1e-11)
+    n = min(len(ref.t), len(res["time"]))
+    assert n > 1000 and np.allclose(res["time"][:n], ref.t[:n])
+    assert np.max(np.abs(x[:n] - ref.x[:n])) < 1e-6
+    assert np.max(np.abs(res["u"][:n] - ref.u[:n])) < 1e-5
+    assert np.all(np.abs(x[-1]) < 1e-3)                # back at all-up, at rest
+    with pytest.raises(Exception, match="--controller lqr"):
+        controller_spec(double, "swingup")

@@ -171,12 +171,12 @@ def fmu(model, preset, params_file, sets, urdf_file, out, kind, x0, method, dt, 
     sets = with_u_max(sets, u_max)
     refuse_empty_path(urdf_file, "--urdf")
     plant = resolve_plant(model, preset, params_file, sets, chains=True)   # a chain: the open loop
-    from furutagen.interop.fmu import controller_spec, plant_of_urdf, write_fmu
+    from furutagen.interop.fmu import check_chain_controller, controller_spec, plant_of_urdf, write_fmu
 
     if urdf_file is not None:         # the rigid model of the URDF's parameters
         plant = plant_of_urdf(plant, urdf_file)
     if controller is not None:
-        plant.require_single_link("the closed-loop FMU (--controller)")   # before any design
+        check_chain_controller(plant, controller)   # before any design
 
     if controller is None and control_dt is not None:
         raise InputError("--control-dt is the sample time of --controller: give --controller lqr|swingup")

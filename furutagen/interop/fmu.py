@@ -33,8 +33,8 @@ pendulum, ``2 (n + 1)`` for a rotary chain of n links)::
 
 For a chain the numbers follow from ``nx``: the state [0, nx), the derivatives [nx, 2 nx), u at
 2 nx, tau and energy after it, the parameters still from 100 (the double: theta0 theta1 theta2
-dtheta0 dtheta1 dtheta2 [0-5], der(...) [6-11], u [12], tau [13], energy [14]). The closed
-loop (``controller``) is the single pendulum's only: the C controllers are generated for n = 1.
+dtheta0 dtheta1 dtheta2 [0-5], der(...) [6-11], u [12], tau [13], energy [14]). A chain's closed
+loop (``controller``) is its LQR (`check_chain_controller`): the swing-up is one pendulum's.
 
 Co-simulation holds ``u`` over each communication step and integrates it with RK4 substeps of
 at most ``dt`` (``method="rk4"``) or with the adaptive Dormand-Prince 5(4) of the generated C
@@ -111,9 +111,17 @@ def _identifier(plant) -> str:
     return f"furuta_{plant.preset}_{plant.model}".replace("-", "_")
 
 
+def check_chain_controller(plant, kind) -> None:
+    """A rotary chain's closed-loop FMU runs the chain's LQR (the generated `furuta_control.c`
+    is sized by the header); the energy swing-up is one pendulum's law: one `InputError`."""
+    if plant.n_links > 1 and kind != "lqr":
+        raise InputError(f"the closed-loop FMU of a rotary chain of {plant.n_links} links runs --controller lqr "
+                         f"(its LQR at all-up); --controller {kind} is the single pendulum's")
+
+
 def _check(plant, x0, kind, method, dt, rtol, atol, identifier, controller=None):
     if controller is not None:
-        plant.require_single_link("the closed-loop FMU (--controller)")   # the C controllers are n = 1's
+        check_chain_controller(plant, controller.get("kind"))
         if controller.get("kind") not in CONTROLLERS:
             raise InputError(f"unknown FMU controller {controller.get('kind')!r}; choose from {', '.join(CONTROLLERS)}")
         if kind != "cs":
@@ -285,7 +293,7 @@ def controller_spec(plant, kind: str, dt: float | None = None, **design_options)
     ``"kind"``: "lqr" or "swingup"."""
     from furutagen.control import controller_spec as design
 
-    plant.require_single_link("the closed-loop FMU (--controller)")   # the C controllers are n = 1's
+    check_chain_controller(plant, kind)
     if kind not in CONTROLLERS:
         raise InputError(f"unknown FMU controller {kind!r}; choose from {', '.join(CONTROLLERS)}")
     if dt is not None and not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):

@@ -131,7 +131,8 @@ class Plant:
                              "linearize, phase (the torus for n = 2, --link sections for any n), codegen (with its "
                              "LQR, and --nmpc), simulate (open loop and closed loop with --controller "
                              "lqr|trajectory|nmpc, every engine), "
-                             "sweep, basin and montecarlo (lqr, trajectory, nmpc), fmu (open loop), firmware (--controller lqr, "
+                             "sweep, basin and montecarlo (lqr, trajectory, nmpc), fmu (open loop and --controller lqr), "
+                             "firmware (--controller lqr, "
                              "--pil, --sil), control lqr|trajopt (--c-tables too), reproduce, the Double* Gymnasium ids")
 
     @property
