@@ -251,3 +251,14 @@ def test_basin_and_montecarlo_run_the_double_nmpc(runner, tmp_path):
     mc = json.loads((tmp_path / "m" / "montecarlo.json").read_text())
     assert mc["runs"] == 3 and mc["successes"] == 3 and not mc["failed_runs"]
     assert mc["x0"] == [0.0, 0.1, 0.0, 0.0, 0.0, 0.0]
+
+
+def test_the_chains_nmpc_starts_near_upright_unasked(runner, tmp_path):
+    """A chain's NMPC only balances: without --x0 it starts where the LQR does, not hanging."""
+    out = tmp_path / "run"
+    r = runner.invoke(main, ["simulate", "--preset", "double", "--controller", "nmpc", "--u-max", "2",
+                             "--t-final", "0.05", "--nmpc-horizon", "5", "--engine", "cvodes", "--no-plots",
+                             "--out", str(out)])
+    assert r.exit_code == 0, r.output
+    assert "no --x0: starting 0.1 rad from upright" in r.output
+    assert json.loads((out / "summary.json").read_text())["x0"] == list(NEAR_UP)

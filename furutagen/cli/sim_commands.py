@@ -38,7 +38,8 @@ from furutagen.sim.control_defaults import (BALANCE_ONLY, BALANCE_START, BALANCE
                    "2 (n + 1) numbers, th0 .. thn, dth0 .. dthn). "
                    "Default: the preset's experiment (hanging at rest); with --controller "
                    f"{'|'.join(BALANCE_ONLY)}, {BALANCE_TILT:g} rad from upright "
-                   f"({','.join(f'{v:g}' for v in BALANCE_START)} in furutagen's convention).")
+                   f"({','.join(f'{v:g}' for v in BALANCE_START)} in furutagen's convention; a rotary "
+                   "chain's link 1, also with --controller nmpc).")
 @click.option("--torque", default=None, metavar="SPEC",
               help="Torque on the arm, N m (torque-source plants): zero | pulse:AMP:WIDTH | "
                    "step:AMP:T0 | sine:AMP:FREQ_HZ | csv:FILE. Default: the preset's experiment.")

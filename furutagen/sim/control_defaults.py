@@ -27,6 +27,9 @@ NMPC_MAX_HORIZON = 200
 #: The controllers that only balance (no swing phase). From the preset's default start, hanging
 #: at rest, they never reach the top, so a run of one given no start state starts near the upright.
 BALANCE_ONLY = ("lqr", "lqg")
+#: ... and for a rotary chain the NMPC too: its 0.2 s horizon holds the chain near all-up, it does
+#: not swing it up from hanging (docs/chains-control.md, "NMPC")
+CHAIN_BALANCE_ONLY = BALANCE_ONLY + ("nmpc",)
 #: rad: that start's pendulum tilt; theta1 = 0 is upright (docs/conventions.md). 0.1 rad lies
 #: well inside every preset's LQR basin and still shows the catch.
 BALANCE_TILT = 0.1
@@ -64,7 +67,8 @@ def estimator_mismatch(controller: str, estimator: str | None) -> str | None:
 def balance_start(controller, nx: int = 4):
     """The start state a run of ``controller`` takes when none is given, where it is not the
     preset's own: `BALANCE_START` for a balance-only controller (a rotary chain of ``nx`` states:
-    link 1 tilted by `BALANCE_TILT`, the other links straight on, at rest); None otherwise."""
-    if controller not in BALANCE_ONLY:
+    link 1 tilted by `BALANCE_TILT`, the other links straight on, at rest, and `CHAIN_BALANCE_ONLY`);
+    None otherwise."""
+    if controller not in (BALANCE_ONLY if nx == len(BALANCE_START) else CHAIN_BALANCE_ONLY):
         return None
     return BALANCE_START if nx == len(BALANCE_START) else (0.0, BALANCE_TILT) + (0.0,) * (nx - 2)
