@@ -236,7 +236,7 @@ def test_what_the_chain_c_still_refuses(runner, tmp_path):
                    "finite input limit", "--u-max")
     one_error_line(runner.invoke(main, ["codegen", *base, "--q", "1,1,1,1", "--out", str(tmp_path / "q")]),
                    "--q", "6")
-    # the open plant's FMU is a chain's (tests/test_chain_fmu.py); its closed loop is not
+    # the open plant's FMU is a chain's, and its LQR's closed loop (tests/test_chain_fmu.py); the swing-up's is not
     one_error_line(runner.invoke(main, ["fmu", *base, "--controller", "swingup", "--out", str(tmp_path / "a.fmu")]),
                    "closed-loop FMU", "--controller lqr")
     one_error_line(runner.invoke(main, ["simulate", *base, "--engine", "c", "--controller", "swingup", "--no-plots",
@@ -244,7 +244,7 @@ def test_what_the_chain_c_still_refuses(runner, tmp_path):
     with pytest.raises(InputError, match="FMU"):
         from furutagen.interop.fmu import fmu_sources
 
-        fmu_sources(preset_plant("double"), kind="cs", controller={"kind": "lqr", "dt": 0.002})
+        fmu_sources(preset_plant("double"), kind="cs", controller={"kind": "swingup", "dt": 0.002})
     assert not any((tmp_path / d).exists() for d in ("n", "q", "s"))
     # the committed single-pendulum folder is never overwritten by a chain's files unasked
     paper = tmp_path / "paper"
