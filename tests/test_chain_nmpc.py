@@ -262,3 +262,17 @@ def test_the_chains_nmpc_starts_near_upright_unasked(runner, tmp_path):
     assert r.exit_code == 0, r.output
     assert "no --x0: starting 0.1 rad from upright" in r.output
     assert json.loads((out / "summary.json").read_text())["x0"] == list(NEAR_UP)
+
+
+@pytest.mark.needs_cc
+@pytest.mark.parametrize("absolute", [(0.05, 0.05), (0.05, -0.05), (-0.05, 0.05)])
+def test_the_generated_nmpc_holds_the_double_from_the_lqrs_perturbations(double, double_problem, absolute):
+    """The LQR's acceptance starts (each link 0.05 rad from up, absolute; the arm 0.05 rad off):
+    every link within 1 degree from 2 s on (measured: from 0.56-0.58 s, at most 0.08 degree after 2 s)."""
+    from furutagen.codegen.nmpc import CNMPCController
+
+    x0 = (0.05, *np.diff(np.concatenate([[0.0], absolute])), 0.0, 0.0, 0.0)
+    r = simulate(double, x0=x0, controller=CNMPCController(double_problem), t_final=3.0, engine="c")
+    angles = np.degrees(np.array([link_angles(x) for x in r.x]))
+    assert np.max(np.abs(angles[r.t >= HOLD_BY - 1e-9])) < HOLD_DEG
+    assert np.max(np.abs(r.u)) <= U_MAX * (1 + 1e-12) and r.controller["solver_failures"] == 0
