@@ -107,7 +107,9 @@ def test_chain_folder_has_the_model_integrators_and_lqr_without_the_pendulum_par
     assert set(codegen.CONTROLLER_FILES) <= set(files)
     assert {"furuta_idas.c", "furuta_integrators.c", "furuta_simulate.c", "furuta_sim.c", "Makefile",
             "CMakeLists.txt", "furuta_lean.c"} <= set(files)
-    assert "furuta_ekf_predict" not in files["furuta.h"] and "furuta_nmpc" not in files["Makefile"]
+    assert "furuta_ekf_predict" not in files["furuta.h"]
+    # the NMPC's target is every plant's (its sources come with codegen --nmpc: tests/test_chain_nmpc.py)
+    assert "furuta_sim_nmpc:" in files["Makefile"] and "furuta_nmpc.c" not in files
     # the swing-up and the estimators are the single pendulum's: a chain's C has NaN in their place
     assert "input_for_arm_acceleration" not in files["furuta_control.c"]
     assert "ekf_update" not in files["furuta_control.c"]
@@ -229,18 +231,20 @@ def test_simulate_engine_c_and_sweep_of_the_double(runner, tmp_path):
 
 def test_what_the_chain_c_still_refuses(runner, tmp_path):
     base = ["--preset", "double"]
-    one_error_line(runner.invoke(main, ["codegen", *base, "--nmpc", "--out", str(tmp_path / "n")]), "--nmpc")
+    # the NMPC is generated for a chain (tests/test_chain_nmpc.py), given the input limit it needs
+    one_error_line(runner.invoke(main, ["codegen", *base, "--nmpc", "--out", str(tmp_path / "n")]),
+                   "finite input limit", "--u-max")
     one_error_line(runner.invoke(main, ["codegen", *base, "--q", "1,1,1,1", "--out", str(tmp_path / "q")]),
                    "--q", "6")
-    # the open plant's FMU is a chain's (tests/test_chain_fmu.py); its closed loop is not
-    one_error_line(runner.invoke(main, ["fmu", *base, "--controller", "lqr", "--out", str(tmp_path / "a.fmu")]),
-                   "closed-loop FMU")
+    # the open plant's FMU is a chain's, and its LQR's closed loop (tests/test_chain_fmu.py); the swing-up's is not
+    one_error_line(runner.invoke(main, ["fmu", *base, "--controller", "swingup", "--out", str(tmp_path / "a.fmu")]),
+                   "closed-loop FMU", "--controller lqr")
     one_error_line(runner.invoke(main, ["simulate", *base, "--engine", "c", "--controller", "swingup", "--no-plots",
                                         "--out", str(tmp_path / "s")]), "--controller swingup")
     with pytest.raises(InputError, match="FMU"):
         from furutagen.interop.fmu import fmu_sources
 
-        fmu_sources(preset_plant("double"), kind="cs", controller={"kind": "lqr", "dt": 0.002})
+        fmu_sources(preset_plant("double"), kind="cs", controller={"kind": "swingup", "dt": 0.002})
     assert not any((tmp_path / d).exists() for d in ("n", "q", "s"))
     # the committed single-pendulum folder is never overwritten by a chain's files unasked
     paper = tmp_path / "paper"

@@ -42,7 +42,8 @@ def codegen(model, preset, params_file, sets, out_dir, single, check, prefix, ca
     The parameters stay a run-time vector; the preset (with --params/--set) gives its defaults
     and the actuator (--preset qube2: the input is a motor voltage). A rotary chain (--preset
     double, [link.k] tables) gets the model, the integrators, IDAS, the LQR at all-up and its
-    closed loop, sized by the header (FURUTA_NX); the swing-up and the NMPC are the single pendulum's.
+    closed loop, sized by the header (FURUTA_NX), and with --nmpc its NMPC; the swing-up is the
+    single pendulum's.
     """
     from furutagen import codegen as cg
     from furutagen.control import controller_spec
@@ -55,8 +56,6 @@ def codegen(model, preset, params_file, sets, out_dir, single, check, prefix, ca
     sets = with_u_max(sets, u_max)
     plant = resolve_plant(model, preset, params_file, sets, chains=True)
     conv = get_convention(convention).for_plant(plant)
-    if not cg.is_single_pendulum(plant):     # a chain's C has the LQR; the NMPC is the single pendulum's
-        _refuse_chain_options(plant, nmpc=nmpc)
     # the default controller is designed here and rendered by codegen (which never designs)
     spec = controller_spec(plant, plant_label=plant_label(plant, params_file, sets),
                            **design_kwargs(plant, conv, params_file, q_text, r_value, gain_text, poles_text,
@@ -88,17 +87,6 @@ def codegen(model, preset, params_file, sets, out_dir, single, check, prefix, ca
 
         saved = save_casadi(plant, casadi_dir)
         click.echo(f"wrote {len(saved)} CasADi functions to {casadi_dir} (casadi.Function.load)", err=True)
-
-
-def _refuse_chain_options(plant, nmpc: bool) -> None:
-    """One `InputError` for an option of the single pendulum's C given for a rotary chain
-    (`furutagen.codegen.is_single_pendulum`): the NMPC (its transcription is four states')."""
-    from furutagen.core.errors import InputError
-
-    if nmpc:
-        raise InputError(f"--nmpc: the generated NMPC is the single pendulum's; codegen of a rotary chain of "
-                         f"{plant.n_links} links writes the model, the integrators, the LQR and its closed loop "
-                         "(furuta_sim --controller lqr)")
 
 
 #: What makes generated files another model's: the MANIFEST.json keys that shape the code.
@@ -183,12 +171,12 @@ def fmu(model, preset, params_file, sets, urdf_file, out, kind, x0, method, dt, 
     sets = with_u_max(sets, u_max)
     refuse_empty_path(urdf_file, "--urdf")
     plant = resolve_plant(model, preset, params_file, sets, chains=True)   # a chain: the open loop
-    from furutagen.interop.fmu import controller_spec, plant_of_urdf, write_fmu
+    from furutagen.interop.fmu import check_chain_controller, controller_spec, plant_of_urdf, write_fmu
 
     if urdf_file is not None:         # the rigid model of the URDF's parameters
         plant = plant_of_urdf(plant, urdf_file)
     if controller is not None:
-        plant.require_single_link("the closed-loop FMU (--controller)")   # before any design
+        check_chain_controller(plant, controller)   # before any design
 
     if controller is None and control_dt is not None:
         raise InputError("--control-dt is the sample time of --controller: give --controller lqr|swingup")
