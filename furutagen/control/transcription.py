@@ -17,9 +17,17 @@ def rk4_interval(plant, substeps: int):
     sizes are its own, ``plant.nx`` and ``len(plant.params.names())``)."""
     import casadi as ca
 
+    return _rk4_steps(plant, substeps, ca.SX)
+
+
+def _rk4_steps(plant, substeps: int, sym):
+    """``substeps`` RK4 steps of the forward dynamics, on CasADi symbols of class ``sym``: SX
+    inlines the dynamics into the graph, MX keeps each call of the dynamics' Function."""
+    import casadi as ca
+
     fd = plant.casadi.fd
-    x, u, h = ca.SX.sym("x", plant.nx), ca.SX.sym("u"), ca.SX.sym("h")
-    p = ca.SX.sym("p", len(plant.params.names()))
+    x, u, h = sym.sym("x", plant.nx), sym.sym("u"), sym.sym("h")
+    p = sym.sym("p", len(plant.params.names()))
     dt = h / substeps
     xk = x
     for _ in range(substeps):
@@ -44,15 +52,4 @@ def rk4_interval_calls(plant, substeps: int):
     4 ``substeps`` inlined copies (what a chain's larger dynamics needs: `furutagen.control.nmpc`)."""
     import casadi as ca
 
-    fd = plant.casadi.fd
-    x, u, h = ca.MX.sym("x", plant.nx), ca.MX.sym("u"), ca.MX.sym("h")
-    p = ca.MX.sym("p", len(plant.params.names()))
-    dt = h / substeps
-    xk = x
-    for _ in range(substeps):
-        k1 = fd(xk, u, p)
-        k2 = fd(xk + dt / 2 * k1, u, p)
-        k3 = fd(xk + dt / 2 * k2, u, p)
-        k4 = fd(xk + dt * k3, u, p)
-        xk = xk + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-    return ca.Function("furuta_rk4_interval", [x, u, h, p], [xk], ["x", "u", "h", "p"], ["x_next"])
+    return _rk4_steps(plant, substeps, ca.MX)
