@@ -11,15 +11,12 @@ the command wrote, its last stderr line, the wall time, the load before and afte
 from __future__ import annotations
 
 import argparse
-import datetime
-import json
-import os
 import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from chaos_runs import run  # noqa: E402  (the same runner as the chaos page's runs)
+from chaos_runs import emit, run_all  # noqa: E402  (the same runner as the chaos page's runs)
 
 #: name -> (command line after `furutagen`, the JSON it writes)
 RUNS = {
@@ -34,17 +31,7 @@ def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--json", default=None, help="write the results here (default: stdout)")
     args = parser.parse_args(argv)
-    out = {"script": "bench/chain_runs.py", "date": datetime.datetime.now(datetime.timezone.utc).isoformat(
-        timespec="seconds"), "cpus": os.cpu_count(), "runs": {}}
-    for name, (command, json_name) in RUNS.items():
-        print(f"{name}: furutagen {command}", file=sys.stderr, flush=True)
-        out["runs"][name] = run(command, json_name)
-        print(f"  {out['runs'][name]['printed']}", file=sys.stderr, flush=True)
-    text = json.dumps(out, indent=1) + "\n"
-    if args.json:
-        Path(args.json).write_text(text)
-    else:
-        sys.stdout.write(text)
+    emit(run_all("bench/chain_runs.py", [(name, *spec) for name, spec in RUNS.items()]), args.json)
 
 
 if __name__ == "__main__":

@@ -83,6 +83,27 @@ def run(command: str, json_name: str) -> dict:
             "wall_s": seconds, "load_before": load, "load_after": os.getloadavg()[0], "result": _trim(data)}
 
 
+def run_all(script: str, runs, **fields) -> dict:
+    """Each (name, command, json_name) of ``runs`` by `run`, said on stderr as it goes, in one
+    record with the script's name, the date and the core count (and ``fields``)."""
+    out = {"script": script, "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+           "cpus": os.cpu_count(), **fields, "runs": {}}
+    for name, command, json_name in runs:
+        print(f"{name}: furutagen {command}", file=sys.stderr, flush=True)
+        out["runs"][name] = run(command, json_name)
+        print(f"  {out['runs'][name]['printed']}", file=sys.stderr, flush=True)
+    return out
+
+
+def emit(out: dict, path: str | None) -> None:
+    """The record as JSON to ``path``, or to stdout without one."""
+    text = json.dumps(out, indent=1) + "\n"
+    if path:
+        Path(path).write_text(text)
+    else:
+        sys.stdout.write(text)
+
+
 def chaosmap_verdicts(result: dict) -> dict:
     """How the map's two verdicts compare, point by point: the counts the page quotes."""
     import numpy as np
@@ -150,19 +171,10 @@ def main(argv=None):
     unknown = sorted(set(parts) - set(PARTS))
     if unknown:
         parser.error(f"unknown parts {unknown}; known: {', '.join(PARTS)}")
-    out = {"script": "bench/chaos_runs.py", "date": datetime.datetime.now(datetime.timezone.utc).isoformat(
-        timespec="seconds"), "cpus": os.cpu_count(), "double_rest_energy_J": DOUBLE_REST, "runs": {}}
-    for part in parts:
-        for name, command, json_name in PARTS[part]:
-            print(f"{name}: furutagen {command}", file=sys.stderr, flush=True)
-            out["runs"][name] = run(command, json_name)
-            print(f"  {out['runs'][name]['printed']}", file=sys.stderr, flush=True)
+    out = run_all("bench/chaos_runs.py", [run_ for part in parts for run_ in PARTS[part]],
+                  double_rest_energy_J=DOUBLE_REST)
     derive(out)
-    text = json.dumps(out, indent=1) + "\n"
-    if args.json:
-        Path(args.json).write_text(text)
-    else:
-        sys.stdout.write(text)
+    emit(out, args.json)
 
 
 if __name__ == "__main__":
