@@ -68,6 +68,8 @@ from docutils import nodes
 from docutils.parsers.rst import Directive, directives
 from sphinx.util import logging
 
+from furutagen_bench import BenchError, _at
+
 logger = logging.getLogger(__name__)
 
 #: Commands run from the repository's root, so that pages can name its files
@@ -304,21 +306,6 @@ def _code_paragraph(text):
     return para
 
 
-def _field(data, path: str, where: str):
-    """``data``'s value at the dotted ``path`` (keys may hold dots: the longest key first)."""
-    value = data
-    rest = path
-    while rest:
-        if not isinstance(value, dict):
-            raise KeyError(f"{where}: {path!r} goes below a value")
-        key = next((k for k in sorted(value, key=len, reverse=True)
-                    if rest == k or rest.startswith(k + ".")), None)
-        if key is None:
-            raise KeyError(f"{where}: no {rest!r} (keys: {', '.join(sorted(value))[:200]})")
-        value, rest = value[key], rest[len(key) + 1:]
-    return value
-
-
 def _fill(line: str, **paths) -> str:
     """``line`` with ``{name}`` replaced by ``paths[name]``; a None path drops ``{name}/``."""
     for name, value in paths.items():
@@ -403,9 +390,9 @@ class FurutagenTable(Directive):
                 raise self.error(f"column {header!r}: `furutagen {line}` wrote no {name} "
                                  f"(it wrote {', '.join(sorted(files)) or 'no JSON'})")
             try:
-                value = _field(files[name], path, name)
-            except KeyError as exc:
-                raise self.error(f"column {header!r}: {exc.args[0]}") from None
+                value = _at(files[name], path, name)      # the bench tables' dotted-path reader
+            except BenchError as exc:
+                raise self.error(f"column {header!r}: {exc}") from None
             if isinstance(value, (int, float)) and not isinstance(value, bool):
                 value = value * scale if scale != 1.0 else value
                 cells.append(format(value, fmt) if fmt else (f"{value:.4g}" if isinstance(value, float)
