@@ -377,3 +377,76 @@ def test_sim_device_delays_the_measurement_and_the_input():
         dev.clock.sleep_until(0.03)
         dev.read()                                        # at 0.026: 16 ms of input
         assert dev.stepper.t == pytest.approx(0.026) and dev.truth[2] > 0.1
+
+
+def test_an_interrupt_whose_exception_python_dropped_still_ends_the_run():
+    """A signal handler that runs inside a garbage collector's callback: Python prints its
+    exception and drops it. The device's handler zeroed the output and recorded the signal;
+    the loop ends as interrupted at its next slot instead of driving on."""
+    from furutagen.sim.closed_loop import FilteredDifference
+    from furutagen.rig.loop import Envelope, HeldInput, run_loop
+
+    class Dropped(SlowDevice):
+        def read(self):
+            if self.k == 5:                     # what _on_signal leaves when its raise is lost
+                self.signalled = signal.SIGINT
+            return super().read()
+
+    dt = 0.01
+    dev = Dropped({})
+    with dev:
+        res = run_loop(dev, EncoderMap(), FilteredDifference(dt), dt, 1.0, Envelope(), signal=HeldInput([0, 1], [0, 0], "z"))
+    assert res.status == "interrupted" and res.signum == signal.SIGINT and res.reason == "interrupted by SIGINT"
+    assert len(res.record) == 7          # six samples, then the interrupt's end row
+
+
+@pytest.mark.parametrize("said, signum", [("KeyboardInterrupt", signal.SIGINT), ("Terminated", signal.SIGTERM)])
+def test_an_interrupt_native_code_reported_as_its_error_ends_the_run_as_interrupted(said, signum):
+    """CasADi's poll inside a controller turns a signal into its own RuntimeError naming it."""
+    from furutagen.core import signals
+    from furutagen.sim.closed_loop import FilteredDifference
+    from furutagen.rig.loop import Envelope, run_loop
+
+    class Polled:
+        mode = "casadi"
+
+        def reset(self):
+            pass
+
+        def step(self, t, x):
+            if t > 0.03:
+                signals._last.append(signum)
+                raise RuntimeError(f".../casadi/core/function.cpp: Error in Function::call: {said}")
+            return 0.0
+
+    dt = 0.01
+    dev = SlowDevice({})
+    try:
+        with dev:
+            res = run_loop(dev, EncoderMap(), FilteredDifference(dt), dt, 1.0, Envelope(), controller=Polled())
+    finally:
+        signals._last.clear()
+    assert res.status == "interrupted" and res.signum == signum
+    assert res.reason == f"interrupted by {signal.Signals(signum).name}" and res.record.mode[-1] == "interrupted"
+
+
+def test_a_signal_while_the_summary_is_written_waits_for_it(tmp_path, monkeypatch):
+    """A run that ended just before a Ctrl-C: the summary still lands (then the interrupt acts,
+    exit 130), so the folder says how the run ended."""
+    from furutagen.rig import logs
+
+    real = logs.summary
+
+    def interrupted_summary(*args, **kwargs):
+        os.kill(os.getpid(), signal.SIGINT)      # deferred: recorded, sent again once written
+        for _ in range(1000):
+            pass
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(logs, "summary", interrupted_summary)
+    out = tmp_path / "r"
+    r = invoke("run", *QUBE, "--device", "sim", "--controller", "lqr", "--sim-x0", "0,0.05,0,0",
+               "--duration", 0.2, "--out", out, "--no-plots")
+    assert r.exit_code == 130, r.output
+    s = json.loads((out / "summary.json").read_text())
+    assert s["status"] == "done" and s["exit_code"] == 0 and read_log(out / "log.csv").n == s["samples"]

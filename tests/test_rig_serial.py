@@ -237,7 +237,9 @@ def test_garbage_and_truncated_frames_resynchronise_without_a_traceback(rigs, rn
 @pytest.mark.slow
 def test_sigint_mid_run_zeroes_the_output_keeps_the_log_exits_130(rigs, tmp_path):
     speed = 0.1
-    rig = rigs("--speed", speed)
+    # a watchdog of 0.2 device-s (2 s of wall time): a machine loaded by the rest of the suite
+    # must not trip the run before the signal this test is about
+    rig = rigs("--speed", speed, "--watchdog-ms", 200)
     out, err = tmp_path / "sigint", tmp_path / "run.err"
     with err.open("w") as fh:
         proc = subprocess.Popen([sys.executable, "-m", "furutagen.cli", "run", *QUBE, "--device", f"serial:{rig.path}",
@@ -252,8 +254,10 @@ def test_sigint_mid_run_zeroes_the_output_keeps_the_log_exits_130(rigs, tmp_path
         code = proc.wait(timeout=60)
     assert code == 130, err.read_text()
     assert "interrupted by SIGINT" in err.read_text() and "Traceback" not in err.read_text()
+    assert (out / "summary.json").is_file(), (err.read_text(), rig.stderr())
     s = json.loads((out / "summary.json").read_text())
-    assert s["status"] == "interrupted" and s["exit_code"] == 130 and s["output_zeroed"]
+    assert s["status"] == "interrupted" and s["exit_code"] == 130 and s["output_zeroed"], \
+        (s["status"], s.get("reason"), err.read_text(), rig.stderr())
     log = read_log(out / "log.csv")
     text = (out / "log.csv").read_text()
     lines = text.splitlines()

@@ -459,19 +459,23 @@ def _write_run(out_dir, result, plant, device, mapping, est, ctrl, envelope, kic
                code, no_plots, log_path):
     """summary.json beside the log the run wrote (``log_path``, already log.csv), then the figures:
     an interrupt while they are drawn leaves the log and the summary. The log goes into both
-    transactions as it is on disk, so that the folder's manifest lists it."""
+    transactions as it is on disk, so that the folder's manifest lists it. A signal while the
+    summary is computed and written waits for it (then acts: exit 128 + the signal), so that
+    a run that ended (a trip, the end) just before a Ctrl-C still says how it ended."""
     import json
 
     from furutagen.cli.common import profile_report
     from furutagen.core.files import write_folder
+    from furutagen.core.signals import signals_deferred
     from furutagen.rig import logs
 
-    files = {"log.csv": log_path.read_bytes(),
-             "summary.json": (json.dumps(logs.summary(
-                 result, plant=plant, device=device, mapping=mapping, estimator=est, controller=ctrl,
-                 envelope=envelope, kick=kick, convention=conv, input_source=input_file, homing=homing,
-                 exit_code=code, profile=profile_report()), indent=2) + "\n").encode()}
-    write_folder(out_dir, files)
+    with signals_deferred():
+        files = {"log.csv": log_path.read_bytes(),
+                 "summary.json": (json.dumps(logs.summary(
+                     result, plant=plant, device=device, mapping=mapping, estimator=est, controller=ctrl,
+                     envelope=envelope, kick=kick, convention=conv, input_source=input_file, homing=homing,
+                     exit_code=code, profile=profile_report()), indent=2) + "\n").encode()}
+        write_folder(out_dir, files)
     if not no_plots and len(result.record) >= 2:
         from furutagen.output import sim_files
 

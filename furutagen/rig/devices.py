@@ -120,8 +120,14 @@ class Device:
             raise
         return self
 
+    # The signal the context's handler saw: the loop raises it again if its exception was lost
+    # (a handler that runs inside a garbage collector's callback or a ``__del__`` has its
+    # exception printed and dropped by Python; the output is zeroed, but the loop would go on).
+    signalled = None
+
     def _on_signal(self, signum, frame):
         self._quiet_safe()
+        self.signalled = signum
         raise Interrupted(signum)
 
     zeroed = None              # after the context exits: whether its last zero was delivered

@@ -37,7 +37,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from furutagen.core.errors import InputError, SolverError
-from furutagen.rig.devices import SafetyTrip
+from furutagen.core.signals import Terminated, interrupt_behind
+from furutagen.rig.devices import Interrupted, SafetyTrip
 
 
 #: The window (sample slots) over which missed deadlines are counted against `Envelope.miss_limit`.
@@ -225,6 +226,8 @@ def run_loop(device, mapping, estimator, dt: float, duration: float, envelope: E
         while True:
             deadline = t_start + k * dt
             clock.sleep_until(deadline)
+            if getattr(device, "signalled", None) is not None:   # its exception was lost
+                raise Interrupted(device.signalled)
             t_wake = clock.now()
             w0 = time.perf_counter()
             t_dev, c0, c1 = device.read()
@@ -319,10 +322,18 @@ def run_loop(device, mapping, estimator, dt: float, duration: float, envelope: E
     except SolverError as exc:
         status, reason, completed = "tripped", f"the simulated plant failed: {exc}", True
         _zero(device)
-    except BaseException as exc:       # a bug, Terminated: recorded, zeroed, passed on
-        status, reason, completed = "tripped", f"ended by {type(exc).__name__}: {exc}", True
-        _zero(device)
-        raise
+    except BaseException as exc:       # a bug: recorded, zeroed, passed on (unless an interrupt)
+        interrupt = interrupt_behind(exc)
+        if interrupt is not None:
+            # a signal seen by native code (CasADi's poll) inside a controller or an estimator:
+            # its own error names it; an interrupt like the one above
+            signum = getattr(interrupt, "signum", 15 if isinstance(interrupt, Terminated) else 2)
+            status, reason, completed = "interrupted", f"interrupted by {_signal_name(signum)}", True
+            _zero(device)
+        else:
+            status, reason, completed = "tripped", f"ended by {type(exc).__name__}: {exc}", True
+            _zero(device)
+            raise
     finally:
         collections.stop()
         if not completed:              # a second signal while a handler above ran
@@ -363,6 +374,12 @@ class _CollectionWatch:
         if self.freeze:
             gc.unfreeze()
             self.freeze = False
+
+
+def _signal_name(signum: int) -> str:
+    import signal      # here: run_loop's parameter ``signal`` (an input signal) shadows the module
+
+    return signal.Signals(signum).name
 
 
 def _zero(device) -> None:
