@@ -34,6 +34,7 @@ import numpy as np
 
 from furutagen.core.errors import SolverError
 from furutagen.identify import uncertainty as unc
+from furutagen.identify.design import CRITERIA
 from furutagen.identify.excite import signal
 from furutagen.identify.fit import identify
 from furutagen.identify.log import Log
@@ -57,17 +58,17 @@ def excitation():
     return signal(EXCITATION["kind"], EXCITATION["amplitude"], EXCITATION["duration"], EXCITATION["rate"])
 
 
-def design_excitation(max_arm):
-    """`excite --design d-optimal` for FREE at qube2's base values, the default's peak, length, rate
+def design_excitation(criterion, max_arm):
+    """`excite --design CRITERION` for FREE at qube2's base values, the default's peak, length, rate
     and swing limit; returns the signal and a description for the results."""
     from furutagen.identify.design import d_optimal
 
     base = preset_plant("qube2")
     w0 = time.perf_counter()
     made = d_optimal(base, list(FREE), EXCITATION["amplitude"], EXCITATION["duration"], EXCITATION["rate"],
-                     MAX_SWING, max_arm, None, progress=lambda line: print(line, flush=True))
+                     MAX_SWING, max_arm, None, progress=lambda line: print(line, flush=True), criterion=criterion)
     top = np.argsort(made.powers)[::-1][:5]
-    info = {"design": "d-optimal", "max_swing": MAX_SWING, "max_arm": None if math.isinf(max_arm) else max_arm,
+    info = {"design": criterion, "max_swing": MAX_SWING, "max_arm": None if math.isinf(max_arm) else max_arm,
             "peak": float(np.max(np.abs(made.u))), "swing": made.swing, "arm_range": made.arm_range,
             "d_efficiency": made.d_efficiency, "evaluations": made.evaluations,
             "expected_se_design": made.design_se, "expected_se_default": made.default_se,
@@ -199,13 +200,13 @@ def main():
     ap.add_argument("--json")
     ap.add_argument("--workers", type=int, default=1, help="processes (default 1)")
     ap.add_argument("--summarise", metavar="JSON", help="recompute the summary of a saved run (no fits)")
-    ap.add_argument("--design", choices=["none", "d-optimal"], default="none",
-                    help="log every rig under excite --design d-optimal's signal, designed once at the base values")
+    ap.add_argument("--design", choices=["none", *CRITERIA], default="none",
+                    help="log every rig under excite --design CRITERION's signal, designed once at the base values")
     ap.add_argument("--max-arm", type=float, default=None,
                     help="with --design: the arm travel the design may cause, rad (default: no limit)")
     args = ap.parse_args()
     if args.max_arm is not None and args.design == "none":
-        ap.error("--max-arm shapes the designed signal: give --design d-optimal")
+        ap.error("--max-arm shapes the designed signal: give --design")
     if args.max_arm is not None and not (args.max_arm > 0 and math.isfinite(args.max_arm)):
         ap.error(f"--max-arm must be a finite angle > 0 rad, got {args.max_arm!r}")
     if args.summarise:
@@ -218,9 +219,9 @@ def main():
         return
     start = time.perf_counter()
     info = None
-    if args.design == "d-optimal":
+    if args.design != "none":
         global DESIGNED
-        DESIGNED, design_info = design_excitation(math.inf if args.max_arm is None else args.max_arm)
+        DESIGNED, design_info = design_excitation(args.design, math.inf if args.max_arm is None else args.max_arm)
         info = {**EXCITATION, **design_info}
         print(json.dumps(info, default=float), flush=True)
     from multiprocessing import get_context

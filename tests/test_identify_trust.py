@@ -332,3 +332,24 @@ def test_the_fits_jit_leaves_nothing_in_the_working_folder(tmp_path, monkeypatch
     f = ca.Function("square", [x], [x * x], opts)
     assert float(f(3.0)) == 9.0
     assert list(tmp_path.iterdir()) == []
+
+
+def test_minimax_design_improves_every_parameters_expected_error():
+    """The minimax criterion protects every parameter: its design's expected standard errors
+    are each below the default multisine's (the criterion is the worst gain, a log ratio; the D
+    value only orders designs that improve every parameter)."""
+    from furutagen.identify.design import criterion_value, d_optimal
+
+    F = np.diag([4.0, 1.0])
+    assert criterion_value("d-optimal", F, {}, {}) == pytest.approx(math.log(4.0) / 2)
+    se0 = {"a": 1.0, "b": 1.0}
+    assert criterion_value("minimax", F, {"a": 0.5, "b": 1.1}, se0) == pytest.approx(math.log(1 / 1.1))
+    better = criterion_value("minimax", F, {"a": 0.5, "b": 0.8}, se0)
+    assert better == pytest.approx(math.log(1 / 0.8) + 1e-3 * math.log(4.0) / 2)
+    assert criterion_value("minimax", F, se0, se0) == 0.0            # the default scores 0
+    free = ["m1", "I1", "b0", "b1", "fc0"]
+    made = d_optimal(QUBE, free, 1.0, 5.0, 200.0, max_swing=0.5, evaluations=25, criterion="minimax")
+    assert made.criterion == "minimax"
+    ratios = [made.design_se[k] / made.default_se[k] for k in free]
+    assert max(ratios) < 1.0, ratios
+    assert np.max(np.abs(made.u)) <= 1.0 + 1e-12 and made.swing <= 0.5

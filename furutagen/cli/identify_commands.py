@@ -215,12 +215,13 @@ def identify(model, preset, params_file, sets, convention, data_file, free_text,
               help="Seed of the PRBS register.")
 @click.option("--max-swing", type=float, default=0.5, show_default=True,
               help="Largest pendulum swing from hanging the experiment may cause, rad.")
-@click.option("--design", type=click.Choice(["none", "d-optimal"]), default="none", show_default=True,
-              help="d-optimal: a multisine whose line powers maximise the Fisher information's "
-                   "determinant for --free (identify --plan's), within --amplitude and --max-swing; "
-                   "compared with the default multisine (--evaluations plan evaluations, 60: about a CPU-minute).")
+@click.option("--design", type=click.Choice(["none", "d-optimal", "minimax"]), default="none", show_default=True,
+              help="A multisine whose line powers maximise, for --free, the Fisher information's "
+                   "determinant (d-optimal) or the smallest gain in any parameter's expected standard "
+                   "error over the default multisine (minimax: no parameter is traded for another), "
+                   "within --amplitude and --max-swing (--evaluations plan evaluations, 60: seconds).")
 @click.option("--free", "free_text", metavar="NAME,NAME,...",
-              help="With --design d-optimal: the parameters the experiment is designed for.")
+              help="With --design: the parameters the experiment is designed for.")
 @click.option("--encoder-counts", type=int, default=None,
               help="With --design: counts per revolution, for the expected standard errors (default 2048).")
 @click.option("--max-arm", type=float, default=None,
@@ -258,8 +259,8 @@ def excite(model, preset, params_file, sets, kind, amplitude, duration, rate, se
                           budget.EXCITE_SAMPLES, "samples", "--rate or --duration", force)
     if design == "none" and (free_text is not None or encoder_counts is not None or max_arm is not None
                              or evaluations is not None):
-        raise InputError("--free, --encoder-counts, --max-arm and --evaluations shape what --design d-optimal "
-                         "designs: give --design")
+        raise InputError("--free, --encoder-counts, --max-arm and --evaluations shape what --design "
+                         "designs: give --design d-optimal or minimax")
     if max_arm is not None and not (max_arm > 0 and math.isfinite(max_arm)):
         raise InputError(f"--max-arm must be a finite angle > 0 rad, got {max_arm!r}")
     if encoder_counts is not None and not (16 <= encoder_counts <= 2 ** 30):
@@ -279,7 +280,7 @@ def excite(model, preset, params_file, sets, kind, amplitude, duration, rate, se
         with budget.forcing(force):
             made = d_optimal(plant, free, amplitude, duration, rate, max_swing,
                              math.inf if max_arm is None else max_arm, encoder_counts, progress,
-                             EVALUATIONS if evaluations is None else evaluations)
+                             EVALUATIONS if evaluations is None else evaluations, criterion=design)
         t, u = made.t, made.u
     else:
         t, u = signal(kind, amplitude, duration, rate, seed)
@@ -298,7 +299,7 @@ def _design_lines(made, free, plant) -> list[str]:
     from furutagen.model.params import UNITS
 
     order = np.argsort(made.powers)[::-1][:5]                    # the five strongest lines
-    lines = [f"d-optimal multisine for {', '.join(free)}: {len(made.frequencies)} lines "
+    lines = [f"{made.criterion} multisine for {', '.join(free)}: {len(made.frequencies)} lines "
              f"({made.frequencies[0]:.1f} to {made.frequencies[-1]:.1f} Hz), the strongest "
              + ", ".join(f"{made.frequencies[i]:.1f} Hz ({100 * made.powers[i]:.0f} %)" for i in order)
              + f"; peak {np.max(np.abs(made.u)):.3g} {plant.input_unit}, swing {made.swing:.3g} rad, "

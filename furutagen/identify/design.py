@@ -1,5 +1,5 @@
-"""D-optimal excitation (``excite --design d-optimal``): a multisine whose spectrum maximises the
-information a log carries about a chosen free set, within the input, swing and arm limits.
+"""Designed excitation (``excite --design d-optimal|minimax``): a multisine whose spectrum maximises
+the information a log carries about a chosen free set, within the input, swing and arm limits.
 
 The criterion is D-optimality (Kiefer & Wolfowitz; for inputs, Goodwin & Payne, *Dynamic System
 Identification*, 1977, ch. 6): maximise ``log det F`` of the free parameters' Fisher information —
@@ -22,6 +22,15 @@ result is never worse than the default on this criterion; the D-efficiency
 ``(det F_design / det F_default)^(1/p)`` is reported (the factor by which the default experiment
 would have to be longer to carry the same information volume), with each parameter's expected
 standard error under both.
+
+D-optimality shrinks the ellipsoid's volume, not each of its axes: on qube2 (m1, I1, b0, b1, fc0
+free) its design cuts m1's, b0's and fc0's expected errors by half or more but raises b1's by
+1.6x, and on synthetic rigs the true errors of I1 and b1 grew by a third. The ``minimax``
+criterion protects every parameter instead: it maximises the *smallest* gain,
+``min_k log(se_default_k / se_k)`` (each parameter's expected standard error against the default
+multisine's, on the same search), with a small share of the D value only to order designs that
+already improve every parameter. The default scores 0 on it, so the result improves every
+parameter's expected error or is the default itself.
 """
 from __future__ import annotations
 
@@ -56,6 +65,7 @@ class Design:
     default_scale: float       # the factor the default multisine was scaled by to keep the limits
     default_arm_range: float   # the default's arm travel, rad
     evaluations: int           # exact information evaluations made by the search
+    criterion: str = "d-optimal"   # what the search maximised (`CRITERIA`)
 
 
 def _free_run(plant, t, u):
@@ -128,15 +138,37 @@ def _into_limits(plant, t, shape, amplitude, max_swing, max_arm):
     return (lo * base, *_excursions(plant, t, lo * base), lo)
 
 
+#: The design criteria (``excite --design``): what the search maximises, from the plan's relative
+#: Fisher matrix ``F`` (p, p) and expected standard errors ``se`` against the default's ``se0``.
+CRITERIA = ("d-optimal", "minimax")
+
+
+def criterion_value(criterion, F, se, se0) -> float:
+    """``d-optimal``: ``log det F / p``. ``minimax``: the smallest ``log(se0_k / se_k)`` over the
+    free parameters (the worst parameter's gain); where it is positive, plus 1e-3 of the D value
+    to break ties (so no signal that loses a parameter outranks the default, whose gain is 0)."""
+    sign, logdet = np.linalg.slogdet(F)
+    d_value = logdet / F.shape[0] if sign > 0 else -math.inf
+    if criterion == "d-optimal":
+        return d_value
+    if criterion == "minimax":
+        gains = [math.log(se0[k] / se[k]) if se[k] > 0 and se0[k] > 0 else -math.inf for k in se]
+        worst = min(gains)
+        return worst + 1e-3 * d_value if worst > 0 and math.isfinite(d_value) else worst
+    raise ValueError(f"unknown design criterion {criterion!r}")
+
+
 def d_optimal(plant, free, amplitude, duration, rate, max_swing, max_arm=math.inf, encoder_counts=None,
-              progress=None, evaluations: int = EVALUATIONS) -> Design:
-    """The D-optimal multisine for ``free`` (see the module docstring)."""
+              progress=None, evaluations: int = EVALUATIONS, criterion: str = "d-optimal") -> Design:
+    """The multisine for ``free`` that maximises ``criterion`` (see the module docstring)."""
     from scipy.optimize import minimize
 
     from furutagen.identify.excite import MULTISINE_STEP, multisine_band, signal
 
+    if criterion not in CRITERIA:
+        raise InputError(f"unknown --design {criterion!r}; one of {', '.join(CRITERIA)}")
     if not free:
-        raise InputError("--design d-optimal needs --free NAME,...: the parameters to design for")
+        raise InputError(f"--design {criterion} needs --free NAME,...: the parameters to design for")
     if duration < 1.0 / MULTISINE_STEP:
         raise InputError(f"--duration {duration:g} s is shorter than one period of the lowest line "
                          f"({1 / MULTISINE_STEP:g} s)")
@@ -151,10 +183,12 @@ def d_optimal(plant, free, amplitude, duration, rate, max_swing, max_arm=math.in
             shape = schroeder(t, freqs, spectrum(c, freqs))
             u, swing, arm, scale = _into_limits(plant, t, shape, amplitude, max_swing, max_arm)
             F, se = _information(plant, free, t, u, encoder_counts)
+            se0 = se if not seen else seen[tuple(np.zeros(KNOTS))][7]     # the first is the default
+            value = criterion_value(criterion, F, se, se0)
             sign, logdet = np.linalg.slogdet(F)
-            seen[key] = (logdet / p if sign > 0 else -math.inf, u, swing, arm, scale, F, se)
+            seen[key] = (value, u, swing, arm, scale, F, se, se0, logdet / p if sign > 0 else -math.inf)
             if progress:
-                progress(f"  evaluation {len(seen)}/{evaluations}: log det F / p = {seen[key][0]:.5g}")
+                progress(f"  evaluation {len(seen)}/{evaluations}: {criterion} criterion = {value:.5g}")
         return seen[key]
 
     start = np.zeros(KNOTS)
@@ -163,7 +197,7 @@ def d_optimal(plant, free, amplitude, duration, rate, max_swing, max_arm=math.in
     minimize(lambda c: -evaluate(c)[0], start, method="Nelder-Mead",
              options={"maxfev": evaluations, "initial_simplex": simplex, "xatol": 1e-2, "fatol": 1e-4})
     best_key = max(seen, key=lambda k: seen[k][0])
-    crit, u, swing, arm, _, F, se = seen[best_key]
-    eff = math.exp(crit - default[0]) if math.isfinite(crit) and math.isfinite(default[0]) else float("nan")
+    _, u, swing, arm, _, F, se, _, d_value = seen[best_key]
+    eff = math.exp(d_value - default[8]) if math.isfinite(d_value) and math.isfinite(default[8]) else float("nan")
     return Design(t, u, freqs.tolist(), spectrum(np.array(best_key), freqs).tolist(), swing, arm, eff, se,
-                  default[6], default[4], default[3], len(seen))
+                  default[6], default[4], default[3], len(seen), criterion)
