@@ -58,7 +58,7 @@ def excitation():
     return signal(EXCITATION["kind"], EXCITATION["amplitude"], EXCITATION["duration"], EXCITATION["rate"])
 
 
-def design_excitation(criterion, max_arm):
+def design_excitation(criterion, max_arm, ranges=None):
     """`excite --design CRITERION` for FREE at qube2's base values, the default's peak, length, rate
     and swing limit; returns the signal and a description for the results."""
     from furutagen.identify.design import d_optimal
@@ -66,9 +66,10 @@ def design_excitation(criterion, max_arm):
     base = preset_plant("qube2")
     w0 = time.perf_counter()
     made = d_optimal(base, list(FREE), EXCITATION["amplitude"], EXCITATION["duration"], EXCITATION["rate"],
-                     MAX_SWING, max_arm, None, progress=lambda line: print(line, flush=True), criterion=criterion)
+                     MAX_SWING, max_arm, None, progress=lambda line: print(line, flush=True), criterion=criterion,
+                     ranges=ranges)
     top = np.argsort(made.powers)[::-1][:5]
-    info = {"design": criterion, "max_swing": MAX_SWING, "max_arm": None if math.isinf(max_arm) else max_arm,
+    info = {"design": criterion, "design_ranges": ranges, "design_scenarios": made.scenarios, "max_swing": MAX_SWING, "max_arm": None if math.isinf(max_arm) else max_arm,
             "peak": float(np.max(np.abs(made.u))), "swing": made.swing, "arm_range": made.arm_range,
             "d_efficiency": made.d_efficiency, "evaluations": made.evaluations,
             "expected_se_design": made.design_se, "expected_se_default": made.default_se,
@@ -202,6 +203,8 @@ def main():
     ap.add_argument("--summarise", metavar="JSON", help="recompute the summary of a saved run (no fits)")
     ap.add_argument("--design", choices=["none", *CRITERIA], default="none",
                     help="log every rig under excite --design CRITERION's signal, designed once at the base values")
+    ap.add_argument("--design-range", action="append", default=[], metavar="NAME=LOW:HIGH",
+                    help="with --design: judge the design on the corners of this range too (excite --design-range)")
     ap.add_argument("--max-arm", type=float, default=None,
                     help="with --design: the arm travel the design may cause, rad (default: no limit)")
     args = ap.parse_args()
@@ -221,7 +224,10 @@ def main():
     info = None
     if args.design != "none":
         global DESIGNED
-        DESIGNED, design_info = design_excitation(args.design, math.inf if args.max_arm is None else args.max_arm)
+        from furutagen.identify.design import parse_ranges
+
+        DESIGNED, design_info = design_excitation(args.design, math.inf if args.max_arm is None else args.max_arm,
+                                                  parse_ranges(args.design_range, preset_plant("qube2")))
         info = {**EXCITATION, **design_info}
         print(json.dumps(info, default=float), flush=True)
     from multiprocessing import get_context

@@ -1,7 +1,8 @@
 """Compare the coverage benchmark's runs under the default and the designed excitations, rig by rig.
 
 Reads the committed runs of ``bench/identify_coverage.py`` (the same seed draws the same rigs, so
-rig k of each run is the same plant) and writes the comparisons docs/commands/identify.md quotes:
+rig k of each run of a seed is the same plant; each designed run is compared with the default
+excitation's run of its seed, `DESIGNS`) and writes the comparisons docs/commands/identify.md quotes:
 
     python bench/identify_design_compare.py --json bench/identify_design_compare.json
 
@@ -25,7 +26,11 @@ import numpy as np
 
 HERE = Path(__file__).resolve().parent
 DEFAULT = "identify_coverage.json"
-DESIGNS = {"d_optimal": "identify_coverage_design.json", "d_optimal_arm2.5": "identify_coverage_design_arm2.5.json"}
+#: key -> (the default excitation's run, the designed run over the same seed's rigs)
+DESIGNS = {"d_optimal": (DEFAULT, "identify_coverage_design.json"),
+           "d_optimal_arm2.5": (DEFAULT, "identify_coverage_design_arm2.5.json"),
+           "d_optimal_seed4": ("identify_coverage_seed4_400.json", "identify_coverage_design_seed4_400.json"),
+           "minimax_seed4": ("identify_coverage_seed4_400.json", "identify_coverage_minimax_seed4_400.json")}
 
 
 def _errors(run: dict, free: list) -> np.ndarray:
@@ -74,12 +79,15 @@ def main(argv=None):
     free = default["summary"]["free"]
     out = {"script": "bench/identify_design_compare.py",
            "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
-           "inputs": {"default": DEFAULT, **DESIGNS}, "free": free, "default": summary(default, free)}
-    for key, name in DESIGNS.items():
+           "inputs": {"default": DEFAULT, **{k: list(v) for k, v in DESIGNS.items()}}, "free": free,
+           "default": summary(default, free)}
+    for key, (base_name, name) in DESIGNS.items():
+        base = json.loads((HERE / base_name).read_text())
         design = json.loads((HERE / name).read_text())
-        if design["summary"]["free"] != free or len(design["rigs"]) != len(default["rigs"]):
-            raise SystemExit(f"{name} is not a run over {DEFAULT}'s rigs and parameters")
-        out[key] = compare(default, design, free)
+        if design["summary"]["free"] != free or base["summary"]["free"] != free \
+                or len(design["rigs"]) != len(base["rigs"]):
+            raise SystemExit(f"{name} is not a run over {base_name}'s rigs and parameters")
+        out[key] = compare(base, design, free)
     text = json.dumps(out, indent=1) + "\n"
     if args.json:
         Path(args.json).write_text(text)

@@ -47,6 +47,8 @@ KNOTS = 5
 EVALUATIONS = 60
 #: Bisection steps on the scale when a limit binds (a relative resolution of 2^-12).
 SCALE_STEPS = 12
+#: Parameters a design may be made robust over (``--design-range``; 2^3 corners, 9 plants).
+MAX_RANGES = 3
 
 
 @dataclass
@@ -66,6 +68,9 @@ class Design:
     default_arm_range: float   # the default's arm travel, rad
     evaluations: int           # exact information evaluations made by the search
     criterion: str = "d-optimal"   # what the search maximised (`CRITERIA`)
+    # the plants it was judged on (`scenarios`): each one's range values and expected standard
+    # errors designed / default (the base plant first; design_se and default_se are its)
+    scenarios: list = None
 
 
 def _free_run(plant, t, u):
@@ -158,9 +163,53 @@ def criterion_value(criterion, F, se, se0) -> float:
     raise ValueError(f"unknown design criterion {criterion!r}")
 
 
+def parse_ranges(items, plant) -> dict:
+    """``NAME=LOW:HIGH`` texts (``--design-range``) as {name: (low, high)}: model parameters of
+    ``plant``, each at most once, finite, ``0 <= LOW < HIGH``; every corner a valid plant."""
+    from furutagen.model.params import PARAM_NAMES
+
+    ranges = {}
+    for item in items:
+        name, sep, span = item.partition("=")
+        name = name.strip()
+        low, colon, high = span.partition(":")
+        if not (sep and colon):
+            raise InputError(f"--design-range {item!r}: expected NAME=LOW:HIGH, e.g. fc0=1e-4:6e-4")
+        if name not in PARAM_NAMES:
+            raise InputError(f"--design-range: unknown parameter {name!r}")
+        if name in ranges:
+            raise InputError(f"--design-range: {name} given twice")
+        try:
+            lo, hi = float(low), float(high)
+        except ValueError:
+            raise InputError(f"--design-range {item!r}: LOW and HIGH must be numbers") from None
+        if not (math.isfinite(lo) and math.isfinite(hi) and 0 <= lo < hi):
+            raise InputError(f"--design-range {item!r}: needs finite 0 <= LOW < HIGH")
+        ranges[name] = (lo, hi)
+    scenarios(plant, ranges)               # every corner a valid plant (the parameter checks)
+    return ranges
+
+
+def scenarios(plant, ranges: dict | None) -> list:
+    """The plants a design is judged on: ``plant`` itself, then every corner of the box
+    ``ranges`` (name -> (low, high)) with the other parameters at their base values."""
+    from itertools import product
+
+    if not ranges:
+        return [plant]
+    if len(ranges) > MAX_RANGES:
+        raise InputError(f"--design-range: at most {MAX_RANGES} parameters (2^{MAX_RANGES} corners), "
+                         f"got {len(ranges)}")
+    names = list(ranges)
+    corners = [dict(zip(names, values)) for values in product(*(ranges[n] for n in names))]
+    return [plant] + [plant.with_params(plant.params.replace(**c)) for c in corners]
+
+
 def d_optimal(plant, free, amplitude, duration, rate, max_swing, max_arm=math.inf, encoder_counts=None,
-              progress=None, evaluations: int = EVALUATIONS, criterion: str = "d-optimal") -> Design:
-    """The multisine for ``free`` that maximises ``criterion`` (see the module docstring)."""
+              progress=None, evaluations: int = EVALUATIONS, criterion: str = "d-optimal",
+              ranges: dict | None = None) -> Design:
+    """The multisine for ``free`` that maximises ``criterion`` (see the module docstring) on the
+    worst of the plants `scenarios` gives (``ranges``: a maximin design over a parameter box)."""
     from scipy.optimize import minimize
 
     from furutagen.identify.excite import MULTISINE_STEP, multisine_band, signal
@@ -172,21 +221,23 @@ def d_optimal(plant, free, amplitude, duration, rate, max_swing, max_arm=math.in
     if duration < 1.0 / MULTISINE_STEP:
         raise InputError(f"--duration {duration:g} s is shorter than one period of the lowest line "
                          f"({1 / MULTISINE_STEP:g} s)")
+    plants = scenarios(plant, ranges)
     t, _ = signal("multisine", amplitude, duration, rate)
     freqs = multisine_band(rate)
-    p = len(free)
-    seen = {}
+    seen, default_info = {}, []
 
     def evaluate(c):
         key = tuple(np.round(c, 12))
         if key not in seen:
             shape = schroeder(t, freqs, spectrum(c, freqs))
+            # the limits on the base plant (the user's model; the check before writing uses it too)
             u, swing, arm, scale = _into_limits(plant, t, shape, amplitude, max_swing, max_arm)
-            F, se = _information(plant, free, t, u, encoder_counts)
-            se0 = se if not seen else seen[tuple(np.zeros(KNOTS))][7]     # the first is the default
-            value = criterion_value(criterion, F, se, se0)
-            sign, logdet = np.linalg.slogdet(F)
-            seen[key] = (value, u, swing, arm, scale, F, se, se0, logdet / p if sign > 0 else -math.inf)
+            info = [_information(pl, free, t, u, encoder_counts) for pl in plants]
+            if not default_info:                                # the first is the default multisine
+                default_info.extend(info)
+            value = min(criterion_value(criterion, F, se, se0)
+                        for (F, se), (_, se0) in zip(info, default_info))
+            seen[key] = (value, u, swing, arm, scale, info)
             if progress:
                 progress(f"  evaluation {len(seen)}/{evaluations}: {criterion} criterion = {value:.5g}")
         return seen[key]
@@ -197,7 +248,12 @@ def d_optimal(plant, free, amplitude, duration, rate, max_swing, max_arm=math.in
     minimize(lambda c: -evaluate(c)[0], start, method="Nelder-Mead",
              options={"maxfev": evaluations, "initial_simplex": simplex, "xatol": 1e-2, "fatol": 1e-4})
     best_key = max(seen, key=lambda k: seen[k][0])
-    _, u, swing, arm, _, F, se, _, d_value = seen[best_key]
-    eff = math.exp(d_value - default[8]) if math.isfinite(d_value) and math.isfinite(default[8]) else float("nan")
+    _, u, swing, arm, _, info = seen[best_key]
+    (F, se), (F0, se0) = info[0], default_info[0]
+    d_value, d0 = criterion_value("d-optimal", F, se, se0), criterion_value("d-optimal", F0, se0, se0)
+    eff = math.exp(d_value - d0) if math.isfinite(d_value) and math.isfinite(d0) else float("nan")
+    judged = [{"values": {n: float(getattr(pl.params, n)) for n in (ranges or {})},
+               "se_ratio": {k: info[i][1][k] / default_info[i][1][k] if default_info[i][1][k] else math.nan
+                            for k in free}} for i, pl in enumerate(plants)]
     return Design(t, u, freqs.tolist(), spectrum(np.array(best_key), freqs).tolist(), swing, arm, eff, se,
-                  default[6], default[4], default[3], len(seen), criterion)
+                  se0, default[4], default[3], len(seen), criterion, judged)
