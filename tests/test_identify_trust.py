@@ -353,3 +353,22 @@ def test_minimax_design_improves_every_parameters_expected_error():
     ratios = [made.design_se[k] / made.default_se[k] for k in free]
     assert max(ratios) < 1.0, ratios
     assert np.max(np.abs(made.u)) <= 1.0 + 1e-12 and made.swing <= 0.5
+
+
+def test_a_design_judged_over_a_range_improves_every_parameter_on_every_corner():
+    """--design-range: the minimax design is judged on the model and each corner of the box (the
+    worst plant counts), so every expected error shrinks on each of them; ranges are validated."""
+    from conftest import one_error
+
+    from furutagen.identify.design import d_optimal, parse_ranges
+
+    free = ["m1", "b0", "fc0"]
+    ranges = parse_ranges(["fc0=1e-4:6e-4"], QUBE)
+    made = d_optimal(QUBE, free, 1.0, 5.0, 200.0, max_swing=0.5, evaluations=20, criterion="minimax", ranges=ranges)
+    assert [sc["values"] for sc in made.scenarios] == [{"fc0": 0.0}, {"fc0": 1e-4}, {"fc0": 6e-4}]
+    assert max(sc["se_ratio"][k] for sc in made.scenarios for k in free) < 1.0, made.scenarios
+    assert made.scenarios[0]["se_ratio"] == {k: made.design_se[k] / made.default_se[k] for k in free}
+    base = ["excite", "--preset", "qube2", "--amplitude", "1", "--design", "minimax", "--free", "m1"]
+    for bad, said in (("fc0=1e-4", "NAME=LOW:HIGH"), ("nope=1:2", "nope"), ("fc0=2:1", "LOW < HIGH"),
+                      ("m1=0:1", "m1")):
+        one_error(CliRunner().invoke(main, [*base, "--design-range", bad, "--out", "never.csv"]), 2, said)

@@ -227,6 +227,10 @@ def identify(model, preset, params_file, sets, convention, data_file, free_text,
 @click.option("--max-arm", type=float, default=None,
               help="With --design: the largest arm travel (max - min of theta0) the design may cause, rad "
                    "(default: no limit; the signal is scaled down to keep it).")
+@click.option("--design-range", "design_ranges", multiple=True, metavar="NAME=LOW:HIGH",
+              help="With --design: judge the design also on the plants at the corners of this range "
+                   "(repeatable, up to 3 parameters; the worst plant counts): for a parameter whose base "
+                   "value says little, such as a Coulomb friction of 0, e.g. fc0=1e-4:6e-4.")
 @click.option("--evaluations", type=click.IntRange(7, 1000), default=None,
               help="With --design: evaluations of the Fisher information the search may make (default 60; "
                    "fewer are quicker and may find less).")
@@ -237,7 +241,7 @@ def identify(model, preset, params_file, sets, convention, data_file, free_text,
 @handle_errors
 @rig_profile_option
 def excite(model, preset, params_file, sets, kind, amplitude, duration, rate, seed, max_swing, design,
-           free_text, encoder_counts, max_arm, evaluations, out, quiet, u_max, force):
+           free_text, encoder_counts, max_arm, design_ranges, evaluations, out, quiet, u_max, force):
     """Write an identification input signal.
 
     For an identification experiment: within the plant's limits, checked by simulation to keep the pendulum near hanging; ready for
@@ -258,9 +262,9 @@ def excite(model, preset, params_file, sets, kind, amplitude, duration, rate, se
         budget.check_work(f"excite --duration {duration:g} --rate {rate:g} ({n} samples, each simulated)", n,
                           budget.EXCITE_SAMPLES, "samples", "--rate or --duration", force)
     if design == "none" and (free_text is not None or encoder_counts is not None or max_arm is not None
-                             or evaluations is not None):
-        raise InputError("--free, --encoder-counts, --max-arm and --evaluations shape what --design "
-                         "designs: give --design d-optimal or minimax")
+                             or evaluations is not None or design_ranges):
+        raise InputError("--free, --encoder-counts, --max-arm, --design-range and --evaluations shape what "
+                         "--design designs: give --design d-optimal or minimax")
     if max_arm is not None and not (max_arm > 0 and math.isfinite(max_arm)):
         raise InputError(f"--max-arm must be a finite angle > 0 rad, got {max_arm!r}")
     if encoder_counts is not None and not (16 <= encoder_counts <= 2 ** 30):
@@ -270,17 +274,19 @@ def excite(model, preset, params_file, sets, kind, amplitude, duration, rate, se
             raise InputError(f"--design {design} designs a multisine; --kind {kind} is not designed")
         if free_text is None:
             raise InputError(f"--design {design} needs --free NAME,...: the parameters to design for")
-        from furutagen.identify.design import EVALUATIONS, d_optimal
+        from furutagen.identify.design import EVALUATIONS, d_optimal, parse_ranges
         from furutagen.identify.fit import parse_free
 
         free = parse_free(free_text, plant)
+        ranges = parse_ranges(design_ranges, plant)
         signal(kind, amplitude, duration, rate, seed)         # its ranges, before the design's work
         check_amplitude(plant, amplitude)                     # before the design's minute
         progress = None if quiet else (lambda line: click.echo(line, err=True))
         with budget.forcing(force):
             made = d_optimal(plant, free, amplitude, duration, rate, max_swing,
                              math.inf if max_arm is None else max_arm, encoder_counts, progress,
-                             EVALUATIONS if evaluations is None else evaluations, criterion=design)
+                             EVALUATIONS if evaluations is None else evaluations, criterion=design,
+                             ranges=ranges)
         t, u = made.t, made.u
     else:
         t, u = signal(kind, amplitude, duration, rate, seed)
@@ -312,6 +318,13 @@ def _design_lines(made, free, plant) -> list[str]:
     for k in free:
         a, b = made.design_se[k], made.default_se[k]
         lines.append(f"    {k:<6} {a:.3g} vs {b:.3g} {UNITS[k]} ({a / b:.2f}x)" if b else f"    {k:<6} {a:.3g} vs {b:.3g}")
+    if len(made.scenarios) > 1:
+        lines.append(f"  judged on {len(made.scenarios)} plants (the model and the --design-range corners); "
+                     "the largest designed / default ratio of each expected error over them:")
+        for k in free:
+            worst = max(made.scenarios, key=lambda sc: sc["se_ratio"][k])
+            at = ", ".join(f"{n} = {v:.3g}" for n, v in worst["values"].items())
+            lines.append(f"    {k:<6} {worst['se_ratio'][k]:.2f}x (at {at})")
     return lines
 
 
