@@ -11,14 +11,16 @@ B - 1 dof) and for the two alternatives it was chosen against (the white-noise G
 covariance, Newey-West), each with a Wilson 95 % interval of the share; convergence and wall
 time; the median true relative error.
 
-With ``--design d-optimal`` every rig is logged under `excite --design d-optimal`'s signal instead,
+With ``--design d-optimal`` (or ``minimax``, optionally with ``--design-range NAME=LOW:HIGH``) every
+rig is logged under `excite --design ...`'s signal instead,
 designed once for the free set at the preset's base values (as a user would: the design comes
 before the rig is known) with the default's peak, length and rate, its swing limit (excite's
 default ``--max-swing`` 0.5 rad) and optionally ``--max-arm``; the rigs themselves (a seed's
 draws) are the same as without it, so two runs of one seed compare the excitations.
 
     nice python bench/identify_coverage.py [--rigs 100] [--seed 1] [--json bench/identify_coverage.json]
-                                           [--design d-optimal [--max-arm RAD]]
+                                           [--design d-optimal|minimax [--max-arm RAD]
+                                            [--design-range NAME=LOW:HIGH]]
 """
 from __future__ import annotations
 
