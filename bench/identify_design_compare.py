@@ -31,7 +31,9 @@ DESIGNS = {"d_optimal": (DEFAULT, "identify_coverage_design.json"),
            "d_optimal_arm2.5": (DEFAULT, "identify_coverage_design_arm2.5.json"),
            "d_optimal_seed4": ("identify_coverage_seed4_400.json", "identify_coverage_design_seed4_400.json"),
            "minimax_seed4": ("identify_coverage_seed4_400.json", "identify_coverage_minimax_seed4_400.json"),
-           "minimax_fc0_seed4": ("identify_coverage_seed4_400.json", "identify_coverage_minimax_fc0_seed4_400.json")}
+           "minimax_fc0_seed4": ("identify_coverage_seed4_400.json", "identify_coverage_minimax_fc0_seed4_400.json"),
+           "d_optimal_seed3": ("identify_coverage_seed3.json", "identify_coverage_design_seed3.json"),
+           "minimax_fc0_seed3": ("identify_coverage_seed3.json", "identify_coverage_minimax_fc0_seed3.json")}
 
 
 def _errors(run: dict, free: list) -> np.ndarray:
