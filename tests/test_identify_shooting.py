@@ -22,7 +22,7 @@ def _problem(plant, n=121, node_every=25, free=("I1", "b1", "km")):
     nodes = list(range(0, n - 1, node_every)) + [n - 1]                   # a short last segment
     idx = [-1 if k == DELAY else PARAM_NAMES.index(k) for k in free]        # -1: the input delay
     scale = np.array([DELAY_SCALE if k == DELAY else getattr(plant.params, k) or 1e-4 for k in free])
-    return shooting.Problem(shooting.library(plant), plant.params.vector(), idx, scale, t, theta, u, nodes,
+    return shooting.Problem(shooting.library(plant, t), plant.params.vector(), idx, scale, t, theta, u, nodes,
                             1e-3), len(nodes), rng
 
 
@@ -84,8 +84,9 @@ def test_step_library_is_built_once_and_keyed_by_its_source(tmp_path, monkeypatc
         return run(cmd, **kw)
 
     monkeypatch.setattr(shooting, "run_child", counting)
-    first = shooting.library(PLANT)
-    again = shooting.library(PLANT.with_params(PLANT.params.replace(I1=1e-3)))   # same structure
+    t = np.arange(0.0, 0.01, 1e-3)
+    first = shooting.library(PLANT, t)
+    again = shooting.library(PLANT.with_params(PLANT.params.replace(I1=1e-3)), t)   # same structure
     assert len(calls) == 1 and first is again
     assert len(list(tmp_path.glob("*/libfuruta_shoot.so"))) == 1
     # the key is the source, which holds the model's graph: another model is another library
@@ -118,3 +119,32 @@ def test_savgol_is_scipys_without_importing_it():
         for deriv in (1, 2):
             ours, theirs = savgol(y, n, 3, deriv, 1e-3), savgol_filter(y, n, 3, deriv=deriv, delta=1e-3)
             assert np.max(np.abs(ours - theirs)) < 1e-12 * np.max(np.abs(theirs)), (n, deriv)
+
+
+@pytest.mark.needs_cc
+@pytest.mark.parametrize("rate, steps", [(1000.0, 2), (500.0, 4), (250.0, 8)])
+def test_a_coarser_log_gets_more_rk4_steps_and_both_paths_take_the_same(rate, steps):
+    """Steps of at most MAX_STEP whatever the log's rate (two 1 ms steps at 500 Hz biased b0 and
+    fc0 by several standard errors); the compiled step (Gauss-Newton) and the CasADi graph
+    (IPOPT) integrate one interval identically, and differ from the 2-step integration there."""
+    import casadi as ca
+
+    from furutagen.identify.fit import _rk4_step
+
+    t = np.arange(0.0, 0.2, 1.0 / rate)
+    assert shooting.substeps_for(t) == steps
+    assert shooting.substeps_for(np.r_[t, t[-1] + 2.6 / rate]) == max(2, math.ceil(2.6 / rate / shooting.MAX_STEP))
+    plant = PLANT.with_params(PLANT.params.replace(fc0=4e-4))
+    n = len(t)
+    u = np.full(n, 1.5)
+    theta = np.column_stack([np.zeros(n), np.full(n, math.pi)])
+    prob = shooting.Problem(shooting.library(plant, t), plant.params.vector(), [], np.zeros(0), t, theta, u,
+                            [0, 1], 1.0)
+    x0 = np.array([0.1, math.pi - 0.2, 3.0, -2.0])
+    _, _, xs, _ = prob.evaluate(np.zeros(0), np.vstack([x0, x0]), sensitivities=False)
+    h = 1.0 / rate
+    graph = np.array(_rk4_step(plant, t, jit=False)(x0, 1.5, 0.0, plant.params.vector(), h, 0.0)).ravel()
+    assert np.allclose(xs[0, 0], graph, rtol=0, atol=1e-13)
+    x, uu, up, p, hh, d, xn = shooting.rk4_step_graph(plant, 2)
+    two = np.array(ca.Function("two", [x, uu, up, p, hh, d], [xn])(x0, 1.5, 0.0, plant.params.vector(), h, 0.0)).ravel()
+    assert (np.max(np.abs(two - graph)) > 1e-12) == (steps > 2)

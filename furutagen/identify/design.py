@@ -75,10 +75,10 @@ class Design:
 
 def _free_run(plant, t, u):
     """Angles (n, 2) of the plant from hanging at rest under the held samples ``u``: the fit's RK4
-    step (2 substeps per sample) run as one shooting segment."""
+    steps (`shooting.substeps_for` the signal's rate) run as one shooting segment."""
     from furutagen.identify import shooting
 
-    prob = shooting.Problem(shooting.library(plant), plant.params.vector(), [], np.zeros(0), t,
+    prob = shooting.Problem(shooting.library(plant, t), plant.params.vector(), [], np.zeros(0), t,
                             np.zeros((t.size, 2)), u, [0, t.size - 1], 1.0)
     X = np.array([[0.0, math.pi, 0.0, 0.0], [0.0, math.pi, 0.0, 0.0]])
     _, _, xs, _ = prob.evaluate(np.zeros(0), X, sensitivities=False)

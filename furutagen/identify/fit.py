@@ -140,12 +140,12 @@ def _jit_folder() -> str:
 _JIT_FOLDER = None
 
 
-def _rk4_step(plant, jit: bool = True):
+def _rk4_step(plant, t, jit: bool = True):
     import casadi as ca
 
-    from furutagen.identify.shooting import rk4_step_graph
+    from furutagen.identify.shooting import rk4_step_graph, substeps_for
 
-    x, u, up, p, h, d, xn = rk4_step_graph(plant)
+    x, u, up, p, h, d, xn = rk4_step_graph(plant, substeps_for(t))
     out = [xn]
     if jit and _jit_options():
         try:
@@ -396,7 +396,7 @@ def _solve_gauss_newton(plant, log, free, idx, scale, nodes, sigma, lb_z, ub_z, 
     are what the covariance needs (as IPOPT's path gets them from ``A``)."""
     from furutagen.identify import shooting
 
-    problem = shooting.Problem(shooting.library(plant), plant.params.vector(), idx, scale, log.t, log.theta,
+    problem = shooting.Problem(shooting.library(plant, log.t), plant.params.vector(), idx, scale, log.t, log.theta,
                                log.u, nodes, sigma)
     nf = len(free)
 
@@ -448,7 +448,7 @@ def _solve_ipopt(plant, log, free, idx, scale, nodes, sigma, lb_z, ub_z, X0, max
     import casadi as ca
 
     base = plant.params
-    step = _rk4_step(plant, jit)
+    step = _rk4_step(plant, log.t, jit)
     h = np.diff(log.t)
     N = len(nodes) - 1
     z = ca.MX.sym("z", len(free))

@@ -122,7 +122,7 @@ def start_cost(plant, log, free, scale, candidates):
     nodes = list(range(0, len(log.t) - 1, 50)) + [len(log.t) - 1]
     vel = _velocity_guess(log.t, log.theta)
     X0 = np.hstack([log.theta[nodes], vel[nodes]])
-    prob = shooting.Problem(shooting.library(plant), plant.params.vector(), idx, scale, log.t, log.theta,
+    prob = shooting.Problem(shooting.library(plant, log.t), plant.params.vector(), idx, scale, log.t, log.theta,
                             log.u, nodes, 1.0)
     out = []
     for z in candidates:

@@ -100,7 +100,7 @@ def plan(plant, log, free, encoder_counts: int | None, node_every: int = 50, fit
     nd = 1 if fit_delay else 0
     # the delay's sensitivity is taken at a tenth of a sample (at 0 the split step is degenerate)
     d0 = 0.1 * float(np.min(np.diff(log.t)))
-    prob = shooting.Problem(shooting.library(plant), plant.params.vector(), idx + [-1] * nd,
+    prob = shooting.Problem(shooting.library(plant, log.t), plant.params.vector(), idx + [-1] * nd,
                             np.concatenate([scale, [DELAY_SCALE] * nd]), log.t, log.theta, log.u, nodes, sigma)
     _, gaps, _, S = prob.evaluate(np.concatenate([np.ones(len(free)), [d0 / DELAY_SCALE] * nd]), X)
     _, K, _, M = prob.condense(gaps, S)

@@ -19,6 +19,7 @@ cache and loaded with ctypes.
 from __future__ import annotations
 
 import ctypes
+import math
 import time
 from dataclasses import dataclass
 from functools import lru_cache
@@ -58,6 +59,18 @@ def compiler() -> str | None:
 #: them by several of their standard errors (measured against continuous-time logs; 2 steps
 #: cut the error 32-fold).
 SUBSTEPS = 2
+#: s: the longest RK4 step after the delay's (SUBSTEPS at 1 kHz). A coarser log gets more steps
+#: per sample (`substeps_for`): at 500 Hz two steps of 1 ms put b0 and fc0 2-4 of their standard
+#: errors off on simulated-rig logs (the arm friction's tanh at each reversal), four steps of
+#: 0.5 ms brought them within 2, and eight gave the same estimates as four.
+MAX_STEP = 0.5e-3
+
+
+def substeps_for(t) -> int:
+    """RK4 steps per sample interval of a log sampled at times ``t``: `SUBSTEPS`, more when its
+    longest interval would make a step longer than `MAX_STEP`."""
+    h = float(np.max(np.diff(np.asarray(t, dtype=float)))) if len(t) > 1 else 0.0
+    return max(SUBSTEPS, math.ceil(h / MAX_STEP - 1e-9))
 
 
 def _rk4(f, x, u, h):
@@ -73,7 +86,8 @@ def rk4_step_graph(plant, substeps: int | None = None):
     the state after ``h``. The input is held (zero-order hold) and reaches the plant ``d`` late
     (``0 <= d <= h``): one RK4 step of length ``d`` under the previous sample's input
     ``u_prev``, then ``substeps`` steps over the rest under ``u`` — exact hold timing, smooth in
-    ``d``. The IPOPT path (`fit`) and the compiled step here share it."""
+    ``d``. The IPOPT path (`fit`) and the compiled step here share it (``substeps``: the log's
+    `substeps_for`)."""
     import casadi as ca
 
     cm = plant.casadi
@@ -108,11 +122,11 @@ def acceleration_functions(plant):
                                                       ca.densify(ca.jacobian(a, p))]))
 
 
-def source(plant) -> str:
+def source(plant, substeps: int = SUBSTEPS) -> str:
     """The C source of the step library: CasADi's code of `acceleration_functions`, the number
-    of RK4 steps per interval after the delay's (`SUBSTEPS`) and ``shoot.c``. Kept per model
-    graph (the code depends on ``plant.casadi.fd`` alone; generating it each call took a sixth
-    of a warm fit's time)."""
+    of RK4 steps per interval after the delay's (``substeps``) and ``shoot.c``. CasADi's part is
+    kept per model graph (the code depends on ``plant.casadi.fd`` alone; generating it each call
+    took a sixth of a warm fit's time)."""
     import casadi as ca
 
     key = plant.casadi.fd.serialize()
@@ -122,11 +136,11 @@ def source(plant) -> str:
             cg.add(f)
         if len(_SOURCES) >= 8:
             _SOURCES.pop(next(iter(_SOURCES)))
-        _SOURCES[key] = cg.dump() + f"\n#define FURUTA_SUBSTEPS {SUBSTEPS}\n" + DRIVER.read_text()
-    return _SOURCES[key]
+        _SOURCES[key] = cg.dump()
+    return _SOURCES[key] + f"\n#define FURUTA_SUBSTEPS {int(substeps)}\n" + DRIVER.read_text()
 
 
-#: `source` of each model graph seen (its ``fd`` serialized -> the C source), oldest first.
+#: CasADi's code of each model graph seen (its ``fd`` serialized -> C), oldest first.
 _SOURCES: dict[str, str] = {}
 
 
@@ -139,16 +153,17 @@ def _load(path: str):
     return lib
 
 
-def library(plant):
-    """The compiled step library of ``plant``'s model structure (built on first use, then from
-    the cache: the key is the C source itself, which holds the model's graph, plus the CasADi
-    version, the compiler and its flags). Loaded once per process and cache folder."""
+def library(plant, t):
+    """The compiled step library of ``plant``'s model structure for a log sampled at ``t`` (its
+    `substeps_for`; built on first use, then from the cache: the key is the C source itself,
+    which holds the model's graph and the step count, plus the CasADi version, the compiler and
+    its flags). Loaded once per process and cache folder."""
     from furutagen.model.modelcache import cache_root
 
     cc = compiler()
     if cc is None:
         raise ToolchainError("the Gauss-Newton fit needs a C compiler (gcc)")
-    return _library(cc, str(cache_root()), source(plant))
+    return _library(cc, str(cache_root()), source(plant, substeps_for(t)))
 
 
 @lru_cache(maxsize=8)
