@@ -207,6 +207,7 @@ def test_identify_reports_a_poor_fit_with_its_ratio_and_exit_1(tmp_path):
     assert "fit quality: rms residual / encoder noise" in r.output and "POOR" in r.output
     [line] = [x for x in r.output.splitlines() if x.startswith("Error:")]
     assert "poor fit: the rms residual" in line and "x the encoder noise" in line
+    assert line.endswith(f"{out} not written")          # said even with --quiet (it is the Error line)
     assert not out.exists()
 
 

@@ -370,5 +370,20 @@ def test_a_design_judged_over_a_range_improves_every_parameter_on_every_corner()
     assert made.scenarios[0]["se_ratio"] == {k: made.design_se[k] / made.default_se[k] for k in free}
     base = ["excite", "--preset", "qube2", "--amplitude", "1", "--design", "minimax", "--free", "m1"]
     for bad, said in (("fc0=1e-4", "NAME=LOW:HIGH"), ("nope=1:2", "nope"), ("fc0=2:1", "LOW < HIGH"),
-                      ("m1=0:1", "m1")):
+                      ("m1=0:1", "m1"), ("g=9:10", "fixed by structure")):
         one_error(CliRunner().invoke(main, [*base, "--design-range", bad, "--out", "never.csv"]), 2, said)
+
+
+def test_a_log_in_degrees_is_refused_at_once_and_named(tmp_path):
+    """Angles in degrees: sin() of them is no pendulum's, the fit wandered for a minute through
+    NaNs; the log check sees gravity's sign only with the angles times pi/180 and says so."""
+    from conftest import one_error
+
+    log = qube_log(QUBE, duration=2.0)
+    rad, deg = tmp_path / "rad.csv", tmp_path / "deg.csv"
+    write_log(rad, log)
+    write_log(deg, Log("deg", log.t, np.degrees(log.theta), log.u))
+    base = ["identify", "--preset", "qube2", "--free", "b1", "--encoder-counts", str(COUNTS), "--quiet"]
+    one_error(CliRunner().invoke(main, [*base, "--data", str(deg)]), 2, "looks like degrees")
+    r = CliRunner().invoke(main, [*base, "--data", str(rad)])
+    assert r.exit_code == 0 and "looks like degrees" not in r.output, r.output

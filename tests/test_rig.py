@@ -450,3 +450,18 @@ def test_a_signal_while_the_summary_is_written_waits_for_it(tmp_path, monkeypatc
     assert r.exit_code == 130, r.output
     s = json.loads((out / "summary.json").read_text())
     assert s["status"] == "done" and s["exit_code"] == 0 and read_log(out / "log.csv").n == s["samples"]
+
+
+def test_an_input_file_finer_than_the_loop_is_said_to_be_resampled(tmp_path):
+    """excite writes 1 kHz, run's loop defaults to 500 Hz: a note says that only every other
+    sample reaches the motor and how to apply them all; at the file's rate no note."""
+    u = tmp_path / "u.csv"
+    u.write_text("t,u\n" + "".join(f"{k * 1e-3!r},{0.2 * math.sin(k * 1e-2)!r}\n" for k in range(201)))
+    r = invoke("run", *QUBE, "--device", "sim", "--input", u, "--out", tmp_path / "a", "--no-plots")
+    assert r.exit_code == 0, r.output
+    [note] = [x for x in r.output.splitlines() if x.startswith("note:") and "sample every 0.001 s" in x]
+    assert "one in 2 of its samples reaches the motor" in note and "--control-dt 0.001" in note
+    r = invoke("run", *QUBE, "--device", "sim", "--input", u, "--control-dt", 0.001, "--out", tmp_path / "b",
+               "--no-plots")
+    assert r.exit_code == 0, r.output
+    assert "reaches the motor" not in r.output

@@ -201,7 +201,7 @@ def identify(model, preset, params_file, sets, convention, data_file, free_text,
     if fit.poor:
         from furutagen.core.errors import SolverError
 
-        raise SolverError(fit.poor_fit_message())
+        raise SolverError(fit.poor_fit_message() + (f"; {out} not written" if out is not None else ""))
 
 
 @main.command()

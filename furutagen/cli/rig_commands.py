@@ -277,6 +277,8 @@ def run(model, preset, params_file, sets, convention, device_spec, controller, t
     if kind != "sim" and (sim_sets or sim_x0 or sim_delay or sim_latency or sim_noise):
         raise InputError("the --sim-* options apply to --device sim")
     signal = _read_input(input_file) if input_file is not None else None
+    if signal is not None and not quiet:
+        _note_finer_input(signal, control_dt)
     if duration is None:
         duration = signal.duration if signal is not None else 8.0
     if not (math.isfinite(duration) and control_dt <= duration <= 86400):
@@ -434,6 +436,20 @@ def run(model, preset, params_file, sets, convention, device_spec, controller, t
     if code != 0:
         click.echo(f"Error: {result.reason}: output zeroed, log kept in {out_dir}", err=True)
         sys.exit(code)
+
+
+def _note_finer_input(signal, control_dt) -> None:
+    """A file sampled faster than the loop is applied at the loop's samples (held from each to
+    the next): say so, since its samples in between never reach the motor (a 1 kHz excitation
+    on the default 500 Hz loop drops every other one, and a design assumed them all)."""
+    import numpy as np
+
+    step = float(np.median(np.diff(signal.t))) if len(signal.t) > 1 else control_dt
+    if step < control_dt * (1 - 1e-6):
+        click.echo(f"note: {signal.source} has a sample every {step:g} s, the loop runs every {control_dt:g} s: "
+                   f"it applies the file's value at each loop sample, so only about one in {control_dt / step:.3g} "
+                   f"of its samples reaches the motor; --control-dt {step:g} applies every one",
+                   err=True)
 
 
 def _refuse_far_start(device, mapping, controller, kind, control_dt):

@@ -166,6 +166,7 @@ def criterion_value(criterion, F, se, se0) -> float:
 def parse_ranges(items, plant) -> dict:
     """``NAME=LOW:HIGH`` texts (``--design-range``) as {name: (low, high)}: model parameters of
     ``plant``, each at most once, finite, ``0 <= LOW < HIGH``; every corner a valid plant."""
+    from furutagen.identify.free_set import FITTABLE
     from furutagen.model.params import PARAM_NAMES
 
     ranges = {}
@@ -177,6 +178,9 @@ def parse_ranges(items, plant) -> dict:
             raise InputError(f"--design-range {item!r}: expected NAME=LOW:HIGH, e.g. fc0=1e-4:6e-4")
         if name not in PARAM_NAMES:
             raise InputError(f"--design-range: unknown parameter {name!r}")
+        if name not in FITTABLE:       # g, L1, v_eps, u_max: no rig has them unknown
+            raise InputError(f"--design-range: {name} is fixed by structure; a range is for a parameter "
+                             f"a fit may take: {', '.join(FITTABLE)}")
         if name in ranges:
             raise InputError(f"--design-range: {name} given twice")
         try:

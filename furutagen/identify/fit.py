@@ -482,7 +482,10 @@ def _solve_ipopt(plant, log, free, idx, scale, nodes, sigma, lb_z, ub_z, X0, max
     w0 = np.concatenate([z0, X0.T.ravel()])
     nlp = {"x": w, "f": 0.5 * ca.sumsqr(r), "g": g}
     opts = {"ipopt": {"print_level": 0, "max_iter": max_iter, "tol": 1e-10, "acceptable_tol": 1e-8,
-                      "sb": "yes", "max_wall_time": float(max_time_left)}, "print_time": False}
+                      "sb": "yes", "max_wall_time": float(max_time_left)}, "print_time": False,
+            # a NaN at a trial point is IPOPT's to back off from, not a line per evaluation on
+            # stderr (a log in degrees printed 620 of them); the outcome is in the status
+            "show_eval_warnings": False}
     # Gauss-Newton Hessian J^T J of the least squares (the residuals' and the continuity
     # constraints' second derivatives dropped): first derivatives only, so each IPOPT iteration
     # is cheap; it is exact at a zero-residual fit and quadratic near small-residual ones.

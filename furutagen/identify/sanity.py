@@ -125,6 +125,9 @@ def check_log(plant, log, convention_name: str = "furutagen", pendulum_zero: str
     other one in the message). Returns `log_signs` when nothing contradicts.
     """
     signs = log_signs(plant, log)
+    if signs["zero"] == 0 and _reads_as_degrees(plant, log):
+        raise InputError(f"log {log.path!r} looks like degrees: its pendulum's motion fits the model's "
+                         "gravity only with its angles times pi/180 — give both angle columns in radians")
     fixes, wrong = [], []
     if signs["zero"] < 0:
         wrong.append("its pendulum angle is zero hanging, not upright (the swing accelerates "
@@ -148,6 +151,15 @@ def check_log(plant, log, convention_name: str = "furutagen", pendulum_zero: str
         raise InputError(f"log {log.path!r} does not match the model's signs: "
                          f"{'; '.join(wrong)} — give {' and '.join(fixes)}")
     return signs
+
+
+def _reads_as_degrees(plant, log) -> bool:
+    """Whether the log's pendulum tells gravity's sign (`log_signs`' ``zero``) once its angles are
+    taken as degrees, where as radians it tells nothing: sin() of an angle 57 times too large is
+    no pendulum's. A log that says nothing either way (no swing) is not called degrees."""
+    from dataclasses import replace
+
+    return log_signs(plant, replace(log, theta=np.asarray(log.theta, dtype=float) * (math.pi / 180)))["zero"] != 0
 
 
 def shift_pendulum_zero(theta: np.ndarray) -> np.ndarray:
