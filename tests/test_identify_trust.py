@@ -163,6 +163,9 @@ def test_max_iter_stops_with_the_best_iterate_a_hint_and_one_error_line(tmp_path
     errors = [x for x in r.output.splitlines() if x.startswith("Error:")]
     assert len(errors) == 1 and "did not converge" in errors[0] and "hint:" in errors[0]
     assert "best iterate of I1, b1, fc0" in r.output and "rms residual" in r.output
+    # the Error line names every solver that ran, so the best iterate's solver is in it
+    [best] = [x for x in r.output.splitlines() if x.startswith("best iterate")]
+    assert best.split("NOT converged: ")[1].split()[0] in errors[0]
     assert "iteration   1: cost" in r.output          # progress on stderr (CliRunner mixes it in)
     assert not out.exists()
     with pytest.raises(NotConverged) as info:

@@ -238,7 +238,7 @@ def identify(plant, log, free: list[str], encoder_counts: int | None = None, nod
     from furutagen.identify.initial import start as starting_point
 
     z0 = starting_point(plant, log, free, scale, lb_z, ub_z, solver, notes)
-    result, best = None, None
+    result, best, first_try = None, None, ""
     if solver == "gauss-newton":
         result = _solve_gauss_newton(plant, log, free, idx, scale, nodes, sigma, lb_z, ub_z, X0, max_iter,
                                      deadline, flat, z0, progress)
@@ -249,6 +249,7 @@ def identify(plant, log, free: list[str], encoder_counts: int | None = None, nod
                                    _summary(plant, log, free, scale, sigma, best, encoder_counts))
             notes.append(f"Gauss-Newton stopped ({result['status']}) after {result['iterations']} iterations; "
                          "solved by IPOPT instead")
+            first_try = f"Gauss-Newton {result['status']} after {result['iterations']} iterations, then "
             result = None
     if result is None:
         if progress is not None:
@@ -265,7 +266,8 @@ def identify(plant, log, free: list[str], encoder_counts: int | None = None, nod
         if status == "Maximum_WallTime_Exceeded":
             why = _time_out(max_time, "IPOPT", result["iterations"])
         else:
-            why = f"the fit did not converge: {result['solver']} {status} after {result['iterations']} iterations"
+            why = (f"the fit did not converge: {first_try}{result['solver']} {status} after "
+                   f"{result['iterations']} iterations")
         raise NotConverged(why, _summary(plant, log, free, scale, sigma, best, encoder_counts))
     ws, rv, Z, F = result["w"], result["r"], result["Z"], result["F"]
     # (a free set the log cannot see is named here: the reason is then the useful message)
