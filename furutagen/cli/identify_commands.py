@@ -267,8 +267,9 @@ def excite(model, preset, params_file, sets, kind, amplitude, duration, rate, se
                          "--design designs: give --design d-optimal or minimax")
     if max_arm is not None and not (max_arm > 0 and math.isfinite(max_arm)):
         raise InputError(f"--max-arm must be a finite angle > 0 rad, got {max_arm!r}")
-    if encoder_counts is not None and not (16 <= encoder_counts <= 2 ** 30):
-        raise InputError(f"--encoder-counts must lie in [16, 2^30], got {encoder_counts}")
+    from furutagen.identify.fit import check_encoder_counts
+
+    check_encoder_counts(encoder_counts)
     if design != "none":
         if kind != "multisine":
             raise InputError(f"--design {design} designs a multisine; --kind {kind} is not designed")

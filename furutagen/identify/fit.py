@@ -106,6 +106,13 @@ class Fit:
                 "ones, or check --preset/--params and the log's convention")
 
 
+def check_encoder_counts(encoder_counts) -> None:
+    """``--encoder-counts`` (the weights' resolution; identify and excite's design alike): None or
+    an integer count per revolution in [4, 1e9]."""
+    if encoder_counts is not None and not (isinstance(encoder_counts, int) and 4 <= encoder_counts <= 10**9):
+        raise InputError(f"--encoder-counts must be an integer in [4, 1e9], got {encoder_counts!r}")
+
+
 def _jit_options() -> dict:
     """CasADi's just-in-time compilation of the RK4 step (and of the derivative functions AD
     makes of it) with the system's C compiler: the multiple-shooting graph then calls native code
@@ -186,8 +193,7 @@ def identify(plant, log, free: list[str], encoder_counts: int | None = None, nod
         from furutagen.identify.sanity import check_log
 
         check_log(plant, log)
-    if encoder_counts is not None and not (isinstance(encoder_counts, int) and 4 <= encoder_counts <= 10**9):
-        raise InputError(f"--encoder-counts must be an integer in [4, 1e9], got {encoder_counts!r}")
+    check_encoder_counts(encoder_counts)
     from furutagen.identify.log import MAX_SAMPLES, _decimation_hint
 
     if len(log.t) > MAX_SAMPLES:
