@@ -166,6 +166,8 @@ def run_case(command: str, option: str, kind: str, kinds: Path):
     suffix = {"file": ".npz" if command == "sweep" else ".txt", "store": ".zarr", "folder": ""}.get(out_role, "")
     if command == "fmu":
         suffix = ".fmu"
+    if command == "identify":                      # its --out is a parameter file
+        suffix = ".toml"
     base = Path(tempfile.mkdtemp(prefix="kind-", dir=kinds.parent))
     work = base / "work"
     work.mkdir()

@@ -115,7 +115,7 @@ def identify(model, preset, params_file, sets, convention, data_file, free_text,
     check_time_step(plant, log)   # before the progress line: a refused log prints one line
     check_log(plant, log, conv.name, pendulum_zero)
     if out is not None:
-        check_output_file(out)
+        check_output_file(out, suffixes=(".toml",), option="--out")        # a parameter file (--params)
     if figure is not None:
         check_output_file(figure, suffixes=(".png",), option="--figure")   # PNG bytes, whatever the name
     check_log_of = None
