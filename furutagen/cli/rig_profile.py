@@ -139,7 +139,7 @@ def _apply_profile(rig_file, kwargs, renames, needs, fit_out) -> dict:
         if over:
             line += f"; from the command line instead: {', '.join(over)}"
         if notes:
-            line += f" (not used: {'; '.join(notes)})"
+            line += f"; not used: {'; '.join(notes)}"
         click.echo(line, err=True)
     return kwargs
 
