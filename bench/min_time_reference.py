@@ -14,25 +14,44 @@ right-hand side, the input held exactly at the switching times): its distance fr
 rest at ``T`` is reported as ``end_error``.
 
 Its seeds: the switching times of the bang-bang energy pump (`trajopt_starts.pump_run`, both first
-kicks, with and without one more braking arc) and the switching pattern of trajopt's own solution
-(each knot interval split into its shares at +u_max and -u_max). The second makes the reference a
-check of trajopt's *value* (how far its held, effort-weighted input on the knot grid is from the
-exact bang-bang optimum of the same structure), not an independent global search: that is the
-multi-start's spread (every start's T, in the JSON). Seeds from equal or random arcs were tried
-while writing this and failed to converge (the end constraint at the upright is a narrow target);
-the shortest converged solve is the reference. A start away from rest also gets a seed by
+kicks, with and without one more braking arc); the same pump pattern *cleaned* (`without_chatter`:
+an arc shorter than `CHATTER_S` between two longer ones is the law's chatter at an apex; it is
+dropped and its neighbours joined), with a braking arc of `BRAKE_S` appended and a short arc of the
+other sign (a pre-kick of each of `PRE_KICKS_S`) put first; and the switching pattern of
+trajopt's own solution (each knot interval split into its shares at +u_max and -u_max). The
+cleaned, pre-kicked pump is the seed family that found the 2.5 V optimum (while writing this: at
+2.5 V it converges from pre-kicks of 10 and 20 ms with braking arcs of 30 and 50 ms, not from
+30 ms; at 3 V it does not converge, and the other seeds give 3 V its optimum). The pattern of
+trajopt's solution makes the reference a check of trajopt's *value* (how far its held,
+effort-weighted input on the knot grid is from the exact bang-bang optimum of the same structure),
+not an independent global search: that is the multi-start's spread (every start's T, in the JSON).
+Seeds from equal or random arcs, and the 3 V optimum with a swing pair inserted at each of its
+switches (to either upright), were tried while writing this and failed to converge at 2.5 V (the
+end constraint at the upright is a narrow target).
+
+A seed from which IPOPT fails gets a second try (`projected_solve`): the seed's durations are first
+moved onto the end constraint by a bounded least-squares fit (scipy's ``least_squares``), and IPOPT
+restarts from there with a small initial barrier parameter (1e-3 instead of its default 0.1, whose
+first iterations push every duration towards the middle of its bounds and off the narrow target:
+at 2.5 V the pump's seed wandered to T = 4 s). Every seed's outcome, and which try it took, is in
+the JSON (``found``); the shortest converged solve is the reference.
+
+A start away from rest also gets a seed by
 continuation (`continued_seed`): the reference of the hanging start at the same voltage (read from
 the JSON of an earlier run), re-solved along x0(s) = hanging + s (x0 - hanging) for s from 0 to 1
 with the step halved on a failure. It is a local optimum of that family, an upper bound on the
 global minimum; a trajopt T below it means trajopt found another switching structure. (The same
 continuation in u_max from the 3 V optimum down to 2.5 V does not reach it: the 3 V family's T
 rises from 1.210 s to 1.343 s by 2.867 V, where its step falls below 0.002 V, a fold; 2.5 V has
-another structure.)
+another structure, one more half swing and the other upright.)
 
 Against it: trajopt's `optimise` with its defaults (60 knots, 10 RK4 sub-steps, every start
 family), whose T is the held input's horizon; its effort term of weight 1e-3 and its switching on
 the knot grid make it a little slower than the reference, never faster beyond the integration
-error. Writes bench/min_time_reference.json and prints the table.
+error. A row whose excess is beyond `EXCESS_TARGET` is solved again from trajopt's own solution at
+each of `FINER_KNOTS` knots (``trajopt_finer_knots``): whether the excess is the knot grid's (it
+shrinks with the knots) or a poorer local optimum's (it does not). Writes
+bench/min_time_reference.json and prints the table.
 """
 from __future__ import annotations
 
@@ -44,7 +63,7 @@ from pathlib import Path
 
 import numpy as np
 
-from furutagen.control.trajopt import optimisation_params, optimise
+from furutagen.control.trajopt import guess_from_trajectory, optimisation_params, optimise
 from furutagen.control.trajopt_starts import pump_run
 from furutagen.core.errors import SolverError
 from furutagen.model.params import PARAM_NAMES
@@ -62,6 +81,14 @@ RANDOM_SEED = 7
 RANDOM_STARTS = 3
 RANDOM_U_MAX = 5.0
 ISSUE_START = (0.5941, 3.0775, -0.7879, -0.8863)      # issue 37: the 2 pi upright is the faster one
+#: s: a pump arc shorter than this between two longer ones is chatter at an apex (`without_chatter`)
+CHATTER_S = 0.06
+#: s: the cleaned pump's seeds: a first arc of the other sign of each duration, a braking arc last
+PRE_KICKS_S = (0.01, 0.02)
+BRAKE_S = 0.05
+#: the issue's bound on trajopt's excess over the reference; a row beyond it is re-solved at more knots
+EXCESS_TARGET = 0.005
+FINER_KNOTS = (100, 120, 200)
 
 
 def cases():
@@ -114,6 +141,20 @@ def pump_pattern(plant, p, u_max, x0, kick):
     return list(np.minimum(np.diff(times), ARC_MAX)), float(np.sign(u[0])), 2 * math.pi * round(x[-1, 1] / (2 * math.pi))
 
 
+def without_chatter(durations, short=CHATTER_S):
+    """Arc durations with the chatter removed: an arc shorter than ``short`` s between two others is
+    dropped and its two neighbours (of one sign) joined into one arc; the first and last arcs stay."""
+    out, i = [float(durations[0])], 1
+    while i < len(durations):
+        if i + 1 < len(durations) and durations[i] < short:
+            out[-1] += float(durations[i + 1])
+            i += 2
+        else:
+            out.append(float(durations[i]))
+            i += 1
+    return out
+
+
 def arc_function(plant, steps):
     """``A(x, u, d, p) -> x_end``: ``steps`` RK4 steps over a duration ``d`` with ``u`` held."""
     import casadi as ca
@@ -132,8 +173,36 @@ def arc_function(plant, steps):
     return ca.Function("arc", [xa, ua, da, pa], [rows[:, -1]])
 
 
-def switching_solve(arc, p, u_max, x0, target1, arcs, sign, d_guess):
-    """One free-switching-time solve: (T, durations (arcs,), status) or None when IPOPT fails."""
+def end_map(arc, p, u_max, x0, arcs, sign):
+    """``E(d) -> x_end`` of ``arcs`` bang-bang arcs from ``x0`` (first sign ``sign``) and its Jacobian."""
+    import casadi as ca
+
+    d = ca.MX.sym("d", arcs)
+    x = ca.MX(ca.DM(x0))
+    for i in range(arcs):
+        x = arc(x, sign * (-1) ** i * u_max, d[i], p)
+    return ca.Function("end", [d], [x]), ca.Function("end_jac", [d], [ca.jacobian(x, d)])
+
+
+def projected_solve(arc, p, u_max, x0, target1, arcs, sign, d_guess):
+    """The second try from a seed (see the module docstring): the durations moved onto the end
+    constraint by bounded least squares, then `switching_solve` with a small initial barrier.
+    (T, durations, status) or None when the fit misses the target or IPOPT fails again."""
+    from scipy.optimize import least_squares
+
+    end, jac = end_map(arc, p, u_max, x0, arcs, sign)
+    goal = np.array([target1, 0.0, 0.0])
+    fit = least_squares(lambda d: np.array(end(d)).reshape(-1)[1:] - goal, np.clip(d_guess, 0.0, ARC_MAX),
+                        jac=lambda d: np.array(jac(d))[1:, :], bounds=(0.0, ARC_MAX),
+                        xtol=1e-14, ftol=1e-14, gtol=1e-14, max_nfev=300)
+    if float(np.max(np.abs(fit.fun))) > 1e-6:
+        return None
+    return switching_solve(arc, p, u_max, x0, target1, arcs, sign, np.maximum(fit.x, 1e-4), mu_init=1e-3)
+
+
+def switching_solve(arc, p, u_max, x0, target1, arcs, sign, d_guess, mu_init=None):
+    """One free-switching-time solve: (T, durations (arcs,), status) or None when IPOPT fails.
+    ``mu_init``: IPOPT's initial barrier parameter (None: its default, 0.1)."""
     import casadi as ca
 
     opti = ca.Opti()
@@ -146,10 +215,11 @@ def switching_solve(arc, p, u_max, x0, target1, arcs, sign, d_guess):
     opti.subject_to(d <= ARC_MAX)
     opti.subject_to(x[1:] == ca.DM([target1, 0.0, 0.0]))
     opti.set_initial(d, d_guess)
-    opti.solver("ipopt", {"print_time": False, "ipopt.print_level": 0, "ipopt.sb": "yes",
-                          "ipopt.max_iter": 150,
-                          "ipopt.hessian_approximation": "limited-memory",
-                          "ipopt.tol": 1e-12, "ipopt.constr_viol_tol": 1e-10})
+    options = {"print_time": False, "ipopt.print_level": 0, "ipopt.sb": "yes", "ipopt.max_iter": 150,
+               "ipopt.hessian_approximation": "limited-memory", "ipopt.tol": 1e-12, "ipopt.constr_viol_tol": 1e-10}
+    if mu_init is not None:
+        options["ipopt.mu_init"] = mu_init
+    opti.solver("ipopt", options)
     try:
         sol = opti.solve()
     except RuntimeError:
@@ -205,7 +275,10 @@ def reference(u_max, x0, traj, base=None):
         if got is not None:
             durations, sign, target1 = got
             seeds.append((f"pump law, kick {kick:+.0f}", durations, sign, target1))
-            seeds.append((f"pump law, kick {kick:+.0f}, + braking arc", durations + [0.05], sign, target1))
+            seeds.append((f"pump law, kick {kick:+.0f}, + braking arc", durations + [BRAKE_S], sign, target1))
+            for pre in PRE_KICKS_S:
+                seeds.append((f"pump law, kick {kick:+.0f}, chatter removed, {1000 * pre:.0f} ms pre-kick, "
+                              f"+ braking arc", [pre] + without_chatter(durations) + [BRAKE_S], -sign, target1))
     durations, sign = pattern_of_held_input(traj.u, traj.h, u_max)
     seeds.append(("trajopt's switching pattern", durations, sign, float(traj.x[-1, 1])))
     if base is not None and tuple(x0) != HANGING:
@@ -214,12 +287,14 @@ def reference(u_max, x0, traj, base=None):
             seeds.append(("continued from the hanging start's reference", *got))
     best, found = None, []
     for name, durations, sign, target1 in seeds:
-        got = switching_solve(arc, p, u_max, x0, target1, len(durations), sign, durations)
-        found.append({"seed": name, "arcs": len(durations), "target_theta1": target1,
+        got, how = switching_solve(arc, p, u_max, x0, target1, len(durations), sign, durations), "seed"
+        if got is None:
+            got, how = projected_solve(arc, p, u_max, x0, target1, len(durations), sign, durations), "projected"
+        found.append({"seed": name, "arcs": len(durations), "target_theta1": target1, "try": how,
                       "T": None if got is None else got[0], "status": "failed" if got is None else got[2]})
         if got is not None and (best is None or got[0] < best["T"] - 1e-12):
             best = {"T": got[0], "durations": got[1].tolist(), "first_sign": sign, "target_theta1": target1,
-                    "arcs": len(durations), "status": got[2], "seed": name}
+                    "arcs": len(durations), "status": got[2], "seed": name, "try": how}
     if best is None:
         return {"T": None, "found": found}
     best["found"] = found
@@ -233,6 +308,26 @@ def reference(u_max, x0, traj, base=None):
     end = r.x[-1]
     best["end_error"] = float(np.max(np.abs(end[1:] - [best["target_theta1"], 0.0, 0.0])))
     return best
+
+
+def finer_knots(u_max, x0, traj, reference_T):
+    """trajopt re-solved from its own solution ``traj`` at each of `FINER_KNOTS` knots (no other
+    start): one dict per knot count with its T, status, replay error and excess over the reference."""
+    out = []
+    for knots in FINER_KNOTS:
+        plant = qube(u_max)
+        start = time.perf_counter()
+        try:
+            fine = optimise(plant, u_max, x0=x0, knots=knots, starts=(),
+                            initial_guess=guess_from_trajectory(traj, knots, u_max))
+        except SolverError as exc:
+            out.append({"knots": knots, "error": str(exc)})
+            continue
+        out.append({"knots": knots, "T": fine.t_final, "status": fine.status, "replay_max_error": fine.replay_max_error,
+                    "excess": fine.t_final / reference_T - 1.0, "wall_s": time.perf_counter() - start})
+        print(f"  trajopt at {knots} knots from its solution: T = {fine.t_final:.5f} s, excess "
+              f"{100 * out[-1]['excess']:+.3f} %", flush=True)
+    return out
 
 
 def main(argv=None) -> None:
@@ -272,6 +367,8 @@ def main(argv=None) -> None:
                   flush=True)
             continue
         row["excess"] = traj.t_final / ref["T"] - 1.0
+        if row["excess"] > EXCESS_TARGET:
+            row["trajopt_finer_knots"] = finer_knots(u_max, x0, traj, ref["T"])
         print(f"{name}: reference T = {ref['T']:.5f} s ({ref.get('switches')} switches, theta1 -> "
               f"{ref.get('target_theta1', float('nan')) / math.pi:.0f} pi, end error {ref.get('end_error', math.nan):.1e}, "
               f"{ref_wall:.0f} s); trajopt T = {traj.t_final:.5f} s (theta1 -> {traj.x[-1, 1] / math.pi:.0f} pi, "
