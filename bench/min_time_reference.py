@@ -25,9 +25,10 @@ cleaned, pre-kicked pump is the seed family that found the 2.5 V optimum (while 
 trajopt's solution makes the reference a check of trajopt's *value* (how far its held,
 effort-weighted input on the knot grid is from the exact bang-bang optimum of the same structure),
 not an independent global search: that is the multi-start's spread (every start's T, in the JSON).
-Seeds from equal or random arcs, and the 3 V optimum with a swing pair inserted at each of its
-switches (to either upright), were tried while writing this and failed to converge at 2.5 V (the
-end constraint at the upright is a narrow target).
+Seeds from equal or random arcs failed to converge while writing this (the end constraint at the
+upright is a narrow target), and at 2.5 V so did the 3 V optimum with a swing pair (0.15 or 0.2 s
+each) inserted at each of its switches, to either upright: from all but two of them even after
+the projection below, and those two reached a poorer local optimum, 2.399 s.
 
 A seed from which IPOPT fails gets a second try (`projected_solve`): the seed's durations are first
 moved onto the end constraint by a bounded least-squares fit (scipy's ``least_squares``), and IPOPT
@@ -50,7 +51,7 @@ family), whose T is the held input's horizon; its effort term of weight 1e-3 and
 the knot grid make it a little slower than the reference, never faster beyond the integration
 error. A row whose excess is beyond `EXCESS_TARGET` is solved again from trajopt's own solution at
 each of `FINER_KNOTS` knots (``trajopt_finer_knots``): whether the excess is the knot grid's (it
-shrinks with the knots) or a poorer local optimum's (it does not). Writes
+falls with more knots) or a poorer local optimum's (it does not). Writes
 bench/min_time_reference.json and prints the table.
 """
 from __future__ import annotations
