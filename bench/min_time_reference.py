@@ -34,8 +34,10 @@ A seed from which IPOPT fails gets a second try (`projected_solve`): the seed's 
 moved onto the end constraint by a bounded least-squares fit (scipy's ``least_squares``), and IPOPT
 restarts from there with a small initial barrier parameter (1e-3 instead of its default 0.1, whose
 first iterations push every duration towards the middle of its bounds and off the narrow target:
-at 2.5 V the pump's seed wandered to T = 4 s). Every seed's outcome, and which try it took, is in
-the JSON (``found``); the shortest converged solve is the reference.
+at 2.5 V the pump's seed wandered to T = 4 s), and with each duration's bounds as one two-sided
+constraint (from trajopt's projected pattern at 2.5 V the pair of one-sided constraints the first
+try uses ran out of 500 iterations; the two-sided form converged in 78). Every seed's outcome, and
+which try it took, is in the JSON (``found``); the shortest converged solve is the reference.
 
 A start away from rest also gets a seed by
 continuation (`continued_seed`): the reference of the hanging start at the same voltage (read from
@@ -198,12 +200,15 @@ def projected_solve(arc, p, u_max, x0, target1, arcs, sign, d_guess):
                         xtol=1e-14, ftol=1e-14, gtol=1e-14, max_nfev=300)
     if float(np.max(np.abs(fit.fun))) > 1e-6:
         return None
-    return switching_solve(arc, p, u_max, x0, target1, arcs, sign, np.maximum(fit.x, 1e-4), mu_init=1e-3)
+    return switching_solve(arc, p, u_max, x0, target1, arcs, sign, np.maximum(fit.x, 1e-4), mu_init=1e-3,
+                           double_sided=True)
 
 
-def switching_solve(arc, p, u_max, x0, target1, arcs, sign, d_guess, mu_init=None):
+def switching_solve(arc, p, u_max, x0, target1, arcs, sign, d_guess, mu_init=None, double_sided=False):
     """One free-switching-time solve: (T, durations (arcs,), status) or None when IPOPT fails.
-    ``mu_init``: IPOPT's initial barrier parameter (None: its default, 0.1)."""
+    ``mu_init``: IPOPT's initial barrier parameter (None: its default, 0.1); ``double_sided``: the
+    bounds on the durations as one two-sided constraint each, not two one-sided ones (see
+    `projected_solve`)."""
     import casadi as ca
 
     opti = ca.Opti()
@@ -212,8 +217,11 @@ def switching_solve(arc, p, u_max, x0, target1, arcs, sign, d_guess, mu_init=Non
     for i in range(arcs):
         x = arc(x, sign * (-1) ** i * u_max, d[i], p)
     opti.minimize(ca.sum1(d))
-    opti.subject_to(d >= 0)
-    opti.subject_to(d <= ARC_MAX)
+    if double_sided:
+        opti.subject_to(opti.bounded(0.0, d, ARC_MAX))
+    else:
+        opti.subject_to(d >= 0)
+        opti.subject_to(d <= ARC_MAX)
     opti.subject_to(x[1:] == ca.DM([target1, 0.0, 0.0]))
     opti.set_initial(d, d_guess)
     options = {"print_time": False, "ipopt.print_level": 0, "ipopt.sb": "yes", "ipopt.max_iter": 150,
