@@ -39,9 +39,10 @@ constraint (from trajopt's projected pattern at 2.5 V the pair of one-sided cons
 try uses ran out of 500 iterations; the two-sided form converged in 78). Every seed's outcome, and
 which try it took, is in the JSON (``found``); the shortest converged solve is the reference.
 
-A start away from rest also gets a seed by
-continuation (`continued_seed`): the reference of the hanging start at the same voltage (read from
-the JSON of an earlier run), re-solved along x0(s) = hanging + s (x0 - hanging) for s from 0 to 1
+A start away from rest also gets two seeds by continuation (`continued_seed`): the reference of
+the hanging start at the same voltage (read from the JSON of an earlier run) and its mirror image
+through hanging (`mirrored`; from hanging both are optima, from another start they differ), each
+re-solved along x0(s) = hanging + s (x0 - hanging) for s from 0 to 1
 with the step halved on a failure. It is a local optimum of that family, an upper bound on the
 global minimum; a trajopt T below it means trajopt found another switching structure. (The same
 continuation in u_max from the 3 V optimum down to 2.5 V does not reach it: the 3 V family's T
@@ -89,6 +90,12 @@ CHATTER_S = 0.06
 #: s: the cleaned pump's seeds: a first arc of the other sign of each duration, a braking arc last
 PRE_KICKS_S = (0.01, 0.02)
 BRAKE_S = 0.05
+#: s: a seed's solve replaces the best only when shorter by more than this (equal optima, e.g. a
+#: solution and its mirror image from the two kicks, keep the first seed's)
+TIE_S = 1e-9
+#: s: IPOPT's acceptable level leaves vanishing arcs of about 1e-5 s; ``switches`` counts the sign
+#: changes between arcs at least this long (the replay keeps every arc)
+ARC_MIN_S = 1e-4
 #: the issue's bound on trajopt's excess over the reference; a row beyond it is re-solved at more knots
 EXCESS_TARGET = 0.005
 FINER_KNOTS = (100, 120, 200)
@@ -252,6 +259,12 @@ def bang_bang_profile(durations, signs, u_max):
     return np.array(times), np.array(values), t
 
 
+def mirrored(ref):
+    """A hanging start's reference reflected through hanging (theta0 -> -theta0, theta1 -> 2 pi -
+    theta1, u -> -u: the plant is symmetric so, its friction odd): the other optimum of the same T."""
+    return {**ref, "first_sign": -ref["first_sign"], "target_theta1": 2 * math.pi - ref["target_theta1"]}
+
+
 def continued_seed(arc, p, u_max, x0, base, min_step=1e-3):
     """The hanging start's reference ``base`` (a row's "reference" dict) continued to the start
     ``x0`` (see the module docstring): (durations, first sign, target theta1) or None."""
@@ -291,9 +304,10 @@ def reference(u_max, x0, traj, base=None):
     durations, sign = pattern_of_held_input(traj.u, traj.h, u_max)
     seeds.append(("trajopt's switching pattern", durations, sign, float(traj.x[-1, 1])))
     if base is not None and tuple(x0) != HANGING:
-        got = continued_seed(arc, p, u_max, x0, base)
-        if got is not None:
-            seeds.append(("continued from the hanging start's reference", *got))
+        for name, start in (("the hanging start's reference", base), ("its mirror image", mirrored(base))):
+            got = continued_seed(arc, p, u_max, x0, start)
+            if got is not None:
+                seeds.append((f"continued from {name}", *got))
     best, found = None, []
     for name, durations, sign, target1 in seeds:
         got, how = switching_solve(arc, p, u_max, x0, target1, len(durations), sign, durations), "seed"
@@ -301,7 +315,7 @@ def reference(u_max, x0, traj, base=None):
             got, how = projected_solve(arc, p, u_max, x0, target1, len(durations), sign, durations), "projected"
         found.append({"seed": name, "arcs": len(durations), "target_theta1": target1, "try": how,
                       "T": None if got is None else got[0], "status": "failed" if got is None else got[2]})
-        if got is not None and (best is None or got[0] < best["T"] - 1e-12):
+        if got is not None and (best is None or got[0] < best["T"] - TIE_S):
             best = {"T": got[0], "durations": got[1].tolist(), "first_sign": sign, "target_theta1": target1,
                     "arcs": len(durations), "status": got[2], "seed": name, "try": how}
     if best is None:
@@ -309,7 +323,8 @@ def reference(u_max, x0, traj, base=None):
     best["found"] = found
     signs = [best["first_sign"] * (-1) ** i for i in range(best["arcs"])]
     times, values, T = bang_bang_profile(best["durations"], signs, u_max)
-    best["switches"] = len(times) - 1
+    lasting = [sg for d, sg in zip(best["durations"], signs) if d >= ARC_MIN_S]
+    best["switches"] = sum(1 for a, b in zip(lasting, lasting[1:]) if a != b)
     best["switch_times"] = times.tolist()
     best["first_input"] = float(values[0])
     r = simulate(plant, x0=x0, u=held(np.append(times, T), np.append(values, 0.0), "bang-bang"), t_final=T,
