@@ -33,6 +33,7 @@ import math
 import time
 from collections import deque
 from dataclasses import dataclass, field
+from signal import SIGINT, SIGTERM, Signals      # by name: run_loop's ``signal`` is an input signal
 
 import numpy as np
 
@@ -315,29 +316,24 @@ def run_loop(device, mapping, estimator, dt: float, duration: float, envelope: E
     except SafetyTrip as exc:
         status, reason, completed = "tripped", str(exc), True
         _zero(device)
-    except KeyboardInterrupt as exc:   # Interrupted (SIGINT, SIGTERM) or a plain Ctrl-C
-        status, reason, completed = "interrupted", f"interrupted by {exc or 'SIGINT'}", True
-        signum = getattr(exc, "signum", 2)
-        _zero(device)
     except SolverError as exc:
         status, reason, completed = "tripped", f"the simulated plant failed: {exc}", True
         _zero(device)
-    except BaseException as exc:       # a bug: recorded, zeroed, passed on (unless an interrupt)
+    except BaseException as exc:
+        # an interrupt: Interrupted (the device's handler: SIGINT, SIGTERM), a plain Ctrl-C, or a
+        # signal native code (CasADi's poll in a controller or an estimator) named in its own
+        # error; anything else is a bug: recorded, zeroed, passed on
         interrupt = interrupt_behind(exc)
-        if interrupt is not None:
-            # a signal seen by native code (CasADi's poll) inside a controller or an estimator:
-            # its own error names it; an interrupt like the one above
-            signum = getattr(interrupt, "signum", 15 if isinstance(interrupt, Terminated) else 2)
-            status, reason, completed = "interrupted", f"interrupted by {_signal_name(signum)}", True
-            _zero(device)
-        else:
+        _zero(device)
+        if interrupt is None:
             status, reason, completed = "tripped", f"ended by {type(exc).__name__}: {exc}", True
-            _zero(device)
             raise
+        signum = getattr(interrupt, "signum", SIGTERM if isinstance(interrupt, Terminated) else SIGINT)
+        status, reason, completed = "interrupted", f"interrupted by {Signals(signum).name}", True
     finally:
         collections.stop()
         if not completed:              # a second signal while a handler above ran
-            status, reason, signum = "interrupted", "interrupted while the output was zeroed", 2
+            status, reason, signum = "interrupted", "interrupted while the output was zeroed", SIGINT
         if status != "done":
             rec.end_row(status, reason, clock.now() - t_start)
             if log is not None:
@@ -374,12 +370,6 @@ class _CollectionWatch:
         if self.freeze:
             gc.unfreeze()
             self.freeze = False
-
-
-def _signal_name(signum: int) -> str:
-    import signal      # here: run_loop's parameter ``signal`` (an input signal) shadows the module
-
-    return signal.Signals(signum).name
 
 
 def _zero(device) -> None:
