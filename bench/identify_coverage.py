@@ -63,15 +63,16 @@ def excitation():
 def design_excitation(criterion, max_arm, ranges=None):
     """`excite --design CRITERION` for FREE at qube2's base values, the default's peak, length, rate
     and swing limit; returns the signal and a description for the results."""
-    from furutagen.identify.design import d_optimal
+    from furutagen.identify.design import designed_multisine
 
     base = preset_plant("qube2")
     w0 = time.perf_counter()
-    made = d_optimal(base, list(FREE), EXCITATION["amplitude"], EXCITATION["duration"], EXCITATION["rate"],
-                     MAX_SWING, max_arm, None, progress=lambda line: print(line, flush=True), criterion=criterion,
-                     ranges=ranges)
+    made = designed_multisine(base, list(FREE), EXCITATION["amplitude"], EXCITATION["duration"],
+                              EXCITATION["rate"], MAX_SWING, max_arm, None,
+                              progress=lambda line: print(line, flush=True), criterion=criterion, ranges=ranges)
     top = np.argsort(made.powers)[::-1][:5]
-    info = {"design": criterion, "design_ranges": ranges, "design_scenarios": made.scenarios, "max_swing": MAX_SWING, "max_arm": None if math.isinf(max_arm) else max_arm,
+    info = {"design": criterion, "design_ranges": ranges, "design_scenarios": made.scenarios,
+            "max_swing": MAX_SWING, "max_arm": None if math.isinf(max_arm) else max_arm,
             "peak": float(np.max(np.abs(made.u))), "swing": made.swing, "arm_range": made.arm_range,
             "d_efficiency": made.d_efficiency, "evaluations": made.evaluations,
             "expected_se_design": made.design_se, "expected_se_default": made.default_se,

@@ -268,14 +268,14 @@ def test_design_starts_from_the_default_multisine_and_is_never_worse_than_it():
     """Issue 36.5: zero coefficients are the default multisine (equal lines, Schroeder's phases),
     so the search's start is the default and the designed signal's D-efficiency is >= 1; the
     design keeps the peak, the swing and the arm limits."""
-    from furutagen.identify.design import d_optimal, schroeder, spectrum
+    from furutagen.identify.design import designed_multisine, schroeder, spectrum
     from furutagen.identify.excite import multisine_band
 
     t, default = signal("multisine", 1.0, 5.0, 200.0)
     freqs = multisine_band(200.0)
     flat = schroeder(t, freqs, spectrum(np.zeros(5), freqs))
     assert np.allclose(flat / np.max(np.abs(flat)), default / np.max(np.abs(default)), atol=1e-12)
-    made = d_optimal(QUBE, ["m1", "b0", "b1"], 1.0, 5.0, 200.0, max_swing=0.4, max_arm=2.0, evaluations=10)
+    made = designed_multisine(QUBE, ["m1", "b0", "b1"], 1.0, 5.0, 200.0, max_swing=0.4, max_arm=2.0, evaluations=10)
     assert made.d_efficiency >= 1.0 and made.evaluations <= 11
     assert np.max(np.abs(made.u)) <= 1.0 + 1e-12 and made.swing <= 0.4 and made.arm_range <= 2.0
     assert sum(made.powers) == pytest.approx(1.0)
@@ -341,7 +341,7 @@ def test_minimax_design_improves_every_parameters_expected_error():
     """The minimax criterion protects every parameter: its design's expected standard errors
     are each below the default multisine's (the criterion is the worst gain, a log ratio; the D
     value only orders designs that improve every parameter)."""
-    from furutagen.identify.design import criterion_value, d_optimal
+    from furutagen.identify.design import criterion_value, designed_multisine
 
     F = np.diag([4.0, 1.0])
     assert criterion_value("d-optimal", F, {}, {}) == pytest.approx(math.log(4.0) / 2)
@@ -351,7 +351,7 @@ def test_minimax_design_improves_every_parameters_expected_error():
     assert better == pytest.approx(math.log(1 / 0.8) + 1e-3 * math.log(4.0) / 2)
     assert criterion_value("minimax", F, se0, se0) == 0.0            # the default scores 0
     free = ["m1", "I1", "b0", "b1", "fc0"]
-    made = d_optimal(QUBE, free, 1.0, 5.0, 200.0, max_swing=0.5, evaluations=25, criterion="minimax")
+    made = designed_multisine(QUBE, free, 1.0, 5.0, 200.0, max_swing=0.5, evaluations=25, criterion="minimax")
     assert made.criterion == "minimax"
     ratios = [made.design_se[k] / made.default_se[k] for k in free]
     assert max(ratios) < 1.0, ratios
@@ -363,11 +363,12 @@ def test_a_design_judged_over_a_range_improves_every_parameter_on_every_corner()
     worst plant counts), so every expected error shrinks on each of them; ranges are validated."""
     from conftest import one_error
 
-    from furutagen.identify.design import d_optimal, parse_ranges
+    from furutagen.identify.design import designed_multisine, parse_ranges
 
     free = ["m1", "b0", "fc0"]
     ranges = parse_ranges(["fc0=1e-4:6e-4"], QUBE)
-    made = d_optimal(QUBE, free, 1.0, 5.0, 200.0, max_swing=0.5, evaluations=20, criterion="minimax", ranges=ranges)
+    made = designed_multisine(QUBE, free, 1.0, 5.0, 200.0, max_swing=0.5, evaluations=20, criterion="minimax",
+                              ranges=ranges)
     assert [sc["values"] for sc in made.scenarios] == [{"fc0": 0.0}, {"fc0": 1e-4}, {"fc0": 6e-4}]
     assert max(sc["se_ratio"][k] for sc in made.scenarios for k in free) < 1.0, made.scenarios
     assert made.scenarios[0]["se_ratio"] == {k: made.design_se[k] / made.default_se[k] for k in free}

@@ -275,7 +275,7 @@ def excite(model, preset, params_file, sets, kind, amplitude, duration, rate, se
             raise InputError(f"--design {design} designs a multisine; --kind {kind} is not designed")
         if free_text is None:
             raise InputError(f"--design {design} needs --free NAME,...: the parameters to design for")
-        from furutagen.identify.design import EVALUATIONS, d_optimal, parse_ranges
+        from furutagen.identify.design import EVALUATIONS, designed_multisine, parse_ranges
         from furutagen.identify.fit import parse_free
 
         free = parse_free(free_text, plant)
@@ -284,10 +284,10 @@ def excite(model, preset, params_file, sets, kind, amplitude, duration, rate, se
         check_amplitude(plant, amplitude)                     # before the design's minute
         progress = None if quiet else (lambda line: click.echo(line, err=True))
         with budget.forcing(force):
-            made = d_optimal(plant, free, amplitude, duration, rate, max_swing,
-                             math.inf if max_arm is None else max_arm, encoder_counts, progress,
-                             EVALUATIONS if evaluations is None else evaluations, criterion=design,
-                             ranges=ranges)
+            made = designed_multisine(plant, free, amplitude, duration, rate, max_swing,
+                                      math.inf if max_arm is None else max_arm, encoder_counts, progress,
+                                      EVALUATIONS if evaluations is None else evaluations, criterion=design,
+                                      ranges=ranges)
         t, u = made.t, made.u
     else:
         t, u = signal(kind, amplitude, duration, rate, seed)

@@ -209,9 +209,9 @@ def scenarios(plant, ranges: dict | None) -> list:
     return [plant] + [plant.with_params(plant.params.replace(**c)) for c in corners]
 
 
-def d_optimal(plant, free, amplitude, duration, rate, max_swing, max_arm=math.inf, encoder_counts=None,
-              progress=None, evaluations: int = EVALUATIONS, criterion: str = "d-optimal",
-              ranges: dict | None = None) -> Design:
+def designed_multisine(plant, free, amplitude, duration, rate, max_swing, max_arm=math.inf,
+                       encoder_counts=None, progress=None, evaluations: int = EVALUATIONS,
+                       criterion: str = "d-optimal", ranges: dict | None = None) -> Design:
     """The multisine for ``free`` that maximises ``criterion`` (see the module docstring) on the
     worst of the plants `scenarios` gives (``ranges``: a maximin design over a parameter box)."""
     from scipy.optimize import minimize
