@@ -183,14 +183,23 @@ def arc_function(plant, steps):
     return ca.Function("arc", [xa, ua, da, pa], [rows[:, -1]])
 
 
+def arcs_end(arc, p, u_max, x0, d, sign):
+    """The state after the bang-bang arcs of durations ``d`` (CasADi, one per arc) from ``x0``,
+    the first at ``sign * u_max``, the signs alternating."""
+    import casadi as ca
+
+    x = ca.MX(ca.DM(x0))
+    for i in range(d.shape[0]):
+        x = arc(x, sign * (-1) ** i * u_max, d[i], p)
+    return x
+
+
 def end_map(arc, p, u_max, x0, arcs, sign):
     """``E(d) -> x_end`` of ``arcs`` bang-bang arcs from ``x0`` (first sign ``sign``) and its Jacobian."""
     import casadi as ca
 
     d = ca.MX.sym("d", arcs)
-    x = ca.MX(ca.DM(x0))
-    for i in range(arcs):
-        x = arc(x, sign * (-1) ** i * u_max, d[i], p)
+    x = arcs_end(arc, p, u_max, x0, d, sign)
     return ca.Function("end", [d], [x]), ca.Function("end_jac", [d], [ca.jacobian(x, d)])
 
 
@@ -220,9 +229,7 @@ def switching_solve(arc, p, u_max, x0, target1, arcs, sign, d_guess, mu_init=Non
 
     opti = ca.Opti()
     d = opti.variable(arcs)
-    x = ca.MX(ca.DM(x0))
-    for i in range(arcs):
-        x = arc(x, sign * (-1) ** i * u_max, d[i], p)
+    x = arcs_end(arc, p, u_max, x0, d, sign)
     opti.minimize(ca.sum1(d))
     if double_sided:
         opti.subject_to(opti.bounded(0.0, d, ARC_MAX))
